@@ -1,0 +1,136 @@
+"""Resection benchmark: latency, accuracy against the Cramér–Rao bound, batch throughput.
+
+Run: ``.venv/bin/python bench/bench_resection.py``. Prints a table and writes
+``bench/results/resection.json``. The variants are timed interleaved, call by call, so that
+machine load affects them alike; the ratios are what to compare across machines.
+"""
+
+from __future__ import annotations
+
+import json
+import pathlib
+import platform
+import time
+
+import numpy as np
+
+from core import resection as rs
+from core.simulate import seed000_array, seed000_postures, seed000_transmitter, simulate_angles
+
+SIGMA = 1e-5
+CALLS = 1000
+TRIALS = 1000
+BATCH = 10_000
+
+
+def crb_probe_rms(tx, array, pose):
+    angles = tx.predict_angles(pose.apply(array.positions))
+    obs = np.isfinite(angles)
+    model = rs._AngleModel(
+        tx, array.positions, angles, np.full(angles.shape, SIGMA), obs, pose.rotation
+    )
+    _, J, _ = model.evaluate(np.concatenate([np.zeros(3), pose.translation]))
+    return float(np.sqrt(np.trace(np.linalg.inv(J.T @ J)[3:, 3:])))
+
+
+def timed(fn):
+    t = time.perf_counter_ns()
+    fn()
+    return (time.perf_counter_ns() - t) / 1e3  # µs
+
+
+def main() -> None:
+    tx, array, poses = seed000_transmitter(), seed000_array(), seed000_postures()
+    rng = np.random.default_rng(1)
+    pose = poses[0]
+    sig = np.full((len(array), 2), SIGMA)
+    x = array.positions
+
+    samples = {k: [] for k in ("so3", "paper", "init", "refine", "refine_fd", "total_fd")}
+    for _ in range(CALLS):
+        angles = simulate_angles(tx, array, pose, rng, sigma=SIGMA)
+        obs = np.isfinite(angles)
+        samples["so3"].append(timed(lambda a=angles: rs.resect(tx, array, a, sigma=SIGMA)))
+        samples["paper"].append(
+            timed(lambda a=angles: rs.resect(tx, array, a, sigma=SIGMA, method="paper"))
+        )
+        init_us = timed(lambda a=angles: rs._linear_initial(tx, x, a))
+        R0, T0 = rs._linear_initial(tx, x, angles)
+        samples["init"].append(init_us)
+        samples["refine"].append(
+            timed(lambda a=angles, o=obs, R=R0, T=T0: rs._refine_so3(tx, x, a, sig, o, R, T))
+        )
+        fd = timed(
+            lambda a=angles, o=obs, R=R0, T=T0: rs._refine_so3(
+                tx, x, a, sig, o, R, T, analytic=False
+            )
+        )
+        samples["refine_fd"].append(fd)
+        samples["total_fd"].append(init_us + fd)
+
+    def stats(name):
+        v = np.array(samples[name])
+        return float(np.median(v)), float(np.percentile(v, 95))
+
+    # Accuracy against the Cramér–Rao bound, both formulations on the same data.
+    bound = crb_probe_rms(tx, array, pose)
+    err = {"so3": [], "paper": []}
+    for _ in range(TRIALS):
+        angles = simulate_angles(tx, array, pose, rng, sigma=SIGMA)
+        for method in err:
+            r = rs.resect(tx, array, angles, sigma=SIGMA, method=method)
+            err[method].append(np.sum((r.probe - pose.translation) ** 2))
+    rms = {m: float(np.sqrt(np.mean(v))) for m, v in err.items()}
+
+    # Batch mode: every revolution of a capture at once.
+    epochs = simulate_angles(tx, array, pose, rng, sigma=SIGMA, epochs=BATCH)
+    t = time.perf_counter()
+    batch = rs.resect_batch(tx, array, epochs, sigma=SIGMA)
+    batch_s = time.perf_counter() - t
+    assert batch.converged.all()
+
+    rows = [
+        ("resect, SO(3) angle-domain (incl. linear initial estimate)", *stats("so3")),
+        ("resect, 000 penalty formulation (incl. initial estimate)", *stats("paper")),
+        ("  linear initial estimate (000 eqs 14–20)", *stats("init")),
+        ("  refinement, analytic Jacobian", *stats("refine")),
+        ("  refinement, finite-difference Jacobian, same start", *stats("refine_fd")),
+        ("  initial estimate + finite-difference refinement", *stats("total_fd")),
+    ]
+    print(f"Resection benchmark — 6 receivers (000 Table 2) at 9.7 m, σ = {SIGMA:g} rad")
+    print(f"{platform.processor() or platform.machine()}, Python {platform.python_version()}")
+    print()
+    print(f"{'operation':62s} {'median µs':>10s} {'p95 µs':>10s}")
+    for name, med, p95 in rows:
+        print(f"{name:62s} {med:10.0f} {p95:10.0f}")
+    speedup_refine = stats("refine_fd")[0] / stats("refine")[0]
+    speedup_total = stats("total_fd")[0] / stats("so3")[0]
+    print()
+    print(f"finite-difference / analytic refinement (median):          {speedup_refine:5.1f}×")
+    print(f"init + FD refinement / full resect with statistics (median): {speedup_total:5.1f}×")
+    print()
+    print(f"{'accuracy over ' + str(TRIALS) + ' trials':40s} {'probe RMS mm':>12s} {'/ CRB':>8s}")
+    print(f"{'Cramér–Rao bound':40s} {bound:12.4f} {1.0:8.3f}")
+    for m, label in (("so3", "SO(3), angle residuals"), ("paper", "000 penalty, plane distances")):
+        print(f"{label:40s} {rms[m]:12.4f} {rms[m] / bound:8.3f}")
+    print()
+    print(
+        f"batch: {BATCH} resections in {batch_s * 1e3:.0f} ms "
+        f"({BATCH / batch_s:,.0f} per s, max {batch.iterations.max()} iterations)"
+    )
+
+    out = {
+        "latency_us": {name: {"median": med, "p95": p95} for name, med, p95 in rows},
+        "speedup_refine": speedup_refine,
+        "speedup_total": speedup_total,
+        "crb_probe_rms_mm": bound,
+        "probe_rms_mm": rms,
+        "batch": {"epochs": BATCH, "seconds": batch_s},
+    }
+    path = pathlib.Path(__file__).parent / "results" / "resection.json"
+    path.parent.mkdir(exist_ok=True)
+    path.write_text(json.dumps(out, indent=2))
+
+
+if __name__ == "__main__":
+    main()

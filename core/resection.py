@@ -1,0 +1,785 @@
+"""Single-station resection: the pose of a receiver array from one transmitter's scan angles.
+
+Unknown: ``tx_from_array = (R, T)``; receiver k sits at ``P_k = R x_k + T`` in the tx frame
+and the probe tip (array origin) at ``T``. Observations: scan angles θ_kj (k receivers,
+j = 1, 2 planes), NaN where a receiver saw nothing.
+
+* Initial estimate, never a user guess: the linear 12-unknown solution of 000 eqs 14–20 when
+  at least 6 non-coplanar receivers saw both fans, otherwise a ray-based one (P3P on the
+  receivers' bearing lines, :func:`_p3p_depths`) that works from 3 receivers and for coplanar
+  arrays.
+* Refinement (default, ``method="so3"``): maximum likelihood for timing noise — residuals in
+  the angle domain, ``(θ_measured − θ_predicted(P)) / σ`` — over a rotation parametrized on
+  SO(3) as ``R = exp([δ]×) R0`` with ``scipy.optimize.least_squares`` and an analytic
+  Jacobian. R is orthonormal by construction.
+* ``method="paper"``: 000's own formulation for comparison — 12 unknowns (r1…r9, t1…t3),
+  point-to-plane distances (eq 10) and the orthogonality penalty μ Σ f_m² (eqs 12–13).
+
+Covariances are 6×6 over (rotation, translation) where the rotation part is a left
+perturbation in the tx frame (rad) and the translation part in mm.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from scipy import optimize, stats
+
+from core.array import COPLANAR_RATIO, ReceiverArray, geometry_ratios
+from core.errors import ConvergenceError, GeometryError, InputError, TooFewObservationsError
+from core.rotations import (
+    fit_similarity,
+    inverse_left_jacobian,
+    project_to_rotation,
+    rodrigues,
+    rodrigues_with_jacobian,
+    skew,
+)
+from core.transmitter import Transmitter, wrap_angle
+
+#: Default a-priori standard deviation of one scan angle: 1e-5 rad ≈ 2″, what a 2 s average
+#: of a good transmitter gives (003 §6).
+DEFAULT_SIGMA = 1e-5
+
+# A residual that cannot be evaluated (a trial pose puts a receiver beyond the fans) is given
+# this many sigmas so that the optimizer rejects the step instead of failing.
+_UNREACHABLE_PENALTY = 1e6
+
+
+@dataclass(frozen=True, eq=False)
+class ResectionResult:
+    """Pose ``tx_from_array`` of the array with its uncertainty and diagnostics.
+
+    Attributes:
+        rotation: (3, 3) R of ``tx_from_array``.
+        translation: (3,) T in mm — the probe point in the tx frame.
+        covariance: (6, 6) of (rotation left-perturbation [rad], translation [mm]); the
+            a-priori one scaled by ``variance_factor`` unless the solve was asked not to.
+        covariance_apriori: the same from the given sigma alone.
+        residuals: (N, 2) angle residuals θ_measured − θ_predicted in rad (NaN: unobserved).
+        residuals_mm: (N, 2) point-to-plane distances in mm (000 eq 10) at the solution.
+        normalized_residuals: (N, 2) Baarda w-statistics (a-priori sigma).
+        gross_errors: (N,) True for the receiver suspected of a gross error: the one with the
+            largest |w| when that exceeds ``critical_value`` (data snooping, one at a time —
+            ``reject_gross_errors=True`` removes it and tests again).
+        used: (N,) True for receivers that contributed at least one observation.
+        sigma: (N, 2) a-priori angle standard deviations used (rad).
+        variance_factor: a-posteriori variance factor σ̂0² (1 when the sigma is right).
+        redundancy: observations minus unknowns.
+        iterations: Jacobian evaluations of the refinement.
+        condition_number: of the column-equilibrated Jacobian at the solution.
+        method: "so3" or "paper"; initial_method: "linear" or "p3p".
+        orthonormality_error: ‖RᵀR − I‖_F (0 to rounding for "so3").
+        critical_value: threshold on |w| (two-sided normal at ``alpha``).
+        notes: human-readable remarks (ambiguous 3-receiver solutions, rejected receivers).
+    """
+
+    rotation: np.ndarray
+    translation: np.ndarray
+    covariance: np.ndarray
+    covariance_apriori: np.ndarray
+    residuals: np.ndarray
+    residuals_mm: np.ndarray
+    normalized_residuals: np.ndarray
+    gross_errors: np.ndarray
+    used: np.ndarray
+    sigma: np.ndarray
+    variance_factor: float
+    redundancy: int
+    iterations: int
+    condition_number: float
+    method: str
+    initial_method: str
+    orthonormality_error: float
+    critical_value: float
+    notes: tuple[str, ...] = ()
+
+    @property
+    def probe(self) -> np.ndarray:
+        """The probe tip (array origin) in the tx frame, mm."""
+        return self.translation
+
+    @property
+    def probe_covariance(self) -> np.ndarray:
+        """(3, 3) covariance of the probe point in mm²."""
+        return self.covariance[3:, 3:]
+
+    @property
+    def probe_std(self) -> np.ndarray:
+        return np.sqrt(np.diag(self.probe_covariance))
+
+    @property
+    def rms_rad(self) -> float:
+        return float(np.sqrt(np.nanmean(self.residuals**2)))
+
+    @property
+    def rms_mm(self) -> float:
+        return float(np.sqrt(np.nanmean(self.residuals_mm**2)))
+
+    def receivers_tx(self, array: ReceiverArray) -> np.ndarray:
+        return array.in_frame(self.rotation, self.translation)
+
+
+# ---------------------------------------------------------------------------- validation
+def _validate(tx: Transmitter, array: ReceiverArray, angles, sigma):
+    if not isinstance(tx, Transmitter):
+        raise InputError("resect() needs a Transmitter as its first argument.")
+    if not isinstance(array, ReceiverArray):
+        raise InputError("resect() needs a ReceiverArray as its second argument.")
+    theta = np.array(angles, dtype=float)
+    if theta.shape != (len(array), 2):
+        raise InputError(
+            f"Angles must have shape ({len(array)}, 2) — one (θ1, θ2) row per receiver of the "
+            f"array; got {theta.shape}."
+        )
+    if np.any(np.isinf(theta)):
+        raise InputError("Scan angles contain infinity.", "Check the capture for corrupt events.")
+    sig = np.broadcast_to(np.asarray(sigma, dtype=float), theta.shape).copy()
+    observed = np.isfinite(theta)
+    if np.any(~np.isfinite(sig[observed])) or np.any(sig[observed] <= 0):
+        raise InputError("Angle sigmas must be positive and finite.")
+    full = observed.all(axis=1)
+    if full.sum() < 3:
+        raise TooFewObservationsError(
+            f"Only {int(full.sum())} receiver(s) saw both fans; resection needs at least 3.",
+            "Turn the array so that more receivers face the transmitter, then capture again.",
+        )
+    return theta, sig, observed, full
+
+
+# ---------------------------------------------------------------------------- initial estimates
+def _linear_initial(tx: Transmitter, x: np.ndarray, theta: np.ndarray):
+    """000 eqs 14–20 for receivers with both angles (x: (M, 3), theta: (M, 2)).
+
+    Returns ``(R, T)``, or None when the eigenvalue problem of eq 18 does not single out a
+    solution (the smallest eigenvalue of Q is not well separated from the next).
+    """
+    n = tx.normals_at(theta).reshape(-1, 3)
+    xs = np.repeat(x, 2, axis=0)
+    a, b, c = n[:, 0:1], n[:, 1:2], n[:, 2:3]
+    U = np.hstack([a * xs, b * xs, n])  # columns: r1..r6 then t1, t2, t3 (eq 14)
+    V = c * xs  # columns: r7, r8, r9
+    # 000 sets D = 0 for the initial value (d1 = 0 and d2 is an assembly error of ~0.1 mm).
+    try:
+        proj = np.linalg.solve(U.T @ U, U.T @ V)
+    except np.linalg.LinAlgError:
+        return None
+    Q = V.T @ V - V.T @ U @ proj  # eq 19
+    evals, evecs = np.linalg.eigh(Q)
+    if not np.all(np.isfinite(evals)) or evals[1] <= 0 or evals[0] / evals[1] > 0.1:
+        return None
+    J3 = evecs[:, 0]  # eq 18: eigenvector of the smallest eigenvalue
+    J9 = -proj @ J3  # eq 20
+    R_raw = np.vstack([J9[0:3], J9[3:6], J3])
+    if np.linalg.det(R_raw) < 0:  # the eigenvector's sign: the mirrored pose has det < 0
+        R_raw = -R_raw
+    R = project_to_rotation(R_raw)
+    # With R fixed, T follows linearly from n_kj·(R x_k + T) + d_j = 0.
+    rhs = -(np.einsum("mi,mi->m", n, xs @ R.T) + np.tile(tx.offsets, len(x)))
+    T = np.linalg.solve(n.T @ n, n.T @ rhs)
+    return R, T
+
+
+def _p3p_depths(bearings: np.ndarray, x: np.ndarray) -> list[np.ndarray]:
+    """Distances (s1, s2, s3) along three unit bearings that reproduce the three pairwise
+    distances of the array points x (3, 3): all real solutions of the P3P problem.
+
+    The triangle (origin, P1, P2) is parametrized by its angle ξ at P2 (law of sines), which
+    covers both branches of s2 smoothly; s3 follows from |P1 − P3| on two branches, and the
+    roots of the remaining condition |P2 − P3| = a are bracketed on a dense grid and polished
+    with Brent's method. No closed-form quartic is needed, and none of its degeneracies.
+    """
+    b1, b2, b3 = bearings
+    a = np.linalg.norm(x[1] - x[2])
+    b = np.linalg.norm(x[0] - x[2])
+    c = np.linalg.norm(x[0] - x[1])
+    cos_a, cos_b, cos_g = b2 @ b3, b1 @ b3, b1 @ b2
+    sin_b = np.sqrt(max(1.0 - cos_b**2, 0.0))
+    sin_g = np.sqrt(max(1.0 - cos_g**2, 0.0))
+    gamma = np.arccos(np.clip(cos_g, -1.0, 1.0))
+    if sin_g < 1e-12:
+        return []
+
+    def depths(xi, branch):
+        s1 = c * np.sin(xi) / sin_g
+        s2 = c * np.sin(xi + gamma) / sin_g
+        disc = b**2 - (s1 * sin_b) ** 2
+        s3 = s1 * cos_b + branch * np.sqrt(np.maximum(disc, 0.0))
+        return s1, s2, s3, disc
+
+    def condition(xi, branch):
+        _, s2, s3, _ = depths(xi, branch)
+        return s2**2 + s3**2 - 2 * s2 * s3 * cos_a - a**2
+
+    # s3 is real only where s1 sin β ≤ b, i.e. sin ξ ≤ k. Sample each valid interval with its
+    # exact end points (where the two s3 branches meet and a root may sit) and points that
+    # cluster towards the ends, where F has square-root behaviour.
+    upper = np.pi - gamma
+    k = b * sin_g / (c * sin_b) if sin_b > 0 else np.inf
+    if k >= 1.0:
+        intervals = [(0.0, upper)]
+    else:
+        edge = np.arcsin(k)
+        intervals = [(0.0, min(edge, upper)), (np.pi - edge, upper)]
+    u = (1.0 - np.cos(np.linspace(0.0, np.pi, 2001))) / 2.0
+    solutions = []
+    for lo, hi in intervals:
+        if hi <= lo:
+            continue
+        grid = lo + (hi - lo) * u
+        grid[0], grid[-1] = lo + 1e-12 * (hi - lo), hi - 1e-12 * (hi - lo)
+        for branch in (1.0, -1.0):
+            F = condition(grid, branch)
+            sign_change = np.flatnonzero(np.sign(F[:-1]) != np.sign(F[1:]))
+            for i in sign_change:
+                xi = optimize.brentq(condition, grid[i], grid[i + 1], args=(branch,), xtol=1e-15)
+                d1, d2, d3, _ = depths(xi, branch)
+                if d1 > 0 and d2 > 0 and d3 > 0:
+                    solutions.append(np.array([d1, d2, d3]))
+    return solutions
+
+
+def _best_triangles(x: np.ndarray, count: int) -> list[tuple[int, int, int]]:
+    m = len(x)
+    triples = [(i, j, k) for i in range(m) for j in range(i + 1, m) for k in range(j + 1, m)]
+    areas = [np.linalg.norm(np.cross(x[j] - x[i], x[k] - x[i])) for i, j, k in triples]
+    order = np.argsort(areas)[::-1]
+    return [triples[i] for i in order[:count]]
+
+
+def _p3p_initial(tx: Transmitter, x: np.ndarray, theta: np.ndarray, sigma: np.ndarray):
+    """Ray-based initial pose from receivers with both angles; returns (R, T, ambiguous)."""
+    origins, bearings = tx.rays(theta)
+    candidates = []
+    for tri in _best_triangles(x, 4):
+        idx = list(tri)
+        for s in _p3p_depths(bearings[idx], x[idx]):
+            P = origins[idx] + s[:, None] * bearings[idx]
+            R, T, _ = fit_similarity(x[idx], P, with_scale=False)
+            predicted = tx.predict_angles(x @ R.T + T, unreachable="nan")
+            r = wrap_angle(theta - predicted) / sigma
+            cost = np.nansum(r**2) + _UNREACHABLE_PENALTY * np.isnan(predicted).sum()
+            candidates.append((cost, R, T))
+        if len(x) > 3 and candidates and min(c[0] for c in candidates) < 1e6 * len(x):
+            break
+    if not candidates:
+        raise GeometryError(
+            "No pose reproduces the observed bearings: the scan angles are inconsistent with "
+            "the array geometry.",
+            "Check that the array definition matches the receivers in use, then capture again.",
+        )
+    candidates.sort(key=lambda c: c[0])
+    ambiguous = len(x) == 3 and len(candidates) > 1
+    return candidates[0][1], candidates[0][2], ambiguous
+
+
+# ---------------------------------------------------------------------------- SO(3) refinement
+class _AngleModel:
+    """Weighted angle residuals and their Jacobian for R = exp([δ]×) R0, params (δ, T).
+
+    ``least_squares`` asks for the residuals and then the Jacobian at the same point; both
+    come from one evaluation, cached on the parameter vector.
+    """
+
+    def __init__(self, tx, x, theta, sigma, observed, R0):
+        self.tx = tx
+        self.x = x
+        self.theta = theta
+        self.inv_sigma = 1.0 / sigma[observed]
+        self.observed = observed
+        self.R0 = R0
+        self._cache_key = None
+        self._cache = None
+
+    def evaluate(self, p):
+        """Returns (weighted residuals (M,), Jacobian (M, 6), predicted angles (N, 2))."""
+        key = p.tobytes()
+        if key == self._cache_key:
+            return self._cache
+        delta = p[:3]
+        R, J_l = rodrigues_with_jacobian(delta)
+        Rx = self.x @ (R @ self.R0).T
+        predicted, dtheta_dP = self.tx.angle_jacobian(Rx + p[3:])
+        r = wrap_angle(self.theta - predicted)[self.observed] * self.inv_sigma
+        # dP/dδ = −[R x]× J_l(δ) and dP/dT = I; the residual is −θ/σ.
+        dtheta_ddelta = (dtheta_dP @ skew(-Rx)) @ J_l
+        J = np.concatenate([dtheta_ddelta, dtheta_dP], axis=2)[self.observed]
+        J *= -self.inv_sigma[:, None]
+        bad = ~np.isfinite(r)
+        if bad.any():
+            r[bad] = _UNREACHABLE_PENALTY
+            J[bad] = 0.0
+        self._cache_key = key
+        self._cache = (r, J, predicted)
+        return self._cache
+
+    def residuals(self, p):
+        return self.evaluate(p)[0]
+
+    def jacobian(self, p):
+        return self.evaluate(p)[1]
+
+
+def _refine_so3(tx, x, theta, sigma, observed, R0, T0, *, analytic=True, max_evaluations=200):
+    """Levenberg–Marquardt on (δ, T) from the initial pose (R0, T0).
+
+    Returns ``(R, T, iterations, r, J, predicted)``: the pose, and the final weighted
+    residuals, Jacobian with respect to a left perturbation at R, and predicted angles.
+    """
+    model = _AngleModel(tx, x, theta, sigma, observed, R0)
+    p0 = np.concatenate([np.zeros(3), T0])
+    sol = optimize.least_squares(
+        model.residuals,
+        p0,
+        jac=model.jacobian if analytic else "2-point",
+        method="lm",
+        # Relative tolerances: 1e-8 of a 10 m translation is 0.1 µm, and the final LM step
+        # converges quadratically, so the solution is at rounding level when this triggers.
+        xtol=1e-8,
+        ftol=1e-8,
+        gtol=1e-8,
+        max_nfev=max_evaluations,
+    )
+    if sol.status <= 0 or not np.all(np.isfinite(sol.x)):
+        raise ConvergenceError(
+            f"The resection did not converge ({sol.message}).",
+            "Capture the posture again; if it keeps failing, check the transmitter parameters.",
+        )
+    delta = sol.x[:3]
+    R = rodrigues(delta) @ R0
+    T = sol.x[3:].copy()
+    if analytic:
+        r, J_delta, predicted = model.evaluate(sol.x)
+        # Columns with respect to δ become columns with respect to a left perturbation ε of
+        # R via dε = J_l(δ) dδ.
+        J = J_delta.copy()
+        J[:, :3] = J_delta[:, :3] @ inverse_left_jacobian(delta)
+    else:
+        r, J, predicted = _AngleModel(tx, x, theta, sigma, observed, R).evaluate(
+            np.concatenate([np.zeros(3), T])
+        )
+    iterations = sol.njev if sol.njev is not None else sol.nfev
+    return R, T, int(iterations), r, J, predicted
+
+
+# ---------------------------------------------------------------------------- 000's formulation
+def _refine_paper(tx, x, theta, observed, R0, T0, penalty, max_evaluations=200):
+    """000 eq 13: min Σ e² + μ Σ f_m² over (r1..r9, t1..t3), e from eq 10, f from eq 12."""
+    n_theta = tx.normals_at(np.nan_to_num(theta))
+    n_obs = n_theta[observed]  # (M, 3)
+    x_obs = np.broadcast_to(x[:, None, :], (*observed.shape, 3))[observed]
+    d_obs = np.broadcast_to(tx.offsets, observed.shape)[observed]
+    sqrt_mu = np.sqrt(penalty)
+    # e = Σ_i n_i (R x + T)_i + d is linear in p: e = G p + d.
+    G = np.hstack([n_obs[:, 0:1] * x_obs, n_obs[:, 1:2] * x_obs, n_obs[:, 2:3] * x_obs, n_obs])
+    pairs = [(0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2)]
+
+    def fun(p):
+        Rm = p[:9].reshape(3, 3)
+        f = [Rm[i] @ Rm[k] - (1.0 if i == k else 0.0) for i, k in pairs]
+        return np.concatenate([G @ p + d_obs, sqrt_mu * np.array(f)])
+
+    def jac(p):
+        Rm = p[:9].reshape(3, 3)
+        Jf = np.zeros((6, 12))
+        for row, (i, k) in enumerate(pairs):
+            Jf[row, 3 * i : 3 * i + 3] += Rm[k]
+            Jf[row, 3 * k : 3 * k + 3] += Rm[i]
+        return np.vstack([G, sqrt_mu * Jf])
+
+    p0 = np.concatenate([R0.ravel(), T0])
+    sol = optimize.least_squares(
+        fun, p0, jac=jac, method="lm", xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=max_evaluations
+    )
+    if sol.status <= 0:
+        raise ConvergenceError(f"000's penalty formulation did not converge ({sol.message}).")
+    p = sol.x
+    A = jac(p)
+    iterations = sol.njev if sol.njev is not None else sol.nfev
+    return p[:9].reshape(3, 3), p[9:].copy(), A, G, int(iterations)
+
+
+def _paper_covariance(tx, x, theta, sigma, observed, R, T, A, G):
+    """Sandwich covariance of the unweighted penalty estimator, mapped to (ε, T).
+
+    Only the distance rows carry noise: σ_e = σ_θ g (g = |∂e/∂θ|, see Transmitter).
+    """
+    P = x @ R.T + T
+    _, dtheta = tx.angle_jacobian(P)
+    g = 1.0 / np.linalg.norm(dtheta, axis=2)  # |∂θ/∂P| = 1/g since |n| = 1
+    sigma_e = (sigma * g)[observed]
+    AtA_inv = np.linalg.pinv(A.T @ A)
+    meat = G.T @ (G * sigma_e[:, None] ** 2)
+    cov12 = AtA_inv @ meat @ AtA_inv
+    # Left perturbation from dR: [ε]× = sym-skew part of dR Rᵀ, i.e. ε = vee((dR Rᵀ − R dRᵀ)/2).
+    L = np.zeros((6, 12))
+    Rt = R.T
+    for k in range(9):
+        dR = np.zeros((3, 3))
+        dR.flat[k] = 1.0
+        W = 0.5 * (dR @ Rt - R @ dR.T)
+        L[0:3, k] = [W[2, 1], W[0, 2], W[1, 0]]
+    L[3:, 9:] = np.eye(3)
+    distances = (
+        G @ np.concatenate([R.ravel(), T]) + np.broadcast_to(tx.offsets, observed.shape)[observed]
+    )
+    return L @ cov12 @ L.T, distances, sigma_e
+
+
+def _inverse_normal_matrix(J: np.ndarray) -> np.ndarray:
+    """(JᵀJ)⁻¹ for a weighted Jacobian, or a GeometryError when the pose is undetermined."""
+    try:
+        inverse = np.linalg.inv(J.T @ J)
+    except np.linalg.LinAlgError:
+        inverse = None
+    if inverse is None or not np.all(np.isfinite(inverse)):
+        raise GeometryError(
+            "The observations do not determine the array's pose (singular normal matrix).",
+            "Capture with more receivers visible, or turn the array.",
+        )
+    return inverse
+
+
+@functools.lru_cache(maxsize=32)
+def _critical_value(alpha: float) -> float:
+    """Two-sided standard-normal quantile (3.29 for α = 0.001); cached, ppf is slow."""
+    return float(stats.norm.ppf(1.0 - alpha / 2.0))
+
+
+# ---------------------------------------------------------------------------- public API
+def resect(
+    tx: Transmitter,
+    array: ReceiverArray,
+    angles,
+    sigma=DEFAULT_SIGMA,
+    *,
+    method: Literal["so3", "paper"] = "so3",
+    initial: Literal["auto", "linear", "p3p"] = "auto",
+    scale_by_variance_factor: bool = True,
+    reject_gross_errors: bool = False,
+    alpha: float = 0.001,
+    penalty: float = 1e8,
+    max_evaluations: int = 200,
+) -> ResectionResult:
+    """Solve the pose ``tx_from_array`` of a receiver array from one transmitter.
+
+    Args:
+        tx: the transmitter's internal parameters.
+        array: receiver positions in the array frame (probe at the origin).
+        angles: (N, 2) scan angles θ1, θ2 in rad per receiver, NaN where not seen.
+        sigma: a-priori angle standard deviation(s) in rad, scalar or (N, 2) (e.g. the
+            standard error of each averaged angle from the capture).
+        method: "so3" (maximum likelihood, default) or "paper" (000 eqs 10–13).
+        initial: "auto" picks 000's linear estimate when ≥ 6 non-coplanar receivers saw both
+            fans and it is well conditioned, else the ray-based (P3P) estimate.
+        scale_by_variance_factor: scale the covariance by σ̂0² (the a-posteriori one).
+        reject_gross_errors: drop the worst receiver failing the w-test and re-solve, while
+            redundancy remains.
+        alpha: significance level of the w-test (two-sided).
+        penalty: μ of eq 13 for ``method="paper"``, in mm² (distances are in mm).
+        max_evaluations: bound on residual evaluations of the refinement; reaching it raises
+            :class:`ConvergenceError`.
+    """
+    theta, sig, observed, full = _validate(tx, array, angles, sigma)
+    if method not in ("so3", "paper"):
+        raise InputError(f"Unknown resection method {method!r}; use 'so3' or 'paper'.")
+    options = _Options(method, initial, scale_by_variance_factor, alpha, penalty, max_evaluations)
+    notes: list[str] = []
+    result = _resect_once(tx, array, theta, sig, observed, full, options, notes)
+    while reject_gross_errors and result.gross_errors.any() and result.redundancy > 1:
+        w = np.nan_to_num(np.abs(result.normalized_residuals), nan=0.0).max(axis=1)
+        worst = int(np.argmax(np.where(result.used, w, 0.0)))
+        trial = observed.copy()
+        trial[worst] = False
+        if trial.all(axis=1).sum() < 3:
+            break
+        notes.append(
+            f"Receiver {array.names[worst]} rejected as a gross error (|w| = {w[worst]:.1f})."
+        )
+        observed = trial
+        theta = np.where(observed, theta, np.nan)
+        full = observed.all(axis=1)
+        result = _resect_once(tx, array, theta, sig, observed, full, options, notes)
+    return result
+
+
+@dataclass(frozen=True)
+class _Options:
+    method: str
+    initial: str
+    scale_by_variance_factor: bool
+    alpha: float
+    penalty: float
+    max_evaluations: int
+
+
+def _resect_once(
+    tx, array, theta, sig, observed, full, options: _Options, notes
+) -> ResectionResult:
+    x = array.positions
+    R0 = T0 = None
+    initial_method = "p3p"
+    collinear, coplanar = geometry_ratios(x[full])
+    if collinear < 1e-6:
+        raise GeometryError(
+            "The receivers that saw both fans lie on one line, so the pose is undetermined.",
+            "Turn the array so that receivers off that line are visible.",
+        )
+    spread_enough = full.sum() >= 6 and coplanar >= COPLANAR_RATIO
+    if options.initial in ("auto", "linear") and spread_enough:
+        linear = _linear_initial(tx, x[full], theta[full])
+        if linear is not None:
+            R0, T0 = linear
+            initial_method = "linear"
+    if R0 is None:
+        if options.initial == "linear":
+            raise GeometryError(
+                "000's linear initial estimate needs at least 6 non-coplanar receivers that saw "
+                "both fans, with a well-conditioned system.",
+                "Use initial='auto' or 'p3p'.",
+            )
+        R0, T0, ambiguous = _p3p_initial(tx, x[full], theta[full], sig[full])
+        if ambiguous:
+            notes.append(
+                "Only 3 receivers saw both fans: the pose is exactly determined and may be one "
+                "of several mirror-like solutions. Capture with more receivers visible."
+            )
+
+    n_obs = int(observed.sum())
+    n_params = 6
+    if options.method == "so3":
+        R, T, iterations, r, J, predicted = _refine_so3(
+            tx, x, theta, sig, observed, R0, T0, max_evaluations=options.max_evaluations
+        )
+        cov_apriori = _inverse_normal_matrix(J)
+        chi2 = float(r @ r)
+    else:
+        R, T, A, G, iterations = _refine_paper(
+            tx, x, theta, observed, R0, T0, options.penalty, options.max_evaluations
+        )
+        cov_apriori, distances, sigma_e = _paper_covariance(tx, x, theta, sig, observed, R, T, A, G)
+        r, J, predicted = _AngleModel(tx, x, theta, sig, observed, project_to_rotation(R)).evaluate(
+            np.concatenate([np.zeros(3), T])
+        )
+        chi2 = float(np.sum((distances / sigma_e) ** 2))
+    if np.isnan(predicted[observed]).any():
+        raise ConvergenceError(
+            "The solved pose puts a receiver where the fans cannot reach it; the solution is "
+            "not trustworthy.",
+            "Capture the posture again with the array held still.",
+        )
+
+    redundancy = n_obs - n_params
+    variance_factor = chi2 / redundancy if redundancy > 0 else float("nan")
+    scale = variance_factor if (options.scale_by_variance_factor and redundancy > 0) else 1.0
+    covariance = cov_apriori * scale
+
+    residuals = np.full(theta.shape, np.nan)
+    residuals[observed] = r * sig[observed]
+    residuals_mm = np.full(theta.shape, np.nan)
+    residuals_mm[observed] = tx.plane_residuals(x @ R.T + T, np.nan_to_num(theta))[observed]
+
+    # Baarda's w-test with the a-priori sigma: w = v / (σ √q_vv), Q_vv = I − J N⁻¹ Jᵀ.
+    # Observations without redundancy (q_vv ≈ 0) cannot be tested and get w = 0.
+    q_vv = 1.0 - np.sum((J @ cov_apriori) * J, axis=1)
+    testable = q_vv > 1e-6
+    w = np.zeros(n_obs)
+    w[testable] = r[testable] / np.sqrt(q_vv[testable])
+    normalized = np.full(theta.shape, np.nan)
+    normalized[observed] = w
+    critical = _critical_value(options.alpha)
+    # Data snooping names one suspect at a time: a gross error raises the w of observations
+    # that share the pose with it, so only the largest |w| above the critical value counts.
+    gross = np.zeros(len(x), dtype=bool)
+    if n_obs and np.max(np.abs(w)) > critical:
+        gross[np.argwhere(observed)[np.argmax(np.abs(w)), 0]] = True
+
+    column_scale = 1.0 / np.linalg.norm(J, axis=0)
+    eig = np.linalg.eigvalsh((J.T @ J) * np.outer(column_scale, column_scale))
+    condition_number = float(np.sqrt(eig[-1] / eig[0])) if eig[0] > 0 else float("inf")
+    return ResectionResult(
+        rotation=R,
+        translation=T,
+        covariance=covariance,
+        covariance_apriori=cov_apriori,
+        residuals=residuals,
+        residuals_mm=residuals_mm,
+        normalized_residuals=normalized,
+        gross_errors=gross,
+        used=observed.any(axis=1),
+        sigma=sig,
+        variance_factor=variance_factor,
+        redundancy=redundancy,
+        iterations=iterations,
+        condition_number=condition_number,
+        method=options.method,
+        initial_method=initial_method,
+        orthonormality_error=float(np.linalg.norm(R.T @ R - np.eye(3))),
+        critical_value=critical,
+        notes=tuple(notes),
+    )
+
+
+# ---------------------------------------------------------------------------- batch mode
+@dataclass(frozen=True, eq=False)
+class BatchResectionResult:
+    """Poses of many epochs solved at once (e.g. every revolution of a capture).
+
+    Attributes:
+        rotations: (E, 3, 3); translations: (E, 3) in mm (probe points).
+        covariances: (E, 6, 6) a-priori (sigma-based) covariances, as in
+            :attr:`ResectionResult.covariance_apriori`.
+        variance_factors: (E,) a-posteriori variance factors σ̂0² (≈ 1 when sigma is right).
+        converged: (E,) False where an epoch could not be solved (its pose is NaN).
+        iterations: (E,) Gauss–Newton/LM iterations each epoch took.
+    """
+
+    rotations: np.ndarray
+    translations: np.ndarray
+    covariances: np.ndarray
+    variance_factors: np.ndarray
+    converged: np.ndarray
+    iterations: np.ndarray
+
+    @property
+    def probes(self) -> np.ndarray:
+        return self.translations
+
+
+def _batch_model(tx, x, theta, inv_sigma, R, T):
+    """Weighted residuals (E, N, 2) and Jacobian (E, N, 2, 6) at left perturbation 0."""
+    E, N = theta.shape[:2]
+    Rx = np.einsum("eij,nj->eni", R, x)
+    predicted, dtheta = tx.angle_jacobian((Rx + T[:, None, :]).reshape(-1, 3))
+    predicted = predicted.reshape(E, N, 2)
+    dtheta = dtheta.reshape(E, N, 2, 3)
+    r = wrap_angle(theta - predicted) * inv_sigma
+    J = np.empty((E, N, 2, 6))
+    J[..., :3] = dtheta @ skew(-Rx)
+    J[..., 3:] = dtheta
+    J *= -inv_sigma[..., None]
+    unusable = ~np.isfinite(r)
+    r[unusable] = 0.0
+    J[unusable] = 0.0
+    return r, J, unusable
+
+
+def resect_batch(
+    tx: Transmitter,
+    array: ReceiverArray,
+    angles,
+    sigma=DEFAULT_SIGMA,
+    *,
+    initial: tuple[np.ndarray, np.ndarray] | None = None,
+    max_iterations: int = 30,
+    tolerance: float = 1e-10,
+) -> BatchResectionResult:
+    """Resect many epochs at once, vectorized: ``angles`` is (E, N, 2), NaN where unseen.
+
+    All epochs start from ``initial`` = (R, T), or by default from :func:`resect` on the
+    per-receiver median angles — right for a capture, where the array is meant to be still.
+    Each epoch then runs its own Levenberg–Marquardt iteration, re-linearized on SO(3) at
+    every accepted step; an epoch that has not converged after ``max_iterations`` (the array
+    really moved) is solved alone with :func:`resect`, and marked not converged only if that
+    fails too.
+    """
+    theta = np.array(angles, dtype=float)
+    if theta.ndim != 3 or theta.shape[1:] != (len(array), 2):
+        raise InputError(
+            f"Batch angles must have shape (epochs, {len(array)}, 2); got {theta.shape}."
+        )
+    if np.any(np.isinf(theta)):
+        raise InputError("Scan angles contain infinity.", "Check the capture for corrupt events.")
+    E = len(theta)
+    sig = np.broadcast_to(np.asarray(sigma, dtype=float), theta.shape)
+    inv_sigma = 1.0 / sig
+    if initial is None:
+        with np.errstate(all="ignore"):
+            median = _circular_median(theta)
+        start = resect(tx, array, median, sigma=np.nanmedian(sig, axis=0))
+        initial = (start.rotation, start.translation)
+    R = np.broadcast_to(initial[0], (E, 3, 3)).copy()
+    T = np.broadcast_to(initial[1], (E, 3)).copy()
+    x = array.positions
+
+    r, J, unusable = _batch_model(tx, x, theta, inv_sigma, R, T)
+    cost = np.sum(r**2, axis=(1, 2))
+    lam = np.full(E, 1e-3)
+    active = np.ones(E, dtype=bool)
+    iterations = np.zeros(E, dtype=int)
+    for _ in range(max_iterations):
+        idx = np.flatnonzero(active)
+        if idx.size == 0:
+            break
+        Ja = J[idx].reshape(idx.size, -1, 6)
+        ra = r[idx].reshape(idx.size, -1)
+        H = np.einsum("emi,emj->eij", Ja, Ja)
+        g = np.einsum("emi,em->ei", Ja, ra)
+        damped = H + lam[idx, None, None] * np.einsum("eii->ei", H)[:, :, None] * np.eye(6)
+        try:
+            step = -np.linalg.solve(damped, g[..., None])[..., 0]
+        except np.linalg.LinAlgError:  # some epoch is singular: fall back to pseudo-inverses
+            step = -(np.linalg.pinv(damped) @ g[..., None])[..., 0]
+        R_try = _rodrigues_batch(step[:, :3]) @ R[idx]
+        T_try = T[idx] + step[:, 3:]
+        r_try, J_try, unusable_try = _batch_model(tx, x, theta[idx], inv_sigma[idx], R_try, T_try)
+        cost_try = np.sum(r_try**2, axis=(1, 2))
+        # An observation that the trial pose cannot predict makes the step unacceptable.
+        newly_unusable = (unusable_try & ~unusable[idx]).any(axis=(1, 2))
+        better = (cost_try <= cost[idx]) & ~newly_unusable
+        accepted = idx[better]
+        R[accepted], T[accepted] = R_try[better], T_try[better]
+        r[accepted], J[accepted] = r_try[better], J_try[better]
+        iterations[idx] += 1
+        scale = 1.0 + np.linalg.norm(T[idx], axis=1)
+        small_step = np.linalg.norm(step[:, 3:], axis=1) <= tolerance * scale
+        small_step &= np.linalg.norm(step[:, :3], axis=1) <= tolerance
+        relative_change = np.abs(cost[idx] - cost_try) <= tolerance * np.maximum(cost[idx], 1e-300)
+        cost[accepted] = cost_try[better]
+        lam[idx] = np.where(better, lam[idx] * 0.1, lam[idx] * 10.0)
+        done = (better & (small_step | relative_change)) | (lam[idx] > 1e12)
+        active[idx[done]] = False
+
+    converged = ~active & (lam < 1e12)
+    covariances = np.full((E, 6, 6), np.nan)
+    Jf = J.reshape(E, -1, 6)
+    H = np.einsum("emi,emj->eij", Jf, Jf)
+    ok = converged & (np.linalg.det(H) > 0)
+    covariances[ok] = np.linalg.inv(H[ok])
+    redundancy = (~unusable).sum(axis=(1, 2)) - 6
+    with np.errstate(all="ignore"):
+        variance_factors = np.where(redundancy > 0, cost / redundancy, np.nan)
+
+    for e in np.flatnonzero(~converged):
+        try:
+            single = resect(tx, array, theta[e], sigma=sig[e])
+        except (ConvergenceError, GeometryError, TooFewObservationsError):
+            R[e], T[e] = np.nan, np.nan
+            continue
+        R[e], T[e] = single.rotation, single.translation
+        covariances[e] = single.covariance_apriori
+        variance_factors[e] = single.variance_factor
+        converged[e] = True
+    return BatchResectionResult(R, T, covariances, variance_factors, converged, iterations)
+
+
+def _rodrigues_batch(v: np.ndarray) -> np.ndarray:
+    """Rotation matrices (E, 3, 3) of rotation vectors (E, 3)."""
+    angle = np.linalg.norm(v, axis=1)[:, None, None]
+    K = skew(v)
+    small = angle < 1e-8
+    safe = np.where(small, 1.0, angle)
+    a = np.where(small, 1.0, np.sin(safe) / safe)
+    b = np.where(small, 0.5, (1.0 - np.cos(safe)) / safe**2)
+    return np.eye(3) + a * K + b * (K @ K)
+
+
+def _circular_median(theta: np.ndarray) -> np.ndarray:
+    """Per-receiver median of scan angles over epochs, robust to the wrap at 2π."""
+    first_seen = np.argmax(np.isfinite(theta), axis=0)
+    reference = np.take_along_axis(theta, first_seen[None], axis=0)[0]
+    offset = wrap_angle(theta - reference)
+    return np.mod(reference + np.nanmedian(offset, axis=0), 2 * np.pi)

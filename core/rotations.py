@@ -1,0 +1,159 @@
+"""Rotation helpers shared by the solvers: SO(3) tangent-space calculus and closed-form fits.
+
+Conventions: a rotation acts on column vectors, ``p_to = R @ p_from``. Perturbations are
+applied on the left, ``R(δ) = exp([δ]×) R``, so a 3-vector δ is a small rotation expressed in
+the *target* frame. Rotation vectors and matrices are converted with
+:class:`scipy.spatial.transform.Rotation`.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from core.errors import GeometryError
+
+
+def skew(v: np.ndarray) -> np.ndarray:
+    """Cross-product matrices ``[v]×`` of vectors ``v`` (..., 3) → (..., 3, 3)."""
+    v = np.asarray(v, dtype=float)
+    out = np.zeros((*v.shape[:-1], 3, 3))
+    out[..., 0, 1] = -v[..., 2]
+    out[..., 0, 2] = v[..., 1]
+    out[..., 1, 0] = v[..., 2]
+    out[..., 1, 2] = -v[..., 0]
+    out[..., 2, 0] = -v[..., 1]
+    out[..., 2, 1] = v[..., 0]
+    return out
+
+
+def left_jacobian(rotvec: np.ndarray) -> np.ndarray:
+    """Left Jacobian of SO(3), ``J_l(v)``, for rotation vectors (..., 3) → (..., 3, 3).
+
+    ``exp([v + ε]×) ≈ exp([J_l(v) ε]×) exp([v]×)`` to first order in ε, which is what turns a
+    derivative with respect to rotation-vector components into one with respect to a left
+    perturbation of the rotation.
+    """
+    v = np.asarray(rotvec, dtype=float)
+    angle = np.linalg.norm(v, axis=-1)[..., None, None]
+    K = skew(v)
+    K2 = K @ K
+    small = angle < 1e-5
+    safe = np.where(small, 1.0, angle)
+    # Series to O(θ^4) below 1e-5 rad keeps full double precision there.
+    a = np.where(small, 0.5 - angle**2 / 24.0, (1.0 - np.cos(safe)) / safe**2)
+    b = np.where(small, 1.0 / 6.0 - angle**2 / 120.0, (safe - np.sin(safe)) / safe**3)
+    return np.eye(3) + a * K + b * K2
+
+
+def project_to_rotation(M: np.ndarray) -> np.ndarray:
+    """Nearest proper rotation (Frobenius norm) to matrices ``M`` (..., 3, 3), via the SVD."""
+    U, _, Vt = np.linalg.svd(np.asarray(M, dtype=float))
+    d = np.sign(np.linalg.det(U @ Vt))
+    D = np.zeros_like(U)
+    D[..., 0, 0] = 1.0
+    D[..., 1, 1] = 1.0
+    D[..., 2, 2] = d
+    return U @ D @ Vt
+
+
+def rodrigues(rotvec: np.ndarray) -> np.ndarray:
+    """Rotation matrix of one rotation vector (3,), written out: the solvers call it in their
+    inner loop, where :class:`Rotation`'s per-call overhead would dominate."""
+    angle = float(np.sqrt(rotvec @ rotvec))
+    K = skew(rotvec)
+    if angle < 1e-8:
+        return np.eye(3) + K + 0.5 * K @ K
+    return np.eye(3) + (np.sin(angle) / angle) * K + ((1.0 - np.cos(angle)) / angle**2) * K @ K
+
+
+def _skew3(x: float, y: float, z: float) -> np.ndarray:
+    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+
+
+def rodrigues_with_jacobian(rotvec: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`rodrigues` and :func:`left_jacobian` of one vector, sharing [v]× and
+    [v]×². Scalar ``math`` keeps this cheap: the solvers call it once per evaluation."""
+    x, y, z = float(rotvec[0]), float(rotvec[1]), float(rotvec[2])
+    theta2 = x * x + y * y + z * z
+    K = _skew3(x, y, z)
+    K2 = K @ K
+    if theta2 < 1e-10:
+        sin_a, cos_a = 1.0 - theta2 / 6.0, 0.5 - theta2 / 24.0
+        jac_b = 1.0 / 6.0 - theta2 / 120.0
+    else:
+        angle = math.sqrt(theta2)
+        sin_a = math.sin(angle) / angle
+        cos_a = (1.0 - math.cos(angle)) / theta2
+        jac_b = (angle - math.sin(angle)) / (theta2 * angle)
+    R = K * sin_a + K2 * cos_a
+    J = K * cos_a + K2 * jac_b
+    R[0, 0] += 1.0
+    R[1, 1] += 1.0
+    R[2, 2] += 1.0
+    J[0, 0] += 1.0
+    J[1, 1] += 1.0
+    J[2, 2] += 1.0
+    return R, J
+
+
+def inverse_left_jacobian(rotvec: np.ndarray) -> np.ndarray:
+    """Closed-form ``J_l(v)⁻¹ = I − ½[v]× + (1/θ² − (1 + cos θ)/(2 θ sin θ)) [v]×²``."""
+    x, y, z = float(rotvec[0]), float(rotvec[1]), float(rotvec[2])
+    theta2 = x * x + y * y + z * z
+    K = _skew3(x, y, z)
+    if theta2 < 1e-10:
+        c = 1.0 / 12.0 + theta2 / 720.0
+    else:
+        angle = math.sqrt(theta2)
+        c = 1.0 / theta2 - (1.0 + math.cos(angle)) / (2.0 * angle * math.sin(angle))
+    return np.eye(3) - 0.5 * K + c * (K @ K)
+
+
+def rotvec_from_matrix(R: np.ndarray) -> np.ndarray:
+    return Rotation.from_matrix(R).as_rotvec()
+
+
+def matrix_from_rotvec(v: np.ndarray) -> np.ndarray:
+    return Rotation.from_rotvec(v).as_matrix()
+
+
+def fit_similarity(
+    source: np.ndarray,
+    target: np.ndarray,
+    weights: np.ndarray | None = None,
+    *,
+    with_scale: bool = True,
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """Closed-form least-squares ``target ≈ s R source + t`` (Umeyama 1991), no reflections.
+
+    Centroid-reduced and weighted; ``with_scale=False`` gives the rigid (Kabsch/Horn) fit.
+    Returns ``(R, t, s)``. Raises :class:`GeometryError` when the source points are
+    coincident or collinear, since the rotation about their line is then undetermined.
+    """
+    X = np.asarray(source, dtype=float)
+    Y = np.asarray(target, dtype=float)
+    w = np.ones(len(X)) if weights is None else np.asarray(weights, dtype=float)
+    w = w / w.sum()
+    mx = w @ X
+    my = w @ Y
+    Xc = X - mx
+    Yc = Y - my
+    cov = (Yc * w[:, None]).T @ Xc
+    U, S, Vt = np.linalg.svd(cov)
+    spread = np.linalg.svd(Xc * np.sqrt(w)[:, None], compute_uv=False)
+    if spread[0] == 0.0 or spread[1] / spread[0] < 1e-9:
+        raise GeometryError(
+            "The points are coincident or lie on one line, so the rotation about that line "
+            "cannot be determined.",
+            "Use at least three points that span a triangle.",
+        )
+    D = np.eye(3)
+    D[2, 2] = np.sign(np.linalg.det(U) * np.linalg.det(Vt)) or 1.0
+    R = U @ D @ Vt
+    var_x = float(np.sum(w * np.sum(Xc**2, axis=1)))
+    s = float(np.trace(np.diag(S) @ D) / var_x) if with_scale else 1.0
+    t = my - s * R @ mx
+    return R, t, s
