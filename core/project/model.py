@@ -1,0 +1,636 @@
+"""The in-memory project: immutable records, one mutable holder, an append-only log.
+
+Records are frozen dataclasses. A :class:`Project` holds one immutable
+:class:`ProjectState`; every change builds a new state (sharing all unchanged records) and
+appends a :class:`LogEntry` saying who did what and when (UTC). So :meth:`Project.snapshot`
+is free — it returns the current state — and the GUI hands it to its I/O thread to save
+while the crew keeps working; the next change simply makes another state.
+
+Raw events never live here: a posture holds a :class:`~core.project.rawevents.RawEvents`
+handle (in the spool while capturing, in the project file once saved).
+"""
+
+from __future__ import annotations
+
+import getpass
+import socket
+import threading
+import uuid
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass, field, replace
+from datetime import UTC, datetime
+from types import MappingProxyType
+
+import numpy as np
+
+from core.array import ReceiverArray
+from core.capture.events import EventBlock
+from core.errors import InputError
+from core.project.rawevents import RawEvents
+from core.resection import DEFAULT_SIGMA, ResectionResult
+from core.transmitter import Transmitter
+
+PARAMETER_SOURCES = ("factory file", "entered", "calibrated")
+LENGTH_UNITS = ("mm", "m")
+ANGLE_UNITS = ("deg", "gon", "arcsec", "rad")
+SIGMA_SOURCES = ("capture", "fixed")
+
+
+def utc_now() -> str:
+    """The current time as ISO 8601 UTC with milliseconds, e.g. 2026-12-14T17:11:00.123Z."""
+    return datetime.now(UTC).isoformat(timespec="milliseconds").replace("+00:00", "Z")
+
+
+def _check_choice(value: str, choices: tuple[str, ...], what: str) -> None:
+    if value not in choices:
+        raise InputError(f"Unknown {what} {value!r}; use one of {', '.join(choices)}.")
+
+
+# ---------------------------------------------------------------------------- metadata
+@dataclass(frozen=True)
+class Instrument:
+    """One instrument of the set-up (transmitter, receiver array, total station, …)."""
+
+    role: str
+    model: str = ""
+    serial: str = ""
+
+
+@dataclass(frozen=True)
+class Metadata:
+    """Site metadata, shown on every report."""
+
+    project_name: str = ""
+    site: str = ""
+    operator: str = ""
+    instruments: tuple[Instrument, ...] = ()
+    notes: str = ""
+    length_unit: str = "m"  # how the GUI and reports show lengths (core works in mm)
+    angle_unit: str = "deg"
+
+    def __post_init__(self) -> None:
+        _check_choice(self.length_unit, LENGTH_UNITS, "length unit")
+        _check_choice(self.angle_unit, ANGLE_UNITS, "angle unit")
+        object.__setattr__(self, "instruments", tuple(self.instruments))
+
+
+# ---------------------------------------------------------------------------- instruments
+@dataclass(frozen=True, eq=False)
+class ParameterUncertainty:
+    """Covariance of named parameters, e.g. 001's (phi1, phi2, theta_off, delta_z) in
+    rad and mm, as a factory certificate or a network calibration gives it."""
+
+    names: tuple[str, ...]
+    covariance: np.ndarray
+
+    def __post_init__(self) -> None:
+        cov = np.array(self.covariance, dtype=float)
+        k = len(self.names)
+        if cov.shape != (k, k):
+            raise InputError(f"A covariance of {k} parameters must be {k}×{k}; got {cov.shape}.")
+        if not np.all(np.isfinite(cov)) or not np.allclose(cov, cov.T, rtol=1e-9, atol=0):
+            raise InputError("A parameter covariance must be finite and symmetric.")
+        if k and np.linalg.eigvalsh(cov).min() < -1e-12 * max(np.abs(cov).max(), 1e-300):
+            raise InputError("A parameter covariance must be positive semi-definite.")
+        cov.flags.writeable = False
+        object.__setattr__(self, "names", tuple(self.names))
+        object.__setattr__(self, "covariance", cov)
+
+    @property
+    def std(self) -> np.ndarray:
+        return np.sqrt(np.diag(self.covariance))
+
+
+@dataclass(frozen=True, eq=False)
+class TransmitterRecord:
+    """A transmitter of the set-up with where its internal parameters came from."""
+
+    id: str
+    transmitter: Transmitter
+    source: str  # "factory file", "entered" or "calibrated"
+    source_file: str = ""  # factory file name, or the calibration the parameters came from
+    source_sha256: str = ""
+    uncertainty: ParameterUncertainty | None = None
+    channel: int = 0  # its ID on the shared optical channel (events' "transmitter" field)
+    serial: str = ""
+    notes: str = ""
+
+    def __post_init__(self) -> None:
+        _check_choice(self.source, PARAMETER_SOURCES, "parameter source")
+
+
+@dataclass(frozen=True)
+class SolveSettings:
+    """How a posture's raw events became its result — enough to do it again.
+
+    ``sigma_source="capture"`` weights each angle by its standard error from averaging;
+    ``"fixed"`` uses ``sigma`` (rad) for all. The resection options are those of
+    :func:`core.resection.resect`; ``averaging`` holds the options given to the averaging.
+    """
+
+    sigma_source: str = "capture"
+    sigma: float = DEFAULT_SIGMA
+    method: str = "so3"
+    initial: str = "auto"
+    scale_by_variance_factor: bool = True
+    reject_gross_errors: bool = False
+    alpha: float = 0.001
+    penalty: float = 1e8
+    max_evaluations: int = 200
+    averaging: Mapping = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        _check_choice(self.sigma_source, SIGMA_SOURCES, "sigma source")
+        _check_choice(self.method, ("so3", "paper"), "resection method")
+        _check_choice(self.initial, ("auto", "linear", "p3p"), "initial estimate")
+        if not (np.isfinite(self.sigma) and self.sigma > 0):
+            raise InputError("The angle sigma must be a positive number of radians.")
+        object.__setattr__(self, "averaging", MappingProxyType(dict(self.averaging)))
+
+    def resect_options(self) -> dict:
+        return {
+            "method": self.method,
+            "initial": self.initial,
+            "scale_by_variance_factor": self.scale_by_variance_factor,
+            "reject_gross_errors": self.reject_gross_errors,
+            "alpha": self.alpha,
+            "penalty": self.penalty,
+            "max_evaluations": self.max_evaluations,
+        }
+
+
+@dataclass(frozen=True, eq=False)
+class Posture:
+    """One capture of the array in one position: raw events, how they were solved, results."""
+
+    id: str
+    transmitter_id: str
+    array_id: str
+    events: RawEvents
+    settings: SolveSettings
+    averaged: object | None = None  # the averaged scan angles of the capture
+    resection: ResectionResult | None = None
+    captured_utc: str = ""
+    label: str = ""
+    excluded: bool = False  # left out of its point's estimate by the user
+    notes: str = ""
+
+
+@dataclass(frozen=True, eq=False)
+class ArrayRecord:
+    """A receiver array: its geometry, how its receivers appear in the events, and its
+    probe calibration with the postures that gave it."""
+
+    id: str
+    array: ReceiverArray
+    receiver_ids: tuple[int, ...]  # the events' receiver ID of each receiver, array order
+    source: str = "entered"
+    source_file: str = ""
+    source_sha256: str = ""
+    serial: str = ""
+    probe_calibration: object | None = None
+    calibration_postures: tuple[Posture, ...] = ()
+    notes: str = ""
+
+    def __post_init__(self) -> None:
+        _check_choice(self.source, PARAMETER_SOURCES, "array source")
+        ids = tuple(int(i) for i in self.receiver_ids)
+        if len(ids) != len(self.array):
+            raise InputError(
+                f"{len(ids)} receiver IDs were given for an array of {len(self.array)}."
+            )
+        if len(set(ids)) != len(ids):
+            raise InputError("Each receiver of an array needs its own receiver ID.")
+        object.__setattr__(self, "receiver_ids", ids)
+        object.__setattr__(self, "calibration_postures", tuple(self.calibration_postures))
+
+
+@dataclass(frozen=True, eq=False)
+class MeasuredPoint:
+    """A point the probe was held on, from one or more postures."""
+
+    id: str
+    name: str
+    postures: tuple[Posture, ...] = ()
+    estimate: object | None = None  # the combined estimate of its postures
+    description: str = ""
+
+    def __post_init__(self) -> None:
+        if not self.name.strip():
+            raise InputError("A measured point needs a name.")
+        object.__setattr__(self, "postures", tuple(self.postures))
+
+    def posture(self, posture_id: str) -> Posture:
+        for p in self.postures:
+            if p.id == posture_id:
+                return p
+        raise InputError(f"Point {self.name} has no posture {posture_id}.")
+
+
+@dataclass(frozen=True)
+class LogEntry:
+    """One thing the user did: when (UTC), who, on which computer, what, to what."""
+
+    time_utc: str
+    user: str
+    host: str
+    action: str
+    target: str = ""
+    detail: str = ""
+
+
+# ---------------------------------------------------------------------------- the state
+COLLECTIONS = ("transmitters", "arrays", "points", "control_points", "dockings", "networks")
+
+
+@dataclass(frozen=True, eq=False)
+class ProjectState:
+    """Everything a project holds, immutable. Collections map record id → record in the
+    order the records were made."""
+
+    project_id: str
+    created_utc: str
+    metadata: Metadata = field(default_factory=Metadata)
+    transmitters: Mapping[str, TransmitterRecord] = field(default_factory=dict)
+    arrays: Mapping[str, ArrayRecord] = field(default_factory=dict)
+    points: Mapping[str, MeasuredPoint] = field(default_factory=dict)
+    control_points: Mapping[str, object] = field(default_factory=dict)
+    dockings: Mapping[str, object] = field(default_factory=dict)
+    networks: Mapping[str, object] = field(default_factory=dict)
+    log: tuple[LogEntry, ...] = ()
+    next_ids: Mapping[str, int] = field(default_factory=dict)
+    revision: int = 0
+
+    def __post_init__(self) -> None:
+        for name in (*COLLECTIONS, "next_ids"):
+            object.__setattr__(self, name, MappingProxyType(dict(getattr(self, name))))
+        object.__setattr__(self, "log", tuple(self.log))
+
+    def postures(self) -> Iterator[tuple[str, Posture]]:
+        """Every posture with the id of its owner (a point or, for calibration, an array)."""
+        for array in self.arrays.values():
+            for p in array.calibration_postures:
+                yield array.id, p
+        for point in self.points.values():
+            for p in point.postures:
+                yield point.id, p
+
+    def find_posture(self, posture_id: str) -> tuple[str, Posture]:
+        for owner, p in self.postures():
+            if p.id == posture_id:
+                return owner, p
+        raise InputError(f"The project has no posture {posture_id}.")
+
+    def raw_event_blocks(self) -> dict[str, RawEvents]:
+        return {p.events.block_id: p.events for _, p in self.postures()}
+
+    @property
+    def event_count(self) -> int:
+        return sum(p.events.count for _, p in self.postures())
+
+
+def _record_id(prefix: str, counters: dict) -> str:
+    n = counters.get(prefix, 0) + 1
+    counters[prefix] = n
+    return f"{prefix}-{n:04d}"
+
+
+# ---------------------------------------------------------------------------- the holder
+class Project:
+    """The project a session works on. Change it only through its methods (each one is
+    logged); read it through :meth:`snapshot` or the properties.
+
+    ``spool`` (an :class:`~core.project.spool.EventSpool`) is where raw events handed in as
+    :class:`EventBlock` are put, so they leave RAM; without one they stay in memory.
+    """
+
+    def __init__(self, state: ProjectState, *, user: str | None = None, spool=None):
+        self._state = state
+        self._lock = threading.RLock()
+        self.user = user or _current_user()
+        self.host = socket.gethostname()
+        self.spool = spool
+        self.saved_revision = state.revision
+
+    @classmethod
+    def new(cls, metadata: Metadata | None = None, *, user=None, spool=None) -> Project:
+        state = ProjectState(uuid.uuid4().hex, utc_now(), metadata or Metadata())
+        project = cls(state, user=user, spool=spool)
+        project.saved_revision = -1  # never saved
+        project._commit(state, "create project", "", metadata.project_name if metadata else "")
+        return project
+
+    # ------------------------------------------------------------ reading
+    def snapshot(self) -> ProjectState:
+        """The current state: immutable, safe to hand to another thread."""
+        return self._state
+
+    @property
+    def state(self) -> ProjectState:
+        return self._state
+
+    @property
+    def revision(self) -> int:
+        return self._state.revision
+
+    @property
+    def dirty(self) -> bool:
+        """True when there are changes since the last save (or it was never saved)."""
+        return self._state.revision != self.saved_revision
+
+    # ------------------------------------------------------------ bookkeeping
+    def _commit(self, state: ProjectState, action: str, target: str, detail: str = "") -> None:
+        entry = LogEntry(utc_now(), self.user, self.host, action, target, detail)
+        self._state = replace(state, log=(*state.log, entry), revision=state.revision + 1)
+
+    def _update(self, collection: str, record, action: str, detail: str = "", **extra) -> None:
+        with self._lock:
+            state = self._state
+            records = dict(getattr(state, collection))
+            records[record.id] = record
+            self._commit(
+                replace(state, **{collection: records}, **extra), action, record.id, detail
+            )
+
+    def _new_id(self, prefix: str) -> tuple[str, dict]:
+        counters = dict(self._state.next_ids)
+        return _record_id(prefix, counters), counters
+
+    def log(self, action: str, target: str = "", detail: str = "") -> None:
+        """Record something the user did that changes no record (an export, a report)."""
+        with self._lock:
+            self._commit(self._state, action, target, detail)
+
+    def mark_saved(self, revision: int, path, blocks) -> None:
+        """After a successful save of the snapshot at ``revision`` to ``path``: re-point the
+        saved raw-event handles at the file (so the spool may go) and clear ``dirty`` if
+        nothing changed since."""
+        with self._lock:
+            self._relocate(path, set(blocks))
+            self.saved_revision = revision
+
+    def _relocate(self, path, blocks: set[str]) -> None:
+        def moved(p: Posture) -> Posture:
+            if p.events.block_id in blocks:
+                return replace(p, events=p.events.in_file(path))
+            return p
+
+        state = self._state
+        arrays = {
+            k: replace(a, calibration_postures=tuple(moved(p) for p in a.calibration_postures))
+            for k, a in state.arrays.items()
+        }
+        points = {
+            k: replace(pt, postures=tuple(moved(p) for p in pt.postures))
+            for k, pt in state.points.items()
+        }
+        # Same content, same revision: relocating is not a change the user made.
+        self._state = replace(state, arrays=arrays, points=points)
+
+    # ------------------------------------------------------------ metadata
+    def set_metadata(self, **changes) -> Metadata:
+        with self._lock:
+            metadata = replace(self._state.metadata, **changes)
+            detail = ", ".join(sorted(changes))
+            self._commit(replace(self._state, metadata=metadata), "edit metadata", "", detail)
+            return metadata
+
+    # ------------------------------------------------------------ transmitters
+    def add_transmitter(self, transmitter: Transmitter, source: str, **fields) -> TransmitterRecord:
+        with self._lock:
+            record_id, counters = self._new_id("tx")
+            record = TransmitterRecord(record_id, transmitter, source, **fields)
+            detail = f"{transmitter.name or 'unnamed'} from {source}"
+            self._update("transmitters", record, "add transmitter", detail, next_ids=counters)
+            return record
+
+    def update_transmitter(self, transmitter_id: str, **changes) -> TransmitterRecord:
+        with self._lock:
+            record = replace(self._get("transmitters", transmitter_id), **changes)
+            self._update("transmitters", record, "edit transmitter", ", ".join(sorted(changes)))
+            return record
+
+    def remove_transmitter(self, transmitter_id: str) -> None:
+        with self._lock:
+            self._get("transmitters", transmitter_id)
+            users = [p.id for _, p in self._state.postures() if p.transmitter_id == transmitter_id]
+            if users:
+                raise InputError(
+                    f"Transmitter {transmitter_id} is used by {len(users)} posture(s).",
+                    "Remove those postures first, or keep the transmitter.",
+                )
+            self._remove("transmitters", transmitter_id, "remove transmitter")
+
+    # ------------------------------------------------------------ arrays
+    def add_array(
+        self, array: ReceiverArray, receiver_ids=None, source: str = "entered", **fields
+    ) -> ArrayRecord:
+        ids = tuple(range(len(array))) if receiver_ids is None else tuple(receiver_ids)
+        with self._lock:
+            record_id, counters = self._new_id("array")
+            record = ArrayRecord(record_id, array, ids, source, **fields)
+            detail = f"{len(array)} receivers from {source}"
+            self._update("arrays", record, "add receiver array", detail, next_ids=counters)
+            return record
+
+    def set_probe_calibration(
+        self, array_id: str, calibration, postures=(), calibrated_array: ReceiverArray | None = None
+    ) -> ArrayRecord:
+        """Store a probe calibration, the postures it was solved from, and optionally the
+        array re-expressed in the 000 Table 2 frame it produced."""
+        with self._lock:
+            record = self._get("arrays", array_id)
+            postures = tuple(self._posture_from(p) for p in postures)
+            for p in postures:
+                self._check_posture(p, array_id=array_id)
+            changes = {"probe_calibration": calibration, "calibration_postures": postures}
+            if calibrated_array is not None:
+                changes.update(array=calibrated_array, source="calibrated")
+            record = replace(record, **changes)
+            self._update("arrays", record, "calibrate probe", f"{len(postures)} postures")
+            return record
+
+    # ------------------------------------------------------------ points and postures
+    def add_point(self, name: str, description: str = "") -> MeasuredPoint:
+        with self._lock:
+            self._check_unique_name(name)
+            record_id, counters = self._new_id("point")
+            point = MeasuredPoint(record_id, name.strip(), (), None, description)
+            self._update("points", point, "add point", point.name, next_ids=counters)
+            return point
+
+    def rename_point(self, point_id: str, name: str) -> MeasuredPoint:
+        with self._lock:
+            point = self._get("points", point_id)
+            self._check_unique_name(name, except_id=point_id)
+            renamed = replace(point, name=name.strip())
+            self._update("points", renamed, "rename point", f"{point.name} → {renamed.name}")
+            return renamed
+
+    def remove_point(self, point_id: str) -> None:
+        with self._lock:
+            self._get("points", point_id)
+            self._remove("points", point_id, "remove point")
+
+    def new_posture(
+        self,
+        *,
+        transmitter_id: str,
+        array_id: str,
+        events: EventBlock | RawEvents,
+        settings: SolveSettings | None = None,
+        averaged=None,
+        resection: ResectionResult | None = None,
+        captured_utc: str | None = None,
+        label: str = "",
+    ) -> Posture:
+        """A posture record with a fresh id (not yet in the project): for
+        :meth:`add_posture` or :meth:`set_probe_calibration`."""
+        with self._lock:
+            posture_id, counters = self._new_id("posture")
+            self._state = replace(self._state, next_ids=counters)
+            return Posture(
+                posture_id,
+                transmitter_id,
+                array_id,
+                self._raw(events),
+                settings or SolveSettings(),
+                averaged,
+                resection,
+                captured_utc or utc_now(),
+                label,
+            )
+
+    def add_posture(self, point_id: str, posture: Posture | None = None, **fields) -> Posture:
+        """Add a posture to a point: a :class:`Posture` from :meth:`new_posture`, or the
+        fields :meth:`new_posture` takes."""
+        with self._lock:
+            point = self._get("points", point_id)
+            posture = (
+                self._posture_from(posture) if posture is not None else self.new_posture(**fields)
+            )
+            self._check_posture(posture)
+            updated = replace(point, postures=(*point.postures, posture))
+            detail = f"{posture.id}, {posture.events.count} events"
+            self._update("points", updated, "add posture", detail)
+            return posture
+
+    def set_posture_excluded(self, point_id: str, posture_id: str, excluded: bool) -> Posture:
+        with self._lock:
+            point = self._get("points", point_id)
+            posture = replace(point.posture(posture_id), excluded=bool(excluded))
+            action = "exclude posture" if excluded else "include posture"
+            self._replace_posture(point, posture, action)
+            return posture
+
+    def replace_posture_solution(
+        self, point_id: str, posture_id: str, *, settings: SolveSettings, averaged, resection
+    ) -> Posture:
+        """Accept a re-solve (see :mod:`core.project.review`): the posture's stored result
+        and settings are replaced; its raw events stay as they are."""
+        with self._lock:
+            point = self._get("points", point_id)
+            posture = replace(
+                point.posture(posture_id), settings=settings, averaged=averaged, resection=resection
+            )
+            self._replace_posture(point, posture, "re-solve posture", _settings_text(settings))
+            return posture
+
+    def remove_posture(self, point_id: str, posture_id: str) -> None:
+        with self._lock:
+            point = self._get("points", point_id)
+            point.posture(posture_id)
+            kept = tuple(p for p in point.postures if p.id != posture_id)
+            self._update("points", replace(point, postures=kept), "remove posture", posture_id)
+
+    def set_point_estimate(self, point_id: str, estimate) -> MeasuredPoint:
+        with self._lock:
+            point = replace(self._get("points", point_id), estimate=estimate)
+            self._update("points", point, "estimate point", point.name)
+            return point
+
+    # ------------------------------------------------------------ other collections
+    def add_record(self, collection: str, make, action: str, detail: str = ""):
+        """Add a record built by ``make(record_id)`` to ``control_points``, ``dockings`` or
+        ``networks`` (their record types come from the solvers that make them)."""
+        if collection not in ("control_points", "dockings", "networks"):
+            raise InputError(f"Unknown record collection {collection!r}.")
+        prefix = {"control_points": "cps", "dockings": "docking", "networks": "network"}
+        with self._lock:
+            record_id, counters = self._new_id(prefix[collection])
+            record = make(record_id)
+            self._update(collection, record, action, detail, next_ids=counters)
+            return record
+
+    def replace_record(self, collection: str, record, action: str, detail: str = ""):
+        with self._lock:
+            self._get(collection, record.id)
+            self._update(collection, record, action, detail)
+            return record
+
+    def remove_record(self, collection: str, record_id: str, action: str) -> None:
+        with self._lock:
+            self._get(collection, record_id)
+            self._remove(collection, record_id, action)
+
+    # ------------------------------------------------------------ helpers
+    def _get(self, collection: str, record_id: str):
+        try:
+            return getattr(self._state, collection)[record_id]
+        except KeyError:
+            raise InputError(f"The project has no {collection[:-1]} {record_id}.") from None
+
+    def _remove(self, collection: str, record_id: str, action: str) -> None:
+        records = dict(getattr(self._state, collection))
+        del records[record_id]
+        self._commit(replace(self._state, **{collection: records}), action, record_id)
+
+    def _replace_posture(self, point: MeasuredPoint, posture: Posture, action, detail="") -> None:
+        postures = tuple(posture if p.id == posture.id else p for p in point.postures)
+        self._update("points", replace(point, postures=postures), action, detail or posture.id)
+
+    def _check_unique_name(self, name: str, except_id: str | None = None) -> None:
+        taken = {p.name for p in self._state.points.values() if p.id != except_id}
+        if name.strip() in taken:
+            raise InputError(f"There is already a point named {name.strip()!r}.")
+
+    def _raw(self, events) -> RawEvents:
+        if isinstance(events, RawEvents):
+            return events
+        if not isinstance(events, EventBlock):
+            raise InputError("A posture's events must be an EventBlock or RawEvents.")
+        if self.spool is None:
+            return RawEvents.from_block(events)
+        writer = self.spool.begin(events.tick_hz, events.source, events.metadata)
+        writer.append(events.events)
+        return writer.finish()
+
+    def _posture_from(self, posture: Posture) -> Posture:
+        if not isinstance(posture, Posture):
+            raise InputError("Expected a Posture record (see Project.new_posture).")
+        return posture
+
+    def _check_posture(self, posture: Posture, array_id: str | None = None) -> None:
+        state = self._state
+        if posture.transmitter_id not in state.transmitters:
+            raise InputError(f"Posture {posture.id} names an unknown transmitter.")
+        if posture.array_id not in state.arrays:
+            raise InputError(f"Posture {posture.id} names an unknown receiver array.")
+        if array_id is not None and posture.array_id != array_id:
+            raise InputError(f"Posture {posture.id} was captured with another array.")
+        if any(p.id == posture.id for _, p in state.postures()):
+            raise InputError(f"Posture {posture.id} is already in the project.")
+        if posture.events.block_id in state.raw_event_blocks():
+            raise InputError("These raw events already belong to another posture.")
+
+
+def _settings_text(settings: SolveSettings) -> str:
+    sigma = "capture σ" if settings.sigma_source == "capture" else f"σ = {settings.sigma:g} rad"
+    return f"{settings.method}, {sigma}, reject gross errors: {settings.reject_gross_errors}"
+
+
+def _current_user() -> str:
+    try:
+        return getpass.getuser()
+    except (OSError, KeyError):  # no login name (a service, some containers)
+        return "unknown"

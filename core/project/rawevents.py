@@ -1,0 +1,301 @@
+"""A posture's raw sweep events, wherever they are: in memory, in the spool, in a file.
+
+A :class:`RawEvents` is a small immutable handle (block id, count, clock, source, and a
+location). Project records hold these, never the events themselves, so a project of hours
+of capture costs kilobytes of RAM; :meth:`RawEvents.load` reads one block when it is needed
+and :meth:`RawEvents.chunks` streams it when saving.
+
+In a project file the events of a block are the dataset ``/events/<block_id>`` (chunked,
+compressed, Fletcher-32), and the posture's group links to it as ``events``. Block ids are
+random UUIDs, so a handle that points into a project file stays valid when the file is saved
+again: the block is rewritten under the same name.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import uuid
+import zlib
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from core.capture.events import SWEEP_EVENT_DTYPE, EventBlock
+from core.errors import InputError
+from core.project import spool as spool_file
+from core.project.codecs import (
+    H5_READ_ERRORS,
+    TYPE_ATTR,
+    VERSION_ATTR,
+    DecodeError,
+    Reader,
+    Writer,
+    register,
+)
+from core.project.errors import CorruptProjectError, ProjectFileError
+
+EVENTS_GROUP = "events"
+TYPE_NAME = "fieldcal.RawEvents"
+
+
+@dataclass(frozen=True, eq=False)
+class InMemory:
+    events: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class InSpool:
+    path: str
+    segments: np.ndarray  # (n, 2) int64: DATA record offset, event count
+
+
+@dataclass(frozen=True)
+class InFile:
+    path: str
+    dataset: str
+
+
+@dataclass(frozen=True, eq=False)
+class RawEvents:
+    """Handle on one block of sweep events (one posture's capture).
+
+    Attributes:
+        block_id: 32 hex digits, unique for ever; names the block in every file.
+        count: number of events.
+        tick_hz: the front end's clock rate.
+        source: where the events came from (port, file, "simulator").
+        metadata: simple values (str, numbers, bools) describing the capture.
+        location: :class:`InMemory`, :class:`InSpool` or :class:`InFile`.
+    """
+
+    block_id: str
+    count: int
+    tick_hz: float
+    source: str = ""
+    metadata: Mapping = field(default_factory=dict)
+    location: InMemory | InSpool | InFile | None = None
+
+    def __post_init__(self) -> None:
+        if len(self.block_id) != 32 or any(c not in "0123456789abcdef" for c in self.block_id):
+            raise InputError(f"Invalid raw-event block id {self.block_id!r}.")
+        if self.count < 0:
+            raise InputError("An event count cannot be negative.")
+        if not np.isfinite(self.tick_hz) or self.tick_hz <= 0:
+            raise InputError(f"The tick rate must be a positive frequency; got {self.tick_hz}.")
+        json.dumps(dict(self.metadata))  # only simple values may describe a capture
+        object.__setattr__(self, "metadata", dict(self.metadata))
+
+    # ------------------------------------------------------------ constructors
+    @classmethod
+    def from_block(cls, block: EventBlock, block_id: str | None = None) -> RawEvents:
+        """Keep an in-memory :class:`EventBlock` (small captures, scripts, tests)."""
+        events = np.array(block.events, copy=True)
+        events.flags.writeable = False
+        return cls(
+            block_id or uuid.uuid4().hex,
+            len(events),
+            float(block.tick_hz),
+            block.source,
+            dict(block.metadata),
+            InMemory(events),
+        )
+
+    @classmethod
+    def from_spool(cls, path, block: spool_file.SpoolBlock) -> RawEvents:
+        return cls(
+            block.block_id,
+            block.count,
+            block.tick_hz,
+            block.source,
+            dict(block.metadata),
+            InSpool(str(Path(path).resolve()), block.segments()),
+        )
+
+    def in_file(self, path, dataset: str | None = None) -> RawEvents:
+        """The same block, read from ``dataset`` (default ``/events/<id>``) of file ``path``."""
+        dataset = dataset or f"/{EVENTS_GROUP}/{self.block_id}"
+        return replace(self, location=InFile(str(Path(path).resolve()), dataset))
+
+    # ------------------------------------------------------------ reading
+    def load(self) -> EventBlock:
+        """All events of the block, as an :class:`EventBlock`."""
+        if isinstance(self.location, InMemory):
+            events = self.location.events
+        else:
+            parts = list(self.chunks(None))
+            events = np.concatenate(parts) if parts else np.zeros(0, SWEEP_EVENT_DTYPE)
+        if len(events) != self.count:
+            raise CorruptProjectError(
+                self._path(),
+                f"Block {self.block_id} should hold {self.count} events but holds {len(events)}.",
+                "Restore the file from its backup.",
+            )
+        return EventBlock(events, self.tick_hz, self.source, dict(self.metadata))
+
+    def chunks(self, size: int | None = 32768) -> Iterator[np.ndarray]:
+        """The events in pieces of ``size`` (the last may be shorter), for streaming."""
+        loc = self.location
+        if isinstance(loc, InMemory):
+            step = size or max(len(loc.events), 1)
+            for start in range(0, len(loc.events), step):
+                yield loc.events[start : start + step]
+        elif isinstance(loc, InSpool):
+            yield from spool_file.read_segments(loc.path, self.block_id, loc.segments, chunk=size)
+        elif isinstance(loc, InFile):
+            yield from _file_chunks(loc, size, self.count)
+        else:
+            raise ProjectFileError(None, f"Block {self.block_id} has no stored events.")
+
+    def _path(self):
+        return getattr(self.location, "path", None)
+
+
+def _file_chunks(loc: InFile, size: int | None, count: int) -> Iterator[np.ndarray]:
+    if not os.path.exists(loc.path):
+        raise ProjectFileError(
+            loc.path,
+            f"The raw events are stored in {Path(loc.path).name}, which no longer exists.",
+            "Put the project file back where it was, or open its backup.",
+        )
+    try:
+        with h5py.File(loc.path, "r", locking=False) as f:
+            dataset = f[loc.dataset]
+            n = dataset.shape[0]
+            step = size or max(n, 1)
+            for start in range(0, n, step):
+                yield dataset[start : start + step]
+    except H5_READ_ERRORS as error:
+        raise CorruptProjectError(
+            loc.path,
+            f"The raw events {loc.dataset} in {Path(loc.path).name} cannot be read: {error}.",
+            "The file is damaged there; open its backup.",
+        ) from None
+
+
+# ---------------------------------------------------------------------------- storage
+def _event_attrs(target, raw: RawEvents) -> None:
+    target.attrs[TYPE_ATTR] = TYPE_NAME
+    target.attrs[VERSION_ATTR] = np.int64(1)
+    target.attrs["block_id"] = raw.block_id
+    target.attrs["tick_hz"] = np.float64(raw.tick_hz)
+    target.attrs["source"] = raw.source
+    target.attrs["metadata_json"] = json.dumps(dict(raw.metadata))
+
+
+def write_raw_events(writer: Writer, parent: h5py.Group, name: str, raw: RawEvents) -> None:
+    """Embed the block as ``/events/<id>`` and link it from ``parent[name]`` — or, in an
+    autosave (``events_mode="reference"``), refer to where it already is on disk."""
+    if writer.events_mode == "reference" and not isinstance(raw.location, InMemory):
+        _write_reference(writer, parent, name, raw)
+        return
+    dataset_path = writer.blocks.get(raw.block_id)
+    if dataset_path is None:
+        dataset = _embed(writer, raw)
+        writer.blocks[raw.block_id] = dataset.name
+    else:
+        dataset = writer.file[dataset_path]
+    parent[name] = dataset  # a hard link: the posture's own "events"
+
+
+def _embed(writer: Writer, raw: RawEvents) -> h5py.Dataset:
+    group = writer.file.require_group(EVENTS_GROUP)
+    loc = raw.location
+    if isinstance(loc, InFile) and raw.count:
+        source = writer.open_source(loc.path)
+        # H5Ocopy moves the compressed chunks as they are: no decompression, no re-encoding,
+        # and their Fletcher-32 checksums travel with them.
+        source.copy(source[loc.dataset], group, raw.block_id)
+        dataset = group[raw.block_id]
+        if dataset.shape != (raw.count,):
+            raise ProjectFileError(
+                loc.path, f"Block {raw.block_id} in {loc.path} has {dataset.shape} events."
+            )
+    else:
+        rows = writer.options.event_chunk
+        if raw.count:
+            kw = writer.compressed((min(rows, raw.count),))
+            dataset = group.create_dataset(raw.block_id, (raw.count,), SWEEP_EVENT_DTYPE, **kw)
+        else:
+            dataset = group.create_dataset(raw.block_id, (0,), SWEEP_EVENT_DTYPE)
+        start = 0
+        for piece in raw.chunks(rows):
+            if start + len(piece) > raw.count:
+                raise ProjectFileError(
+                    None, f"Block {raw.block_id} holds more events than counted."
+                )
+            dataset[start : start + len(piece)] = piece
+            writer.checksums[raw.block_id] = zlib.crc32(
+                piece.tobytes(), writer.checksums.get(raw.block_id, 0)
+            )
+            start += len(piece)
+        writer.checksums.setdefault(raw.block_id, 0)
+        if start != raw.count:
+            raise ProjectFileError(
+                raw._path(), f"Block {raw.block_id} holds {start} events, not {raw.count}."
+            )
+    _event_attrs(dataset, raw)
+    return dataset
+
+
+def _write_reference(writer: Writer, parent, name: str, raw: RawEvents) -> None:
+    group = writer.group(parent, name)
+    _event_attrs(group, raw)
+    group.attrs["count"] = np.int64(raw.count)
+    loc = raw.location
+    group.attrs["location_path"] = loc.path
+    if isinstance(loc, InSpool):
+        group.attrs["location_kind"] = "spool"
+        group.create_dataset("segments", data=np.asarray(loc.segments, dtype=np.int64))
+    else:
+        group.attrs["location_kind"] = "file"
+        group.attrs["location_dataset"] = loc.dataset
+    writer.blocks.setdefault(raw.block_id, None)
+
+
+def read_raw_events(reader: Reader, node, version: int) -> RawEvents:
+    attrs = node.attrs
+    try:
+        block_id = str(attrs["block_id"])
+        tick_hz = float(attrs["tick_hz"])
+        source = str(attrs["source"])
+        metadata = json.loads(str(attrs["metadata_json"]))
+    except (KeyError, ValueError, TypeError):
+        reader.problem(node.name, "raw events without readable block id, clock or source")
+        raise DecodeError from None
+    if isinstance(node, h5py.Dataset):
+        if node.dtype != SWEEP_EVENT_DTYPE:
+            reader.problem(node.name, f"raw events of an unknown layout ({node.dtype})")
+            raise DecodeError
+        count = node.shape[0] if node.shape else -1
+        # The canonical name, whichever link (the posture's "events") led here.
+        location = InFile(str(Path(node.file.filename).resolve()), f"/{EVENTS_GROUP}/{block_id}")
+        if location.dataset not in node.file:
+            location = InFile(location.path, node.name)
+    else:
+        count = int(attrs["count"])
+        kind = str(attrs["location_kind"])
+        path = str(attrs["location_path"])
+        if not os.path.exists(path):
+            reader.problem(node.name, f"raw events refer to {path}, which does not exist")
+            raise DecodeError
+        if kind == "spool":
+            segments = np.asarray(node["segments"][()], dtype=np.int64).reshape(-1, 2)
+            segments.flags.writeable = False
+            if int(segments[:, 1].sum()) != count:
+                reader.problem(node.name, "raw-event segments do not add up to the count")
+                raise DecodeError
+            location = InSpool(path, segments)
+        else:
+            location = InFile(path, str(attrs["location_dataset"]))
+    try:
+        return RawEvents(block_id, count, tick_hz, source, metadata, location)
+    except InputError as error:
+        reader.problem(node.name, f"invalid raw events: {error.message}")
+        raise DecodeError from None
+
+
+register(RawEvents, TYPE_NAME, 1, write=write_raw_events, read=read_raw_events)
