@@ -114,13 +114,20 @@ class ReceiverArray:
         object.__setattr__(self, "positions", p)
         object.__setattr__(self, "names", names)
         object.__setattr__(self, "warnings", tuple(warnings))
+        object.__setattr__(self, "_ratios", (collinear, coplanar))
 
     def __len__(self) -> int:
         return len(self.positions)
 
     @property
     def is_coplanar(self) -> bool:
-        return geometry_ratios(self.positions)[1] < COPLANAR_RATIO
+        return self._ratios[1] < COPLANAR_RATIO
+
+    def geometry_ratios(self, mask=None) -> tuple[float, float]:
+        """:func:`geometry_ratios` of all receivers (cached) or of those in ``mask``."""
+        if mask is None or np.all(mask):
+            return self._ratios
+        return geometry_ratios(self.positions[mask])
 
     @classmethod
     def from_measured(

@@ -28,7 +28,7 @@ from typing import Literal
 import numpy as np
 from scipy import optimize, stats
 
-from core.array import COPLANAR_RATIO, ReceiverArray, geometry_ratios
+from core.array import COPLANAR_RATIO, ReceiverArray
 from core.errors import ConvergenceError, GeometryError, InputError, TooFewObservationsError
 from core.rotations import (
     fit_similarity,
@@ -130,16 +130,18 @@ def _validate(tx: Transmitter, array: ReceiverArray, angles, sigma):
     if not isinstance(array, ReceiverArray):
         raise InputError("resect() needs a ReceiverArray as its second argument.")
     theta = np.array(angles, dtype=float)
-    if theta.shape != (len(array), 2):
+    if theta.shape != (len(array.positions), 2):
         raise InputError(
             f"Angles must have shape ({len(array)}, 2) — one (θ1, θ2) row per receiver of the "
             f"array; got {theta.shape}."
         )
-    if np.any(np.isinf(theta)):
-        raise InputError("Scan angles contain infinity.", "Check the capture for corrupt events.")
-    sig = np.broadcast_to(np.asarray(sigma, dtype=float), theta.shape).copy()
     observed = np.isfinite(theta)
-    if np.any(~np.isfinite(sig[observed])) or np.any(sig[observed] <= 0):
+    if np.isinf(theta).any():
+        raise InputError("Scan angles contain infinity.", "Check the capture for corrupt events.")
+    sig = np.empty(theta.shape)
+    sig[...] = sigma
+    sig_observed = sig[observed]
+    if not (np.isfinite(sig_observed).all() and (sig_observed > 0).all()):
         raise InputError("Angle sigmas must be positive and finite.")
     full = observed.all(axis=1)
     if full.sum() < 3:
@@ -336,11 +338,12 @@ def _refine_so3(tx, x, theta, sigma, observed, R0, T0, *, analytic=True, max_eva
         p0,
         jac=model.jacobian if analytic else "2-point",
         method="lm",
-        # Relative tolerances: 1e-8 of a 10 m translation is 0.1 µm, and the final LM step
-        # converges quadratically, so the solution is at rounding level when this triggers.
-        xtol=1e-8,
-        ftol=1e-8,
-        gtol=1e-8,
+        # Relative tolerances. LM stops after the step that falls below them; that step
+        # already squared the error (zero-residual data end at rounding level, 1e-10 mm) and
+        # with noise the remaining change is < 1e-5 mm — a thousandth of any realistic σ.
+        xtol=1e-6,
+        ftol=1e-6,
+        gtol=1e-6,
         max_nfev=max_evaluations,
     )
     if sol.status <= 0 or not np.all(np.isfinite(sol.x)):
@@ -522,7 +525,7 @@ def _resect_once(
     x = array.positions
     R0 = T0 = None
     initial_method = "p3p"
-    collinear, coplanar = geometry_ratios(x[full])
+    collinear, coplanar = array.geometry_ratios(full)
     if collinear < 1e-6:
         raise GeometryError(
             "The receivers that saw both fans lie on one line, so the pose is undetermined.",
