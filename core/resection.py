@@ -180,7 +180,7 @@ def _linear_initial(tx: Transmitter, x: np.ndarray, theta: np.ndarray):
         R_raw = -R_raw
     R = project_to_rotation(R_raw)
     # With R fixed, T follows linearly from n_kj·(R x_k + T) + d_j = 0.
-    rhs = -(np.einsum("mi,mi->m", n, xs @ R.T) + np.tile(tx.offsets, len(x)))
+    rhs = -(np.sum(n * (xs @ R.T), axis=1) + np.tile(tx.offsets, len(x)))
     T = np.linalg.solve(n.T @ n, n.T @ rhs)
     return R, T
 

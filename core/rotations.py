@@ -51,12 +51,13 @@ def left_jacobian(rotvec: np.ndarray) -> np.ndarray:
 def project_to_rotation(M: np.ndarray) -> np.ndarray:
     """Nearest proper rotation (Frobenius norm) to matrices ``M`` (..., 3, 3), via the SVD."""
     U, _, Vt = np.linalg.svd(np.asarray(M, dtype=float))
-    d = np.sign(np.linalg.det(U @ Vt))
-    D = np.zeros_like(U)
-    D[..., 0, 0] = 1.0
-    D[..., 1, 1] = 1.0
-    D[..., 2, 2] = d
-    return U @ D @ Vt
+    R = U @ Vt
+    flip = np.linalg.det(R) < 0
+    if np.any(flip):  # the nearest orthogonal matrix is a reflection: flip the weakest axis
+        U = U.copy()
+        U[..., :, 2] *= np.where(flip, -1.0, 1.0)[..., None]
+        R = U @ Vt
+    return R
 
 
 def rodrigues(rotvec: np.ndarray) -> np.ndarray:
