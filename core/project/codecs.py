@@ -32,6 +32,7 @@ with the functions given at registration.
 from __future__ import annotations
 
 import dataclasses
+import re
 import typing
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -155,10 +156,30 @@ REGISTRY = Registry()
 register = REGISTRY.register
 
 
+# ---------------------------------------------------------------------------- text
+# HDF5 strings end at a NUL character. Text that contains one (a garbled imported file name)
+# is stored behind a private-use marker with NUL and the marker escaped, so nothing is lost.
+_MARK = "\ue000"
+_ESCAPES = {"\ue001": _MARK, "\ue002": "\x00"}
+_UNESCAPE = re.compile("\ue000([\ue001\ue002])")
+
+
+def encode_text(text: str) -> str:
+    if "\x00" not in text and not text.startswith(_MARK):
+        return text
+    return _MARK + text.replace(_MARK, _MARK + "\ue001").replace("\x00", _MARK + "\ue002")
+
+
+def decode_text(text: str) -> str:
+    if not text.startswith(_MARK):
+        return text
+    return _UNESCAPE.sub(lambda m: _ESCAPES[m.group(1)], text[1:])
+
+
 # ---------------------------------------------------------------------------- names
 def escape_key(key: str) -> str:
     """A dict key as an HDF5 link/attribute name: no '/', no reserved '_' start, not '.'."""
-    out = key.replace("%", "%25").replace("/", "%2F")
+    out = key.replace("%", "%25").replace("/", "%2F").replace("\x00", "%00")
     if out.startswith("_"):
         out = "%5F" + out[1:]
     if out in ("", "."):
@@ -224,7 +245,7 @@ class Writer:
         elif isinstance(value, (float, np.floating)):
             parent.attrs[name] = np.float64(value)
         elif isinstance(value, str):
-            parent.attrs[name] = value
+            parent.attrs[name] = encode_text(value)
         elif isinstance(value, np.ndarray):
             self.write_array(parent, name, value)
         elif isinstance(value, (tuple, list)):
@@ -281,7 +302,8 @@ class Writer:
         kind = _homogeneous_scalar_kind(value) if isinstance(value, tuple) else None
         if kind is not None:
             if kind is str:
-                parent.attrs.create(name, list(value), dtype=h5py.string_dtype())
+                texts = [encode_text(v) for v in value]
+                parent.attrs.create(name, texts, dtype=h5py.string_dtype())
             else:
                 dtype = {bool: np.bool_, int: np.int64, float: np.float64}[kind]
                 parent.attrs[name] = np.array(value, dtype=dtype)
@@ -314,7 +336,8 @@ class Writer:
             column = [getattr(r, name) for r in rows]
             kind = hints[name]
             if kind is str:
-                group.create_dataset(name, data=column, dtype=h5py.string_dtype())
+                texts = [encode_text(v) for v in column]
+                group.create_dataset(name, data=texts, dtype=h5py.string_dtype())
             else:
                 dtype = {bool: np.bool_, int: np.int64, float: np.float64}[kind]
                 group.create_dataset(name, data=np.array(column, dtype=dtype))
@@ -326,7 +349,7 @@ class Writer:
         for key in keys:
             if not isinstance(key, str):
                 raise TypeError(f"{name!r}: dict keys must be str, not {type(key).__name__}")
-        group.attrs.create(KEYS_ATTR, keys, dtype=h5py.string_dtype())
+        group.attrs.create(KEYS_ATTR, [encode_text(k) for k in keys], dtype=h5py.string_dtype())
         for key in keys:
             self.write(group, escape_key(key), value[key])
 
@@ -585,8 +608,8 @@ class Reader:
 
 def _as_str(value) -> str:
     if isinstance(value, bytes):
-        return value.decode("utf-8", errors="replace")
-    return str(value)
+        value = value.decode("utf-8", errors="replace")
+    return decode_text(str(value))
 
 
 def _h5_message(error: Exception) -> str:

@@ -333,26 +333,34 @@ def read_project_file(path, *, deep: bool = False) -> LoadedFile:
         file = h5py.File(path, "r", locking=False)
     except H5_READ_ERRORS as error:
         raise open_error(path, error) from None
-    with file:
-        header = schema.read_header(file, path)
-        source = file
-        migrated_from = None
-        if header.older_than_current:
-            source = schema.migrate_in_memory(file, header, path)
-            migrated_from = header.schema_version
-        try:
-            reader = Reader(source, path=str(path))
-            state = schema.read_state(reader, header)
-            problems = list(reader.problems)
-            problems += schema.check_state(
-                state, role=header.file_role, path=path if header.file_role == "project" else None
-            )
-            problems += schema.check_catalog(state, schema.read_catalog(reader))
-            if deep:
-                problems += check_event_data(file, state)
-        finally:
-            if source is not file:
-                source.close()
+    try:
+        with file:
+            return _read_open_file(file, path, deep)
+    except H5_READ_ERRORS as error:
+        # Damage the per-field reading did not catch (the root group itself, a B-tree).
+        raise open_error(path, error) from None
+
+
+def _read_open_file(file: h5py.File, path: Path, deep: bool) -> LoadedFile:
+    header = schema.read_header(file, path)
+    source = file
+    migrated_from = None
+    if header.older_than_current:
+        source = schema.migrate_in_memory(file, header, path)
+        migrated_from = header.schema_version
+    try:
+        reader = Reader(source, path=str(path))
+        state = schema.read_state(reader, header)
+        problems = list(reader.problems)
+        problems += schema.check_state(
+            state, role=header.file_role, path=path if header.file_role == "project" else None
+        )
+        problems += schema.check_catalog(state, schema.read_catalog(reader))
+        if deep:
+            problems += check_event_data(file, state)
+    finally:
+        if source is not file:
+            source.close()
     return LoadedFile(path, state, header, tuple(problems), migrated_from)
 
 

@@ -1,0 +1,145 @@
+"""Realistic projects for the project-file tests, and a deep comparison of records."""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping
+
+import numpy as np
+
+from core.capture.events import EventBlock
+from core.project import model
+from core.project.rawevents import RawEvents
+from core.resection import resect
+from core.simulate import (
+    seed000_array,
+    seed000_nest_postures,
+    seed000_transmitter,
+    simulate_angles,
+    simulate_sweep_events,
+)
+
+SIGMA = 1e-5
+
+
+def build_project(
+    rng: np.random.Generator,
+    *,
+    points: int = 2,
+    postures: int = 2,
+    revolutions: int = 50,
+    spool=None,
+    user: str = "tester",
+) -> model.Project:
+    """The seed-000 scene: Table 1 transmitter, Table 2 array, points measured from the
+    Table 3 postures, each posture with simulated raw sweep events and its resection."""
+    tx = seed000_transmitter()
+    array = seed000_array()
+    _, poses = seed000_nest_postures()
+    project = model.Project.new(
+        model.Metadata(
+            "Hall 3 — Kalibrierung",
+            "Werft Süd, Dock 2",
+            "A. Surveyor",
+            (
+                model.Instrument("transmitter", "RL-200", "TX-0042"),
+                model.Instrument("total station", "TS16", "1234567"),
+            ),
+            "Wind 3 m/s, 14 °C.",
+        ),
+        user=user,
+        spool=spool,
+    )
+    tx_record = project.add_transmitter(
+        tx,
+        "factory file",
+        source_file="tx0042.json",
+        source_sha256="ab" * 32,
+        uncertainty=model.ParameterUncertainty(
+            ("phi1", "phi2", "theta_off", "delta_z"), np.diag([1e-10, 1e-10, 4e-10, 0.01])
+        ),
+        serial="TX-0042",
+    )
+    array_record = project.add_array(array, receiver_ids=tuple(range(10, 16)), serial="ARR-7")
+    for k in range(points):
+        point = project.add_point(f"N{k + 1}", description=f"nest {k + 1}")
+        for j in range(postures):
+            pose = poses[(k + j) % len(poses)]
+            events = simulate_sweep_events(
+                tx,
+                pose.apply(array.positions),
+                rng,
+                revolutions=revolutions,
+                receiver_ids=array_record.receiver_ids,
+            )
+            angles = simulate_angles(tx, array, pose, rng, sigma=SIGMA)
+            project.add_posture(
+                point.id,
+                transmitter_id=tx_record.id,
+                array_id=array_record.id,
+                events=EventBlock(events, 100e6, "simulator", {"seed": k, "posture": j}),
+                settings=model.SolveSettings(sigma_source="fixed", sigma=SIGMA),
+                resection=resect(tx, array, angles, sigma=SIGMA),
+                label=f"posture {j + 1}",
+            )
+    return project
+
+
+def raw_block(rng: np.random.Generator, revolutions: int = 20) -> EventBlock:
+    tx = seed000_transmitter()
+    array = seed000_array()
+    _, poses = seed000_nest_postures()
+    points = poses[0].apply(array.positions)
+    events = simulate_sweep_events(tx, points, rng, revolutions=revolutions)
+    return EventBlock(events, 100e6, "simulator")
+
+
+def assert_same(a, b, where: str = "") -> None:
+    """Deep equality of records: arrays bit for bit (NaN equal), raw events by content."""
+    if isinstance(a, RawEvents) or isinstance(b, RawEvents):
+        assert isinstance(a, RawEvents)
+        assert isinstance(b, RawEvents), where
+        for name in ("block_id", "count", "tick_hz", "source", "metadata"):
+            assert getattr(a, name) == getattr(b, name), f"{where}.{name}"
+        ea, eb = a.load().events, b.load().events
+        assert ea.dtype == eb.dtype, where
+        assert ea.tobytes() == eb.tobytes(), f"{where}: raw events differ"
+        return
+    if dataclasses.is_dataclass(a) and not isinstance(a, type):
+        assert type(a) is type(b), f"{where}: {type(a).__name__} vs {type(b).__name__}"
+        for f in dataclasses.fields(a):
+            assert_same(getattr(a, f.name), getattr(b, f.name), f"{where}.{f.name}")
+        return
+    if isinstance(a, np.ndarray):
+        assert isinstance(b, np.ndarray), where
+        assert a.dtype == b.dtype, f"{where}: {a.dtype} vs {b.dtype}"
+        assert a.shape == b.shape, where
+        if a.dtype.names:
+            assert a.tobytes() == b.tobytes(), where
+        else:
+            np.testing.assert_array_equal(a, b, err_msg=where)
+        return
+    if isinstance(a, Mapping):
+        assert isinstance(b, Mapping), where
+        assert list(a) == list(b), f"{where}: keys {list(a)} vs {list(b)}"
+        for key in a:
+            assert_same(a[key], b[key], f"{where}[{key!r}]")
+        return
+    if isinstance(a, (tuple, list)):
+        assert type(a) is type(b), f"{where}: {type(a).__name__} vs {type(b).__name__}"
+        assert len(a) == len(b), where
+        for i, (x, y) in enumerate(zip(a, b, strict=True)):
+            assert_same(x, y, f"{where}[{i}]")
+        return
+    if isinstance(a, float) and np.isnan(a):
+        assert isinstance(b, float), where
+        assert np.isnan(b), where
+        return
+    assert type(a) is type(b), f"{where}: {type(a).__name__} vs {type(b).__name__}"
+    assert a == b, f"{where}: {a!r} vs {b!r}"
+
+
+def assert_same_state(a: model.ProjectState, b: model.ProjectState) -> None:
+    """Equal content; the log and revision included, file locations of events excluded."""
+    for name in ("project_id", "created_utc", "metadata", *model.COLLECTIONS, "log", "revision"):
+        assert_same(getattr(a, name), getattr(b, name), name)
