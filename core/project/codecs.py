@@ -1,41 +1,44 @@
 """Frozen dataclasses ↔ HDF5, generically, through a registry of allowed types.
 
-A result type becomes storable by one call, ``register(Cls, "fieldcal.Name", version)``;
-its init fields are written by kind, and read back by the same rules:
+A result type becomes storable by one call, ``register(Cls, "fieldcal.Name", version)``.
+Its init fields are stored by kind:
 
-=============================  ===============================================================
-Python value                   HDF5
-=============================  ===============================================================
-``None``                       attribute holding an empty (null) dataspace
-bool, int, float, str          scalar attribute (bool as HDF5 enum, int64, float64, UTF-8)
-tuple of str / bool / int /    1-D attribute array of that kind (an empty tuple: empty float64
-float (one kind)               array)
-numpy array                    dataset: compact layout (data inside the checksummed object
-                               header) when small, chunked + compressed + Fletcher-32 when
-                               large, contiguous in between; compound dtypes map directly
-other tuple or list            group, ``_container`` = "tuple" / "list", ``_length``; element
-                               ``i`` under the name ``"i"`` (attribute or child)
-dict / Mapping (str keys)      group, ``_container`` = "dict", ``_keys`` in order; each value
-                               under its (escaped) key
-tuple of a *table* type        group, ``_container`` = "table", one dataset per field (the log)
-registered dataclass           group (or, with a custom writer, a dataset) tagged ``_type``
-                               and ``_version``; fields under their names
-=============================  ===============================================================
+* **scalars** — None, bool, int, float (NaN and ±inf included), str, and tuples and dicts
+  (str keys) of scalars — go into the object's *tag*: one attribute ``fieldcal`` holding
+  JSON, e.g. ``{"type": "fieldcal.ResectionResult", "version": 1, "fields": {"method":
+  "so3", "redundancy": 6, "notes": []}}``;
+* **numpy arrays** become datasets named after the field (compound dtypes map directly):
+  compact (inside the object header) up to 16 KiB, else chunked, gzip-compressed with the
+  shuffle filter and Fletcher-32 checksummed;
+* **everything else** becomes a child named after the field: a registered dataclass is a
+  group with its own tag; a list, a long or mixed tuple, or a dict holding non-scalars is a
+  container group (tag ``{"container": "tuple" | "list" | "dict", ...}``) whose scalar items
+  are in its tag and the others are children named by position or (escaped) key; a tuple of
+  a *table* type (the log) is a group of column datasets.
 
-Names starting with ``_`` are reserved for these tags. Reading never trusts the file: every
-failure becomes a :class:`~core.project.errors.Problem` with the HDF5 path, the reader goes on
-with the next field, and a record is built (through its own ``__init__``, so its validation
-runs) only when all its fields were read. Older type versions are upgraded field by field
-with the functions given at registration.
+Why one JSON tag and not one attribute per field: reading an attribute through h5py costs
+about 50–100 µs whatever its size, and a posture has some forty scalar fields; one tag per
+object makes reading a project several times faster. The tag is a *fixed-length* UTF-8
+string, stored inside the object header, which HDF5 checksums (variable-length strings live
+in the global heap, which it does not): with Fletcher-32 on chunked data, every value in the
+file is covered by a checksum.
+
+Reading never trusts the file: every failure becomes a :class:`~core.project.errors.Problem`
+with the HDF5 path, the reader goes on with the next field, and a record is built (through
+its own ``__init__``, so its own validation runs) only when all its fields were read. Older
+type versions are upgraded field by field with the functions given at registration.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import json
+import os
 import re
 import typing
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import h5py
 import numpy as np
@@ -43,15 +46,12 @@ import numpy as np
 from core.errors import FieldCalError
 from core.project.errors import Problem
 
-TYPE_ATTR = "_type"
-VERSION_ATTR = "_version"
-CONTAINER_ATTR = "_container"
-LENGTH_ATTR = "_length"
-KEYS_ATTR = "_keys"
-
+TAG_ATTR = "fieldcal"
 _SCALAR_TYPES = (bool, int, float, str)
 # h5py raises these for damaged or unexpected HDF5 content (a failed checksum opens as KeyError).
 H5_READ_ERRORS = (OSError, KeyError, RuntimeError, ValueError, TypeError, IndexError)
+# Tuples longer than this are stored as a dataset rather than in a tag, to keep tags small.
+_INLINE_MAX_ITEMS = 256
 
 
 class DecodeError(Exception):
@@ -96,8 +96,9 @@ class Registry:
 
         ``upgrades[v]`` turns the field dict of version ``v`` into that of ``v + 1``.
         ``table=True`` (fields all str/int/float/bool) stores tuples of it column-wise.
-        ``write(writer, parent, name, value)`` / ``read(reader, node, version)`` replace the
-        generic field-by-field form (used for raw events, which are streamed).
+        ``write(writer, parent, name, value)`` / ``read(reader, oid, location, version,
+        fields)`` (``oid`` a low-level h5py identifier) replace the generic form (used for
+        raw events, which are streamed).
         """
         if not dataclasses.is_dataclass(cls):
             raise TypeError(f"{cls.__name__} is not a dataclass")
@@ -109,9 +110,6 @@ class Registry:
         if existing is not None and existing.cls is not cls:
             raise ValueError(f"type name {name!r} is already used by {existing.cls.__name__}")
         init_fields = [f for f in dataclasses.fields(cls) if f.init]
-        for f in init_fields:
-            if f.name.startswith("_"):
-                raise ValueError(f"field {f.name!r} of {cls.__name__}: '_' names are reserved")
         optional = frozenset(
             f.name
             for f in init_fields
@@ -156,9 +154,57 @@ REGISTRY = Registry()
 register = REGISTRY.register
 
 
-# ---------------------------------------------------------------------------- text
-# HDF5 strings end at a NUL character. Text that contains one (a garbled imported file name)
-# is stored behind a private-use marker with NUL and the marker escaped, so nothing is lost.
+# ---------------------------------------------------------------------------- scalars
+def is_scalar(value) -> bool:
+    """Storable in a tag: None, bool, int, float, str, or tuples/dicts of those."""
+    if value is None or isinstance(
+        value, (bool, int, float, str, np.bool_, np.integer, np.floating)
+    ):
+        return True
+    if isinstance(value, tuple):
+        return len(value) <= _INLINE_MAX_ITEMS and all(is_scalar(v) for v in value)
+    if isinstance(value, Mapping):
+        return all(isinstance(k, str) for k in value) and all(is_scalar(v) for v in value.values())
+    return False
+
+
+def _jsonable(value):
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    if isinstance(value, (int, np.integer)):
+        return int(value)
+    if isinstance(value, (float, np.floating)):
+        return float(value)
+    if isinstance(value, tuple):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, Mapping):
+        return {k: _jsonable(v) for k, v in value.items()}
+    return value
+
+
+def _from_json(value):
+    """JSON back to Python: arrays are tuples (lists are never stored in tags)."""
+    if isinstance(value, list):
+        return tuple(_from_json(v) for v in value)
+    if isinstance(value, dict):
+        return {k: _from_json(v) for k, v in value.items()}
+    return value
+
+
+def fixed_utf8(text: str) -> np.ndarray:
+    """A string as a fixed-length UTF-8 HDF5 string (stored in the checksummed object header)."""
+    data = text.encode("utf-8")
+    return np.array(data, dtype=h5py.string_dtype("utf-8", max(len(data), 1)))
+
+
+def write_text_attribute(obj, name: str, text: str) -> None:
+    value = fixed_utf8(text)
+    obj.attrs.create(name, value, dtype=value.dtype)
+
+
+# Fixed-length HDF5 strings are padded with NUL characters, so text that contains one (a
+# garbled imported name) is stored behind a private-use marker with NUL and the marker
+# escaped; nothing is lost.
 _MARK = "\ue000"
 _ESCAPES = {"\ue001": _MARK, "\ue002": "\x00"}
 _UNESCAPE = re.compile("\ue000([\ue001\ue002])")
@@ -176,12 +222,9 @@ def decode_text(text: str) -> str:
     return _UNESCAPE.sub(lambda m: _ESCAPES[m.group(1)], text[1:])
 
 
-# ---------------------------------------------------------------------------- names
 def escape_key(key: str) -> str:
-    """A dict key as an HDF5 link/attribute name: no '/', no reserved '_' start, not '.'."""
+    """A dict key as an HDF5 link name: no '/', not '.', not empty, no NUL; reversible."""
     out = key.replace("%", "%25").replace("/", "%2F").replace("\x00", "%00")
-    if out.startswith("_"):
-        out = "%5F" + out[1:]
     if out in ("", "."):
         out = "%2E" if out == "." else "%"
     return out
@@ -197,7 +240,6 @@ class WriteOptions:
     compression_level: int = 1
     shuffle: bool = True
     compact_below: int = 16 * 1024  # bytes: stored inside the (checksummed) object header
-    compress_above: int = 256 * 1024  # bytes: chunked, compressed, Fletcher-32
     event_chunk: int = 32768  # rows per chunk of an events dataset
 
 
@@ -234,24 +276,20 @@ class Writer:
     def group(self, parent: h5py.Group, name: str) -> h5py.Group:
         return parent.create_group(name, track_order=True)
 
+    def tag(self, obj, tag: dict) -> None:
+        text = json.dumps(tag, ensure_ascii=False, separators=(",", ":"), allow_nan=True)
+        write_text_attribute(obj, TAG_ATTR, text)
+
     def write(self, parent: h5py.Group, name: str, value) -> None:
-        """Store ``value`` under ``name`` in ``parent`` (as attribute, dataset or group)."""
-        if value is None:
-            parent.attrs[name] = h5py.Empty("f8")
-        elif isinstance(value, (bool, np.bool_)):
-            parent.attrs[name] = np.bool_(value)
-        elif isinstance(value, (int, np.integer)):
-            parent.attrs[name] = np.int64(value)
-        elif isinstance(value, (float, np.floating)):
-            parent.attrs[name] = np.float64(value)
-        elif isinstance(value, str):
-            parent.attrs[name] = encode_text(value)
-        elif isinstance(value, np.ndarray):
+        """Store ``value`` as the child ``name`` of ``parent`` (a dataset or a group)."""
+        if isinstance(value, np.ndarray):
             self.write_array(parent, name, value)
         elif isinstance(value, (tuple, list)):
             self._write_sequence(parent, name, value)
         elif isinstance(value, Mapping):
             self._write_mapping(parent, name, value)
+        elif is_scalar(value):
+            self.tag(self.group(parent, name), {"container": "value", "value": _jsonable(value)})
         else:
             spec = self.registry.by_class(type(value))
             if spec is None:
@@ -264,29 +302,34 @@ class Writer:
             else:
                 self.write_fields(self.group(parent, name), value, spec)
 
-    def write_fields(self, group: h5py.Group, value, spec: TypeSpec | None = None) -> None:
-        """Write a dataclass's fields into ``group`` and tag it with its type."""
+    def write_fields(self, group: h5py.Group, value, spec: TypeSpec | None = None, extra=None):
+        """Write a dataclass's fields into ``group``: scalars in its tag, the rest as children."""
         spec = spec or self.registry.by_class(type(value))
         if spec is None:
             raise TypeError(f"{type(value).__name__} is not a registered project type")
-        group.attrs[TYPE_ATTR] = spec.name
-        group.attrs[VERSION_ATTR] = np.int64(spec.version)
+        scalars = {}
         for name in spec.fields:
-            self.write(group, name, getattr(value, name))
+            item = getattr(value, name)
+            if is_scalar(item):
+                scalars[name] = _jsonable(item)
+            else:
+                self.write(group, name, item)
+        self.tag(
+            group, {"type": spec.name, "version": spec.version, "fields": scalars, **(extra or {})}
+        )
 
     def write_array(self, parent: h5py.Group, name: str, value: np.ndarray, *, rows=None):
         arr = np.asarray(value)
-        if arr.dtype.kind in "OUSM":
+        if arr.dtype.kind in "OUSM" and not h5py.check_string_dtype(arr.dtype):
             raise TypeError(f"{name!r}: arrays of {arr.dtype} cannot be stored; use a tuple")
-        opts = self.options
-        if arr.size and arr.nbytes >= opts.compress_above:
-            chunks = True if rows is None else (min(rows, arr.shape[0]), *arr.shape[1:])
-            return parent.create_dataset(name, data=arr, **self.compressed(chunks))
-        if arr.size and arr.nbytes <= opts.compact_below:
+        if arr.size == 0 or arr.ndim == 0:
+            return parent.create_dataset(name, data=arr)
+        if arr.nbytes <= self.options.compact_below:
             dcpl = h5py.h5p.create(h5py.h5p.DATASET_CREATE)
             dcpl.set_layout(h5py.h5d.COMPACT)
             return parent.create_dataset(name, data=arr, dcpl=dcpl)
-        return parent.create_dataset(name, data=arr)
+        chunks = True if rows is None else (min(rows, arr.shape[0]), *arr.shape[1:])
+        return parent.create_dataset(name, data=arr, **self.compressed(chunks))
 
     def compressed(self, chunks) -> dict:
         """Dataset-creation keywords for chunked, compressed, checksummed storage."""
@@ -299,79 +342,116 @@ class Writer:
         return kw
 
     def _write_sequence(self, parent, name, value) -> None:
-        kind = _homogeneous_scalar_kind(value) if isinstance(value, tuple) else None
-        if kind is not None:
-            if kind is str:
-                texts = [encode_text(v) for v in value]
-                parent.attrs.create(name, texts, dtype=h5py.string_dtype())
-            else:
-                dtype = {bool: np.bool_, int: np.int64, float: np.float64}[kind]
-                parent.attrs[name] = np.array(value, dtype=dtype)
-            return
         table = self._table_spec(value)
         if table is not None:
             self._write_table(self.group(parent, name), value, table)
             return
+        kind = _homogeneous_kind(value) if isinstance(value, tuple) else None
+        if kind is not None and len(value) > _INLINE_MAX_ITEMS:
+            dataset = self._write_column(parent, name, list(value), kind)
+            self.tag(dataset, {"container": "tuple_of", "kind": kind.__name__})
+            return
         group = self.group(parent, name)
-        group.attrs[CONTAINER_ATTR] = "tuple" if isinstance(value, tuple) else "list"
-        group.attrs[LENGTH_ATTR] = np.int64(len(value))
+        items = {}
         for i, item in enumerate(value):
-            self.write(group, str(i), item)
-
-    def _table_spec(self, value) -> TypeSpec | None:
-        if not value:
-            return None
-        spec = self.registry.by_class(type(value[0]))
-        if spec is None or not spec.table or not isinstance(value, tuple):
-            return None
-        return spec if all(type(v) is spec.cls for v in value) else None
-
-    def _write_table(self, group, rows, spec: TypeSpec) -> None:
-        group.attrs[CONTAINER_ATTR] = "table"
-        group.attrs[TYPE_ATTR] = spec.name
-        group.attrs[VERSION_ATTR] = np.int64(spec.version)
-        group.attrs[LENGTH_ATTR] = np.int64(len(rows))
-        hints = typing.get_type_hints(spec.cls)
-        for name in spec.fields:
-            column = [getattr(r, name) for r in rows]
-            kind = hints[name]
-            if kind is str:
-                texts = [encode_text(v) for v in column]
-                group.create_dataset(name, data=texts, dtype=h5py.string_dtype())
+            if is_scalar(item):
+                items[str(i)] = _jsonable(item)
             else:
-                dtype = {bool: np.bool_, int: np.int64, float: np.float64}[kind]
-                group.create_dataset(name, data=np.array(column, dtype=dtype))
+                self.write(group, str(i), item)
+        container = "tuple" if isinstance(value, tuple) else "list"
+        self.tag(group, {"container": container, "length": len(value), "items": items})
 
     def _write_mapping(self, parent, name, value: Mapping) -> None:
-        group = self.group(parent, name)
-        group.attrs[CONTAINER_ATTR] = "dict"
         keys = list(value)
         for key in keys:
             if not isinstance(key, str):
                 raise TypeError(f"{name!r}: dict keys must be str, not {type(key).__name__}")
-        group.attrs.create(KEYS_ATTR, [encode_text(k) for k in keys], dtype=h5py.string_dtype())
+        group = self.group(parent, name)
+        items = {}
         for key in keys:
-            self.write(group, escape_key(key), value[key])
+            if is_scalar(value[key]):
+                items[key] = _jsonable(value[key])
+            else:
+                self.write(group, escape_key(key), value[key])
+        self.tag(group, {"container": "dict", "keys": keys, "items": items})
+
+    def _table_spec(self, value) -> TypeSpec | None:
+        if not value or not isinstance(value, tuple):
+            return None
+        spec = self.registry.by_class(type(value[0]))
+        if spec is None or not spec.table:
+            return None
+        return spec if all(type(v) is spec.cls for v in value) else None
+
+    def _write_table(self, group, rows, spec: TypeSpec) -> None:
+        hints = typing.get_type_hints(spec.cls)
+        for name in spec.fields:
+            self._write_column(group, name, [getattr(r, name) for r in rows], hints[name])
+        self.tag(
+            group,
+            {"container": "table", "type": spec.name, "version": spec.version, "length": len(rows)},
+        )
+
+    def _write_column(self, parent, name: str, column: list, kind: type):
+        if kind is str:
+            data = [encode_text(v).encode("utf-8") for v in column]
+            width = max((len(d) for d in data), default=1) or 1
+            return self.write_array(
+                parent, name, np.array(data, dtype=h5py.string_dtype("utf-8", width))
+            )
+        dtype = {bool: np.bool_, int: np.int64, float: np.float64}[kind]
+        return self.write_array(parent, name, np.array(column, dtype=dtype))
 
 
-def _homogeneous_scalar_kind(value: tuple):
-    """str/bool/int/float when every element is of that one kind (an empty tuple: float)."""
+def _homogeneous_kind(value: tuple):
+    """str/bool/int/float when every element is of that one kind, else None."""
     if not value:
-        return float
-    first = value[0]
-    for kind in (bool, str):
-        if all(isinstance(v, (kind, np.bool_) if kind is bool else kind) for v in value):
-            return kind
-    if isinstance(first, (bool, np.bool_)):
         return None
+    for kind, accepted in (
+        (bool, (bool, np.bool_)),
+        (str, (str,)),
+        (float, (float, np.floating)),
+    ):
+        if all(isinstance(v, accepted) for v in value):
+            return kind
     if all(isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_)) for v in value):
         return int
-    if all(isinstance(v, (float, np.floating)) for v in value):
-        return float
     return None
 
 
 # ---------------------------------------------------------------------------- reading
+# The reader works on h5py's low-level identifiers and carries HDF5 paths itself: the
+# high-level objects cost two to three times as much per attribute and dataset.
+def _join(path: str, name: str) -> str:
+    return f"{path.rstrip('/')}/{name}"
+
+
+def _numeric_dtype(tid) -> np.dtype | None:
+    """The numpy dtype of a plain HDF5 float or integer type, without h5py's full (slow)
+    type translation; None for every other type."""
+    cls = tid.get_class()
+    if cls == h5py.h5t.FLOAT:
+        size = tid.get_size()
+        order = "<" if tid.get_order() == h5py.h5t.ORDER_LE else ">"
+        return np.dtype(f"{order}f{size}") if size in (2, 4, 8) else None
+    if cls == h5py.h5t.INTEGER:
+        signed = tid.get_sign() == h5py.h5t.SGN_2
+        order = "<" if tid.get_order() == h5py.h5t.ORDER_LE else ">"
+        return np.dtype(f"{order}{'i' if signed else 'u'}{tid.get_size()}")
+    return None
+
+
+def read_text_attribute(oid, name: str) -> str | None:
+    """A string attribute (fixed- or variable-length) of a low-level object, or None."""
+    if not h5py.h5a.exists(oid, name.encode()):
+        return None
+    attr = h5py.h5a.open(oid, name.encode())
+    out = np.empty(attr.get_space().shape, attr.get_type().dtype)
+    attr.read(out)
+    value = out[()]
+    return value.decode("utf-8") if isinstance(value, bytes) else str(value)
+
+
 @dataclass
 class Reader:
     """Reads values back, recording every problem instead of stopping at the first."""
@@ -381,235 +461,286 @@ class Reader:
     problems: list = field(default_factory=list)
     #: The path of the file on disk (raw-event references point there).
     path: str = ""
+    _file_paths: dict = field(default_factory=dict, repr=False)
+
+    def file_path(self, oid) -> str:
+        """The absolute path of the file an object lives in (an external link may lead to
+        another file than the one being read)."""
+        name = h5py.h5f.get_name(oid)
+        path = self._file_paths.get(name)
+        if path is None:
+            path = str(Path(os.fsdecode(name)).resolve())
+            self._file_paths[name] = path
+        return path
 
     def problem(self, location: str, message: str, severity: str = "error") -> None:
         self.problems.append(Problem(location, message, severity))
 
-    # -- entry points
-    def read_member(self, parent: h5py.Group, name: str):
-        """The value stored under ``name`` in ``parent``; raises DecodeError if unreadable."""
-        location = f"{parent.name.rstrip('/')}/{name}"
-        try:
-            if name in parent.attrs:
-                return self.read_attribute(parent.attrs[name], location)
-            node = parent[name]
-        except DecodeError:
-            raise
-        except H5_READ_ERRORS as error:
-            self.problem(location, f"cannot be read ({_h5_message(error)})")
-            raise DecodeError from None
-        return self.read_node(node)
+    def _fail(self, location: str, error: Exception) -> DecodeError:
+        self.problem(location, f"cannot be read ({_h5_message(error)})")
+        return DecodeError()
 
+    # -- entry points (high-level objects in, values out)
     def has_member(self, parent: h5py.Group, name: str) -> bool:
         try:
-            return name in parent.attrs or name in parent
+            return name.encode() in parent.id
         except H5_READ_ERRORS:
             return False
 
+    def read_member(self, parent: h5py.Group, name: str):
+        """The value stored as child ``name`` of ``parent``; raises DecodeError if unreadable."""
+        return self._child(parent.id, parent.name, name)
+
     def read_node(self, node):
-        """Decode a dataset or group (tagged type, container, or plain array)."""
-        location = node.name
+        return self._node(node.id, node.name)
+
+    def read_mapping(self, group: h5py.Group, *, salvage: bool = False) -> dict:
+        """A dict container. With ``salvage``, entries that fail are left out (and reported)
+        instead of failing the whole dict — for the top-level record collections."""
+        tag = self._tag(group.id, group.name)
+        if tag is None or tag.get("container") != "dict":
+            self.problem(group.name, "is not a dict container")
+            raise DecodeError
+        return self._mapping(group.id, group.name, tag, salvage=salvage)
+
+    def tag_of(self, node) -> dict | None:
+        return self._tag(node.id, node.name)
+
+    # -- internals (low-level identifiers and explicit paths)
+    def _tag(self, oid, location: str) -> dict | None:
         try:
-            attrs = node.attrs
-            type_name = _as_str(attrs[TYPE_ATTR]) if TYPE_ATTR in attrs else None
-            container = _as_str(attrs[CONTAINER_ATTR]) if CONTAINER_ATTR in attrs else None
+            text = read_text_attribute(oid, TAG_ATTR)
         except H5_READ_ERRORS as error:
-            self.problem(location, f"cannot be read ({_h5_message(error)})")
+            raise self._fail(location, error) from None
+        if text is None:
+            return None
+        try:
+            tag = json.loads(text)
+        except ValueError:
+            self.problem(location, "has a damaged description (not valid JSON)")
             raise DecodeError from None
+        if not isinstance(tag, dict):
+            self.problem(location, "has a damaged description")
+            raise DecodeError
+        return tag
+
+    def _child(self, pid, ppath: str, name: str):
+        location = _join(ppath, name)
+        try:
+            if name.encode() not in pid:
+                self.problem(location, "is missing")
+                raise DecodeError
+            oid = h5py.h5o.open(pid, name.encode())
+        except DecodeError:
+            raise
+        except H5_READ_ERRORS as error:
+            raise self._fail(location, error) from None
+        return self._node(oid, location)
+
+    def _node(self, oid, location: str):
+        tag = self._tag(oid, location)
+        if tag is None:
+            if isinstance(oid, h5py.h5d.DatasetID):
+                return self._dataset(oid, location)
+            self.problem(location, "is a group without a FieldCal description")
+            raise DecodeError
+        container = tag.get("container")
         if container == "table":
-            return self._read_table(node, type_name)
+            return self._table(oid, location, tag)
         if container is not None:
-            return self._read_container(node, container)
-        if type_name is not None:
-            return self.read_typed(node, type_name)
-        if isinstance(node, h5py.Dataset):
-            return self.read_array(node)
-        self.problem(location, "is a group without a type or container tag")
+            return self._container(oid, location, tag, container)
+        if "type" in tag:
+            return self._typed(oid, location, tag)
+        self.problem(location, "has a description of unknown kind")
         raise DecodeError
 
-    def read_typed(self, node, type_name: str, expected: type | None = None):
+    def _typed(self, oid, location: str, tag: dict):
+        type_name = str(tag.get("type"))
         spec = self.registry.by_name(type_name)
         if spec is None:
-            self.problem(node.name, f"holds an object of unknown type {type_name!r}")
+            self.problem(location, f"holds an object of unknown type {type_name!r}")
             raise DecodeError
-        if expected is not None and not issubclass(spec.cls, expected):
-            self.problem(node.name, f"holds a {type_name}, expected {expected.__name__}")
+        version = self._version(location, tag, spec)
+        scalars = tag.get("fields")
+        if not isinstance(scalars, dict):
+            self.problem(location, "has a description without fields")
             raise DecodeError
-        version = self._stored_version(node, spec)
         if spec.read is not None:
             try:
-                return spec.read(self, node, version)
+                return spec.read(self, oid, location, version, _from_json(scalars))
             except DecodeError:
                 raise
             except H5_READ_ERRORS as error:
-                self.problem(node.name, f"cannot be read ({_h5_message(error)})")
-                raise DecodeError from None
-        return self.read_fields(node, spec, version)
+                raise self._fail(location, error) from None
+        return self._fields(oid, location, spec, version, scalars)
 
-    def read_fields(self, group: h5py.Group, spec: TypeSpec, version: int | None = None):
-        """Build ``spec.cls`` from the fields stored in ``group``."""
-        version = spec.version if version is None else version
+    def _fields(self, oid, location: str, spec: TypeSpec, version: int, scalars: dict):
         values = {}
         failed = False
         for name in spec.fields:
-            if not self.has_member(group, name):
+            if name in scalars:
+                values[name] = _from_json(scalars[name])
+                continue
+            try:
+                present = name.encode() in oid
+            except H5_READ_ERRORS as error:
+                raise self._fail(location, error) from None
+            if not present:
                 if name not in spec.optional and version == spec.version:
-                    self.problem(f"{group.name.rstrip('/')}/{name}", "is missing")
+                    self.problem(_join(location, name), "is missing")
                     failed = True
                 continue
             try:
-                values[name] = self.read_member(group, name)
+                values[name] = self._child(oid, location, name)
             except DecodeError:
                 failed = True
         if failed:
             raise DecodeError
-        return self._construct(group.name, spec, values, version)
+        return self.construct(location, spec, values, version)
 
-    def _construct(self, location: str, spec: TypeSpec, values: dict, version: int):
+    def construct(self, location: str, spec: TypeSpec, values: dict, version: int):
+        """Upgrade ``values`` from ``version`` and build the record (its own checks run)."""
         try:
             for v in range(version, spec.version):
                 values = spec.upgrades[v](dict(values))
             return spec.cls(**values)
         except FieldCalError as error:
             self.problem(location, f"holds an invalid {spec.name}: {error.message}")
-        except (TypeError, ValueError, KeyError) as error:
+        except (TypeError, ValueError, KeyError, AttributeError) as error:
             self.problem(location, f"holds an incomplete or invalid {spec.name} ({error})")
         raise DecodeError
 
-    def _stored_version(self, node, spec: TypeSpec) -> int:
-        try:
-            version = int(node.attrs[VERSION_ATTR]) if VERSION_ATTR in node.attrs else 1
-        except H5_READ_ERRORS:
-            version = -1
+    def _version(self, location: str, tag: dict, spec: TypeSpec) -> int:
+        version = tag.get("version", 1)
+        if not isinstance(version, int) or isinstance(version, bool) or version < 1:
+            self.problem(location, f"has an invalid version for {spec.name}")
+            raise DecodeError
         if version > spec.version:
             self.problem(
-                node.name,
+                location,
                 f"holds {spec.name} version {version}, newer than this program's {spec.version}",
             )
             raise DecodeError
-        if version < 1:
-            self.problem(node.name, f"has an invalid {VERSION_ATTR} for {spec.name}")
-            raise DecodeError
         return version
 
-    # -- kinds
-    def read_attribute(self, value, location: str):
-        if isinstance(value, h5py.Empty):
-            return None
-        if isinstance(value, (np.bool_, bool)):
-            return bool(value)
-        if isinstance(value, np.integer):
-            return int(value)
-        if isinstance(value, np.floating):
-            return float(value)
-        if isinstance(value, (str, bytes)):
-            return _as_str(value)
-        if isinstance(value, np.ndarray) and value.ndim == 1:
-            if value.dtype.kind == "O":
-                return tuple(_as_str(v) for v in value)
-            if value.dtype.kind == "b":
-                return tuple(bool(v) for v in value)
-            if value.dtype.kind in "iu":
-                return tuple(int(v) for v in value)
-            if value.dtype.kind == "f":
-                return tuple(float(v) for v in value)
-        self.problem(location, f"is an attribute of an unexpected kind ({type(value).__name__})")
-        raise DecodeError
-
-    def read_array(self, dataset: h5py.Dataset) -> np.ndarray:
+    def _dataset(self, dsid, location: str, *, text: bool = False) -> np.ndarray:
         try:
-            arr = np.asarray(dataset[()])
+            tid = dsid.get_type()
+            dtype = _numeric_dtype(tid) or tid.dtype
+            if dtype.kind == "O" or (dtype.kind == "S" and not text):
+                self.problem(location, f"holds data of an unsupported type ({dtype})")
+                raise DecodeError
+            out = np.empty(dsid.shape, dtype)
+            if out.size:
+                dsid.read(h5py.h5s.ALL, h5py.h5s.ALL, out)
+        except DecodeError:
+            raise
         except H5_READ_ERRORS as error:
-            self.problem(dataset.name, f"cannot be read ({_h5_message(error)})")
-            raise DecodeError from None
-        arr.flags.writeable = False
-        return arr
+            raise self._fail(location, error) from None
+        out.flags.writeable = False
+        return out
 
-    def _read_container(self, group, container: str):
-        location = group.name
+    def _container(self, oid, location: str, tag: dict, container: str):
+        if container == "value":
+            return _from_json(tag.get("value"))
+        if container == "tuple_of":
+            return self._column(oid, location, str(tag.get("kind")))
         if container in ("tuple", "list"):
-            try:
-                length = int(group.attrs[LENGTH_ATTR])
-            except H5_READ_ERRORS:
-                self.problem(location, f"is a {container} without a valid {LENGTH_ATTR}")
-                raise DecodeError from None
-            items, failed = [], False
+            length, items = tag.get("length"), tag.get("items")
+            if not isinstance(length, int) or not isinstance(items, dict):
+                self.problem(location, f"is a {container} with a damaged description")
+                raise DecodeError
+            out, failed = [], False
             for i in range(length):
-                if not self.has_member(group, str(i)):
-                    self.problem(f"{location}/{i}", "is missing")
-                    failed = True
+                key = str(i)
+                if key in items:
+                    out.append(_from_json(items[key]))
                     continue
                 try:
-                    items.append(self.read_member(group, str(i)))
+                    out.append(self._child(oid, location, key))
                 except DecodeError:
                     failed = True
             if failed:
                 raise DecodeError
-            return tuple(items) if container == "tuple" else items
+            return tuple(out) if container == "tuple" else out
         if container == "dict":
-            return self.read_mapping(group)
+            return self._mapping(oid, location, tag)
         self.problem(location, f"has an unknown container kind {container!r}")
         raise DecodeError
 
-    def read_mapping(self, group, *, salvage: bool = False) -> dict:
-        """A dict container. With ``salvage``, entries that fail are left out (and reported)
-        instead of failing the whole dict — for the top-level record collections."""
-        try:
-            keys = [_as_str(k) for k in group.attrs[KEYS_ATTR]]
-        except H5_READ_ERRORS:
-            self.problem(group.name, f"is a dict without readable {KEYS_ATTR}")
-            raise DecodeError from None
+    def _mapping(self, oid, location: str, tag: dict, *, salvage: bool = False) -> dict:
+        keys, items = tag.get("keys"), tag.get("items")
+        if not isinstance(keys, list) or not isinstance(items, dict):
+            self.problem(location, "is a dict with a damaged description")
+            raise DecodeError
         out, failed = {}, False
         for key in keys:
-            name = escape_key(key)
-            if not self.has_member(group, name):
-                self.problem(f"{group.name}/{name}", "is missing")
-                failed = True
+            if key in items:
+                out[key] = _from_json(items[key])
                 continue
             try:
-                out[key] = self.read_member(group, name)
+                out[key] = self._child(oid, location, escape_key(str(key)))
             except DecodeError:
                 failed = True
         if failed and not salvage:
             raise DecodeError
         return out
 
-    def _read_table(self, group, type_name: str | None):
-        spec = self.registry.by_name(type_name) if type_name else None
-        if spec is None or not spec.table:
-            self.problem(group.name, f"is a table of unknown type {type_name!r}")
+    def _column(self, oid, location: str, kind: str) -> tuple:
+        data = self._dataset(oid, location, text=kind == "str")
+        if kind == "str":
+            if data.dtype.kind != "S" or data.ndim != 1:
+                self.problem(location, "is not a column of text")
+                raise DecodeError
+            try:
+                return tuple(decode_text(v.decode("utf-8")) for v in data.tolist())
+            except UnicodeDecodeError:
+                self.problem(location, "holds text that is not UTF-8")
+                raise DecodeError from None
+        convert = {"bool": bool, "int": int, "float": float}.get(kind)
+        if convert is None or data.ndim != 1:
+            self.problem(location, f"is a column of unknown kind {kind!r}")
             raise DecodeError
-        version = self._stored_version(group, spec)
-        try:
-            length = int(group.attrs[LENGTH_ATTR])
-            columns = {}
-            for name in spec.fields:
-                if name not in group:
-                    if name in spec.optional:
-                        continue
-                    self.problem(f"{group.name}/{name}", "is missing")
-                    raise DecodeError
-                data = group[name][()]
-                if len(data) != length:
-                    self.problem(f"{group.name}/{name}", f"has {len(data)} rows, not {length}")
-                    raise DecodeError
-                columns[name] = data
-        except H5_READ_ERRORS as error:
-            self.problem(group.name, f"cannot be read ({_h5_message(error)})")
-            raise DecodeError from None
+        return tuple(convert(v) for v in data.tolist())
+
+    def _table(self, oid, location: str, tag: dict):
+        type_name = tag.get("type")
+        spec = self.registry.by_name(str(type_name))
+        if spec is None or not spec.table:
+            self.problem(location, f"is a table of unknown type {type_name!r}")
+            raise DecodeError
+        version = self._version(location, tag, spec)
+        length = tag.get("length")
+        if not isinstance(length, int):
+            self.problem(location, "is a table with a damaged description")
+            raise DecodeError
         hints = typing.get_type_hints(spec.cls)
-        convert = {str: _as_str, bool: bool, int: int, float: float}
-        rows = []
-        for i in range(length):
-            values = {n: convert[hints[n]](c[i]) for n, c in columns.items()}
-            rows.append(self._construct(f"{group.name}[{i}]", spec, values, version))
-        return tuple(rows)
-
-
-def _as_str(value) -> str:
-    if isinstance(value, bytes):
-        value = value.decode("utf-8", errors="replace")
-    return decode_text(str(value))
+        kinds = {str: "str", bool: "bool", int: "int", float: "float"}
+        columns = {}
+        for name in spec.fields:
+            column_path = _join(location, name)
+            try:
+                present = name.encode() in oid
+            except H5_READ_ERRORS as error:
+                raise self._fail(location, error) from None
+            if not present:
+                if name in spec.optional:
+                    continue
+                self.problem(column_path, "is missing")
+                raise DecodeError
+            try:
+                dsid = h5py.h5o.open(oid, name.encode())
+            except H5_READ_ERRORS as error:
+                raise self._fail(column_path, error) from None
+            column = self._column(dsid, column_path, kinds[hints[name]])
+            if len(column) != length:
+                self.problem(column_path, f"has {len(column)} rows, not {length}")
+                raise DecodeError
+            columns[name] = column
+        return tuple(
+            self.construct(f"{location}[{i}]", spec, {n: c[i] for n, c in columns.items()}, version)
+            for i in range(length)
+        )
 
 
 def _h5_message(error: Exception) -> str:

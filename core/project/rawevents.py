@@ -13,7 +13,6 @@ again: the block is rewritten under the same name.
 
 from __future__ import annotations
 
-import json
 import os
 import uuid
 import zlib
@@ -27,15 +26,7 @@ import numpy as np
 from core.capture.events import SWEEP_EVENT_DTYPE, EventBlock
 from core.errors import InputError
 from core.project import spool as spool_file
-from core.project.codecs import (
-    H5_READ_ERRORS,
-    TYPE_ATTR,
-    VERSION_ATTR,
-    DecodeError,
-    Reader,
-    Writer,
-    register,
-)
+from core.project.codecs import H5_READ_ERRORS, DecodeError, Reader, Writer, is_scalar, register
 from core.project.errors import CorruptProjectError, ProjectFileError
 
 EVENTS_GROUP = "events"
@@ -86,7 +77,8 @@ class RawEvents:
             raise InputError("An event count cannot be negative.")
         if not np.isfinite(self.tick_hz) or self.tick_hz <= 0:
             raise InputError(f"The tick rate must be a positive frequency; got {self.tick_hz}.")
-        json.dumps(dict(self.metadata))  # only simple values may describe a capture
+        if not is_scalar(dict(self.metadata)):
+            raise InputError("Capture metadata may only hold text, numbers, booleans and None.")
         object.__setattr__(self, "metadata", dict(self.metadata))
 
     # ------------------------------------------------------------ constructors
@@ -177,13 +169,15 @@ def _file_chunks(loc: InFile, size: int | None, count: int) -> Iterator[np.ndarr
 
 
 # ---------------------------------------------------------------------------- storage
-def _event_attrs(target, raw: RawEvents) -> None:
-    target.attrs[TYPE_ATTR] = TYPE_NAME
-    target.attrs[VERSION_ATTR] = np.int64(1)
-    target.attrs["block_id"] = raw.block_id
-    target.attrs["tick_hz"] = np.float64(raw.tick_hz)
-    target.attrs["source"] = raw.source
-    target.attrs["metadata_json"] = json.dumps(dict(raw.metadata))
+def _event_tag(writer: Writer, target, raw: RawEvents, **extra) -> None:
+    fields = {
+        "block_id": raw.block_id,
+        "tick_hz": float(raw.tick_hz),
+        "source": raw.source,
+        "metadata": dict(raw.metadata),
+        **extra,
+    }
+    writer.tag(target, {"type": TYPE_NAME, "version": 1, "fields": fields})
 
 
 def write_raw_events(writer: Writer, parent: h5py.Group, name: str, raw: RawEvents) -> None:
@@ -237,64 +231,75 @@ def _embed(writer: Writer, raw: RawEvents) -> h5py.Dataset:
             raise ProjectFileError(
                 raw._path(), f"Block {raw.block_id} holds {start} events, not {raw.count}."
             )
-    _event_attrs(dataset, raw)
+    _event_tag(writer, dataset, raw)
     return dataset
 
 
 def _write_reference(writer: Writer, parent, name: str, raw: RawEvents) -> None:
     group = writer.group(parent, name)
-    _event_attrs(group, raw)
-    group.attrs["count"] = np.int64(raw.count)
     loc = raw.location
-    group.attrs["location_path"] = loc.path
     if isinstance(loc, InSpool):
-        group.attrs["location_kind"] = "spool"
         group.create_dataset("segments", data=np.asarray(loc.segments, dtype=np.int64))
+        where = {"location_kind": "spool", "location_path": loc.path}
     else:
-        group.attrs["location_kind"] = "file"
-        group.attrs["location_dataset"] = loc.dataset
+        where = {
+            "location_kind": "file",
+            "location_path": loc.path,
+            "location_dataset": loc.dataset,
+        }
+    _event_tag(writer, group, raw, count=raw.count, **where)
     writer.blocks.setdefault(raw.block_id, None)
 
 
-def read_raw_events(reader: Reader, node, version: int) -> RawEvents:
-    attrs = node.attrs
+_EVENTS_TYPE = h5py.h5t.py_create(SWEEP_EVENT_DTYPE)
+
+
+def read_raw_events(reader: Reader, oid, location: str, version: int, fields: dict) -> RawEvents:
     try:
-        block_id = str(attrs["block_id"])
-        tick_hz = float(attrs["tick_hz"])
-        source = str(attrs["source"])
-        metadata = json.loads(str(attrs["metadata_json"]))
+        block_id = str(fields["block_id"])
+        tick_hz = float(fields["tick_hz"])
+        source = str(fields["source"])
+        metadata = dict(fields["metadata"])
     except (KeyError, ValueError, TypeError):
-        reader.problem(node.name, "raw events without readable block id, clock or source")
+        reader.problem(location, "raw events without readable block id, clock or source")
         raise DecodeError from None
-    if isinstance(node, h5py.Dataset):
-        if node.dtype != SWEEP_EVENT_DTYPE:
-            reader.problem(node.name, f"raw events of an unknown layout ({node.dtype})")
+    if isinstance(oid, h5py.h5d.DatasetID):
+        if not oid.get_type().equal(_EVENTS_TYPE) and oid.get_type().dtype != SWEEP_EVENT_DTYPE:
+            reader.problem(location, f"raw events of an unknown layout ({oid.get_type().dtype})")
             raise DecodeError
-        count = node.shape[0] if node.shape else -1
+        shape = oid.shape
+        count = shape[0] if len(shape) == 1 else -1
         # The canonical name, whichever link (the posture's "events") led here.
-        location = InFile(str(Path(node.file.filename).resolve()), f"/{EVENTS_GROUP}/{block_id}")
-        if location.dataset not in node.file:
-            location = InFile(location.path, node.name)
+        dataset = f"/{EVENTS_GROUP}/{block_id}"
+        root = h5py.h5g.open(h5py.h5i.get_file_id(oid), b"/")
+        if not root.links.exists(dataset.encode()):
+            dataset = h5py.h5i.get_name(oid).decode("utf-8")
+        where = InFile(reader.file_path(oid), dataset)
     else:
-        count = int(attrs["count"])
-        kind = str(attrs["location_kind"])
-        path = str(attrs["location_path"])
+        try:
+            count = int(fields["count"])
+            kind = str(fields["location_kind"])
+            path = str(fields["location_path"])
+        except (KeyError, ValueError, TypeError):
+            reader.problem(location, "a raw-event reference without its location")
+            raise DecodeError from None
         if not os.path.exists(path):
-            reader.problem(node.name, f"raw events refer to {path}, which does not exist")
+            reader.problem(location, f"raw events refer to {path}, which does not exist")
             raise DecodeError
         if kind == "spool":
-            segments = np.asarray(node["segments"][()], dtype=np.int64).reshape(-1, 2)
+            segments = reader.read_node(h5py.Group(oid)["segments"]).astype(np.int64)
+            segments = segments.reshape(-1, 2)
             segments.flags.writeable = False
             if int(segments[:, 1].sum()) != count:
-                reader.problem(node.name, "raw-event segments do not add up to the count")
+                reader.problem(location, "raw-event segments do not add up to the count")
                 raise DecodeError
-            location = InSpool(path, segments)
+            where = InSpool(path, segments)
         else:
-            location = InFile(path, str(attrs["location_dataset"]))
+            where = InFile(path, str(fields.get("location_dataset", "")))
     try:
-        return RawEvents(block_id, count, tick_hz, source, metadata, location)
+        return RawEvents(block_id, count, tick_hz, source, metadata, where)
     except InputError as error:
-        reader.problem(node.name, f"invalid raw events: {error.message}")
+        reader.problem(location, f"invalid raw events: {error.message}")
         raise DecodeError from None
 
 

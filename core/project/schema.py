@@ -28,6 +28,7 @@ from core.project.codecs import (
     Reader,
     Writer,
     register,
+    write_text_attribute,
 )
 from core.project.errors import NewerSchemaError, NotAProjectError, Problem
 from core.project.rawevents import EVENTS_GROUP, InFile
@@ -39,6 +40,7 @@ READABLE_BY_SCHEMA = 1
 #: events may stay in the spool next to it).
 ROLES = ("project", "autosave")
 
+METADATA_TEXT = ("project_name", "site", "operator", "notes", "length_unit", "angle_unit")
 HEADER_ATTRS = (
     "format",
     "schema_version",
@@ -89,18 +91,27 @@ class FileHeader:
         return self.schema_version < SCHEMA_VERSION
 
 
+def _text(value) -> str:
+    if isinstance(value, bytes):
+        return value.decode("utf-8", "replace")
+    return str(value)
+
+
 def write_header(file: h5py.File, state: model.ProjectState, role: str, modified_utc: str) -> None:
-    attrs = file.attrs
-    attrs["format"] = FORMAT_NAME
-    attrs["schema_version"] = np.int64(SCHEMA_VERSION)
-    attrs["readable_by_schema"] = np.int64(READABLE_BY_SCHEMA)
-    attrs["program"] = "FieldCal"
-    attrs["program_version"] = program_version()
-    attrs["created_utc"] = state.created_utc
-    attrs["modified_utc"] = modified_utc
-    attrs["project_id"] = state.project_id
-    attrs["file_role"] = role
-    attrs["revision"] = np.int64(state.revision)
+    texts = {
+        "format": FORMAT_NAME,
+        "program": "FieldCal",
+        "program_version": program_version(),
+        "created_utc": state.created_utc,
+        "modified_utc": modified_utc,
+        "project_id": state.project_id,
+        "file_role": role,
+    }
+    for name, text in texts.items():
+        write_text_attribute(file, name, text)
+    file.attrs["schema_version"] = np.int64(SCHEMA_VERSION)
+    file.attrs["readable_by_schema"] = np.int64(READABLE_BY_SCHEMA)
+    file.attrs["revision"] = np.int64(state.revision)
 
 
 def read_header(file: h5py.File, path) -> FileHeader:
@@ -108,13 +119,14 @@ def read_header(file: h5py.File, path) -> FileHeader:
     path = Path(path)
     attrs = file.attrs
     try:
-        fmt = attrs.get("format")
+        fmt = _text(attrs["format"]) if "format" in attrs else None
     except H5_READ_ERRORS:
         fmt = None
-    if isinstance(fmt, bytes):
-        fmt = fmt.decode("utf-8", "replace")
     if fmt != FORMAT_NAME:
-        program = attrs.get("program") if "program" in attrs else None
+        try:
+            program = _text(attrs["program"]) if "program" in attrs else None
+        except H5_READ_ERRORS:
+            program = None
         found = f" (its format tag says {fmt!r})" if fmt else ""
         by = f", written by {program}" if program else ""
         raise NotAProjectError(
@@ -125,15 +137,15 @@ def read_header(file: h5py.File, path) -> FileHeader:
     try:
         values = {name: attrs[name] for name in HEADER_ATTRS}
         header = FileHeader(
-            str(values["format"]),
+            _text(values["format"]),
             int(values["schema_version"]),
             int(values["readable_by_schema"]),
-            str(values["program"]),
-            str(values["program_version"]),
-            str(values["created_utc"]),
-            str(values["modified_utc"]),
-            str(values["project_id"]),
-            str(values["file_role"]),
+            _text(values["program"]),
+            _text(values["program_version"]),
+            _text(values["created_utc"]),
+            _text(values["modified_utc"]),
+            _text(values["project_id"]),
+            _text(values["file_role"]),
             int(values["revision"]),
         )
     except (*H5_READ_ERRORS, KeyError) as error:
@@ -256,9 +268,7 @@ def write_state(writer: Writer, state: model.ProjectState, role: str, modified_u
     """Write the whole project into the (new, empty) file of ``writer``."""
     file = writer.file
     write_header(file, state, role, modified_utc)
-    metadata_spec = REGISTRY.by_class(model.Metadata)
-    for name in metadata_spec.fields:  # site metadata as root attributes (instruments: a table)
-        writer.write(file, name, getattr(state.metadata, name))
+    write_metadata(writer, state.metadata)
     for name in model.COLLECTIONS:
         writer.write(file, name, dict(getattr(state, name)))
     writer.write(file, LOG_GROUP, state.log)
@@ -270,9 +280,32 @@ def write_state(writer: Writer, state: model.ProjectState, role: str, modified_u
     writer.write(catalog, "points", points)
 
 
+def write_metadata(writer: Writer, metadata: model.Metadata) -> None:
+    """Site metadata as plain root attributes (any HDF5 tool shows them); the instruments as
+    the table ``/instruments``."""
+    for name in METADATA_TEXT:
+        write_text_attribute(writer.file, name, getattr(metadata, name))
+    writer.write(writer.file, "instruments", metadata.instruments)
+
+
 def read_metadata(reader: Reader) -> model.Metadata | None:
+    file = reader.file
+    values = {}
     try:
-        return reader.read_fields(reader.file, REGISTRY.by_class(model.Metadata))
+        for name in METADATA_TEXT:
+            if name in file.attrs:
+                values[name] = _text(file.attrs[name])
+            else:
+                reader.problem(f"/@{name}", "is missing", "warning")
+        if reader.has_member(file, "instruments"):
+            values["instruments"] = reader.read_member(file, "instruments")
+    except DecodeError:
+        pass
+    except H5_READ_ERRORS as error:
+        reader.problem("/", f"site metadata cannot be read ({error})")
+    spec = REGISTRY.by_class(model.Metadata)
+    try:
+        return reader.construct("/", spec, values, spec.version)
     except DecodeError:
         return None
 

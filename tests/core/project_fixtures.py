@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 from collections.abc import Mapping
 
 import numpy as np
 
 from core.capture.events import EventBlock
 from core.project import model
+from core.project.codecs import TAG_ATTR, write_text_attribute
 from core.project.rawevents import RawEvents
 from core.resection import resect
 from core.simulate import (
@@ -143,3 +145,19 @@ def assert_same_state(a: model.ProjectState, b: model.ProjectState) -> None:
     """Equal content; the log and revision included, file locations of events excluded."""
     for name in ("project_id", "created_utc", "metadata", *model.COLLECTIONS, "log", "revision"):
         assert_same(getattr(a, name), getattr(b, name), name)
+
+
+def tag_of(node) -> dict:
+    """The JSON description of an HDF5 object written by the codec."""
+    return json.loads(node.attrs[TAG_ATTR].decode("utf-8"))
+
+
+def edit_tag(node, change) -> None:
+    """Rewrite an object's description, as damage or a newer program would."""
+    tag = tag_of(node)
+    change(tag)
+    write_text_attribute(node, TAG_ATTR, json.dumps(tag))
+
+
+def text(value) -> str:
+    return value.decode("utf-8") if isinstance(value, bytes) else str(value)

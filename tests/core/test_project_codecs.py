@@ -29,7 +29,7 @@ from core.project.schema import LIBVER
 from core.resection import resect
 from core.simulate import seed000_array, seed000_postures, seed000_transmitter, simulate_angles
 from core.transmitter import Transmitter
-from tests.core.project_fixtures import assert_same
+from tests.core.project_fixtures import assert_same, edit_tag, tag_of
 
 
 @dataclass(frozen=True, eq=False)
@@ -115,10 +115,10 @@ def test_awkward_dict_keys_round_trip(key):
 
 
 def test_escaped_keys_are_valid_distinct_hdf5_names():
-    keys = ["", ".", "/", "%2F", "%", "_x", "%5Fx", "a"]
+    keys = ["", ".", "/", "%2F", "%", "_x", "%5Fx", "a", "\x00", "%00"]
     names = [escape_key(k) for k in keys]
     assert len(set(names)) == len(names)
-    assert all(n and "/" not in n and n != "." and not n.startswith("_") for n in names)
+    assert all(n and "/" not in n and n != "." and "\x00" not in n for n in names)
 
 
 def test_scalar_kinds_are_kept_exactly():
@@ -137,6 +137,7 @@ def test_large_arrays_are_compressed_and_checksummed_small_ones_compact():
     with h5py.File("mem.h5", "w", driver="core", backing_store=False, libver=LIBVER) as f:
         Writer(f, registry()).write(f, "x", Pair(big, small))
         dset_big, dset_small = f["x/left"], f["x/right"]
+        assert tag_of(f["x"]) == {"type": "test.Pair", "version": 1, "fields": {}}
         assert dset_big.compression == "gzip"
         assert dset_big.fletcher32
         assert dset_big.shuffle
@@ -171,13 +172,6 @@ def test_registration_rules():
 
     with pytest.raises(TypeError, match="frozen"):
         reg.register(Mutable, "t.Mutable")
-
-    @dataclass(frozen=True)
-    class Private:
-        _x: int
-
-    with pytest.raises(ValueError, match="reserved"):
-        reg.register(Private, "t.Private")
 
     @dataclass(frozen=True)
     class NotFlat:
@@ -267,8 +261,8 @@ def test_all_problems_of_a_record_are_reported_at_once(tmp_path):
     path = tmp_path / "x.h5"
     with h5py.File(path, "w", libver=LIBVER) as f:
         Writer(f, reg).write(f, "x", Pair(Box(1.0), Box((1, 2))))
-        del f["x/left"].attrs["value"]  # a missing field
-        f["x/right"].attrs["_type"] = "test.Nope"  # an unknown type
+        edit_tag(f["x/left"], lambda t: t["fields"].pop("value"))  # a missing field
+        edit_tag(f["x/right"], lambda t: t.update(type="test.Nope"))  # an unknown type
     with h5py.File(path, "r") as f:
         reader = Reader(f, reg)
         with pytest.raises(DecodeError):
@@ -321,7 +315,7 @@ def test_older_type_versions_are_upgraded_and_newer_ones_refused(tmp_path):
         assert reader.read_member(f, "r") == ReadingV2(20.0, "a", True)
 
     with h5py.File(path, "a") as f:
-        f["r"].attrs["_version"] = np.int64(3)
+        edit_tag(f["r"], lambda t: t.update(version=3))
     with h5py.File(path, "r") as f:
         reader = Reader(f, new)
         with pytest.raises(DecodeError):

@@ -23,7 +23,14 @@ from core.project.errors import (
 )
 from core.project.rawevents import InFile
 from core.project.spool import EventSpool
-from tests.core.project_fixtures import assert_same, assert_same_state, build_project
+from tests.core.project_fixtures import (
+    assert_same,
+    assert_same_state,
+    build_project,
+    edit_tag,
+    tag_of,
+    text,
+)
 
 
 @pytest.fixture
@@ -52,14 +59,14 @@ def test_the_file_follows_the_documented_layout(saved):
     path, project = saved
     state = project.snapshot()
     with h5py.File(path, "r", locking=False) as f:
-        assert f.attrs["format"] == "FieldCal project"
+        assert text(f.attrs["format"]) == "FieldCal project"
         assert f.attrs["schema_version"] == schema.SCHEMA_VERSION
-        assert f.attrs["project_name"] == "Hall 3 — Kalibrierung"
-        assert f.attrs["site"] == "Werft Süd, Dock 2"
-        assert f.attrs["program"] == "FieldCal"
+        assert text(f.attrs["project_name"]) == "Hall 3 — Kalibrierung"
+        assert text(f.attrs["site"]) == "Werft Süd, Dock 2"
+        assert text(f.attrs["program"]) == "FieldCal"
         for name in ("transmitters", "arrays", "points", "control_points", "dockings", "networks"):
-            assert f[name].attrs["_container"] == "dict"
-        assert list(f["instruments/serial"][()].astype(str)) == ["TX-0042", "1234567"]
+            assert tag_of(f[name])["container"] == "dict"
+        assert [text(v) for v in f["instruments/serial"][()]] == ["TX-0042", "1234567"]
         point = next(iter(state.points.values()))
         posture = point.postures[0]
         events = f[f"points/{point.id}/postures/0/events"]
@@ -69,11 +76,14 @@ def test_the_file_follows_the_documented_layout(saved):
         assert events.shuffle
         assert events.fletcher32
         assert events.chunks is not None
-        assert f["log"].attrs["_container"] == "table"
+        assert tag_of(f["log"])["container"] == "table"
         assert f["log/action"].shape == (len(state.log),)
         assert f["catalog/postures/posture_id"].shape == (6,)
         tx = f[f"transmitters/{next(iter(state.transmitters))}"]
-        assert tx.attrs["source"] == "factory file"
+        assert tag_of(tx)["fields"]["source"] == "factory file"
+        resection = tag_of(f[f"points/{point.id}/postures/0/resection"])
+        assert resection["type"] == "fieldcal.ResectionResult"
+        assert resection["fields"]["method"] == "so3"
         assert tx["uncertainty/covariance"].shape == (4, 4)
 
 
@@ -229,9 +239,10 @@ def test_damage_in_several_places_is_reported_all_at_once(saved):
         del f[f"points/{points[0].id}/postures/1/resection/covariance"]
         # 2: an impossible value in the transmitter (validated by Transmitter itself)
         tx = f[f"transmitters/{next(iter(state.transmitters))}/transmitter"]
-        tx.attrs["rotation_sign"] = np.int64(3)
+        edit_tag(tx, lambda t: t["fields"].update(rotation_sign=3))
         # 3: a posture naming an array that does not exist
-        f[f"points/{points[2].id}/postures/0"].attrs["array_id"] = "array-0099"
+        posture = f[f"points/{points[2].id}/postures/0"]
+        edit_tag(posture, lambda t: t["fields"].update(array_id="array-0099"))
     with pytest.raises(CorruptProjectError) as info:
         store.open_project(path)
     messages = [str(p) for p in info.value.problems]
@@ -424,3 +435,20 @@ def test_a_folder_that_does_not_exist(tmp_path):
     project = build_project(np.random.default_rng(1), points=1, postures=1)
     with pytest.raises(ProjectSaveError, match="does not exist"):
         store.write_project_file(project.snapshot(), tmp_path / "no" / "p.fieldcal")
+
+
+def test_a_changed_digit_in_a_stored_number_is_caught_by_a_checksum(saved):
+    """Scalars live in fixed-length tags inside checksummed object headers: a bit flip in a
+    stored number must not pass silently as a slightly different number."""
+    path, _ = saved
+    data = bytearray(path.read_bytes())
+    marker = b'"variance_factor":'
+    at = data.find(marker)
+    assert at > 0
+    digit = at + len(marker) + 2
+    assert chr(data[digit]).isdigit()
+    data[digit] = ord("7") if data[digit] != ord("7") else ord("3")
+    path.write_bytes(bytes(data))
+    with pytest.raises(CorruptProjectError) as info:
+        store.open_project(path)
+    assert any("checksum" in p.message for p in info.value.problems)
