@@ -175,6 +175,7 @@ class PostureIndex:
     """One row of ``/catalog/postures``: what a review lists without opening postures."""
 
     posture_id: str
+    group: str  # the posture's HDF5 group, for reading it alone
     owner_id: str  # the point, or the array for a probe-calibration posture
     owner_kind: str  # "point" or "calibration"
     owner_name: str
@@ -213,13 +214,14 @@ register(PostureIndex, "fieldcal.PostureIndex", 1, table=True)
 register(PointIndex, "fieldcal.PointIndex", 1, table=True)
 
 
-def posture_index(owner_id, owner_kind, owner_name, p: model.Posture) -> PostureIndex:
+def posture_index(group, owner_id, owner_kind, owner_name, p: model.Posture) -> PostureIndex:
     r = p.resection
     nan = float("nan")
     probe = r.translation if r is not None else (nan, nan, nan)
     std = r.probe_std if r is not None else (nan, nan, nan)
     return PostureIndex(
         p.id,
+        group,
         owner_id,
         owner_kind,
         owner_name,
@@ -245,12 +247,16 @@ def build_catalog(
 ) -> tuple[tuple[PostureIndex, ...], tuple[PointIndex, ...]]:
     postures = []
     for array in state.arrays.values():
-        for p in array.calibration_postures:
-            postures.append(posture_index(array.id, "calibration", array.serial or array.id, p))
+        for i, p in enumerate(array.calibration_postures):
+            group = f"/arrays/{array.id}/calibration_postures/{i}"
+            postures.append(
+                posture_index(group, array.id, "calibration", array.serial or array.id, p)
+            )
     points = []
     for point in state.points.values():
-        for p in point.postures:
-            postures.append(posture_index(point.id, "point", point.name, p))
+        for i, p in enumerate(point.postures):
+            group = f"/points/{point.id}/postures/{i}"
+            postures.append(posture_index(group, point.id, "point", point.name, p))
         points.append(
             PointIndex(
                 point.id,
@@ -317,12 +323,8 @@ def read_state(reader: Reader, header: FileHeader) -> model.ProjectState:
     metadata = read_metadata(reader) or model.Metadata()
     collections = {}
     for name in model.COLLECTIONS:
-        collections[name] = _read_collection(reader, file, name)
-    try:
-        log = reader.read_member(file, LOG_GROUP) if reader.has_member(file, LOG_GROUP) else ()
-    except DecodeError:
-        log = ()
-    log = tuple(log) if isinstance(log, (tuple, list)) else ()
+        collections[name] = read_collection(reader, file, name)
+    log = read_log(reader)
     try:
         next_ids = reader.read_member(file, NEXT_IDS_GROUP)
     except DecodeError:
@@ -339,7 +341,22 @@ def read_state(reader: Reader, header: FileHeader) -> model.ProjectState:
     return _repair_next_ids(state)
 
 
-def _read_collection(reader: Reader, file, name: str) -> dict:
+def read_log(reader: Reader) -> tuple[model.LogEntry, ...]:
+    file = reader.file
+    if not reader.has_member(file, LOG_GROUP):
+        reader.problem(f"/{LOG_GROUP}", "is missing")
+        return ()
+    try:
+        log = reader.read_member(file, LOG_GROUP)
+    except DecodeError:
+        return ()
+    if not isinstance(log, tuple) or not all(isinstance(e, model.LogEntry) for e in log):
+        reader.problem(f"/{LOG_GROUP}", "is not a table of log entries")
+        return ()
+    return log
+
+
+def read_collection(reader: Reader, file, name: str) -> dict:
     if name not in file:
         reader.problem(f"/{name}", "is missing")
         return {}
@@ -445,7 +462,7 @@ def check_catalog(state: model.ProjectState, catalog) -> list[Problem]:
 def _catalog_key(catalog):
     postures, points = catalog
     return (
-        [(r.posture_id, r.owner_id, r.block_id, r.event_count, r.excluded) for r in postures],
+        [(r.posture_id, r.group, r.block_id, r.event_count, r.excluded) for r in postures],
         [(r.point_id, r.name, r.posture_count) for r in points],
     )
 

@@ -1,0 +1,97 @@
+"""Review: the summary reads no posture and no raw event; postures and events on demand."""
+
+from __future__ import annotations
+
+import h5py
+import numpy as np
+import pytest
+
+from core.project import codecs, store
+from core.project.errors import ProjectFileError
+from core.project.review import ProjectReview
+from tests.core.project_fixtures import assert_same, build_project
+
+
+@pytest.fixture
+def saved(tmp_path):
+    project = build_project(np.random.default_rng(9), points=3, postures=3)
+    path = tmp_path / "review.fieldcal"
+    store.create_project(path, project).close()
+    return path, project.snapshot()
+
+
+def test_the_summary_lists_everything_without_reading_postures_or_events(saved, monkeypatch):
+    path, state = saved
+    visited = []
+    real = codecs.Reader._child
+
+    def spy(self, pid, ppath, name):
+        visited.append(f"{ppath.rstrip('/')}/{name}")
+        return real(self, pid, ppath, name)
+
+    monkeypatch.setattr(codecs.Reader, "_child", spy)
+    summary = ProjectReview.open(path).summary
+    assert not [v for v in visited if v.startswith(("/points", "/events"))], visited
+    assert summary.metadata == state.metadata
+    assert [p.name for p in summary.points] == ["N1", "N2", "N3"]
+    assert [p.posture_count for p in summary.points] == [3, 3, 3]
+    assert summary.event_count == state.event_count
+    assert len(summary.postures) == 9
+    assert len(summary.log) == len(state.log)
+    assert summary.locked_by is None
+    assert summary.problems == ()
+    first = next(iter(state.points.values())).postures[0]
+    row = summary.postures[0]
+    assert (row.posture_id, row.owner_name, row.label) == (first.id, "N1", "posture 1")
+    np.testing.assert_array_equal([row.probe_x, row.probe_y, row.probe_z], first.resection.probe)
+    np.testing.assert_allclose(
+        [row.probe_sx, row.probe_sy, row.probe_sz], first.resection.probe_std, rtol=0, atol=0
+    )
+    assert summary.bytes_per_event > 0
+
+
+def test_postures_and_events_on_demand_are_the_stored_ones(saved):
+    path, state = saved
+    review = ProjectReview.open(path)
+    for _, posture in state.postures():
+        assert_same(posture, review.posture(posture.id))
+        assert review.events(posture.id).events.tobytes() == posture.events.load().events.tobytes()
+    with pytest.raises(ProjectFileError, match="no posture"):
+        review.posture("posture-9999")
+
+
+def test_a_review_notices_when_the_file_was_saved_meanwhile(saved):
+    path, state = saved
+    review = ProjectReview.open(path)
+    document = store.open_project(path)
+    document.project.set_metadata(notes="changed")
+    document.save()
+    document.close()
+    posture_id = next(iter(state.points.values())).postures[0].id
+    with pytest.raises(ProjectFileError, match="changed since this review was opened"):
+        review.events(posture_id)
+    assert ProjectReview.open(path).summary.metadata.notes == "changed"
+
+
+def test_a_missing_catalog_is_rebuilt_from_the_postures(saved):
+    path, _ = saved
+    with h5py.File(path, "r+", locking=False) as f:
+        del f["catalog"]
+    summary = ProjectReview.open(path).summary
+    assert len(summary.postures) == 9
+    assert any("catalog" in p.location for p in summary.problems)
+    assert all(p.severity == "warning" for p in summary.problems)
+
+
+def test_full_check_finds_what_the_quick_open_does_not_read(saved):
+    path, state = saved
+    assert ProjectReview.open(path).full_check() == ()
+    block = next(iter(state.raw_event_blocks()))
+    with h5py.File(path, "r", locking=False) as f:
+        offset = f[f"events/{block}"].id.get_chunk_info(0).byte_offset
+    data = bytearray(path.read_bytes())
+    data[offset + 10] ^= 0x01
+    path.write_bytes(bytes(data))
+    review = ProjectReview.open(path)  # the summary does not read events: still opens
+    assert review.summary.problems == ()
+    assert [p.location for p in review.full_check()] == [f"/events/{block}"]
