@@ -7,9 +7,11 @@ Its init fields are stored by kind:
   (str keys) of scalars — go into the object's *tag*: one attribute ``fieldcal`` holding
   JSON, e.g. ``{"type": "fieldcal.ResectionResult", "version": 1, "fields": {"method":
   "so3", "redundancy": 6, "notes": []}}``;
-* **numpy arrays** become datasets named after the field (compound dtypes map directly):
-  compact (inside the object header) up to 16 KiB, else chunked, gzip-compressed with the
-  shuffle filter and Fletcher-32 checksummed;
+* **numpy arrays** of a record up to 16 KiB (numbers and booleans) are attributes of its
+  group, named after the field and listed in the tag as ``"arrays"``; larger ones — and
+  arrays elsewhere — are datasets (compound dtypes map directly): compact (inside the object
+  header) up to 16 KiB, else chunked, gzip-compressed with the shuffle filter and
+  Fletcher-32 checksummed;
 * **everything else** becomes a child named after the field: a registered dataclass is a
   group with its own tag; a list, a long or mixed tuple, or a dict holding non-scalars is a
   container group (tag ``{"container": "tuple" | "list" | "dict", ...}``) whose scalar items
@@ -274,7 +276,12 @@ class Writer:
         self.sources.clear()
 
     def group(self, parent: h5py.Group, name: str) -> h5py.Group:
-        return parent.create_group(name, track_order=True)
+        # No creation-order tracking: order lives in the tags (dict keys, tuple positions),
+        # and untracked groups are three times cheaper to make. Up to 64 attributes stay in
+        # the object header (HDF5's default moves more than 8 to a slower dense store).
+        gcpl = h5py.h5p.create(h5py.h5p.GROUP_CREATE)
+        gcpl.set_attr_phase_change(64, 48)
+        return h5py.Group(h5py.h5g.create(parent.id, name.encode(), gcpl=gcpl))
 
     def tag(self, obj, tag: dict) -> None:
         text = json.dumps(tag, ensure_ascii=False, separators=(",", ":"), allow_nan=True)
@@ -307,16 +314,37 @@ class Writer:
         spec = spec or self.registry.by_class(type(value))
         if spec is None:
             raise TypeError(f"{type(value).__name__} is not a registered project type")
-        scalars = {}
+        scalars, arrays = {}, []
         for name in spec.fields:
             item = getattr(value, name)
             if is_scalar(item):
                 scalars[name] = _jsonable(item)
+            elif self._fits_attribute(item):
+                self._array_attribute(group, name, item)
+                arrays.append(name)
             else:
                 self.write(group, name, item)
-        self.tag(
-            group, {"type": spec.name, "version": spec.version, "fields": scalars, **(extra or {})}
+        tag = {"type": spec.name, "version": spec.version, "fields": scalars}
+        if arrays:
+            tag["arrays"] = arrays
+        self.tag(group, {**tag, **(extra or {})})
+
+    def _fits_attribute(self, item) -> bool:
+        """Small arrays of a record are attributes of its group: checksummed in its object
+        header like compact datasets, but half the cost to write and to read."""
+        return (
+            isinstance(item, np.ndarray)
+            and item.ndim > 0
+            and item.size > 0
+            and item.nbytes <= self.options.compact_below
+            and item.dtype.kind in "biuf"
         )
+
+    def _array_attribute(self, group: h5py.Group, name: str, item: np.ndarray) -> None:
+        arr = np.ascontiguousarray(item)
+        tid = h5py.h5t.py_create(arr.dtype, logical=True)
+        space = h5py.h5s.create_simple(arr.shape)
+        h5py.h5a.create(group.id, name.encode(), tid, space).write(arr)
 
     def write_array(self, parent: h5py.Group, name: str, value: np.ndarray, *, rows=None):
         arr = np.asarray(value)
@@ -325,11 +353,51 @@ class Writer:
         if arr.size == 0 or arr.ndim == 0:
             return parent.create_dataset(name, data=arr)
         if arr.nbytes <= self.options.compact_below:
-            dcpl = h5py.h5p.create(h5py.h5p.DATASET_CREATE)
-            dcpl.set_layout(h5py.h5d.COMPACT)
-            return parent.create_dataset(name, data=arr, dcpl=dcpl)
+            return self._compact(parent, name, arr)
         chunks = True if rows is None else (min(rows, arr.shape[0]), *arr.shape[1:])
         return parent.create_dataset(name, data=arr, **self.compressed(chunks))
+
+    def _compact(self, parent: h5py.Group, name: str, arr: np.ndarray) -> h5py.Dataset:
+        """A small array inside the object header, made with the low-level API (half the
+        cost of ``create_dataset``, and a project has thousands of these)."""
+        arr = np.ascontiguousarray(arr)
+        dcpl = h5py.h5p.create(h5py.h5p.DATASET_CREATE)
+        dcpl.set_layout(h5py.h5d.COMPACT)
+        tid = h5py.h5t.py_create(arr.dtype, logical=True)
+        space = h5py.h5s.create_simple(arr.shape)
+        dsid = h5py.h5d.create(parent.id, name.encode(), tid, space, dcpl=dcpl)
+        dsid.write(h5py.h5s.ALL, h5py.h5s.ALL, arr)
+        return h5py.Dataset(dsid)
+
+    def chunked_dataset(self, parent: h5py.Group, name: str, dtype, count: int, rows: int):
+        """A 1-D dataset of ``count`` rows to be filled with :meth:`write_rows`: chunked,
+        shuffled, compressed and Fletcher-32 checksummed like :meth:`compressed` (made with
+        the low-level API: a project has one per posture)."""
+        dcpl = h5py.h5p.create(h5py.h5p.DATASET_CREATE)
+        if count:
+            dcpl.set_chunk((min(rows, count),))
+            opts = self.options
+            if opts.shuffle:
+                dcpl.set_shuffle()
+            if opts.compression == "gzip":
+                dcpl.set_deflate(opts.compression_level)
+            elif opts.compression == "lzf":
+                dcpl.set_filter(h5py.h5z.FILTER_LZF, h5py.h5z.FLAG_OPTIONAL)
+            elif opts.compression:
+                raise ValueError(f"unknown compression {opts.compression!r}")
+            dcpl.set_fletcher32()
+        tid = h5py.h5t.py_create(np.dtype(dtype), logical=True)
+        space = h5py.h5s.create_simple((count,))
+        return h5py.h5d.create(parent.id, name.encode(), tid, space, dcpl=dcpl)
+
+    @staticmethod
+    def write_rows(dsid, start: int, rows: np.ndarray) -> None:
+        if not len(rows):
+            return
+        file_space = dsid.get_space()
+        file_space.select_hyperslab((start,), (len(rows),))
+        memory_space = h5py.h5s.create_simple((len(rows),))
+        dsid.write(memory_space, file_space, np.ascontiguousarray(rows))
 
     def compressed(self, chunks) -> dict:
         """Dataset-creation keywords for chunked, compressed, checksummed storage."""
@@ -572,14 +640,24 @@ class Reader:
                 raise
             except H5_READ_ERRORS as error:
                 raise self._fail(location, error) from None
-        return self._fields(oid, location, spec, version, scalars)
+        arrays = tag.get("arrays", [])
+        if not isinstance(arrays, list):
+            self.problem(location, "has a damaged description")
+            raise DecodeError
+        return self._fields(oid, location, spec, version, scalars, frozenset(arrays))
 
-    def _fields(self, oid, location: str, spec: TypeSpec, version: int, scalars: dict):
+    def _fields(self, oid, location: str, spec: TypeSpec, version: int, scalars: dict, arrays=()):
         values = {}
         failed = False
         for name in spec.fields:
             if name in scalars:
                 values[name] = _from_json(scalars[name])
+                continue
+            if name in arrays:
+                try:
+                    values[name] = self._array_attribute(oid, _join(location, name), name)
+                except DecodeError:
+                    failed = True
                 continue
             try:
                 present = name.encode() in oid
@@ -622,6 +700,26 @@ class Reader:
             )
             raise DecodeError
         return version
+
+    def _array_attribute(self, oid, location: str, name: str) -> np.ndarray:
+        try:
+            if not h5py.h5a.exists(oid, name.encode()):
+                self.problem(location, "is missing")
+                raise DecodeError
+            attr = h5py.h5a.open(oid, name.encode())
+            tid = attr.get_type()
+            dtype = _numeric_dtype(tid) or tid.dtype
+            if dtype.kind not in "biuf":
+                self.problem(location, f"holds data of an unexpected type ({dtype})")
+                raise DecodeError
+            out = np.empty(attr.get_space().shape, dtype)
+            attr.read(out)
+        except DecodeError:
+            raise
+        except H5_READ_ERRORS as error:
+            raise self._fail(location, error) from None
+        out.flags.writeable = False
+        return out
 
     def _dataset(self, dsid, location: str, *, text: bool = False) -> np.ndarray:
         try:

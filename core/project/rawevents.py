@@ -210,18 +210,15 @@ def _embed(writer: Writer, raw: RawEvents) -> h5py.Dataset:
             )
     else:
         rows = writer.options.event_chunk
-        if raw.count:
-            kw = writer.compressed((min(rows, raw.count),))
-            dataset = group.create_dataset(raw.block_id, (raw.count,), SWEEP_EVENT_DTYPE, **kw)
-        else:
-            dataset = group.create_dataset(raw.block_id, (0,), SWEEP_EVENT_DTYPE)
+        dsid = writer.chunked_dataset(group, raw.block_id, SWEEP_EVENT_DTYPE, raw.count, rows)
+        dataset = h5py.Dataset(dsid)
         start = 0
         for piece in raw.chunks(rows):
             if start + len(piece) > raw.count:
                 raise ProjectFileError(
                     None, f"Block {raw.block_id} holds more events than counted."
                 )
-            dataset[start : start + len(piece)] = piece
+            writer.write_rows(dsid, start, piece)
             writer.checksums[raw.block_id] = zlib.crc32(
                 piece.tobytes(), writer.checksums.get(raw.block_id, 0)
             )

@@ -307,7 +307,9 @@ def read_segments(path, block_id: str, segments: np.ndarray, *, chunk: int | Non
                 or _crc(header[:28], payload) != crc
             ):
                 raise _damaged(path)
-            events = np.frombuffer(payload, dtype=DISK_DTYPE).astype(SWEEP_EVENT_DTYPE)
+            events = np.frombuffer(payload, dtype=DISK_DTYPE)
+            if DISK_DTYPE != SWEEP_EVENT_DTYPE:  # a big-endian machine
+                events = events.astype(SWEEP_EVENT_DTYPE)
             if chunk is None:
                 yield events
                 continue

@@ -133,7 +133,7 @@ def write_project_file(
     temp = temporary_name(path)
     writer = None
     try:
-        with h5py.File(temp, "x", libver=schema.LIBVER, track_order=True, locking=False) as f:
+        with h5py.File(temp, "x", libver=schema.LIBVER, locking=False) as f:
             writer = Writer(f, options=options or WriteOptions(), events_mode=events_mode)
             try:
                 schema.write_state(writer, state, role, model.utc_now())

@@ -131,18 +131,26 @@ def test_scalar_kinds_are_kept_exactly():
     assert roundtrip(Box([])).value == []
 
 
-def test_large_arrays_are_compressed_and_checksummed_small_ones_compact():
+def test_large_arrays_are_compressed_and_checksummed_small_ones_in_the_header():
     big = np.tile(np.arange(1000.0), 100)  # 800 kB, very compressible
     small = np.eye(3)
     with h5py.File("mem.h5", "w", driver="core", backing_store=False, libver=LIBVER) as f:
         Writer(f, registry()).write(f, "x", Pair(big, small))
-        dset_big, dset_small = f["x/left"], f["x/right"]
-        assert tag_of(f["x"]) == {"type": "test.Pair", "version": 1, "fields": {}}
+        Writer(f, registry()).write(f, "y", Box([small]))
+        assert tag_of(f["x"]) == {
+            "type": "test.Pair",
+            "version": 1,
+            "fields": {},
+            "arrays": ["right"],
+        }
+        dset_big = f["x/left"]
         assert dset_big.compression == "gzip"
         assert dset_big.fletcher32
         assert dset_big.shuffle
-        assert dset_small.id.get_create_plist().get_layout() == h5py.h5d.COMPACT
         assert dset_big.id.get_storage_size() < big.nbytes / 10
+        np.testing.assert_array_equal(f["x"].attrs["right"], small)  # a plain HDF5 attribute
+        in_list = f["y/value/0"]  # outside a record: a compact dataset
+        assert in_list.id.get_create_plist().get_layout() == h5py.h5d.COMPACT
 
 
 def test_arrays_come_back_read_only():
@@ -277,8 +285,7 @@ def test_invalid_values_are_reported_by_the_record_s_own_validation(tmp_path):
     tx = seed000_transmitter()
     with h5py.File(path, "w", libver=LIBVER) as f:
         Writer(f).write(f, "tx", tx)
-        del f["tx/normals"]
-        f["tx"].create_dataset("normals", data=np.zeros((2, 3)))
+        f["tx"].attrs["normals"] = np.zeros((2, 3))
     with h5py.File(path, "r") as f:
         reader = Reader(f)
         with pytest.raises(DecodeError):

@@ -84,7 +84,7 @@ def test_the_file_follows_the_documented_layout(saved):
         resection = tag_of(f[f"points/{point.id}/postures/0/resection"])
         assert resection["type"] == "fieldcal.ResectionResult"
         assert resection["fields"]["method"] == "so3"
-        assert tx["uncertainty/covariance"].shape == (4, 4)
+        assert tx["uncertainty"].attrs["covariance"].shape == (4, 4)
 
 
 def test_saving_again_keeps_the_previous_version_as_backup(saved):
@@ -236,7 +236,7 @@ def test_damage_in_several_places_is_reported_all_at_once(saved):
     points = list(state.points.values())
     with h5py.File(path, "r+", locking=False) as f:
         # 1: a field of one posture's resection is gone
-        del f[f"points/{points[0].id}/postures/1/resection/covariance"]
+        del f[f"points/{points[0].id}/postures/1/resection"].attrs["covariance"]
         # 2: an impossible value in the transmitter (validated by Transmitter itself)
         tx = f[f"transmitters/{next(iter(state.transmitters))}/transmitter"]
         edit_tag(tx, lambda t: t["fields"].update(rotation_sign=3))
