@@ -20,6 +20,7 @@ Conventions (see ``docs/helmert.md``):
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -35,6 +36,7 @@ from core.adjustment import (
     noncentrality,
 )
 from core.array import geometry_ratios
+from core.control_points import ControlPointSet, match
 from core.errors import ConvergenceError, GeometryError, InputError, TooFewObservationsError
 from core.rotations import fit_similarity, project_to_rotation, rodrigues_with_jacobian, skew
 
@@ -1441,3 +1443,63 @@ def estimate(
         condition_number=a.condition_number,
         notes=tuple(notes),
     )
+
+
+def dock(
+    source_points: ControlPointSet,
+    target_points: ControlPointSet,
+    scale: bool | float = True,
+    *,
+    use: dict[str, str] | None = None,
+    **options,
+) -> HelmertEstimate:
+    """Estimate ``target_from_source`` (e.g. ``site_from_tx``) from two named point sets.
+
+    Points are paired by ID (see :func:`core.control_points.match`, which also pairs IDs
+    that differ only in blanks, case or leading zeros); the sets' covariances are used
+    unless ``options`` give others. ``use`` maps IDs to "docking", "check" or "off"; other
+    common points dock. Points in only one set are listed in the notes. ``options`` are
+    those of :func:`estimate`.
+    """
+    m = match(source_points, target_points)
+    if use:
+        unmatched = sorted(set(map(str, use)) - set(m.ids))
+        if unmatched:
+
+            def where(i):
+                for points in (source_points, target_points):
+                    if i in points:
+                        return f"{i} (only in the {points.frame} points)"
+                return f"{i} (in neither set)"
+
+            raise InputError(
+                f"Unmatched point IDs: {', '.join(where(i) for i in unmatched)}.",
+                "Check the point names in both files; a point must be in both to dock or check.",
+            )
+    minimum = 2 if {"rx", "ry"} <= set(options.get("lock") or {}) else 3
+    if len(m.ids) < minimum:
+        raise TooFewObservationsError(
+            f"Only {len(m.ids)} point ID(s) are common to both sets; docking needs at least "
+            f"{minimum}. Only in the {source_points.frame} points: "
+            f"{', '.join(m.only_in_first) or 'none'}; only in the {target_points.frame} "
+            f"points: {', '.join(m.only_in_second) or 'none'}.",
+            "Check that both files name the points the same way.",
+        )
+    if source_points.covariance is not None:
+        options.setdefault("source_covariance", source_points.covariance[m.first_index])
+    if target_points.covariance is not None:
+        options.setdefault("target_covariance", target_points.covariance[m.second_index])
+    result = estimate(m.first, m.second, scale, ids=m.ids, use=use, **options)
+    notes = list(result.notes)
+    if m.renamed:
+        pairs = ", ".join(f"{a} = {b}" for a, b in m.renamed)
+        notes.append(f"Matched by normalized ID: {pairs}.")
+    if m.only_in_first:
+        notes.append(
+            f"Not in the {target_points.frame} points (not used): {', '.join(m.only_in_first)}."
+        )
+    if m.only_in_second:
+        notes.append(
+            f"Not in the {source_points.frame} points (not used): {', '.join(m.only_in_second)}."
+        )
+    return dataclasses.replace(result, notes=tuple(notes))

@@ -568,3 +568,55 @@ def test_robust_estimation_that_rejects_everything_fails_clearly():
         estimate(x, y, robust=True, target_covariance=0.01)
     assert isinstance(info.value, FieldCalError)
     assert info.value.hint
+
+
+# ---------------------------------------------------------------- docking named point sets
+def test_dock_pairs_a_site_file_with_transmitter_points_by_id():
+    import pathlib
+
+    from core.control_points import ControlPointSet, read_control_points
+    from core.helmert import dock
+
+    examples = pathlib.Path(__file__).resolve().parents[2] / "resources" / "examples"
+    site = read_control_points(examples / "control_points_gsi16.gsi")
+    rng = np.random.default_rng(23)
+    true_tx = TABLE5.inverse().apply(site.coordinates)
+    cov = np.broadcast_to(np.diag([0.3, 0.3, 0.8]) ** 2, (14, 3, 3))
+    measured = true_tx + rng.normal(size=true_tx.shape) * [0.3, 0.3, 0.8]
+    ids = ["000A", "B", "C", *site.ids[3:-1], "X1"]  # GSI-style padding, one point unmeasured
+    tx = ControlPointSet(
+        tuple(ids), np.vstack([measured[:-1], [[1.0, 2.0, 3.0]]]), frame="tx", covariance=cov
+    )
+    result = dock(
+        tx,
+        site,
+        use={i: "check" for i in site.ids[3:-1]},
+        target_covariance=1.0,
+        scale_by_variance_factor=False,
+    )
+    assert result.points.ids[0] == "000A"
+    assert result.check.ids == tuple(site.ids[3:-1])
+    assert result.redundancy == 2
+    assert "Matched by normalized ID: 000A = A." in result.notes
+    assert any("Not in the site points (not used): X1" in n for n in result.notes)
+    assert any("Not in the tx points (not used): 11" in n for n in result.notes)
+    assert np.all(np.abs(result.check.differences) < 5 * result.check.expected_std)
+    with pytest.raises(InputError, match=r"Unmatched point IDs: X1 \(only in the tx points\)"):
+        dock(tx, site, use={"X1": "check"})
+    with pytest.raises(TooFewObservationsError, match="Only 1 point ID"):
+        dock(tx.subset(["X1", "B"]), site)
+
+
+def test_a_site_file_read_with_north_and_east_swapped_is_caught():
+    import pathlib
+
+    from core.control_points import ControlPointSet, read_control_points
+    from core.helmert import dock
+
+    data = pathlib.Path(__file__).resolve().parents[1] / "data" / "control_points"
+    right = read_control_points(data / "penz_semicolon_decimal_comma.txt", order="PENZ")
+    wrong = read_control_points(data / "penz_semicolon_decimal_comma.txt")  # PNEZ assumed
+    tx = ControlPointSet(right.ids, TABLE5.inverse().apply(right.coordinates), frame="tx")
+    assert dock(tx, right).variance_factor < 1e-12
+    with pytest.raises(GeometryError, match="mirror images"):
+        dock(tx, wrong)
