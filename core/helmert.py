@@ -1296,7 +1296,15 @@ def estimate(
         c, b = igg
         for _ in range(max_iterations):
             a = _assess(xd, yd, cov_td, cov_sd, w_d, q, ones, R, t, s, param, delta0)
-            q_new = igg_weights(np.nan_to_num(equivalent_normal_deviate(a.statistic, a.dof)), c, b)
+            u = np.nan_to_num(equivalent_normal_deviate(a.statistic, a.dof))
+            # One gross error inflates every residual of a least-squares start, and IGG on
+            # those would throw good points away. Until the solution has cleaned up, measure
+            # u against its robust spread (the median of |z| is 0.674 for clean data).
+            spread = np.median(u[q > 0]) / 0.6745 if np.any(q > 0) else 1.0
+            q_new = igg_weights(u / max(1.0, spread), c, b)
+            # IGG's weight jumps from c/b to 0 at b, so a point near b could flip for ever; a
+            # rejected point comes back only once it fits well (u < c).
+            q_new[(q == 0) & (u >= c)] = 0.0
             keep = q_new > 0
             if keep.sum() < minimum or 3 * keep.sum() < n_params:
                 raise ConvergenceError(
@@ -1304,7 +1312,7 @@ def estimate(
                     "determine the transform.",
                     "Check the point IDs and the sigmas: too many points disagree.",
                 )
-            if np.abs(q_new - q).max() < 1e-6:
+            if np.abs(q_new - q).max() < 1e-4:
                 break
             q = q_new
             R, t, s, param, more = _solve(

@@ -7,8 +7,6 @@ from hypothesis import strategies as st
 from scipy import optimize
 
 from core.errors import (
-    ConvergenceError,
-    FieldCalError,
     GeometryError,
     InputError,
     TooFewObservationsError,
@@ -560,14 +558,15 @@ def test_swapped_north_and_east_are_reported_as_a_mirror_image():
     assert "North and East" in info.value.hint
 
 
-def test_robust_estimation_that_rejects_everything_fails_clearly():
+def test_robust_estimation_does_not_blame_points_for_optimistic_sigmas():
+    """Residuals 10 000 σ large everywhere are a wrong sigma, not gross errors: the robust
+    spread keeps the points, and the global test says what is wrong."""
     rng = np.random.default_rng(22)
-    x = site_points(rng, 4)
+    x = site_points(rng, 8)
     y = TABLE5.apply(x) + rng.normal(scale=100.0, size=x.shape)
-    with pytest.raises(ConvergenceError, match="rejected so many") as info:
-        estimate(x, y, robust=True, target_covariance=0.01)
-    assert isinstance(info.value, FieldCalError)
-    assert info.value.hint
+    result = estimate(x, y, robust=True, target_covariance=0.01)
+    assert np.all(result.points.weights > 0)
+    assert any("larger than the given sigmas allow" in n for n in result.notes)
 
 
 # ---------------------------------------------------------------- docking named point sets
