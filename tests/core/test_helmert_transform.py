@@ -7,7 +7,7 @@ from hypothesis import strategies as st
 from pyproj import Transformer
 
 from core.errors import InputError
-from core.helmert import (
+from core.helmert_transform import (
     ARCSEC,
     CONVENTIONS,
     Helmert,
