@@ -489,11 +489,11 @@ class _Problem:
     def residuals(self, p):
         R, t, s, _ = self.param.decode(p)
         r = self.y - t - s * (self.x @ R.T)
-        return np.einsum("nij,nj->ni", self.W, r).ravel()
+        return (self.W @ r[:, :, None]).ravel()
 
     def jacobian(self, p):
         R, _, s, M = self.param.decode(p)
-        return np.einsum("nij,njk->nik", self.W, _design(R, s, self.x) @ M).reshape(-1, M.shape[1])
+        return (self.W @ (_design(R, s, self.x) @ M)).reshape(-1, M.shape[1])
 
 
 def _initial_transform(x, y, weights, locks, scale_free, scale_value):
@@ -651,10 +651,11 @@ def _assess(x, y, cov_t, cov_s, weights, q, docking, R, t, s, param, delta0):
         )
     _, _, _, M = param.decode(np.zeros(param.size))
     residuals = y - t - s * (x @ R.T)
-    e = np.einsum("nij,nj->ni", W, residuals)
-    J = np.einsum("nij,njk->nik", W, _design(R, s, x) @ M)
+    e = (W @ residuals[:, :, None])[:, :, 0]
+    J = W @ (_design(R, s, x) @ M)
     used = docking & (q > 0)
-    Nmat = np.einsum("n,nji,njk->ik", q[used], J[used], J[used])
+    Jq = J[used].reshape(-1, J.shape[2])
+    Nmat = (Jq * np.repeat(q[used], 3)[:, None]).T @ Jq
     d = np.sqrt(np.diag(Nmat))
     if np.any(d == 0):
         raise GeometryError(
@@ -672,24 +673,24 @@ def _assess(x, y, cov_t, cov_s, weights, q, docking, R, t, s, param, delta0):
             "cannot determine.",
         )
     Q = np.linalg.inv(Nmat)
-    H = np.einsum("nij,jk,nlk->nil", J, Q, J)
+    H = (J @ Q) @ J.transpose(0, 2, 1)
     h, V = np.linalg.eigh(H)
     h = np.clip(h, 0.0, None)
     qq = np.where(docking, q, 0.0)[:, None]
     grow = 1.0 + (1.0 - qq) * h  # eigenvalues of I + (1 − q)H
     shrink = 1.0 - qq * h  # eigenvalues of I − qH
     testable = shrink > 1e-8
-    e_rot = np.einsum("nji,nj->ni", V, e)
+    e_rot = (V.transpose(0, 2, 1) @ e[:, :, None])[:, :, 0]
     statistic = np.sum(
         np.where(testable, e_rot**2 / (grow * np.where(testable, shrink, 1.0)), 0.0), axis=1
     )
     dof = testable.sum(axis=1)
 
     def through(fn_of_eigs):  # V diag(f) Vᵀ, batched
-        return np.einsum("nij,nj,nkj->nik", V, fn_of_eigs, V)
+        return (V * fn_of_eigs[:, None, :]) @ V.transpose(0, 2, 1)
 
     WT = W.transpose(0, 2, 1)
-    numerator = np.einsum("nij,nj->ni", WT, np.einsum("nij,nj->ni", through(1.0 / grow), e))
+    numerator = (WT @ (through(1.0 / grow) @ e[:, :, None]))[:, :, 0]
     denominator_sq = np.diagonal(WT @ through(shrink / grow) @ W, axis1=1, axis2=2)
     with np.errstate(divide="ignore", invalid="ignore"):
         w = np.where(
