@@ -37,16 +37,18 @@ def equivalent_normal_deviate(statistic, dof) -> np.ndarray:
     the 1-D w-test; for dof = 1 it is exactly √statistic.
     """
     statistic = np.asarray(statistic, dtype=float)
-    dof = np.broadcast_to(np.asarray(dof, dtype=float), statistic.shape)
-    out = np.full(statistic.shape, np.nan)
-    ok = np.isfinite(statistic) & (dof > 0)
-    # log-survival keeps large statistics finite instead of collapsing to p = 0.
-    log_p = stats.chi2.logsf(statistic[ok], dof[ok])
-    out[ok] = stats.norm.isf(np.exp(log_p) / 2.0)
-    tiny = ok.copy()
-    tiny[ok] = np.exp(log_p) == 0.0
-    out[tiny] = np.sqrt(statistic[tiny])  # beyond double range: any huge value will do
-    return out
+    shape = statistic.shape
+    t = statistic.reshape(-1)
+    k = np.broadcast_to(np.asarray(dof, dtype=float), shape).reshape(-1)
+    out = np.full(t.shape, np.nan)
+    ok = np.isfinite(t) & (k > 0)
+    # The log-survival keeps large statistics from collapsing to p = 0.
+    p = np.exp(stats.chi2.logsf(t[ok], k[ok]))
+    z = stats.norm.isf(p / 2.0)
+    # Beyond double range (p underflows): any huge value does; √T keeps the order.
+    out[ok] = np.where(p > 0.0, z, np.sqrt(t[ok]))
+    out[np.isposinf(t) & (k > 0)] = np.inf
+    return out.reshape(shape)
 
 
 def igg_weights(standardized, c: float = 1.5, b: float = 3.0) -> np.ndarray:

@@ -619,3 +619,50 @@ def test_a_site_file_read_with_north_and_east_swapped_is_caught():
     assert dock(tx, right).variance_factor < 1e-12
     with pytest.raises(GeometryError, match="mirror images"):
         dock(tx, wrong)
+
+
+# ---------------------------------------------------------------- the acceptance contract
+def test_contract_estimate_returns_a_helmert_that_round_trips_through_proj_and_pyproj():
+    from pyproj import Transformer
+
+    import core.helmert as helmert
+
+    rng = np.random.default_rng(24)
+    source = site_points(rng, 10)
+    target = TABLE5.apply(source) + rng.normal(scale=0.5, size=source.shape)
+    result = helmert.estimate(source, target, scale=True)
+    assert isinstance(result, helmert.Helmert)
+    assert result.rotation.shape == (3, 3)
+    assert result.translation.shape == (3,)
+    assert isinstance(result.scale, float)
+    assert result.apply(source).shape == (10, 3)
+    assert np.abs(result.inverse().apply(result.apply(source)) - source).max() < 1e-8
+    for convention in ("position_vector", "coordinate_frame"):
+        text = result.to_proj(convention)
+        back = helmert.Helmert.from_proj(text)
+        assert np.abs(back.apply(source) - result.apply(source)).max() < 1e-8
+        x, y, z = Transformer.from_pipeline(text).transform(*(source.T / 1e3))
+        assert np.abs(np.column_stack([x, y, z]) * 1e3 - result.apply(source)).max() < 1e-6
+    plain = result.transform
+    assert type(plain) is helmert.Helmert
+    assert np.allclose(plain.covariance, result.covariance)
+
+
+def test_adjustment_constants_and_weight_functions():
+    from core.adjustment import (
+        critical_value,
+        equivalent_normal_deviate,
+        igg_weights,
+        noncentrality,
+    )
+
+    assert np.isclose(critical_value(0.001), 3.2905, atol=1e-4)
+    assert np.isclose(noncentrality(0.001, 0.8), 4.1321, atol=1e-4)
+    z = np.array([0.0, 0.5, 2.0, 3.5])
+    assert np.allclose(equivalent_normal_deviate(z**2, 1), z)
+    # 3 dof: the 99.9 % point of χ²(3) (16.266) maps onto the two-sided 99.9 % normal point.
+    assert np.isclose(equivalent_normal_deviate(16.266, 3), 3.2905, atol=1e-3)
+    assert np.isfinite(equivalent_normal_deviate(1e6, 3))
+    assert np.allclose(igg_weights([0.5, -1.5, 2.0, 3.0, np.inf]), [1, 1, 0.75, 0, 0])
+    with pytest.raises(InputError, match="0 < c < b"):
+        igg_weights([1.0], 3.0, 1.5)
