@@ -331,7 +331,7 @@ def parse_control_points(
     records = []  # (line, id, (E, N, H) mm, code)
     layout = None
     if format == "gsi":
-        lengths = set()
+        lengths, units_seen = set(), set()
         for number, line in content_lines:
             if not gsi.looks_like_gsi(line):
                 issues.append(ImportIssue(number, "not a GSI block", _clip(line)))
@@ -346,6 +346,7 @@ def parse_control_points(
                 )
                 continue
             lengths.add(record.word_length)
+            units_seen |= record.units
             feet = {"1", "7"} & record.units
             if feet and record.units - {"1", "7"}:
                 issues.append(
@@ -404,7 +405,11 @@ def parse_control_points(
         delimiter=None if layout is None else layout.delimiter,
         decimal=None if layout is None else layout.decimal,
         order=None if layout is None else layout.order,
-        unit=None if layout is None else layout.unit,
+        unit=(
+            ", ".join(gsi.UNIT_NAMES[u] for u in sorted(units_seen)) or None
+            if layout is None
+            else layout.unit
+        ),
         assumed=() if layout is None else layout.assumed,
         header_lines=headers,
         comment_lines=comments,

@@ -217,8 +217,10 @@ class PointTable:
 class LeaveOneOut:
     """How the transform moves when each docking point is left out in turn.
 
-    Rows follow :attr:`ids` (the docking points). ``delta_rotation`` is the rotation of the
-    reduced solution relative to the full one (rotation vector in the target frame, rad),
+    Rows follow :attr:`ids` (the docking points that took part; after a robust estimate
+    the rejected ones are left out, since they do not move the transform).
+    ``delta_rotation`` is the rotation of the reduced solution relative to the full one
+    (rotation vector in the target frame, rad),
     ``delta_translation`` in mm, ``delta_scale_ppm`` in ppm; ``max_shift`` the largest
     displacement (mm) of any of the docking's points between the two transforms;
     ``prediction`` the left-out point's target − transformed by the reduced solution (mm),
@@ -1089,6 +1091,9 @@ def dock(
     """
     m = match(source_points, target_points)
     if use:
+        # Points paired by normalized ID may be named as either set names them.
+        aliases = {second: first for first, second in m.renamed}
+        use = {aliases.get(str(k), str(k)): v for k, v in use.items()}
         unmatched = sorted(set(map(str, use)) - set(m.ids))
         if unmatched:
 

@@ -91,6 +91,7 @@ def test_gsi8_with_code_and_measurement_blocks():
     assert np.allclose(points.coordinates[:3], [EXPECTED[k] for k in "ABC"])
     assert np.allclose(points.coordinates[3], [106368.0, 103597.0, 10062.0])
     assert points.report.format == "GSI-8"
+    assert points.report.unit == "m (1 mm)"
     assert issues(points) == [(1, "note"), (5, "note")]
     assert "measurement block" in points.report.issues[1].reason
 

@@ -300,6 +300,18 @@ def test_robust_igg_estimation_ignores_a_gross_error():
     assert robust.points.w_max[6] > 10
 
 
+def test_robust_estimation_rejects_two_gross_errors_among_twelve():
+    rng = np.random.default_rng(25)
+    x = site_points(rng, 12)
+    y = TABLE5.apply(x) + rng.normal(size=x.shape)
+    y[2] += [0.0, 0.0, 25.0]
+    y[9] += [-18.0, 12.0, 0.0]
+    robust = estimate(x, y, robust=True)
+    assert set(np.flatnonzero(robust.points.weights == 0)) == {2, 9}
+    clean = estimate(x, y, use={"3": "off", "10": "off"})
+    assert np.abs(robust.apply(x) - clean.apply(x)).max() < 0.3
+
+
 def test_igg_down_weights_moderate_residuals_without_rejecting_them():
     rng = np.random.default_rng(12)
     x = site_points(rng, 12)
@@ -600,6 +612,8 @@ def test_dock_pairs_a_site_file_with_transmitter_points_by_id():
     assert any("Not in the site points (not used): X1" in n for n in result.notes)
     assert any("Not in the tx points (not used): 11" in n for n in result.notes)
     assert np.all(np.abs(result.check.differences) < 5 * result.check.expected_std)
+    by_site_name = dock(tx, site, use={"A": "check"})  # the site's name of tx point 000A
+    assert by_site_name.points.use[0] == "check"
     with pytest.raises(InputError, match=r"Unmatched point IDs: X1 \(only in the tx points\)"):
         dock(tx, site, use={"X1": "check"})
     with pytest.raises(TooFewObservationsError, match="Only 1 point ID"):
