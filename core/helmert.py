@@ -634,6 +634,29 @@ class _Assessment:
     prediction_cov: np.ndarray
 
 
+def _checked_normal_matrix(J: np.ndarray) -> tuple[np.ndarray, float]:
+    """``JᵀJ`` of a whitened Jacobian and the condition number of its column-equilibrated
+    form; GeometryError when the docking points do not determine the parameters."""
+    Nmat = J.T @ J
+    d = np.sqrt(np.diag(Nmat))
+    if np.any(d == 0):
+        raise GeometryError(
+            "The docking points do not determine every parameter of the transform.",
+            "Use more points, spread in all three directions, or lock the parameters "
+            "the points cannot determine.",
+        )
+    eig = np.linalg.eigvalsh(Nmat / np.outer(d, d))
+    condition = float(eig[-1] / eig[0]) if eig[0] > 0 else np.inf
+    if not condition < 1e12:
+        raise GeometryError(
+            "The docking points do not determine the transform: the geometry is degenerate "
+            "(collinear or coincident points for the parameters estimated).",
+            "Use at least three points that span a triangle, or lock rotations the points "
+            "cannot determine.",
+        )
+    return Nmat, condition
+
+
 def _assess(x, y, cov_t, cov_s, weights, q, docking, R, t, s, param, delta0):
     """Covariance and per-point statistics of the solution (a-priori σ0 = 1).
 
@@ -656,24 +679,8 @@ def _assess(x, y, cov_t, cov_s, weights, q, docking, R, t, s, param, delta0):
     e = (W @ residuals[:, :, None])[:, :, 0]
     J = W @ (_design(R, s, x) @ M)
     used = docking & (q > 0)
-    Jq = J[used].reshape(-1, J.shape[2])
-    Nmat = (Jq * np.repeat(q[used], 3)[:, None]).T @ Jq
-    d = np.sqrt(np.diag(Nmat))
-    if np.any(d == 0):
-        raise GeometryError(
-            "The docking points do not determine every parameter of the transform.",
-            "Use more points, spread in all three directions, or lock the parameters "
-            "the points cannot determine.",
-        )
-    eig = np.linalg.eigvalsh(Nmat / np.outer(d, d))
-    condition = float(eig[-1] / eig[0]) if eig[0] > 0 else np.inf
-    if not condition < 1e12:
-        raise GeometryError(
-            "The docking points do not determine the transform: the geometry is degenerate "
-            "(collinear or coincident points for the parameters estimated).",
-            "Use at least three points that span a triangle, or lock rotations the points "
-            "cannot determine.",
-        )
+    Jq = J[used].reshape(-1, J.shape[2]) * np.sqrt(np.repeat(q[used], 3))[:, None]
+    Nmat, condition = _checked_normal_matrix(Jq)
     Q = np.linalg.inv(Nmat)
     H = (J @ Q) @ J.transpose(0, 2, 1)
     h, V = np.linalg.eigh(H)
@@ -744,20 +751,9 @@ def _leave_one_out(x, y, cov_t, cov_s, weights, setup, ids, R, t, s) -> LeaveOne
                 x[keep], y[keep], cov_t[keep], cov_s[keep], weights[keep], setup, (R, t, s)
             )
             # The reduced set must still determine the transform.
-            _assess(
-                x[keep],
-                y[keep],
-                cov_t[keep],
-                cov_s[keep],
-                weights[keep],
-                np.ones(n - 1),
-                np.ones(n - 1, dtype=bool),
-                Rk,
-                tk,
-                sk,
-                param,
-                0.0,
-            )
+            W = _whitening(cov_t[keep], cov_s[keep], Rk, sk, weights[keep])
+            problem = _Problem(x[keep], y[keep], W, param)
+            _checked_normal_matrix(problem.jacobian(np.zeros(param.size)))
         except (GeometryError, ConvergenceError):
             undetermined.append(ids[k])
             continue
