@@ -21,13 +21,13 @@ perturbation in the tx frame (rad) and the translation part in mm.
 
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
-from scipy import optimize, stats
+from scipy import optimize
 
+from core.adjustment import critical_value
 from core.array import COPLANAR_RATIO, ReceiverArray
 from core.errors import ConvergenceError, GeometryError, InputError, TooFewObservationsError
 from core.rotations import (
@@ -446,12 +446,6 @@ def _inverse_normal_matrix(J: np.ndarray) -> np.ndarray:
     return inverse
 
 
-@functools.lru_cache(maxsize=32)
-def _critical_value(alpha: float) -> float:
-    """Two-sided standard-normal quantile (3.29 for α = 0.001); cached, ppf is slow."""
-    return float(stats.norm.ppf(1.0 - alpha / 2.0))
-
-
 # ---------------------------------------------------------------------------- public API
 def resect(
     tx: Transmitter,
@@ -593,7 +587,7 @@ def _resect_once(
     w[testable] = r[testable] / np.sqrt(q_vv[testable])
     normalized = np.full(theta.shape, np.nan)
     normalized[observed] = w
-    critical = _critical_value(options.alpha)
+    critical = critical_value(options.alpha)
     # Data snooping names one suspect at a time: a gross error raises the w of observations
     # that share the pose with it, so only the largest |w| above the critical value counts.
     gross = np.zeros(len(x), dtype=bool)
