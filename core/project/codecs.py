@@ -120,7 +120,7 @@ class Registry:
         if table:
             hints = typing.get_type_hints(cls)
             for f in init_fields:
-                if hints[f.name] not in _SCALAR_TYPES:
+                if _column_kind(hints[f.name]) is None:
                     raise TypeError(
                         f"table type {cls.__name__}: field {f.name!r} must be str/int/float/bool"
                     )
@@ -150,6 +150,17 @@ class Registry:
 
     def names(self) -> list[str]:
         return sorted(self._by_name)
+
+
+def _column_kind(hint) -> type | None:
+    """The column type of a table field: str, int, float or bool (a Literal of str is str)."""
+    if hint in _SCALAR_TYPES:
+        return hint
+    if typing.get_origin(hint) is typing.Literal and all(
+        isinstance(a, str) for a in typing.get_args(hint)
+    ):
+        return str
+    return None
 
 
 REGISTRY = Registry()
@@ -454,7 +465,8 @@ class Writer:
     def _write_table(self, group, rows, spec: TypeSpec) -> None:
         hints = typing.get_type_hints(spec.cls)
         for name in spec.fields:
-            self._write_column(group, name, [getattr(r, name) for r in rows], hints[name])
+            kind = _column_kind(hints[name])
+            self._write_column(group, name, [getattr(r, name) for r in rows], kind)
         self.tag(
             group,
             {"container": "table", "type": spec.name, "version": spec.version, "length": len(rows)},
@@ -830,7 +842,7 @@ class Reader:
                 dsid = h5py.h5o.open(oid, name.encode())
             except H5_READ_ERRORS as error:
                 raise self._fail(column_path, error) from None
-            column = self._column(dsid, column_path, kinds[hints[name]])
+            column = self._column(dsid, column_path, kinds[_column_kind(hints[name])])
             if len(column) != length:
                 self.problem(column_path, f"has {len(column)} rows, not {length}")
                 raise DecodeError

@@ -13,6 +13,8 @@ handle (in the spool while capturing, in the project file once saved).
 from __future__ import annotations
 
 import getpass
+import hashlib
+import inspect
 import socket
 import threading
 import uuid
@@ -23,8 +25,10 @@ from types import MappingProxyType
 
 import numpy as np
 
+from core import helmert
 from core.array import ReceiverArray
 from core.capture.events import EventBlock
+from core.control_points import ControlPointSet, read_control_points
 from core.errors import InputError
 from core.project.rawevents import RawEvents
 from core.resection import DEFAULT_SIGMA, ResectionResult
@@ -227,6 +231,68 @@ class MeasuredPoint:
         raise InputError(f"Point {self.name} has no posture {posture_id}.")
 
 
+@dataclass(frozen=True, eq=False)
+class ControlPointRecord:
+    """Control points from the total station, with the file they came from."""
+
+    id: str
+    points: ControlPointSet
+    source_file: str = ""  # the file's name as imported
+    source_sha256: str = ""  # of the file's bytes, so the report can name exactly which
+    imported_utc: str = ""
+    notes: str = ""
+
+
+_DOCK_OPTIONS = frozenset(inspect.signature(helmert.estimate).parameters) - {
+    "source",
+    "target",
+    "scale",
+    "ids",
+    "use",
+}
+
+
+@dataclass(frozen=True)
+class DockingSettings:
+    """How a docking was solved: the scale (True: estimated, False: 1, a number: held) and
+    keyword options of :func:`core.helmert.dock` (robust, alpha, lock, covariances …)."""
+
+    scale: bool | float = True
+    options: Mapping = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        unknown = sorted(set(self.options) - _DOCK_OPTIONS)
+        if unknown:
+            raise InputError(f"Unknown docking option(s): {', '.join(unknown)}.")
+        object.__setattr__(self, "options", MappingProxyType(dict(self.options)))
+
+
+@dataclass(frozen=True, eq=False)
+class DockingRecord:
+    """A docking of the transmitter to control points: the inputs as solved, the settings,
+    and the estimate (parameters, covariance, per-point residuals and use, check table).
+
+    ``source`` holds the transmitter-frame points as they were docked (with covariances), so
+    that the docking can be solved again exactly; ``point_ids`` says which measured point
+    each came from; ``use`` maps point IDs to "docking", "check" or "off".
+    """
+
+    id: str
+    control_points_id: str
+    source: ControlPointSet
+    use: Mapping[str, str]
+    settings: DockingSettings
+    estimate: object | None = None
+    point_ids: Mapping[str, str] = field(default_factory=dict)
+    solved_utc: str = ""
+    label: str = ""
+    notes: str = ""
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "use", MappingProxyType(dict(self.use)))
+        object.__setattr__(self, "point_ids", MappingProxyType(dict(self.point_ids)))
+
+
 @dataclass(frozen=True)
 class LogEntry:
     """One thing the user did: when (UTC), who, on which computer, what, to what."""
@@ -254,8 +320,8 @@ class ProjectState:
     transmitters: Mapping[str, TransmitterRecord] = field(default_factory=dict)
     arrays: Mapping[str, ArrayRecord] = field(default_factory=dict)
     points: Mapping[str, MeasuredPoint] = field(default_factory=dict)
-    control_points: Mapping[str, object] = field(default_factory=dict)
-    dockings: Mapping[str, object] = field(default_factory=dict)
+    control_points: Mapping[str, ControlPointRecord] = field(default_factory=dict)
+    dockings: Mapping[str, DockingRecord] = field(default_factory=dict)
     networks: Mapping[str, object] = field(default_factory=dict)
     log: tuple[LogEntry, ...] = ()
     next_ids: Mapping[str, int] = field(default_factory=dict)
@@ -548,6 +614,74 @@ class Project:
             point = replace(self._get("points", point_id), estimate=estimate)
             self._update("points", point, "estimate point", point.name)
             return point
+
+    # ------------------------------------------------------------ control points, dockings
+    def import_control_points(self, path, **options) -> ControlPointRecord:
+        """Read a total-station file (CSV, TXT, GSI; see :mod:`core.control_points`) and keep
+        its points with the file's name and SHA-256. ``options`` go to the reader."""
+        from pathlib import Path
+
+        path = Path(path)
+        points = read_control_points(path, **options)
+        digest = hashlib.sha256(path.read_bytes()).hexdigest()
+        return self.add_control_points(points, source_file=path.name, source_sha256=digest)
+
+    def add_control_points(self, points: ControlPointSet, **fields) -> ControlPointRecord:
+        if not isinstance(points, ControlPointSet):
+            raise InputError("Control points must be a ControlPointSet.")
+        fields.setdefault("imported_utc", utc_now())
+        detail = f"{len(points)} points from {fields.get('source_file') or 'entry'}"
+        return self.add_record(
+            "control_points",
+            lambda record_id: ControlPointRecord(record_id, points, **fields),
+            "import control points",
+            detail,
+        )
+
+    def add_docking(
+        self,
+        control_points_id: str,
+        source: ControlPointSet,
+        *,
+        use=None,
+        settings: DockingSettings | None = None,
+        estimate=None,
+        point_ids=None,
+        label: str = "",
+    ) -> DockingRecord:
+        """Dock ``source`` (transmitter-frame points) to a control-point record; solved here
+        with :func:`core.project.solve.solve_docking` unless ``estimate`` is given."""
+        from core.project.solve import solve_docking
+
+        settings = settings or DockingSettings()
+        with self._lock:
+            target = self._get("control_points", control_points_id)
+            draft = DockingRecord(
+                "", control_points_id, source, dict(use or {}), settings, None, point_ids or {}
+            )
+            estimate = estimate if estimate is not None else solve_docking(draft, target.points)
+            record = self.add_record(
+                "dockings",
+                lambda record_id: replace(
+                    draft, id=record_id, estimate=estimate, solved_utc=utc_now(), label=label
+                ),
+                "dock to control points",
+                f"{control_points_id}, {len(source)} points",
+            )
+            return record
+
+    def replace_docking_solution(
+        self, docking_id: str, *, settings: DockingSettings, estimate, use=None
+    ) -> DockingRecord:
+        """Accept a re-solved docking (see :mod:`core.project.review`)."""
+        with self._lock:
+            record = self._get("dockings", docking_id)
+            changes = {"settings": settings, "estimate": estimate, "solved_utc": utc_now()}
+            if use is not None:
+                changes["use"] = dict(use)
+            updated = replace(record, **changes)
+            self._update("dockings", updated, "re-solve docking", f"scale {settings.scale}")
+            return updated
 
     # ------------------------------------------------------------ other collections
     def add_record(self, collection: str, make, action: str, detail: str = ""):

@@ -25,6 +25,7 @@ from core.project.codecs import H5_READ_ERRORS, DecodeError, Reader
 from core.project.errors import CorruptProjectError, Problem, ProjectFileError
 from core.project.lock import LockOwner, read_owner
 from core.project.rawevents import RawEvents
+from core.project.solve import solve_docking
 
 
 @dataclass(frozen=True, eq=False)
@@ -145,6 +146,14 @@ class ProjectReview:
             return records[record_id]
         except KeyError:
             raise ProjectFileError(self.path, f"The project has no {record_id}.") from None
+
+    # ------------------------------------------------------------ re-solving
+    def resolve_docking(self, docking_id: str, settings: model.DockingSettings | None = None):
+        """The docking solved again from its stored inputs — with its own settings (which
+        reproduces the stored estimate) or with ``settings``. Nothing is written."""
+        record = self.record("dockings", docking_id)
+        control_points = self.record("control_points", record.control_points_id)
+        return solve_docking(record, control_points.points, settings)
 
     def full_check(self) -> tuple[Problem, ...]:
         """Decode every record and read every raw event: all problems of the file at once."""

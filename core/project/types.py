@@ -7,6 +7,7 @@ version when its fields change and give the upgrade from the old field dict; a f
 
 from __future__ import annotations
 
+from core import control_points, helmert, helmert_transform
 from core.array import ReceiverArray
 from core.capture.events import EventBlock
 from core.project import model
@@ -21,6 +22,16 @@ register(ReceiverArray, "fieldcal.ReceiverArray", 1)
 register(ResectionResult, "fieldcal.ResectionResult", 1)
 register(EventBlock, "fieldcal.EventBlock", 1)
 
+# Total-station docking (issue 4: core/control_points.py, core/helmert.py).
+register(control_points.ImportIssue, "fieldcal.ImportIssue", 1, table=True)
+register(control_points.ImportReport, "fieldcal.ImportReport", 1)
+register(control_points.ControlPointSet, "fieldcal.ControlPointSet", 1)
+register(helmert_transform.Helmert, "fieldcal.Helmert", 1)
+register(helmert.CheckTable, "fieldcal.CheckTable", 1)
+register(helmert.PointTable, "fieldcal.PointTable", 1)
+register(helmert.LeaveOneOut, "fieldcal.LeaveOneOut", 1)
+register(helmert.HelmertEstimate, "fieldcal.HelmertEstimate", 1)
+
 # The project's own records (core/project/model.py).
 register(model.Instrument, "fieldcal.Instrument", 1, table=True)
 register(model.Metadata, "fieldcal.Metadata", 1)
@@ -30,4 +41,7 @@ register(model.SolveSettings, "fieldcal.SolveSettings", 1)
 register(model.Posture, "fieldcal.Posture", 1)
 register(model.ArrayRecord, "fieldcal.ArrayRecord", 1)
 register(model.MeasuredPoint, "fieldcal.MeasuredPoint", 1)
+register(model.ControlPointRecord, "fieldcal.ControlPointRecord", 1)
+register(model.DockingSettings, "fieldcal.DockingSettings", 1)
+register(model.DockingRecord, "fieldcal.DockingRecord", 1)
 register(model.LogEntry, "fieldcal.LogEntry", 1, table=True)

@@ -9,6 +9,8 @@ from collections.abc import Mapping
 import numpy as np
 
 from core.capture.events import EventBlock
+from core.control_points import ControlPointSet
+from core.helmert_transform import Helmert, rotation_from_angles
 from core.project import model
 from core.project.codecs import TAG_ATTR, write_text_attribute
 from core.project.rawevents import RawEvents
@@ -84,7 +86,39 @@ def build_project(
                 resection=resect(tx, array, angles, sigma=SIGMA),
                 label=f"posture {j + 1}",
             )
+    if points:
+        add_docking(project, rng)
     return project
+
+
+def add_docking(project: model.Project, rng: np.random.Generator) -> model.DockingRecord:
+    """Control points of a total station (000 Table 5's transform, 0.5 mm noise) and the
+    transmitter-frame points docked to them, one of them a check point."""
+    site_from_tx = Helmert(
+        rotation_from_angles([-0.024, -0.028, 0.889], "position_vector"),
+        [113526.6, 97152.5, 8704.9],
+        0.9988,
+    )
+    ids = tuple(f"CP{k}" for k in range(1, 7))
+    tx_points = np.column_stack(
+        [rng.uniform(-20000, 20000, 6), rng.uniform(-20000, 20000, 6), rng.uniform(-2000, 2000, 6)]
+    )
+    cov = np.broadcast_to(np.diag([0.5, 0.5, 0.5]) ** 2, (6, 3, 3))
+    site = site_from_tx.apply(tx_points) + rng.normal(scale=0.5, size=(6, 3))
+    measured = tx_points + rng.normal(scale=0.5, size=(6, 3))
+    cps = project.add_control_points(
+        ControlPointSet(ids, site, covariance=cov),
+        source_file="site_survey.gsi",
+        source_sha256="cd" * 32,
+    )
+    source = ControlPointSet(ids, measured, frame="tx", covariance=cov)
+    return project.add_docking(
+        cps.id,
+        source,
+        use={"CP6": "check"},
+        settings=model.DockingSettings(options={"leave_one_out": True}),
+        label="morning",
+    )
 
 
 def raw_block(rng: np.random.Generator, revolutions: int = 20) -> EventBlock:

@@ -6,7 +6,7 @@ import h5py
 import numpy as np
 import pytest
 
-from core.project import codecs, store
+from core.project import codecs, model, store
 from core.project.errors import ProjectFileError
 from core.project.review import ProjectReview
 from tests.core.project_fixtures import assert_same, build_project
@@ -95,3 +95,42 @@ def test_full_check_finds_what_the_quick_open_does_not_read(saved):
     review = ProjectReview.open(path)  # the summary does not read events: still opens
     assert review.summary.problems == ()
     assert [p.location for p in review.full_check()] == [f"/events/{block}"]
+
+
+def test_a_docking_re_solved_from_the_file_reproduces_the_stored_one(saved):
+    path, state = saved
+    review = ProjectReview.open(path)
+    (docking,) = review.summary.dockings
+    stored = state.dockings[docking.id]
+    assert_same(stored, docking)
+    assert_same(stored.estimate, review.resolve_docking(docking.id))
+    # Other settings give another answer, and the file is not touched.
+    before = path.read_bytes()
+    rigid = review.resolve_docking(docking.id, model.DockingSettings(scale=False))
+    assert rigid.scale == 1.0
+    assert docking.estimate.scale != 1.0
+    assert rigid.redundancy == docking.estimate.redundancy + 1
+    assert path.read_bytes() == before
+    cps = review.record("control_points", docking.control_points_id)
+    assert (cps.source_file, cps.source_sha256) == ("site_survey.gsi", "cd" * 32)
+    assert docking.estimate.check.ids == ("CP6",)
+
+
+def test_an_accepted_re_solve_changes_the_stored_docking_only_when_saved(saved):
+    path, _ = saved
+    document = store.open_project(path)
+    docking_id = next(iter(document.project.state.dockings))
+    review = ProjectReview.open(path)
+    settings = model.DockingSettings(scale=False)
+    rigid = review.resolve_docking(docking_id, settings)
+    document.project.replace_docking_solution(docking_id, settings=settings, estimate=rigid)
+    assert ProjectReview.open(path).record("dockings", docking_id).settings.scale is True
+    document.save()
+    document.close()
+    saved_again = ProjectReview.open(path).record("dockings", docking_id)
+    assert saved_again.settings.scale is False
+    assert_same(rigid, saved_again.estimate)
+    assert (
+        store.read_project_file(store.backup_path(path)).state.dockings[docking_id].settings.scale
+        is True
+    )

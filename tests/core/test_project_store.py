@@ -452,3 +452,20 @@ def test_a_changed_digit_in_a_stored_number_is_caught_by_a_checksum(saved):
     with pytest.raises(CorruptProjectError) as info:
         store.open_project(path)
     assert any("checksum" in p.message for p in info.value.problems)
+
+
+def test_control_points_are_imported_with_the_file_s_name_and_hash(tmp_path):
+    import hashlib
+    import pathlib
+
+    example = pathlib.Path(__file__).resolve().parents[2] / "resources/examples/control_points.csv"
+    project = build_project(np.random.default_rng(3), points=0)
+    record = project.import_control_points(example)
+    assert record.source_file == "control_points.csv"
+    assert record.source_sha256 == hashlib.sha256(example.read_bytes()).hexdigest()
+    assert record.points.report is not None
+    path = tmp_path / "cp.fieldcal"
+    store.create_project(path, project).close()
+    back = store.read_project_file(path).state.control_points[record.id]
+    assert_same(record, back)
+    assert project.state.log[-1].action == "import control points"
