@@ -62,6 +62,10 @@ class NewerSchemaError(ProjectFileError):
         super().__init__(path, message, hint)
 
 
+class UnsupportedSchemaError(ProjectFileError):
+    """The file is in a format so old that this program has no migration from it."""
+
+
 class ReadOnlyProjectError(ProjectFileError):
     """A save was asked of a project that was opened read-only."""
 

@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import importlib.metadata
 import itertools
+import json
+import uuid
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,13 +26,19 @@ from core.project import types as _types  # noqa: F401 — registers every stora
 from core.project.codecs import (
     H5_READ_ERRORS,
     REGISTRY,
+    TAG_ATTR,
     DecodeError,
     Reader,
     Writer,
     register,
     write_text_attribute,
 )
-from core.project.errors import NewerSchemaError, NotAProjectError, Problem
+from core.project.errors import (
+    NewerSchemaError,
+    NotAProjectError,
+    Problem,
+    UnsupportedSchemaError,
+)
 from core.project.rawevents import EVENTS_GROUP, InFile
 
 FORMAT_NAME = "FieldCal project"
@@ -468,19 +476,71 @@ def _catalog_key(catalog):
 
 
 # ---------------------------------------------------------------------------- migrations
-#: ``MIGRATIONS[v](source, target)`` copies a file of schema ``v`` (open read-only) into the
-#: empty in-memory file ``target`` in the layout of schema ``v + 1``. Raw-event datasets are
-#: never copied: ``target`` gets external links to them, so the original stays untouched
-#: and migrating an hour of capture costs no time or memory.
+#: ``MIGRATIONS[v](source, target)`` turns a file of schema ``v`` (open read-only) into the
+#: layout of schema ``v + 1`` in the empty in-memory file ``target``; it starts with
+#: :func:`copy_for_migration`, so raw events are never copied (``target`` links to them in
+#: the original) and migrating an hour of capture costs neither time nor memory. Schema 1 is
+#: the first: there is nothing to migrate yet, and the machinery is tested with a made-up
+#: schema 2 (tests/core/test_project_versions.py).
 MIGRATIONS: dict[int, Callable[[h5py.File, h5py.File], None]] = {}
+
+
+def copy_for_migration(source: h5py.File, target: h5py.File) -> None:
+    """The start of every migration: ``target`` gets all of ``source`` except the raw
+    events, which are replaced by references to them in the original file (so that nothing
+    large is copied and the original is never modified)."""
+    original = str(Path(source.filename).resolve())
+
+    def copy(src: h5py.Group, dst: h5py.Group) -> None:
+        for name, value in src.attrs.items():
+            dst.attrs[name] = value
+        for name in src:
+            item = src[name]
+            if isinstance(item, h5py.Group):
+                if src.name == "/" and name == EVENTS_GROUP:
+                    continue
+                copy(item, dst.create_group(name))
+                continue
+            tag = _tag_text(item)
+            if '"fieldcal.RawEvents"' in tag:
+                reference = dst.create_group(name)
+                fields = json.loads(tag)["fields"]
+                fields.update(
+                    count=int(item.shape[0]),
+                    location_kind="file",
+                    location_path=original,
+                    location_dataset=f"/{EVENTS_GROUP}/{fields['block_id']}",
+                )
+                write_text_attribute(
+                    reference,
+                    TAG_ATTR,
+                    json.dumps({"type": "fieldcal.RawEvents", "version": 1, "fields": fields}),
+                )
+            else:
+                src.copy(item, dst, name)
+
+    copy(source, target)
+
+
+def _tag_text(obj) -> str:
+    value = obj.attrs.get(TAG_ATTR, b"")
+    return value.decode("utf-8") if isinstance(value, bytes) else str(value)
 
 
 def migrate_in_memory(file: h5py.File, header: FileHeader, path) -> h5py.File:
     """An in-memory file holding ``file``'s project in the current layout."""
+    missing = [v for v in range(header.schema_version, SCHEMA_VERSION) if v not in MIGRATIONS]
+    if missing:
+        raise UnsupportedSchemaError(
+            path,
+            f"{Path(path).name} is in project format {header.schema_version} (written by "
+            f"FieldCal {header.program_version}), which this FieldCal can no longer read.",
+            "Open and save it with an intermediate FieldCal version first.",
+        )
     current = file
     for version in range(header.schema_version, SCHEMA_VERSION):
         target = h5py.File(
-            f"{Path(path).name}.schema{version + 1}",
+            f"{Path(path).name}.schema{version + 1}.{uuid.uuid4().hex}",
             "w",
             driver="core",
             backing_store=False,
