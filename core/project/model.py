@@ -572,9 +572,10 @@ class Project:
         fields :meth:`new_posture` takes."""
         with self._lock:
             point = self._get("points", point_id)
-            posture = (
-                self._posture_from(posture) if posture is not None else self.new_posture(**fields)
-            )
+            if posture is None:
+                self._check_references(fields.get("transmitter_id"), fields.get("array_id"))
+                posture = self.new_posture(**fields)
+            posture = self._posture_from(posture)
             self._check_posture(posture)
             updated = replace(point, postures=(*point.postures, posture))
             detail = f"{posture.id}, {posture.events.count} events"
@@ -744,12 +745,15 @@ class Project:
             raise InputError("Expected a Posture record (see Project.new_posture).")
         return posture
 
+    def _check_references(self, transmitter_id, array_id) -> None:
+        if transmitter_id not in self._state.transmitters:
+            raise InputError(f"The posture names an unknown transmitter {transmitter_id}.")
+        if array_id not in self._state.arrays:
+            raise InputError(f"The posture names an unknown receiver array {array_id}.")
+
     def _check_posture(self, posture: Posture, array_id: str | None = None) -> None:
         state = self._state
-        if posture.transmitter_id not in state.transmitters:
-            raise InputError(f"Posture {posture.id} names an unknown transmitter.")
-        if posture.array_id not in state.arrays:
-            raise InputError(f"Posture {posture.id} names an unknown receiver array.")
+        self._check_references(posture.transmitter_id, posture.array_id)
         if array_id is not None and posture.array_id != array_id:
             raise InputError(f"Posture {posture.id} was captured with another array.")
         if any(p.id == posture.id for _, p in state.postures()):
