@@ -159,10 +159,11 @@ def test_snapshots_taken_while_another_thread_changes_the_project_are_consistent
     stop = threading.Event()
 
     def crew():
-        k = 0
-        while not stop.is_set():
+        for k in range(300):  # a busy crew, bounded so the project stays small
+            if stop.is_set():
+                return
             project.add_point(f"T{k}")
-            k += 1
+            stop.wait(0.002)
 
     worker = threading.Thread(target=crew)
     worker.start()
