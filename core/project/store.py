@@ -602,9 +602,13 @@ def open_project(
     """
     path = Path(path).absolute()
     lock = None
+    cannot_lock = None
     if not read_only:
         sniff(path)
-        lock = ProjectLock.acquire(path, force=force_lock)
+        try:
+            lock = ProjectLock.acquire(path, force=force_lock)
+        except OSError as error:  # a read-only medium or folder: nobody can save here
+            cannot_lock = f"its folder cannot be written to ({error.strerror or error})"
     try:
         loaded = read_project_file(path)
         if loaded.errors and not (read_only and allow_problems):
@@ -629,6 +633,12 @@ def open_project(
                 lock = None
         elif read_only:
             reason = "opened for review"
+        elif cannot_lock is not None:
+            reason = cannot_lock
+            notices.append(
+                f"{path.name} is open read-only: {cannot_lock}. Use Save As to keep your "
+                "changes elsewhere."
+            )
         if loaded.migrated_from is not None:
             notices.append(
                 f"{path.name} is in the older project format {loaded.migrated_from}; it was "

@@ -469,3 +469,21 @@ def test_control_points_are_imported_with_the_file_s_name_and_hash(tmp_path):
     back = store.read_project_file(path).state.control_points[record.id]
     assert_same(record, back)
     assert project.state.log[-1].action == "import control points"
+
+
+def test_a_project_on_a_read_only_medium_opens_read_only_with_a_word_why(saved, monkeypatch):
+    path, _ = saved
+    real = os.open
+
+    def refuse_lock(name, flags, *args):
+        if str(name).endswith(".lock") and flags & os.O_CREAT:
+            raise PermissionError(errno.EROFS, "Read-only file system")
+        return real(name, flags, *args)
+
+    monkeypatch.setattr(os, "open", refuse_lock)
+    document = store.open_project(path)
+    assert document.read_only
+    assert "cannot be written to" in document.read_only_reason
+    assert any("Save As" in n for n in document.notices)
+    with pytest.raises(ReadOnlyProjectError):
+        document.save()
