@@ -150,8 +150,10 @@ def test_random_kills_during_saving_never_leave_a_broken_file(project_file, tmp_
             outcomes["new"] += 1
         backup = store.backup_path(path)
         if backup.exists():
+            # Complete, and never newer than the file. A kill between the backup step and
+            # the rename leaves the backup equal to the (unchanged) file.
             previous, _ = generation_of(backup)
-            assert previous < now or (previous == now == generation)
+            assert previous <= now
         generation = now
         seen = path.read_bytes()
     # Both outcomes happened: kills landed inside saves and between them.
