@@ -417,6 +417,57 @@ class Transmitter:
         n_theta = self.normals_at(np.asarray(angles, dtype=float).reshape(-1, 2))
         return np.einsum("nji,ni->nj", n_theta, P) + self.offsets
 
+    # ------------------------------------------------------------------ internal parameters
+    def inclination_plane_jacobian(self, points_tx, angles) -> np.ndarray:
+        """Derivatives of the plane equations f_j = n_j(θ_j)·P + d_j with respect to 001's
+        internal parameters q = (φ1, φ2, θoff, Δz), at given scan angles: (N, 2, 4).
+
+        This is the Jacobian of 001's own residuals (eqs 22–23, 28) in the internal
+        parameters. Plane 1 depends on φ1 only, plane 2 on φ2, θoff and Δz. Requires the
+        standard frame (see :meth:`to_inclinations`).
+        """
+        phi1, phi2, theta_off, delta_z = self.to_inclinations()
+        P = np.asarray(points_tx, dtype=float).reshape(-1, 3)
+        th = np.asarray(angles, dtype=float).reshape(-1, 2)
+        # Our normals are −n_001 (eqs 3–4) and d2 = Δz sin φ2; these are their derivatives
+        # at the strobe, before the head's rotation Rz(sθ).
+        s1, c1 = np.sin(phi1), np.cos(phi1)
+        s2, c2 = np.sin(phi2), np.cos(phi2)
+        so, co = np.sin(theta_off), np.cos(theta_off)
+        dn1_dphi1 = np.array([0.0, s1, -c1])
+        dn2_dphi2 = np.array([-so * s2, co * s2, -c2])
+        dn2_dtheta_off = np.array([co * c2, so * c2, 0.0])
+
+        def swept(v, theta):  # (Rz(sθ) v)·P for a fixed 3-vector v
+            cos_t = np.cos(theta)
+            sin_t = self.rotation_sign * np.sin(theta)
+            x = v[0] * cos_t - v[1] * sin_t
+            y = v[0] * sin_t + v[1] * cos_t
+            return x * P[:, 0] + y * P[:, 1] + v[2] * P[:, 2]
+
+        out = np.zeros((len(P), 2, 4))
+        out[:, 0, 0] = swept(dn1_dphi1, th[:, 0])
+        out[:, 1, 1] = swept(dn2_dphi2, th[:, 1]) + delta_z * c2
+        out[:, 1, 2] = swept(dn2_dtheta_off, th[:, 1])
+        out[:, 1, 3] = s2
+        return out
+
+    def inclination_jacobian(self, points_tx) -> tuple[np.ndarray, np.ndarray]:
+        """Scan angles and their derivatives with respect to q = (φ1, φ2, θoff, Δz).
+
+        Returns ``(theta, dtheta_dq)`` with shapes (N, 2) and (N, 2, 4). By the implicit
+        function theorem on f_j(θ, q) = 0: ∂θ_j/∂q = −(∂f_j/∂q) / (∂f_j/∂θ), and
+        ∂f_j/∂θ = s g_j with g_j = (ẑ × n_j(θ_j))·P (see :meth:`angle_jacobian`).
+        Unreachable points give NaN rows.
+        """
+        P = np.asarray(points_tx, dtype=float).reshape(-1, 3)
+        theta, g, reachable = self._roots(P)
+        if not reachable.all():
+            theta = np.where(reachable, theta, np.nan)
+            g = np.where(reachable, g, np.nan)
+        df_dq = self.inclination_plane_jacobian(P, theta)
+        return theta, df_dq * (-self.rotation_sign / g)[..., None]
+
     # ------------------------------------------------------------------ inverse model
     def rays(self, angles) -> tuple[np.ndarray, np.ndarray]:
         """The line on which a receiver lies, from its scan angles (θ1, θ2).

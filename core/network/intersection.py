@@ -1,0 +1,507 @@
+"""Intersection: receiver positions from two or more transmitters with known poses.
+
+Observations: scan angles θ_sj of receiver point m from station s (plane j = 1, 2), NaN
+where a fan did not reach it. Every observed angle puts the point on a plane in the world
+frame (001 eqs 16–20): n_w·p + d_w = 0 with n_w = R n_j(θ), d_w = d_j − n_w·t.
+
+* ``method="linear"``: 001's coplanar (bundle) solution — the planes stacked as A p = B
+  (eq 21) and solved by unweighted least squares (eq 15). It is the initial value of the
+  maximum-likelihood solution and the paper's form for comparison.
+* ``method="ml"`` (default): maximum likelihood for angle noise. The residual is the angle
+  θ_measured − θ_predicted(p), weighted by 1/σ, minimized by Gauss–Newton from the linear
+  solution; the covariance is (JᵀWJ)⁻¹, which is the Cramér–Rao bound for this model. The
+  linear solution weighs every plane alike, so a far transmitter's planes — whose distance
+  error grows with range — count as much as a near one's; that is what ML corrects.
+* ``robust="igg"`` / ``"huber"``: iteratively reweighted least squares on top (001 eqs
+  37–42 with the constants and standardization of :mod:`core.network.robust`). With
+  ``method="linear"`` this is the paper's eq 41; with ``method="ml"`` the same weights act
+  on the angle residuals. Without gross errors every weight stays 1 and the result is the
+  plain one.
+
+Everything is vectorized over the points: ``angles`` may be (S, N, 2) or (S, *batch, 2),
+e.g. (S, epochs, receivers, 2) for a live stream; stations are looped over, points never.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from core.errors import InputError, TooFewObservationsError
+from core.network.robust import MIN_SCALE_SAMPLE, RobustWeights, mad_scale, robust_weights
+from core.network.stations import Station, as_stations
+from core.resection import DEFAULT_SIGMA
+from core.transmitter import wrap_angle
+
+# Eigenvalue ratio of the 3×3 normal matrix below which a point counts as undetermined: its
+# worst direction is ~30 000 times less certain than its best (its planes nearly share a
+# line — one station only, or a point on the baseline, fixed by Δz alone).
+_SINGULAR_RATIO = 1e-9
+# Smallest redundancy number for which a residual can be tested (standardized).
+_MIN_REDUNDANCY_NUMBER = 1e-6
+_MAX_GN_ITERATIONS = 30
+_MAX_ROBUST_ITERATIONS = 100
+_STEP_TOL = 1e-10  # relative to 1 + |p|
+_WEIGHT_TOL = 1e-6  # robust weights that change less than this have settled
+_SETTLED_MOVE = 1e-3  # a reweighted point that moves less than this many σ has settled
+
+
+@dataclass(frozen=True, eq=False)
+class IntersectionResult:
+    """Intersected points with their uncertainty and per-observation diagnostics.
+
+    Shapes: ``B`` is the batch shape of the input angles (S, *B, 2), usually (N,).
+
+    Attributes:
+        points: (*B, 3) positions in the world frame, mm; NaN where not determined.
+        covariances: (*B, 3, 3) in mm², from the a-priori angle sigmas and the final
+            weights: (JᵀWJ)⁻¹ (the Cramér–Rao bound for ``method="ml"``). Not scaled by the
+            variance factor — with two stations a point has one redundant observation, far
+            too few to estimate a variance from.
+        residuals: (S, *B, 2) θ_measured − θ_predicted in rad (NaN where unobserved).
+        residuals_mm: (S, *B, 2) signed point-to-plane distances in mm (001 eq 37's e).
+        normalized_residuals: (S, *B, 2) standardized residuals v / (σ √q) (Baarda's w).
+        weights: (S, *B, 2) final robust weights: 1 kept, (0, 1) down-weighted, 0 rejected.
+        variance_factors: (*B,) Σ w v²/σ² divided by the redundancy (NaN without redundancy).
+        redundancy: (*B,) used observations minus 3.
+        determined: (*B,) False where the observations cannot fix the point (fewer than
+            three independent planes: one station only, or the point on a baseline).
+        unresolved: (*B,) True where a gross error was detected but cannot be located: every
+            observation of the point looks equally wrong (always so with two stations and
+            one redundant observation). The point is the unweighted solution; a live stream
+            should drop it.
+        converged: (*B,) False where Gauss–Newton or the reweighting did not settle.
+        method: "linear" or "ml"; robust: "none", "igg" or "huber".
+        scale: σ0 the standardized residuals were divided by (1: a-priori sigmas trusted).
+        iterations: Gauss–Newton iterations of the last solve (the most any point took).
+        robust_iterations: reweighting rounds.
+    """
+
+    points: np.ndarray
+    covariances: np.ndarray
+    residuals: np.ndarray
+    residuals_mm: np.ndarray
+    normalized_residuals: np.ndarray
+    weights: np.ndarray
+    variance_factors: np.ndarray
+    redundancy: np.ndarray
+    determined: np.ndarray
+    unresolved: np.ndarray
+    converged: np.ndarray
+    method: str
+    robust: str
+    scale: float
+    iterations: int
+    robust_iterations: int
+
+    @property
+    def std(self) -> np.ndarray:
+        """(*B, 3) standard deviations of the coordinates, mm."""
+        return np.sqrt(np.einsum("...ii->...i", self.covariances))
+
+    @property
+    def rejected(self) -> np.ndarray:
+        """(S, *B, 2) observations given zero weight by the robust estimator."""
+        return self.weights == 0.0
+
+
+# ---------------------------------------------------------------------------- input
+def _prepare(stations, angles, sigma):
+    stations = as_stations(stations)
+    S = len(stations)
+    theta = np.array(angles, dtype=float)
+    if theta.ndim < 2 or theta.shape[0] != S or theta.shape[-1] != 2:
+        raise InputError(
+            f"Angles must have shape ({S}, N, 2) — one (θ1, θ2) pair per station and point "
+            f"— or ({S}, ..., 2) for a batch; got {theta.shape}."
+        )
+    if np.any(np.isinf(theta)):
+        raise InputError("Scan angles contain infinity.", "Check the capture for corrupt events.")
+    batch_shape = theta.shape[1:-1]
+    sig = np.asarray(sigma, dtype=float)
+    if sig.ndim == 1 and sig.size == S and theta.ndim > 2:
+        sig = sig.reshape(S, *([1] * (theta.ndim - 1)))
+    try:
+        sig = np.broadcast_to(sig, theta.shape)
+    except ValueError:
+        raise InputError(
+            f"Angle sigmas of shape {np.shape(sigma)} do not fit angles of shape {theta.shape}.",
+            "Give one sigma, one per station, or one per angle.",
+        ) from None
+    observed = np.isfinite(theta)
+    if np.any(~np.isfinite(sig[observed])) or np.any(sig[observed] <= 0):
+        raise InputError("Angle sigmas must be positive and finite.")
+    M = int(np.prod(batch_shape)) if batch_shape else 1
+    return (
+        stations,
+        theta.reshape(S, M, 2),
+        np.ascontiguousarray(sig.reshape(S, M, 2)),
+        batch_shape,
+    )
+
+
+# ---------------------------------------------------------------------------- 3×3 algebra
+def _solve_normal(H: np.ndarray, g: np.ndarray):
+    """Solve H x = g for stacks of symmetric 3×3 systems; returns (x, H⁻¹, determined).
+
+    Closed-form (adjugate) inverse: an order of magnitude faster than LAPACK for 3×3 stacks.
+    A point counts as determined when 27 det H / tr(H)³ — a lower bound on 27 λmin/λmax —
+    exceeds the singularity ratio.
+    """
+    a, b, c = H[:, 0, 0], H[:, 0, 1], H[:, 0, 2]
+    d, e, f = H[:, 1, 1], H[:, 1, 2], H[:, 2, 2]
+    adj = np.empty_like(H)
+    adj[:, 0, 0] = d * f - e * e
+    adj[:, 0, 1] = adj[:, 1, 0] = c * e - b * f
+    adj[:, 0, 2] = adj[:, 2, 0] = b * e - c * d
+    adj[:, 1, 1] = a * f - c * c
+    adj[:, 1, 2] = adj[:, 2, 1] = b * c - a * e
+    adj[:, 2, 2] = a * d - b * b
+    det = a * adj[:, 0, 0] + b * adj[:, 0, 1] + c * adj[:, 0, 2]
+    trace = a + d + f
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        determined = (trace > 0) & (27.0 * det > _SINGULAR_RATIO * trace**3)
+        H_inv = adj / np.where(determined, det, np.nan)[:, None, None]
+    x = np.einsum("mab,mb->ma", H_inv, g)
+    return x, H_inv, determined
+
+
+def _normal_equations(J: np.ndarray, r: np.ndarray, w: np.ndarray):
+    """JᵀWJ (M, 3, 3) and JᵀWr (M, 3) from J (S, M, 2, 3), r and w (S, M, 2)."""
+    Jw = J * w[..., None]
+    H = np.einsum("smja,smjb->mab", Jw, J)
+    g = np.einsum("smja,smj->ma", Jw, r)
+    return H, g
+
+
+# ---------------------------------------------------------------------------- models
+def _planes(stations: tuple[Station, ...], theta: np.ndarray):
+    """World planes (S, M, 2, 3) and offsets (S, M, 2) of all observations (0 unobserved)."""
+    S, M = theta.shape[:2]
+    normals = np.zeros((S, M, 2, 3))
+    offsets = np.zeros((S, M, 2))
+    observed = np.isfinite(theta)
+    for s, station in enumerate(stations):
+        n, d = station.planes(np.where(observed[s], theta[s], 0.0))
+        normals[s] = np.where(observed[s][..., None], n, 0.0)
+        offsets[s] = np.where(observed[s], d, 0.0)
+    return normals, offsets
+
+
+def _linear_solution(normals, offsets, w):
+    """001 eq 15 (with eq 41's weights w): p = (AᵀWA)⁻¹ AᵀW B, rows a = n_w, b = −d_w."""
+    H, g = _normal_equations(normals, -offsets, w)
+    return _solve_normal(H, g)
+
+
+def _angle_model(stations, theta, inv_sigma, points, observed):
+    """Weighted angle residuals r = (θ − θ̂)/σ (S, M, 2), their Jacobian ∂θ̂/∂p / σ
+    (S, M, 2, 3) and a mask (M,) of points where an observed fan cannot reach the point."""
+    S, M = theta.shape[:2]
+    r = np.zeros((S, M, 2))
+    J = np.zeros((S, M, 2, 3))
+    unreachable = np.zeros(M, dtype=bool)
+    finite = np.all(np.isfinite(points), axis=1)
+    safe = np.where(finite[:, None], points, 0.0)
+    for s, station in enumerate(stations):
+        predicted, dtheta = station.angle_jacobian(safe)
+        lost = observed[s] & ~np.isfinite(predicted)
+        unreachable |= lost.any(axis=1)
+        use = observed[s] & ~lost
+        r[s] = np.where(use, wrap_angle(theta[s] - np.where(use, predicted, 0.0)), 0.0)
+        J[s] = np.where(use[..., None], dtheta, 0.0)
+    r *= inv_sigma
+    J *= inv_sigma[..., None]
+    return r, J, unreachable | ~finite
+
+
+def _gauss_newton(stations, theta, inv_sigma, observed, w, start, active):
+    """Per-point Gauss–Newton on the weighted angle residuals, vectorized over points.
+
+    A step that raises a point's cost (or moves it beyond a fan) is halved for that point
+    only. Returns (points, r, J, converged, iterations).
+    """
+    P = start.copy()
+    r, J, bad = _angle_model(stations, theta, inv_sigma, P, observed)
+    cost = np.where(bad, np.inf, np.einsum("smj,smj->m", w, r * r))
+    damping = np.ones(len(P))
+    active = active & ~bad
+    converged = ~active
+    iterations = 0
+    while iterations < _MAX_GN_ITERATIONS:
+        idx = np.flatnonzero(active & ~converged)
+        if idx.size == 0:
+            break
+        iterations += 1
+        H, g = _normal_equations(J[:, idx], r[:, idx], w[:, idx])
+        full_step, _, ok = _solve_normal(H, g)
+        full_step = np.where(ok[:, None], full_step, 0.0)
+        step = full_step * damping[idx, None]
+        trial = P[idx] + step
+        r_t, J_t, bad_t = _angle_model(
+            stations, theta[:, idx], inv_sigma[:, idx], trial, observed[:, idx]
+        )
+        cost_t = np.where(bad_t, np.inf, np.einsum("smj,smj->m", w[:, idx], r_t * r_t))
+        better = cost_t <= cost[idx]
+        accepted = idx[better]
+        P[accepted] = trial[better]
+        r[:, accepted] = r_t[:, better]
+        J[:, accepted] = J_t[:, better]
+        # At the minimum a full step is below rounding and may not lower the cost: stop
+        # on the size of the Gauss–Newton step itself, not only on accepted steps.
+        scale = 1.0 + np.linalg.norm(P[idx], axis=1)
+        small = np.linalg.norm(full_step, axis=1) <= _STEP_TOL * scale
+        cost[accepted] = cost_t[better]
+        damping[idx] = np.where(better, np.minimum(1.0, damping[idx] * 2.0), damping[idx] * 0.5)
+        converged[idx] |= small | ~ok | (damping[idx] < 1e-6)
+    return P, r, J, converged & active, iterations
+
+
+def _by_point(reweight, u, current, J, w, H_inv):
+    """Apply a robust ``reweight`` (see :meth:`RobustWeights.reweight`) to arrays laid out
+    (S, M, 2), with the correlations of the standardized residuals from J, w and H⁻¹."""
+    S, M = u.shape[:2]
+
+    def flat(a):
+        return np.moveaxis(a, 2, 1).reshape(2 * S, M, *a.shape[3:])
+
+    Jf, wf = flat(J), flat(w)
+    columns = np.arange(M)
+
+    def correlation(a, b):
+        Ja, Jb = Jf[a, columns], Jf[b, columns]
+        wa, wb = wf[a, columns], wf[b, columns]
+        Ha = np.einsum("mab,mb->ma", H_inv, Ja)
+        Hb = np.einsum("mab,mb->ma", H_inv, Jb)
+        qa = 1.0 - wa * np.einsum("ma,ma->m", Ja, Ha)
+        qb = 1.0 - wb * np.einsum("ma,ma->m", Jb, Hb)
+        qab = -np.sqrt(wa * wb) * np.einsum("ma,ma->m", Ja, Hb)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.nan_to_num(qab / np.sqrt(np.maximum(qa * qb, 0.0)), nan=1.0)
+
+    weights, inseparable = reweight(flat(u), flat(current), correlation)
+    return weights.reshape(S, 2, M).transpose(0, 2, 1), inseparable
+
+
+def _redundancy_numbers(J, w, H_inv):
+    """q = 1 − w J H⁻¹ Jᵀ per observation (S, M, 2): the share of an observation's own
+    error that shows in its residual."""
+    h = np.einsum("smja,mab,smjb->smj", J, np.nan_to_num(H_inv), J) * w
+    return 1.0 - h
+
+
+# ---------------------------------------------------------------------------- public API
+def intersect(
+    stations,
+    angles,
+    robust: str | RobustWeights | None = None,
+    *,
+    sigma=DEFAULT_SIGMA,
+    method: Literal["ml", "linear"] = "ml",
+    scale: Literal["apriori", "mad"] = "apriori",
+) -> IntersectionResult:
+    """Receiver positions from scan angles of stations with known poses.
+
+    Args:
+        stations: list of :class:`Station` or ``(transmitter, rotation, translation)`` with
+            the pose ``world_from_tx`` (mm).
+        angles: (S, N, 2) scan angles in rad, NaN where unseen; or (S, *batch, 2).
+        robust: None (plain least squares), "igg" (001 eq 42) or "huber".
+        sigma: a-priori standard deviation of one scan angle (rad): a scalar, one per
+            station (S,), or an array broadcastable to ``angles``.
+        method: "ml" (angle-domain maximum likelihood, default) or "linear" (001 eq 15).
+        scale: how the robust weights standardize: "apriori" trusts ``sigma`` (σ0 = 1);
+            "mad" estimates σ0 from the median absolute standardized residual of the whole
+            batch (needs at least 20 testable residuals, else the a-priori one is used).
+
+    Points whose observations cannot fix them are NaN with ``determined`` False; if no
+    point at all can be determined, :class:`TooFewObservationsError` is raised.
+    """
+    if method not in ("ml", "linear"):
+        raise InputError(f"Unknown intersection method {method!r}; use 'ml' or 'linear'.")
+    if scale not in ("apriori", "mad"):
+        raise InputError(f"Unknown scale {scale!r}; use 'apriori' or 'mad'.")
+    weight_fn = robust_weights(robust)
+    stations, theta, sig, batch_shape = _prepare(stations, angles, sigma)
+    S, M = theta.shape[:2]
+    if S < 2:
+        raise TooFewObservationsError(
+            "Intersection needs at least two stations; one transmitter gives only a line.",
+            "Add a second transmitter that sees the receivers.",
+        )
+    observed = np.isfinite(theta)
+    inv_sigma = np.where(observed, 1.0 / sig, 0.0)
+    normals, offsets = _planes(stations, theta)
+
+    def solve(idx, w_sub, start):
+        """Estimate the points ``idx`` with weights ``w_sub`` (S, len(idx), 2).
+
+        Returns (P, r, J, H_inv, determined, converged, iterations) for those points.
+        """
+        th, inv_s, obs = theta[:, idx], inv_sigma[:, idx], observed[:, idx]
+        P_lin, _, det_lin = _linear_solution(normals[:, idx], offsets[:, idx], w_sub)
+        if method == "linear":
+            P = P_lin
+            r, J, bad = _angle_model(stations, th, inv_s, P, obs)
+            converged, iters = det_lin & ~bad, 1
+        else:
+            begin = np.where(np.isfinite(start), start, P_lin)
+            P, r, J, converged, iters = _gauss_newton(
+                stations, th, inv_s, obs, w_sub, begin, det_lin
+            )
+        H, _ = _normal_equations(J, np.zeros_like(r), w_sub)
+        _, H_inv, determined = _solve_normal(H, np.zeros((len(idx), 3)))
+        determined &= det_lin
+        return P, r, J, H_inv, determined, converged & determined, iters
+
+    def standardized(idx, P, r, J, w_sub, H_inv):
+        if method == "ml":
+            q = _redundancy_numbers(J, w_sub, H_inv)
+            testable = q > _MIN_REDUNDANCY_NUMBER
+            return np.where(testable, r / np.sqrt(np.where(testable, q, 1.0)), np.nan)
+        # 001 eq 41's residuals are plane distances e with σ_e = σ_θ × lever arm, and the hat
+        # matrix is that of the (unweighted) estimator actually used.
+        n, d, obs = normals[:, idx], offsets[:, idx], observed[:, idx]
+        e = np.einsum("smja,ma->smj", n, np.nan_to_num(P)) + d
+        lever = 1.0 / np.maximum(np.linalg.norm(J, axis=-1), 1e-300)  # σ_e / σ_θ, in units
+        Hl, _ = _normal_equations(n, np.zeros_like(e), w_sub)
+        _, Hl_inv, _ = _solve_normal(Hl, np.zeros((len(idx), 3)))
+        q = _redundancy_numbers(n, w_sub, Hl_inv)
+        testable = obs & (q > _MIN_REDUNDANCY_NUMBER)
+        return np.where(testable, e / lever / np.sqrt(np.where(testable, q, 1.0)), np.nan)
+
+    everything = np.arange(M)
+    w = observed.astype(float)
+    P, r, J, H_inv, determined, converged, iterations = solve(
+        everything, w, np.full((M, 3), np.nan)
+    )
+    if not determined.any():
+        raise TooFewObservationsError(
+            "No point is determined: each needs fans of at least two stations, and the "
+            "point must not lie on the line through them.",
+            "Check that the receivers are seen by two or more transmitters.",
+        )
+    u = standardized(everything, P, r, J, w, H_inv)
+    unresolved = np.zeros(M, dtype=bool)
+    sigma0 = 1.0
+    robust_iterations = 0
+    if weight_fn is not None:
+        if scale == "mad":
+            testable = u[:, determined][np.isfinite(u[:, determined])]
+            if testable.size >= MIN_SCALE_SAMPLE:
+                sigma0 = mad_scale(testable)
+        # A redescending function (IGG rejects) needs a robust start: least squares smears a
+        # gross error over the other residuals, and rejecting on those would throw good
+        # observations away. So the monotone part (Huber with the same k0, a convex problem)
+        # runs to convergence first, then the full weight function.
+        phases = (
+            [weight_fn]
+            if weight_fn.k1 is None
+            else [RobustWeights("huber", weight_fn.k0), weight_fn]
+        )
+        for phase in phases:
+            fallback = w.copy()
+            pending = determined & ~unresolved
+            rounds = 0
+            while pending.any() and rounds < _MAX_ROBUST_ITERATIONS:
+                idx = np.flatnonzero(pending)
+                w_new, inseparable = _by_point(
+                    phase.reweight, u[:, idx] / sigma0, w[:, idx], J[:, idx], w[:, idx], H_inv[idx]
+                )
+                w_new *= observed[:, idx]
+                # A point whose gross error cannot be located — the suspects are inseparable,
+                # or the reweighted planes no longer fix the point — keeps the weights it had
+                # before this phase and is flagged.
+                Hn, _ = _normal_equations(normals[:, idx], np.zeros_like(w_new), w_new)
+                _, _, still = _solve_normal(Hn, np.zeros((len(idx), 3)))
+                lost = inseparable | ~still
+                unresolved[idx[lost]] = True
+                w_new[:, lost] = fallback[:, idx[lost]]
+                changed = np.max(np.abs(w_new - w[:, idx]), axis=(0, 2)) > _WEIGHT_TOL
+                pending[idx[~changed | lost]] = False  # a flagged point is final
+                idx, w_new = idx[changed], w_new[:, changed]
+                if idx.size == 0:
+                    break
+                rounds += 1
+                robust_iterations += 1
+                w[:, idx] = w_new
+                P_i, r_i, J_i, H_i, det_i, conv_i, iterations = solve(idx, w_new, P[idx])
+                # Reweighting converges linearly; stop a point once it moves by less than a
+                # thousandth of its standard deviation, whatever its weights still do.
+                move2 = np.sum((P_i - P[idx]) ** 2, axis=1)
+                variance = np.trace(H_i, axis1=1, axis2=2) / 3.0
+                with np.errstate(invalid="ignore"):
+                    pending[idx[move2 < _SETTLED_MOVE**2 * variance]] = False
+                P[idx], r[:, idx], J[:, idx], H_inv[idx] = P_i, r_i, J_i, H_i
+                determined[idx] &= det_i
+                converged[idx] = conv_i
+                u[:, idx] = standardized(idx, P_i, r_i, J_i, w_new, H_i)
+            # Weights still changing after the last round mean the reweighting oscillates.
+            converged &= ~pending
+    normalized = u
+
+    predicted_ok = np.isfinite(P).all(axis=1)
+    residuals = np.where(observed, r / np.where(observed, inv_sigma, 1.0), np.nan)
+    residuals_mm = np.einsum("smja,ma->smj", normals, np.nan_to_num(P)) + offsets
+    residuals_mm = np.where(observed, residuals_mm, np.nan)
+    used = (w > 0) & observed
+    redundancy = used.sum(axis=(0, 2)) - 3
+    chi2 = np.einsum("smj,smj->m", w, r * r)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        variance_factors = np.where(redundancy > 0, chi2 / redundancy, np.nan)
+    variance_factors[~determined] = np.nan
+    P = np.where((determined & predicted_ok)[:, None], P, np.nan)
+    covariances = np.where(determined[:, None, None], H_inv, np.nan)
+
+    def out(a, lead=()):
+        return a.reshape(*lead, *batch_shape, *a.shape[len(lead) + 1 :])
+
+    return IntersectionResult(
+        points=out(P),
+        covariances=out(covariances),
+        residuals=out(residuals, (S,)),
+        residuals_mm=out(residuals_mm, (S,)),
+        normalized_residuals=out(np.where(observed, normalized, np.nan), (S,)),
+        weights=out(np.where(observed, w, np.nan), (S,)),
+        variance_factors=out(variance_factors),
+        redundancy=out(redundancy),
+        determined=out(determined),
+        unresolved=out(unresolved),
+        converged=out(converged),
+        method=method,
+        robust="none" if weight_fn is None else weight_fn.name,
+        scale=float(sigma0),
+        iterations=int(iterations),
+        robust_iterations=int(robust_iterations),
+    )
+
+
+def predict_covariance(stations, points, sigma=DEFAULT_SIGMA) -> np.ndarray:
+    """Covariance (N, 3, 3) in mm² that ML intersection will have at ``points`` (N, 3).
+
+    From the station poses and the angle sigma alone, no simulated data: (Σ JᵀJ/σ²)⁻¹ over
+    every fan that reaches the point (including a transmitter's ``max_elevation``), i.e. the
+    Cramér–Rao bound. NaN where the fans that reach a point cannot fix it. ``sigma`` is a
+    scalar, one per station (S,), or an array (S, N, 2).
+    """
+    stations = as_stations(stations)
+    P = np.asarray(points, dtype=float)
+    if P.ndim != 2 or P.shape[1] != 3 or not np.all(np.isfinite(P)):
+        raise InputError(f"Points must be a finite (N, 3) array in mm; got shape {P.shape}.")
+    S, N = len(stations), len(P)
+    sig = np.asarray(sigma, dtype=float)
+    if sig.ndim == 1 and sig.size == S:
+        sig = sig[:, None, None]
+    sig = np.broadcast_to(sig, (S, N, 2))
+    if np.any(~np.isfinite(sig)) or np.any(sig <= 0):
+        raise InputError("Angle sigmas must be positive and finite.")
+    J = np.zeros((S, N, 2, 3))
+    for s, station in enumerate(stations):
+        seen = np.isfinite(station.predict_angles(P))
+        _, dtheta = station.angle_jacobian(P)
+        J[s] = np.where(seen[..., None], dtheta / sig[s][..., None], 0.0)
+    H, _ = _normal_equations(J, np.zeros((S, N, 2)), np.ones((S, N, 2)))
+    _, H_inv, _ = _solve_normal(H, np.zeros((N, 3)))
+    return H_inv

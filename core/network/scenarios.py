@@ -1,0 +1,170 @@
+"""The acceptance scene of seed 001 (Hao et al. 2021, §V.A, Tables I–VIII), always seeded.
+
+Table I: two transmitters with the same internal parameters, T1 at the origin and T2 10 m
+along X, both with attitude 0 — so the world frame of the table *is* 001's gauge (T1's
+origin and axes, X towards T2). The calibration frame has six receivers whose fifteen
+distances Table I lists; they are the corners of a 400 mm × 600 mm grid in the plane
+Y = 10 m, which is what the coordinate-constraint scheme's R1–R5 (plus R6, implied by the
+distances) spell out. The test receivers are the six positions of Table V.
+
+**Scan-angle error.** Table I gives "15 + 0×randn" with the unit printed as degrees; the
+issue fixes the unit as arc-seconds (15° would put the receivers metres off, and the
+tables show about 1 mm). 001 models the system's errors as errors of θ1 and θ2 only
+(§V.A), so FieldCal reads the constant part as a bias added to *both* scan angles of
+*every* transmitter, and ``rand`` (§V.A.3: 15″ + 5″×rand) as MATLAB's rand, uniform on
+[0, 1) — the footnote defines randn for a normal deviate, so rand is the other MATLAB
+generator. Two consequences the paper does not draw, which :mod:`bench.bench_network`
+measures:
+
+* A bias common to θ1 and θ2 is a turn of the head: it is indistinguishable from a
+  rotation of the transmitter about its axis. A calibration that estimates the poses
+  absorbs it completely, and positions computed with the calibrated stations carry no
+  error from it. Positions computed with the *true* stations do: about 0.9 mm at the
+  test receivers, the size of the errors of 001's Tables III and V.
+* 15″ + 5″×rand is bounded: it contains no gross error, so a robust estimator has
+  nothing to reject in it. The gross-error experiment therefore adds explicit
+  interference (:class:`Interference`) on top, and says so.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from itertools import combinations
+
+import numpy as np
+
+from core.network.stations import Station
+from core.transmitter import Transmitter
+
+ARCSEC = np.pi / 180 / 3600
+DEG = np.pi / 180
+
+#: 001 Table I internal parameters, shared by T1 and T2: φ1, φ2, θoff (rad), Δz (mm).
+TABLE_I_INTERNAL = (45 * DEG, -45 * DEG, -90 * DEG, 0.1)
+#: Table I station positions (mm); both attitudes are zero.
+TABLE_I_POSITIONS = ((0.0, 0.0, 0.0), (10000.0, 0.0, 0.0))
+
+#: The calibration frame R1–R6 (mm): R1–R5 from Table I's coordinate scheme, R6 completing
+#: the 400 × 600 grid that the distance scheme describes.
+TABLE_I_FRAME = (
+    (5000.0, 10000.0, 100.0),
+    (4600.0, 10000.0, 100.0),
+    (5000.0, 10000.0, 400.0),
+    (4600.0, 10000.0, 400.0),
+    (5000.0, 10000.0, 700.0),
+    (4600.0, 10000.0, 700.0),
+)
+
+#: Table I's distance constraint scheme d_ij (mm), receivers numbered from 1 as printed.
+TABLE_I_DISTANCES = {
+    (1, 2): 400.00,
+    (1, 3): 300.00,
+    (1, 4): 500.00,
+    (1, 5): 600.00,
+    (1, 6): 721.11,
+    (2, 3): 500.00,
+    (2, 4): 300.00,
+    (2, 5): 721.11,
+    (2, 6): 600.00,
+    (3, 4): 400.00,
+    (3, 5): 300.00,
+    (3, 6): 500.00,
+    (4, 5): 500.00,
+    (4, 6): 300.00,
+    (5, 6): 400.00,
+}
+
+#: Test receivers: the six distinct true positions of Table V (mm).
+TABLE_V_RECEIVERS = (
+    (5000.0, 10000.0, 100.0),
+    (4600.0, 10000.0, 100.0),
+    (5000.0, 10000.0, 400.0),
+    (4600.0, 10000.0, 1000.0),
+    (5000.0, 10000.0, 4600.0),
+    (4600.0, 10000.0, 700.0),
+)
+
+#: §V.A.3's fixed receiver ("R6").
+SECTION_VA3_RECEIVER = (4600.0, 10000.0, 700.0)
+
+# 001's printed results, for side-by-side reports (mm unless stated).
+PAPER_TABLE_III_TOTAL_ME = {"theoretical": 1.10, "distance": 1.12, "coordinates": 1.11}
+PAPER_TABLE_V_TOTAL_ME = {"lm": 1.12, "pso": 1.11}
+PAPER_TABLE_VI_ITERATIONS = {"lm": 5, "pso": 3}
+PAPER_TABLE_VII = {"mle": (0.99, 0.20), "lse": (1.15, 0.32)}  # (ME, STD)
+PAPER_TABLE_VIII = {"mle": (0.46, 0.93), "lse": (0.55, 1.11)}  # (total space, Y = 10 m)
+
+
+def table_i_transmitter(name: str = "") -> Transmitter:
+    return Transmitter.from_inclinations(*TABLE_I_INTERNAL, name=name)
+
+
+def table_i_stations() -> tuple[Station, Station]:
+    """The true stations of Table I (world = 001's gauge)."""
+    return tuple(
+        Station(table_i_transmitter(f"T{k + 1}"), np.eye(3), np.array(p))
+        for k, p in enumerate(TABLE_I_POSITIONS)
+    )
+
+
+def table_i_frame() -> np.ndarray:
+    return np.array(TABLE_I_FRAME)
+
+
+def frame_distance_pairs() -> list[tuple[int, int, float]]:
+    """Table I's distances as (i, j, d) with 0-based receiver indices."""
+    return [(i - 1, j - 1, d) for (i, j), d in TABLE_I_DISTANCES.items()]
+
+
+@dataclass(frozen=True)
+class ScanAngleError:
+    """001's scan-angle error: ``constant + random × draw`` arc-seconds on θ1 and θ2.
+
+    ``distribution`` is "normal" (randn) or "uniform" (rand, on [0, 1)).
+    """
+
+    constant_arcsec: float = 15.0
+    random_arcsec: float = 0.0
+    distribution: str = "normal"
+
+    def apply(self, angles: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        angles = np.asarray(angles, dtype=float)
+        if self.distribution == "normal":
+            draw = rng.standard_normal(angles.shape)
+        elif self.distribution == "uniform":
+            draw = rng.random(angles.shape)
+        else:
+            raise ValueError(f"unknown distribution {self.distribution!r}")
+        error = (self.constant_arcsec + self.random_arcsec * draw) * ARCSEC
+        return np.mod(angles + error, 2 * np.pi)
+
+
+#: Table I's calibration experiments: 15″ + 0×randn.
+TABLE_I_ERROR = ScanAngleError(15.0, 0.0, "normal")
+#: §V.A.3 and the whole-space maps: 15″ + 5″×rand.
+SECTION_VA3_ERROR = ScanAngleError(15.0, 5.0, "uniform")
+
+
+@dataclass(frozen=True)
+class Interference:
+    """Gross errors on top of a scan-angle error: each angle is hit with ``probability`` by
+    an extra ±U(low, high) arc-seconds (a shaken transmitter, a reflection)."""
+
+    probability: float = 0.05
+    low_arcsec: float = 20.0
+    high_arcsec: float = 100.0
+
+    def apply(self, angles: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        hit = rng.random(np.shape(angles)) < self.probability
+        size = rng.uniform(self.low_arcsec, self.high_arcsec, np.shape(angles))
+        sign = rng.choice([-1.0, 1.0], size=np.shape(angles))
+        return np.mod(angles + hit * sign * size * ARCSEC, 2 * np.pi), hit
+
+
+def observe(stations, points: np.ndarray) -> np.ndarray:
+    """True scan angles (S, N, 2) of world points; NaN where a fan does not reach."""
+    return np.stack([s.predict_angles(np.asarray(points, dtype=float)) for s in stations])
+
+
+def all_pairs(n: int):
+    return list(combinations(range(n), 2))
