@@ -86,7 +86,8 @@ def test_one_fan_missing_still_intersects_and_residuals_are_consistent():
     angles[2, :10] = np.nan  # the third station misses ten points entirely
     result = intersect(stations, angles, sigma=SIGMA)
     assert result.determined.all()
-    assert np.isnan(result.residuals[0, :, 1]).all() and np.isnan(result.weights[2, :10]).all()
+    assert np.isnan(result.residuals[0, :, 1]).all()
+    assert np.isnan(result.weights[2, :10]).all()
     np.testing.assert_array_equal(result.redundancy, np.where(np.arange(30) < 10, 2, 4))
     # Residuals in mm are the distances from the observed planes (001 eq 37's e).
     for s, station in enumerate(stations):
@@ -329,9 +330,11 @@ def test_points_that_cannot_be_fixed_are_nan_not_nonsense():
     angles[1, 2] = np.nan  # the third point is seen by T1 only
     result = intersect(stations, angles)
     np.testing.assert_array_equal(result.determined, [True, False, False])
-    assert np.isnan(result.points[1:]).all() and np.isnan(result.covariances[1:]).all()
+    assert np.isnan(result.points[1:]).all()
+    assert np.isnan(result.covariances[1:]).all()
     covariance = predict_covariance(stations, points[:2])
-    assert np.isfinite(covariance[0]).all() and np.isnan(covariance[1]).all()
+    assert np.isfinite(covariance[0]).all()
+    assert np.isnan(covariance[1]).all()
     with pytest.raises(TooFewObservationsError, match="No point is determined"):
         intersect(stations, angles[:, 1:])
 

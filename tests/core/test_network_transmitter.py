@@ -83,7 +83,8 @@ def test_plane_jacobian_is_the_derivative_of_the_plane_distance():
 def test_unreachable_points_give_nan_rows_and_non_standard_frames_are_refused():
     tx = Transmitter.from_inclinations(45 * DEG, -45 * DEG, -90 * DEG, 0.1)
     theta, jac = tx.inclination_jacobian(np.array([[1000.0, 0, 5000.0], [5000.0, 0, 100.0]]))
-    assert np.isnan(theta[0]).all() and np.isnan(jac[0]).all()
+    assert np.isnan(theta[0]).all()
+    assert np.isnan(jac[0]).all()
     assert np.isfinite(jac[1]).all()
     turned = Transmitter.from_normals(
         [0.6, -0.0, 0.8], [-0.5, 0.5, np.sqrt(0.5)], fan_directions=[[0, 1, 0], [1, 1, 0]]
