@@ -92,6 +92,27 @@ def wrap_angle(angle: np.ndarray) -> np.ndarray:
     return np.pi - np.mod(np.pi - np.asarray(angle, dtype=float), TWO_PI)
 
 
+def inclination_planes(phi1, phi2, theta_off, delta_z) -> tuple[np.ndarray, np.ndarray]:
+    """Canonical normals (..., 2, 3) and offsets (..., 2) from 001's φ1, φ2, θoff, Δz.
+
+    001 eqs 3–4 and 17–18 with our sign convention, ``n = −n_001`` and ``d = −d_001``;
+    vectorized over any broadcastable shapes of the four parameters (a whole PSO swarm).
+    """
+    phi1, phi2, theta_off, delta_z = np.broadcast_arrays(
+        *(np.asarray(v, dtype=float) for v in (phi1, phi2, theta_off, delta_z))
+    )
+    normals = np.empty((*phi1.shape, 2, 3))
+    normals[..., 0, 0] = 0.0
+    normals[..., 0, 1] = -np.cos(phi1)
+    normals[..., 0, 2] = -np.sin(phi1)
+    normals[..., 1, 0] = np.sin(theta_off) * np.cos(phi2)
+    normals[..., 1, 1] = -np.cos(theta_off) * np.cos(phi2)
+    normals[..., 1, 2] = -np.sin(phi2)
+    offsets = np.zeros((*phi1.shape, 2))
+    offsets[..., 1] = delta_z * np.sin(phi2)
+    return normals, offsets
+
+
 @dataclass(frozen=True, eq=False)
 class Transmitter:
     """Internal parameters of one transmitter, in the canonical normal convention.
@@ -202,18 +223,8 @@ class Transmitter:
         001's normals are the negatives of the canonical ones (see the module docstring), so
         ``n = −n_001`` and ``d = −d_001 = Δz sin φ2``. Plane 2 meets the Z axis at z = Δz.
         """
-        n1_001 = np.array([0.0, np.cos(phi1), np.sin(phi1)])
-        n2_001 = np.array(
-            [-np.sin(theta_off) * np.cos(phi2), np.cos(theta_off) * np.cos(phi2), np.sin(phi2)]
-        )
-        d2_001 = -delta_z * np.sin(phi2)
-        return cls(
-            -np.array([n1_001, n2_001]),
-            -np.array([0.0, d2_001]),
-            rotation_sign,
-            max_elevation,
-            name,
-        )
+        normals, offsets = inclination_planes(phi1, phi2, theta_off, delta_z)
+        return cls(normals, offsets, rotation_sign, max_elevation, name)
 
     @classmethod
     def from_alphas(

@@ -168,3 +168,89 @@ def observe(stations, points: np.ndarray) -> np.ndarray:
 
 def all_pairs(n: int):
     return list(combinations(range(n), 2))
+
+
+# ---------------------------------------------------------------------------- a larger network
+@dataclass(frozen=True, eq=False)
+class HallNetwork:
+    """A simulated production hall: stations around the walls, scale bars in the middle.
+
+    ``stations`` are the true ones; ``points`` (M, 3) the receivers (two per bar, mm);
+    ``distances`` (i, j, mm) the bars' lengths; ``visible`` (S, M) which receivers each
+    station sees. World frame: 001's gauge of the true stations (T1 at the origin).
+    """
+
+    stations: tuple[Station, ...]
+    points: np.ndarray
+    distances: tuple[tuple[int, int, float], ...]
+    visible: np.ndarray
+
+    def angles(self, rng: np.random.Generator, sigma: float = 0.0) -> np.ndarray:
+        """Scan angles (S, M, 2) with white noise ``sigma`` (rad); NaN where not visible."""
+        theta = observe(self.stations, self.points)
+        theta = theta + rng.normal(scale=sigma, size=theta.shape) if sigma else theta
+        return np.where(self.visible[..., None], np.mod(theta, 2 * np.pi), np.nan)
+
+
+def hall_network(
+    rng: np.random.Generator,
+    *,
+    transmitters: int = 6,
+    bars: int = 100,
+    bar_length: float = 1000.0,
+    size=(20000.0, 14000.0, 3000.0),
+    occlusion: float = 0.1,
+) -> HallNetwork:
+    """Stations spread along the walls of a hall ``size`` (mm), 1.5 m high, facing its
+    centre with sub-degree tilts and their own internal parameters; ``bars`` scale bars of
+    ``bar_length`` at random places and directions in the inner volume; each line of sight
+    blocked with probability ``occlusion`` (never below two stations per receiver)."""
+    L, W, H = size
+    centre = np.array([L / 2, W / 2, 1500.0])
+    angle = np.linspace(0.0, 2 * np.pi, transmitters, endpoint=False) + rng.uniform(0, 0.3)
+    positions = np.c_[
+        centre[0] + 0.45 * L * np.cos(angle),
+        centre[1] + 0.45 * W * np.sin(angle),
+        np.full(transmitters, 1500.0) + rng.uniform(-200, 200, transmitters),
+    ]
+    stations = []
+    for k in range(transmitters):
+        tx = Transmitter.from_inclinations(
+            (45 + rng.uniform(-0.5, 0.5)) * DEG,
+            (-45 + rng.uniform(-0.5, 0.5)) * DEG,
+            (-90 + rng.uniform(-0.5, 0.5)) * DEG,
+            rng.uniform(-0.3, 0.3),
+            name=f"T{k + 1}",
+        )
+        heading = np.arctan2(*(centre - positions[k])[1::-1]) + rng.uniform(-0.5, 0.5)
+        tilt = rng.uniform(-0.5, 0.5, 2) * DEG
+        R = _rotation_xyz(tilt[0], tilt[1], heading)
+        stations.append(Station(tx, R, positions[k]))
+    middle = np.array([L / 2, W / 2, H / 2 + 200.0])
+    spread = np.array([0.3 * L, 0.3 * W, 0.35 * H])
+    ends = middle + rng.uniform(-1, 1, (bars, 3)) * spread
+    direction = rng.normal(size=(bars, 3))
+    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+    points = np.concatenate([ends, ends + bar_length * direction])
+    pairs = tuple((b, bars + b, bar_length) for b in range(bars))
+    # Express everything in 001's gauge of the true stations.
+    t1, z = stations[0].translation, stations[0].rotation[:, 2]
+    x = stations[1].translation - t1
+    x -= (x @ z) * z
+    x /= np.linalg.norm(x)
+    R_w = np.array([x, np.cross(z, x), z])
+    stations = tuple(
+        Station(s.transmitter, R_w @ s.rotation, R_w @ (s.translation - t1)) for s in stations
+    )
+    points = (points - t1) @ R_w.T
+    reachable = np.isfinite(observe(stations, points)).all(axis=2)
+    visible = reachable & (rng.random(reachable.shape) >= occlusion)
+    for m in np.flatnonzero(visible.sum(axis=0) < 2):
+        visible[:, m] = reachable[:, m]
+    return HallNetwork(stations, points, pairs, visible)
+
+
+def _rotation_xyz(rx: float, ry: float, rz: float) -> np.ndarray:
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_euler("xyz", [rx, ry, rz]).as_matrix()
