@@ -44,6 +44,10 @@ from core.resection import DEFAULT_SIGMA
 #: Two-sided significance level of the w-test on the calibration residuals.
 W_TEST_ALPHA = 0.001
 
+#: Up to this many unknowns ``jacobian="auto"`` solves with the dense Jacobian: there MINPACK's
+#: exact Levenberg–Marquardt steps beat LSMR's iterations (measured: bench/bench_network.py).
+DENSE_UP_TO = 300
+
 #: Default half-widths of the PSO search box around the initial estimate, per kind of
 #: parameter: rotation (rad), translation (mm), φ1/φ2/θoff (rad), Δz (mm), receiver (mm).
 DEFAULT_SEARCH_BOX = {
@@ -252,7 +256,7 @@ def calibrate_network(
     *,
     algorithm: Literal["lm", "pso"] = "lm",
     form: Literal["angle", "paper"] = "angle",
-    jacobian: Literal["sparse", "dense"] = "sparse",
+    jacobian: Literal["auto", "sparse", "dense"] = "auto",
     initial: NetworkState | None = None,
     scale_by_variance_factor: bool = True,
     allow_weak: bool = False,
@@ -268,8 +272,10 @@ def calibrate_network(
         algorithm: "lm" (least squares) or "pso" (001's particle swarm, eqs 33–36).
         form: residuals for "lm": "angle" (maximum likelihood, default) or "paper" (001's
             unweighted plane and distance residuals, eqs 28–29). PSO always uses 001's.
-        jacobian: for "lm", the analytic Jacobian as a sparse matrix (default; trust-region
-            reflective with LSMR, which scales to large networks) or dense (MINPACK LM).
+        jacobian: for "lm", the analytic Jacobian as a sparse matrix (trust-region
+            reflective with LSMR, which scales to large networks) or dense (MINPACK's LM,
+            exact steps, faster for small networks); "auto" (default) takes dense up to
+            :data:`DENSE_UP_TO` unknowns and sparse beyond.
         initial: start from this state instead of :func:`initial_estimate`.
         scale_by_variance_factor: scale ``covariance`` by σ̂0².
         allow_weak: solve a set-up that is determined only in theory (some a-priori standard
@@ -286,8 +292,8 @@ def calibrate_network(
     """
     if algorithm not in ("lm", "pso"):
         raise InputError(f"Unknown algorithm {algorithm!r}; use 'lm' or 'pso'.")
-    if jacobian not in ("sparse", "dense"):
-        raise InputError(f"Unknown jacobian {jacobian!r}; use 'sparse' or 'dense'.")
+    if jacobian not in ("auto", "sparse", "dense"):
+        raise InputError(f"Unknown jacobian {jacobian!r}; use 'auto', 'sparse' or 'dense'.")
     counted = assess(problem)
     if not counted.determined:
         raise UnderdeterminedNetworkError(counted)
@@ -306,6 +312,8 @@ def calibrate_network(
         notes.append(determinacy.message)
 
     if algorithm == "lm":
+        if jacobian == "auto":
+            jacobian = "dense" if model.layout.size <= DENSE_UP_TO else "sparse"
         solver = NetworkModel(problem, state0, form)
         x0 = np.zeros(model.layout.size)
         options = dict(xtol=1e-12, ftol=1e-12, gtol=1e-12, max_nfev=max_evaluations, x_scale="jac")

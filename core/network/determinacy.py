@@ -127,10 +127,10 @@ def _counts(problem: NetworkProblem, model: NetworkModel):
     unknowns = model.layout.size
     fixed = problem.fixed_receivers
     internal = sum(len(names) for names in problem.internal)
-    # 001 eq 25, literally: all parameters of every transmitter, receivers unknown unless
-    # fixed, known points not counted as equations.
+    # 001 eq 25, literally: ten parameters per transmitter, receivers unknown unless fixed
+    # (its case (1)), known points not counted as equations.
     paper_equations = int(observed.sum()) + len(problem.distances)
-    paper_unknowns = 6 * S + internal + 3 * int((~fixed).sum())
+    paper_unknowns = 10 * S + 3 * int((~fixed).sum())
     gauge_constraints = 6 * S + internal + 3 * int((~fixed).sum()) - unknowns
     return equations, unknowns, paper_equations, paper_unknowns, gauge_constraints
 

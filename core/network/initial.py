@@ -83,6 +83,44 @@ def _mds(problem: NetworkProblem, members: list[int]) -> np.ndarray:
     return evecs[:, top] * np.sqrt(np.maximum(evals[top], 0.0))
 
 
+def _misfit(problem: NetworkProblem, members: list[int]) -> float:
+    """Largest misfit of the members' distances after MDS, in units of its tolerance
+    (20 σ_d + 1e-3 d): above 1 no set of points in space reproduces them."""
+    coords = _mds(problem, members)
+    index = {m: i for i, m in enumerate(members)}
+    worst = 0.0
+    for d in problem.distances:
+        if d.first in index and d.second in index:
+            fitted = np.linalg.norm(coords[index[d.first]] - coords[index[d.second]])
+            worst = max(worst, abs(fitted - d.distance) / (20 * d.sigma + 1e-3 * d.distance))
+    return worst
+
+
+def _frame(problem: NetworkProblem, members: list[int]) -> np.ndarray:
+    """The frame's coordinates, or a GeometryError naming the distance that is a blunder
+    (a typo, a swapped pair): the receivers whose removal makes the rest consistent."""
+    if _misfit(problem, members) <= 1.0:
+        return _mds(problem, members)
+    names = problem.receiver_names
+    suspects = []
+    if len(members) >= 5:
+        suspects = [r for r in members if _misfit(problem, [m for m in members if m != r]) <= 1.0]
+    blunder = [
+        d for d in problem.distances if {d.first, d.second} <= set(suspects) and len(suspects) == 2
+    ]
+    if blunder:
+        d = blunder[0]
+        what = f"{names[d.first]}–{names[d.second]} ({d.distance:.3f} mm) does not fit the others"
+    elif len(suspects) == 1:
+        what = f"a distance to {names[suspects[0]]} does not fit the others"
+    else:
+        what = "more than one distance does not fit the others"
+    raise GeometryError(
+        f"The frame's known distances are inconsistent: {what}.",
+        "Check the frame's distance table for a typo or a swapped pair of receivers.",
+    )
+
+
 def _structure(problem: NetworkProblem):
     """(members, coordinates, in_world, name) of the rigid structure, or None."""
     known = {p.receiver: np.array(p.coordinates) for p in problem.known_points}
@@ -95,7 +133,7 @@ def _structure(problem: NetworkProblem):
             return members, coords, True, "known points"
     clique = _distance_clique(problem)
     if len(clique) >= _MIN_RESECTION_RECEIVERS:
-        return clique, _mds(problem, clique), False, "frame"
+        return clique, _frame(problem, clique), False, "frame"
     return None
 
 

@@ -92,7 +92,7 @@ def _internal_selection(internal, count: int) -> tuple[tuple[str, ...], ...]:
     if internal is None or isinstance(internal, bool | str):
         return (one(internal),) * count
     items = list(internal)
-    if items and all(isinstance(v, str) and v in INTERNAL_NAMES for v in items):
+    if items and all(isinstance(v, str) and v not in ("all", "none") for v in items):
         return (one(items),) * count  # the same names for every transmitter
     if len(items) != count:
         raise InputError(

@@ -13,7 +13,7 @@ Clerc and Kennedy's constriction values, ω = 0.7298 and l1 = l2 = 1.49618, whic
 swarm from diverging; 001 leaves them open (l1, l2 ∈ (0, 2)).
 
 Stopping: the best fitness at or below ``tolerance`` (001's ε), or no relative improvement
-of it beyond 1e-9 for ``stall_generations``, or ``max_generations``.
+of it beyond 1e-9 (relative) for ``stall_generations``, or ``max_generations``.
 """
 
 from __future__ import annotations
@@ -109,7 +109,7 @@ def particle_swarm(
         better = f < personal_f  # eq 34
         personal[better], personal_f[better] = position[better], f[better]
         i = int(np.argmin(personal_f))  # eq 35
-        if personal_f[i] < best_f * (1 - 1e-9):
+        if personal_f[i] < best_f - 1e-9 * abs(best_f):
             last_gain = generation
         if personal_f[i] < best_f:
             best_x, best_f = personal[i].copy(), float(personal_f[i])
