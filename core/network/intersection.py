@@ -259,37 +259,45 @@ def _gauss_newton(stations, theta, inv_sigma, observed, w, start, active):
     return P, r, J, converged & active, iterations
 
 
-def _by_point(reweight, u, current, J, w, H_inv):
+def _flat(a: np.ndarray) -> np.ndarray:
+    """(S, M, 2, ...) → (M, 2S, ...): the observations of each point side by side."""
+    S, M = a.shape[:2]
+    return np.moveaxis(a, 1, 0).reshape(M, 2 * S, *a.shape[3:])
+
+
+def _unflat(a: np.ndarray, S: int) -> np.ndarray:
+    """(M, 2S) → (S, M, 2)."""
+    return np.moveaxis(a.reshape(a.shape[0], S, 2), 0, 1)
+
+
+def _residual_covariance(A, w, N_inv, prior):
+    """Covariance (M, K, K) of the residuals v = (I − H) ε of the weighted least-squares
+    estimate with hat H = A N⁻¹ Aᵀ W, for errors ε of diagonal covariance ``prior``.
+
+    A (M, K, 3), w and prior (M, K). It holds whatever the weights: a rejected observation
+    (w = 0) gets the variance of its prediction error, 1 + a N⁻¹ aᵀ in prior units.
+    """
+    K = A.shape[1]
+    H = np.einsum("mka,mab,mlb->mkl", A, np.nan_to_num(N_inv), A) * w[:, None, :]
+    I_H = np.eye(K) - H
+    return np.einsum("mkl,ml,mjl->mkj", I_H, prior, I_H)
+
+
+def _by_point(reweight, u, current, Q):
     """Apply a robust ``reweight`` (see :meth:`RobustWeights.reweight`) to arrays laid out
-    (S, M, 2), with the correlations of the standardized residuals from J, w and H⁻¹."""
+    (S, M, 2), with the correlations of the standardized residuals from their covariance
+    Q (M, 2S, 2S)."""
     S, M = u.shape[:2]
-
-    def flat(a):
-        return np.moveaxis(a, 2, 1).reshape(2 * S, M, *a.shape[3:])
-
-    Jf, wf = flat(J), flat(w)
     columns = np.arange(M)
+    diagonal = np.einsum("mkk->mk", Q)
 
     def correlation(a, b):
-        Ja, Jb = Jf[a, columns], Jf[b, columns]
-        wa, wb = wf[a, columns], wf[b, columns]
-        Ha = np.einsum("mab,mb->ma", H_inv, Ja)
-        Hb = np.einsum("mab,mb->ma", H_inv, Jb)
-        qa = 1.0 - wa * np.einsum("ma,ma->m", Ja, Ha)
-        qb = 1.0 - wb * np.einsum("ma,ma->m", Jb, Hb)
-        qab = -np.sqrt(wa * wb) * np.einsum("ma,ma->m", Ja, Hb)
         with np.errstate(invalid="ignore", divide="ignore"):
-            return np.nan_to_num(qab / np.sqrt(np.maximum(qa * qb, 0.0)), nan=1.0)
+            rho = Q[columns, a, b] / np.sqrt(diagonal[columns, a] * diagonal[columns, b])
+        return np.nan_to_num(rho, nan=1.0)
 
-    weights, inseparable = reweight(flat(u), flat(current), correlation)
-    return weights.reshape(S, 2, M).transpose(0, 2, 1), inseparable
-
-
-def _redundancy_numbers(J, w, H_inv):
-    """q = 1 − w J H⁻¹ Jᵀ per observation (S, M, 2): the share of an observation's own
-    error that shows in its residual."""
-    h = np.einsum("smja,mab,smjb->smj", J, np.nan_to_num(H_inv), J) * w
-    return 1.0 - h
+    weights, inseparable = reweight(_flat(u).T, _flat(current).T, correlation)
+    return _unflat(weights.T, S), inseparable
 
 
 # ---------------------------------------------------------------------------- public API
@@ -357,20 +365,22 @@ def intersect(
         return P, r, J, H_inv, determined, converged & determined, iters
 
     def standardized(idx, P, r, J, w_sub, H_inv):
+        """Standardized residuals (S, n, 2) of points ``idx`` and their covariance Q."""
+        obs = observed[:, idx]
         if method == "ml":
-            q = _redundancy_numbers(J, w_sub, H_inv)
-            testable = q > _MIN_REDUNDANCY_NUMBER
-            return np.where(testable, r / np.sqrt(np.where(testable, q, 1.0)), np.nan)
-        # 001 eq 41's residuals are plane distances e with σ_e = σ_θ × lever arm, and the hat
-        # matrix is that of the (unweighted) estimator actually used.
-        n, d, obs = normals[:, idx], offsets[:, idx], observed[:, idx]
-        e = np.einsum("smja,ma->smj", n, np.nan_to_num(P)) + d
-        lever = 1.0 / np.maximum(np.linalg.norm(J, axis=-1), 1e-300)  # σ_e / σ_θ, in units
-        Hl, _ = _normal_equations(n, np.zeros_like(e), w_sub)
-        _, Hl_inv, _ = _solve_normal(Hl, np.zeros((len(idx), 3)))
-        q = _redundancy_numbers(n, w_sub, Hl_inv)
-        testable = obs & (q > _MIN_REDUNDANCY_NUMBER)
-        return np.where(testable, e / lever / np.sqrt(np.where(testable, q, 1.0)), np.nan)
+            v, A, N_inv, prior = r, J, H_inv, np.ones_like(r)
+        else:
+            # 001 eq 41's residuals are plane distances e, each with σ_e = σ_θ × its lever
+            # arm, and the hat matrix is that of the unweighted estimator actually used.
+            n = normals[:, idx]
+            v = np.einsum("smja,ma->smj", n, np.nan_to_num(P)) + offsets[:, idx]
+            prior = 1.0 / np.maximum(np.sum(J * J, axis=-1), 1e-300)  # σ_e², J = ∂θ/∂p / σ_θ
+            Hl, _ = _normal_equations(n, np.zeros_like(v), w_sub)
+            A, (_, N_inv, _) = n, _solve_normal(Hl, np.zeros((len(idx), 3)))
+        Q = _residual_covariance(_flat(A), _flat(w_sub), N_inv, _flat(np.where(obs, prior, 1.0)))
+        q = _unflat(np.einsum("mkk->mk", Q), len(stations))
+        testable = obs & (q > _MIN_REDUNDANCY_NUMBER * np.where(obs, prior, 1.0))
+        return np.where(testable, v / np.sqrt(np.where(testable, q, 1.0)), np.nan), Q
 
     everything = np.arange(M)
     w = observed.astype(float)
@@ -383,7 +393,7 @@ def intersect(
             "point must not lie on the line through them.",
             "Check that the receivers are seen by two or more transmitters.",
         )
-    u = standardized(everything, P, r, J, w, H_inv)
+    u, Q = standardized(everything, P, r, J, w, H_inv)
     unresolved = np.zeros(M, dtype=bool)
     sigma0 = 1.0
     robust_iterations = 0
@@ -408,7 +418,7 @@ def intersect(
             while pending.any() and rounds < _MAX_ROBUST_ITERATIONS:
                 idx = np.flatnonzero(pending)
                 w_new, inseparable = _by_point(
-                    phase.reweight, u[:, idx] / sigma0, w[:, idx], J[:, idx], w[:, idx], H_inv[idx]
+                    phase.reweight, u[:, idx] / sigma0, w[:, idx], Q[idx]
                 )
                 w_new *= observed[:, idx]
                 # A point whose gross error cannot be located — the suspects are inseparable,
@@ -437,7 +447,7 @@ def intersect(
                 P[idx], r[:, idx], J[:, idx], H_inv[idx] = P_i, r_i, J_i, H_i
                 determined[idx] &= det_i
                 converged[idx] = conv_i
-                u[:, idx] = standardized(idx, P_i, r_i, J_i, w_new, H_i)
+                u[:, idx], Q[idx] = standardized(idx, P_i, r_i, J_i, w_new, H_i)
             # Weights still changing after the last round mean the reweighting oscillates.
             converged &= ~pending
     normalized = u

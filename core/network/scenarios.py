@@ -254,3 +254,196 @@ def _rotation_xyz(rx: float, ry: float, rz: float) -> np.ndarray:
     from scipy.spatial.transform import Rotation
 
     return Rotation.from_euler("xyz", [rx, ry, rz]).as_matrix()
+
+
+# ---------------------------------------------------------------------------- 001's experiments
+def paper_statistics(errors: np.ndarray) -> dict:
+    """001 eqs 43–46 on signed errors (n, 3): ME per axis of |ΔR|, total ME (mean Δd of
+    eq 44), and the "STD" of eqs 45–46 — √(Σ ΔR²)/n per axis, as printed (it is the RMS
+    divided by √n, not a standard deviation), combined by eq 46."""
+    a = np.abs(np.asarray(errors, dtype=float))
+    n = len(a)
+    per_axis_std = np.sqrt(np.sum(a**2, axis=0)) / n
+    return {
+        "me": a.mean(axis=0),
+        "total_me": float(np.mean(np.linalg.norm(a, axis=1))),
+        "std": per_axis_std,
+        "total_std": float(np.sqrt(np.sum(per_axis_std**2))),
+    }
+
+
+@dataclass(frozen=True, eq=False)
+class CalibrationExperiment:
+    """One calibration of Table I's scene and the positioning of Table V's receivers."""
+
+    scheme: str
+    algorithm: str
+    internal: str
+    calibration: object  # NetworkCalibration
+    test_points: np.ndarray
+    errors: np.ndarray  # (6, 3) positioned − true, with the calibrated stations (LSE, eq 15)
+    errors_true_stations: np.ndarray  # the same with Table I's true stations (001's Error1)
+    seconds: float
+
+
+def calibration_experiment(
+    scheme: str = "distance",
+    algorithm: str = "lm",
+    *,
+    internal="none",
+    error: ScanAngleError = TABLE_I_ERROR,
+    sigma: float = 1e-5,
+    seed: int = 0,
+    swarm=None,
+) -> CalibrationExperiment:
+    """001 §V.A.1–2: calibrate Table I's frame (distance or coordinate scheme) with ``error``
+    on the scan angles, then position Table V's receivers with 001's LSE (eq 15) from
+    angles carrying the same error. ``internal="all"`` is 001's choice; it is determined
+    only in theory for this frame, so it is solved with ``allow_weak``."""
+    import time
+
+    from core.network.calibration import calibrate_network, network_problem
+    from core.network.intersection import intersect
+
+    rng = np.random.default_rng(seed)
+    stations = table_i_stations()
+    frame = table_i_frame()
+    angles = error.apply(observe(stations, frame), rng)
+    if scheme == "distance":
+        problem = network_problem(
+            [s.transmitter for s in stations],
+            angles,
+            sigma=sigma,
+            distances=frame_distance_pairs(),
+            internal=internal,
+        )
+    elif scheme == "coordinates":
+        problem = network_problem(
+            [s.transmitter for s in stations],
+            angles,
+            sigma=sigma,
+            known_points=[(m, TABLE_I_FRAME[m]) for m in range(5)],
+            internal=internal,
+        )
+    else:
+        raise ValueError(f"unknown scheme {scheme!r}")
+    started = time.perf_counter()
+    cal = calibrate_network(problem, algorithm=algorithm, allow_weak=True, swarm=swarm, rng=seed)
+    seconds = time.perf_counter() - started
+    tests = np.array(TABLE_V_RECEIVERS)
+    test_angles = error.apply(observe(stations, tests), rng)
+    positioned = intersect(cal.stations, test_angles, method="linear", sigma=sigma).points
+    with_true = intersect(stations, test_angles, method="linear", sigma=sigma).points
+    return CalibrationExperiment(
+        scheme,
+        algorithm,
+        str(internal),
+        cal,
+        tests,
+        positioned - tests,
+        with_true - tests,
+        seconds,
+    )
+
+
+@dataclass(frozen=True, eq=False)
+class RepeatedPointExperiment:
+    """001 §V.A.3: one receiver measured ``epochs`` times; Δd per epoch and estimator."""
+
+    distances: dict  # estimator name → (epochs,) Δd in mm
+    unresolved: np.ndarray  # (epochs,) epochs the robust estimate flagged
+    hit: np.ndarray  # (epochs,) epochs with at least one gross error
+
+    def me_std(self, name: str, accepted_only: bool = False) -> tuple[float, float]:
+        d = self.distances[name]
+        if accepted_only:
+            d = d[~self.unresolved]
+        return float(np.mean(d)), float(np.std(d, ddof=1))
+
+
+def repeated_point_experiment(
+    stations,
+    *,
+    epochs: int = 100,
+    error: ScanAngleError = SECTION_VA3_ERROR,
+    interference: Interference | None = Interference(),
+    seed: int = 1,
+) -> RepeatedPointExperiment:
+    """§V.A.3: angles simulated from Table I's true stations, positioned with ``stations``
+    (calibrated, or the true ones): Δd of 001's LSE (eq 15), its MLE (eq 41 with IGG),
+    FieldCal's angle-domain ML, and ML with IGG, epoch by epoch."""
+    from core.network.intersection import intersect
+
+    rng = np.random.default_rng(seed)
+    point = np.array([SECTION_VA3_RECEIVER])
+    angles = np.repeat(observe(table_i_stations(), point), epochs, axis=1)  # (S, epochs, 2)
+    angles = error.apply(angles, rng)
+    hit = np.zeros(angles.shape, dtype=bool)
+    if interference is not None:
+        angles, hit = interference.apply(angles, rng)
+    sigma = (
+        error.random_arcsec / np.sqrt(12) * ARCSEC
+        if error.distribution == "uniform"
+        else (max(error.random_arcsec, 1.0) * ARCSEC)
+    )
+    runs = {
+        "LSE (eq 15)": intersect(stations, angles, method="linear", sigma=sigma),
+        "MLE (eq 41, IGG)": intersect(stations, angles, "igg", method="linear", sigma=sigma),
+        "ML (angles)": intersect(stations, angles, sigma=sigma),
+        "ML + IGG": intersect(stations, angles, "igg", sigma=sigma),
+    }
+    distances = {k: np.linalg.norm(r.points - point, axis=1) for k, r in runs.items()}
+    return RepeatedPointExperiment(distances, runs["ML + IGG"].unresolved, hit.any(axis=(0, 2)))
+
+
+@dataclass(frozen=True, eq=False)
+class WholeSpaceExperiment:
+    """001 Fig. 8–9 / Table VIII: Δd over a grid filling the 10 m cube."""
+
+    points: np.ndarray  # (N, 3) grid points used
+    errors: dict  # estimator → (N,) Δd mm
+    excluded: int  # grid points no fan pair reaches or that cannot be intersected
+
+    def mean_error(self, name: str, plane_y: float | None = None) -> float:
+        d = self.errors[name]
+        if plane_y is not None:
+            d = d[np.isclose(self.points[:, 1], plane_y)]
+        return float(np.nanmean(d))
+
+
+def whole_space_experiment(
+    stations,
+    *,
+    step: float = 500.0,
+    z_range=(-5000.0, 5000.0),
+    error: ScanAngleError = SECTION_VA3_ERROR,
+    seed: int = 2,
+) -> WholeSpaceExperiment:
+    """Δd at every grid point of X ∈ [0, 10] m, Y ∈ (0, 10] m, Z in ``z_range`` (one angle
+    draw per point, simulated from Table I's true stations and positioned with
+    ``stations``), for 001's LSE and MLE (eq 41 with IGG) and FieldCal's ML. 001 gives
+    the cube's size but not its placement; the transmitters stand at its mid-height here,
+    and Y = 0 (the baseline, where the two transmitters' planes cannot meet) is left out."""
+    from core.network.intersection import intersect
+
+    rng = np.random.default_rng(seed)
+    axis = np.arange(0.0, 10000.0 + step / 2, step)
+    z = np.arange(z_range[0], z_range[1] + step / 2, step)
+    X, Y, Z = np.meshgrid(axis, axis[1:], z, indexing="ij")
+    grid = np.c_[X.ravel(), Y.ravel(), Z.ravel()]
+    true_angles = observe(table_i_stations(), grid)
+    reach = np.isfinite(true_angles).all(axis=(0, 2))
+    grid, true_angles = grid[reach], true_angles[:, reach]
+    angles = error.apply(true_angles, rng)
+    sigma = error.random_arcsec / np.sqrt(12) * ARCSEC
+    runs = {
+        "LSE (eq 15)": intersect(stations, angles, method="linear", sigma=sigma),
+        "MLE (eq 41, IGG)": intersect(stations, angles, "igg", method="linear", sigma=sigma),
+        "ML (angles)": intersect(stations, angles, sigma=sigma),
+    }
+    determined = runs["LSE (eq 15)"].determined
+    errors = {
+        k: np.linalg.norm(r.points[determined] - grid[determined], axis=1) for k, r in runs.items()
+    }
+    excluded = int((~reach).sum() + (~determined).sum())
+    return WholeSpaceExperiment(grid[determined], errors, excluded)
