@@ -417,10 +417,9 @@ def _finish(problem, state, determinacy, scale_by_variance_factor, **how) -> Net
     w = np.where(testable, r / np.sqrt(np.where(testable, q, 1.0)), 0.0)
     stations = state.stations(problem)
     for k in range(S):
-        obs = model._obs[k]
-        rows = np.arange(model._row0[k], model._row0[k + 1])
-        residuals[k, obs[:, 0], obs[:, 1]] = r[rows] * problem.sigma[k, obs[:, 0], obs[:, 1]]
-        normalized[k, obs[:, 0], obs[:, 1]] = w[rows]
+        m, j, rows = model.angle_rows(k)
+        residuals[k, m, j] = r[rows] * problem.sigma[k, m, j]
+        normalized[k, m, j] = w[rows]
         tx = stations[k].transmitter
         e = tx.plane_residuals(stations[k].to_tx(state.receivers), np.nan_to_num(problem.angles[k]))
         residuals_mm[k] = np.where(observed[k], e, np.nan)
@@ -428,10 +427,7 @@ def _finish(problem, state, determinacy, scale_by_variance_factor, **how) -> Net
     suspect = None
     angle_w = np.abs(w[: model.n_angles])
     if angle_w.size and angle_w.max() > critical:
-        row = int(np.argmax(angle_w))
-        k = int(np.searchsorted(model._row0, row, side="right") - 1)
-        m, j = model._obs[k][row - model._row0[k]]
-        suspect = (k, int(m), int(j))
+        suspect = model.locate_row(int(np.argmax(angle_w)))
     distance_residuals = np.array(
         [
             np.linalg.norm(state.receivers[d.first] - state.receivers[d.second]) - d.distance

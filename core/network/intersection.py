@@ -42,10 +42,11 @@ _SINGULAR_RATIO = 1e-9
 # Smallest redundancy number for which a residual can be tested (standardized).
 _MIN_REDUNDANCY_NUMBER = 1e-6
 _MAX_GN_ITERATIONS = 30
-_MAX_ROBUST_ITERATIONS = 100
+_MAX_ROBUST_ITERATIONS = 30
+_WARM_UP_ROUNDS = 10  # Huber rounds that start IGG
 _STEP_TOL = 1e-10  # relative to 1 + |p|
 _WEIGHT_TOL = 1e-6  # robust weights that change less than this have settled
-_SETTLED_MOVE = 1e-3  # a reweighted point that moves less than this many σ has settled
+_SETTLED_MOVE = 1e-2  # a reweighted point that moves less than this many σ has settled
 
 
 @dataclass(frozen=True, eq=False)
@@ -405,17 +406,20 @@ def intersect(
         # A redescending function (IGG rejects) needs a robust start: least squares smears a
         # gross error over the other residuals, and rejecting on those would throw good
         # observations away. So the monotone part (Huber with the same k0, a convex problem)
-        # runs to convergence first, then the full weight function.
+        # runs first — a few rounds, enough for a start — then the full weight function.
         phases = (
-            [weight_fn]
+            [(weight_fn, _MAX_ROBUST_ITERATIONS)]
             if weight_fn.k1 is None
-            else [RobustWeights("huber", weight_fn.k0), weight_fn]
+            else [
+                (RobustWeights("huber", weight_fn.k0), _WARM_UP_ROUNDS),
+                (weight_fn, _MAX_ROBUST_ITERATIONS),
+            ]
         )
-        for phase in phases:
+        for phase, max_rounds in phases:
             fallback = w.copy()
             pending = determined & ~unresolved
             rounds = 0
-            while pending.any() and rounds < _MAX_ROBUST_ITERATIONS:
+            while pending.any() and rounds < max_rounds:
                 idx = np.flatnonzero(pending)
                 w_new, inseparable = _by_point(
                     phase.reweight, u[:, idx] / sigma0, w[:, idx], Q[idx]
@@ -439,7 +443,7 @@ def intersect(
                 w[:, idx] = w_new
                 P_i, r_i, J_i, H_i, det_i, conv_i, iterations = solve(idx, w_new, P[idx])
                 # Reweighting converges linearly; stop a point once it moves by less than a
-                # thousandth of its standard deviation, whatever its weights still do.
+                # hundredth of its standard deviation, whatever its weights still do.
                 move2 = np.sum((P_i - P[idx]) ** 2, axis=1)
                 variance = np.trace(H_i, axis1=1, axis2=2) / 3.0
                 with np.errstate(invalid="ignore"):
@@ -449,7 +453,8 @@ def intersect(
                 converged[idx] = conv_i
                 u[:, idx], Q[idx] = standardized(idx, P_i, r_i, J_i, w_new, H_i)
             # Weights still changing after the last round mean the reweighting oscillates.
-            converged &= ~pending
+            if max_rounds == _MAX_ROBUST_ITERATIONS:
+                converged &= ~pending
     normalized = u
 
     predicted_ok = np.isfinite(P).all(axis=1)

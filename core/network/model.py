@@ -409,6 +409,17 @@ class NetworkModel:
         self._cache_key: bytes | None = None
         self._cache = None
 
+    def angle_rows(self, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Receivers (n,), planes (n,) and residual rows (n,) of transmitter k's angles."""
+        obs = self._obs[k]
+        return obs[:, 0], obs[:, 1], np.arange(self._row0[k], self._row0[k + 1])
+
+    def locate_row(self, row: int) -> tuple[int, int, int]:
+        """(transmitter, receiver, plane) of an angle residual row."""
+        k = int(np.searchsorted(self._row0, row, side="right") - 1)
+        m, j = self._obs[k][row - self._row0[k]]
+        return k, int(m), int(j)
+
     # ------------------------------------------------------------------ state
     def state(self, x: np.ndarray) -> tuple[NetworkState, np.ndarray]:
         """The state at x and each transmitter's left Jacobian J_l(δ) (S, 3, 3)."""
