@@ -21,9 +21,10 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
-from scipy import optimize, stats
+from scipy import optimize
 from scipy.spatial.transform import Rotation
 
+from core.adjustment import critical_value
 from core.errors import ConvergenceError, GeometryError, InputError, TooFewObservationsError
 from core.network.determinacy import Determinacy, assess
 from core.network.initial import initial_estimate
@@ -423,7 +424,7 @@ def _finish(problem, state, determinacy, scale_by_variance_factor, **how) -> Net
         tx = stations[k].transmitter
         e = tx.plane_residuals(stations[k].to_tx(state.receivers), np.nan_to_num(problem.angles[k]))
         residuals_mm[k] = np.where(observed[k], e, np.nan)
-    critical = float(stats.norm.ppf(1 - W_TEST_ALPHA / 2))
+    critical = critical_value(W_TEST_ALPHA)
     suspect = None
     angle_w = np.abs(w[: model.n_angles])
     if angle_w.size and angle_w.max() > critical:

@@ -7,7 +7,8 @@ an observation with little redundancy shows only a fraction q of its own error i
 residual, so comparing raw residuals would blame the wrong observation.
 
 * IGG (Zhou Jiangwen 1989, 001 ref. 25; the ρ of 001 eq 42 with c = k0 σ0 σ, b = k1 σ0 σ):
-  weight 1 for |u| ≤ k0, k0/|u| for k0 < |u| ≤ k1, 0 beyond k1. FieldCal uses k0 = 1.5 and
+  weight 1 for |u| < k0, k0/|u| for k0 ≤ |u| < k1, 0 from k1 on
+  (:func:`core.adjustment.igg_weights`). FieldCal uses k0 = 1.5 and
   k1 = 3.0, the usual choice of that literature (k0 ∈ [1.0, 1.5], k1 ∈ [2.5, 3.0]). Zero
   weights are given one observation per estimate and round (:meth:`RobustWeights.reweight`).
 * Huber: weight 1 for |u| ≤ c, c/|u| beyond; c = 1.345 gives 95 % efficiency for normal
@@ -23,6 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from core.adjustment import igg_weights
 from core.errors import InputError
 
 # 1 / Φ⁻¹(3/4): turns a median absolute deviation into a standard deviation for normal data.
@@ -49,12 +51,11 @@ class RobustWeights:
             raise InputError("Robust constants must satisfy 0 < k0 < k1.")
 
     def weights(self, u: np.ndarray) -> np.ndarray:
+        if self.k1 is not None:
+            return igg_weights(u, self.k0, self.k1)
         a = np.abs(np.asarray(u, dtype=float))
         with np.errstate(divide="ignore"):
-            w = np.where(a <= self.k0, 1.0, self.k0 / a)
-        if self.k1 is not None:
-            w = np.where(a > self.k1, 0.0, w)
-        return w
+            return np.where(a <= self.k0, 1.0, self.k0 / a)
 
     def reweight(self, u: np.ndarray, current: np.ndarray, correlation=None):
         """New weights (K, M) for K observations of each of M estimates (points).
@@ -83,7 +84,7 @@ class RobustWeights:
         inseparable = np.zeros(a.shape[1], dtype=bool)
         if self.k1 is None:
             return w, inseparable
-        beyond = a > self.k1
+        beyond = a >= self.k1
         stays_rejected = current == 0.0
         candidates = np.where(beyond & ~stays_rejected, a, 0.0)
         worst = np.argmax(candidates, axis=0)

@@ -282,7 +282,8 @@ def test_robust_scale_from_the_batch():
 
 def test_robust_weight_functions():
     u = np.array([0.0, 1.0, 1.5, 2.0, 3.0, 4.0, -5.0])
-    np.testing.assert_allclose(IGG.weights(u), [1, 1, 1, 0.75, 0.5, 0, 0])
+    # 001 eq 42: weight 1 below c = k0, c/|u| up to b = k1, 0 from b on.
+    np.testing.assert_allclose(IGG.weights(u), [1, 1, 1, 0.75, 0, 0, 0])
     np.testing.assert_allclose(
         HUBER.weights(u), [1, 1, 1.345 / 1.5, 1.345 / 2, 1.345 / 3, 1.345 / 4, 1.345 / 5]
     )
