@@ -154,6 +154,37 @@ def print_001(out):
             f"{r['evaluations']:7d} {r['seconds']:8.3f} {r['objective_max_abs_e_mm']:10.2e} "
             f"{r['test_total_me_mm']:10.3f} {r['usable']!s:>6s}"
         )
+    print()
+    print("Table II style: calibrated parameters, L-M, all internal parameters free (001's choice)")
+    print(f"{'':24s} {'theoretical':>24s} {'distance scheme':>26s} {'coordinate scheme':>26s}")
+    chosen = {
+        r["scheme"]: r
+        for r in out["calibrations"]
+        if r["internal"] == "all" and r["algorithm"] == "lm"
+    }
+    truth = [((0.0, 0.0, 0.0), (0.0, 0.0, 0.0)), ((10.0, 0.0, 0.0), (0.0, 0.0, 0.0))]
+    for k in range(2):
+        d, c = chosen["distance"]["stations"][k], chosen["coordinates"]["stations"][k]
+
+        def triple(v, digits):
+            return "(" + ", ".join(f"{x:.{digits}f}" for x in v) + ")"
+
+        print(
+            f"T{k + 1} coordinate (m)       {triple(truth[k][0], 5):>24s} "
+            f"{triple(d['position_m'], 5):>26s} {triple(c['position_m'], 5):>26s}"
+        )
+        print(
+            f"T{k + 1} attitude (°)         {triple(truth[k][1], 5):>24s} "
+            f"{triple(d['attitude_deg'], 5):>26s} {triple(c['attitude_deg'], 5):>26s}"
+        )
+        for key, label, nominal in (
+            ("phi1_deg", "φ1 (°)", 45.0),
+            ("phi2_deg", "φ2 (°)", -45.0),
+            ("theta_off_deg", "θoff (°)", -90.0),
+            ("delta_z_mm", "Δz (mm)", 0.1),
+        ):
+            print(f"T{k + 1} {label:20s} {nominal:24.5f} {d[key]:26.5f} {c[key]:26.5f}")
+    print()
     iterations, me = sc.PAPER_TABLE_VI_ITERATIONS, sc.PAPER_TABLE_V_TOTAL_ME
     print(f"paper Table VI: L-M {iterations['lm']} iterations, PSO {iterations['pso']}")
     print(f"paper Table V total ME (mm): L-M {me['lm']}, PSO {me['pso']}")
@@ -184,7 +215,7 @@ def print_001(out):
 # ---------------------------------------------------------------------------- large network
 def large_network():
     out = {}
-    for transmitters, bars in ((6, 100), (8, 200)):
+    for transmitters, bars in ((4, 25), (6, 100), (8, 200)):
         hall = sc.hall_network(np.random.default_rng(3), transmitters=transmitters, bars=bars)
         angles = hall.angles(np.random.default_rng(4), SIGMA)
         problem = network_problem(
@@ -198,7 +229,7 @@ def large_network():
             "sparse": lambda p=problem: calibrate_network(p, jacobian="sparse"),
             "dense": lambda p=problem: calibrate_network(p, jacobian="dense"),
         }
-        timing = median_of(variants, repeats=REPEATS if transmitters == 6 else 1)
+        timing = median_of(variants, repeats=REPEATS if transmitters < 8 else 1)
         sparse, dense = timing["sparse"][1], timing["dense"][1]
         key = f"{transmitters}tx_{2 * bars}rx"
         out[key] = {
