@@ -32,8 +32,6 @@ from core.network.intersection import intersect
 from core.network.model import (
     INTERNAL_NAMES,
     POSE_NAMES,
-    DistanceConstraint,
-    KnownPoint,
     NetworkModel,
     NetworkProblem,
     NetworkState,
@@ -219,10 +217,8 @@ def network_problem(
         tuple(transmitters),
         angles,
         sigma,
-        tuple(
-            d if isinstance(d, DistanceConstraint) else DistanceConstraint(*d) for d in distances
-        ),
-        tuple(p if isinstance(p, KnownPoint) else KnownPoint(*p) for p in known_points),
+        tuple(distances),
+        tuple(known_points),
         internal,
         tuple(receiver_names),
     )

@@ -44,6 +44,9 @@ _MIN_REDUNDANCY_NUMBER = 1e-6
 _MAX_GN_ITERATIONS = 30
 _MAX_ROBUST_ITERATIONS = 30
 _WARM_UP_ROUNDS = 10  # Huber rounds that start IGG
+# Points solved together: bounds the memory of the per-point residual covariances
+# (2S × 2S each) for long captures.
+_BLOCK_POINTS = 65536
 _STEP_TOL = 1e-10  # relative to 1 + |p|
 _WEIGHT_TOL = 1e-6  # robust weights that change less than this have settled
 _SETTLED_MOVE = 1e-2  # a reweighted point that moves less than this many σ has settled
@@ -109,10 +112,21 @@ class IntersectionResult:
 
 
 # ---------------------------------------------------------------------------- input
+def _as_float_array(values, what: str) -> np.ndarray:
+    try:
+        return np.array(values, dtype=float)
+    except (TypeError, ValueError):
+        raise InputError(
+            f"{what} must be numbers (NaN where missing); got {type(values).__name__} that "
+            "cannot be read as numbers.",
+            "Check the capture or the file the values came from.",
+        ) from None
+
+
 def _prepare(stations, angles, sigma):
     stations = as_stations(stations)
     S = len(stations)
-    theta = np.array(angles, dtype=float)
+    theta = _as_float_array(angles, "Scan angles")
     if theta.ndim < 2 or theta.shape[0] != S or theta.shape[-1] != 2:
         raise InputError(
             f"Angles must have shape ({S}, N, 2) — one (θ1, θ2) pair per station and point "
@@ -121,7 +135,7 @@ def _prepare(stations, angles, sigma):
     if np.any(np.isinf(theta)):
         raise InputError("Scan angles contain infinity.", "Check the capture for corrupt events.")
     batch_shape = theta.shape[1:-1]
-    sig = np.asarray(sigma, dtype=float)
+    sig = _as_float_array(sigma, "Angle sigmas")
     if sig.ndim == 1 and sig.size == S and theta.ndim > 2:
         sig = sig.reshape(S, *([1] * (theta.ndim - 1)))
     try:
@@ -301,45 +315,10 @@ def _by_point(reweight, u, current, Q):
     return _unflat(weights.T, S), inseparable
 
 
-# ---------------------------------------------------------------------------- public API
-def intersect(
-    stations,
-    angles,
-    robust: str | RobustWeights | None = None,
-    *,
-    sigma=DEFAULT_SIGMA,
-    method: Literal["ml", "linear"] = "ml",
-    scale: Literal["apriori", "mad"] = "apriori",
-) -> IntersectionResult:
-    """Receiver positions from scan angles of stations with known poses.
-
-    Args:
-        stations: list of :class:`Station` or ``(transmitter, rotation, translation)`` with
-            the pose ``world_from_tx`` (mm).
-        angles: (S, N, 2) scan angles in rad, NaN where unseen; or (S, *batch, 2).
-        robust: None (plain least squares), "igg" (001 eq 42) or "huber".
-        sigma: a-priori standard deviation of one scan angle (rad): a scalar, one per
-            station (S,), or an array broadcastable to ``angles``.
-        method: "ml" (angle-domain maximum likelihood, default) or "linear" (001 eq 15).
-        scale: how the robust weights standardize: "apriori" trusts ``sigma`` (σ0 = 1);
-            "mad" estimates σ0 from the median absolute standardized residual of the whole
-            batch (needs at least 20 testable residuals, else the a-priori one is used).
-
-    Points whose observations cannot fix them are NaN with ``determined`` False; if no
-    point at all can be determined, :class:`TooFewObservationsError` is raised.
-    """
-    if method not in ("ml", "linear"):
-        raise InputError(f"Unknown intersection method {method!r}; use 'ml' or 'linear'.")
-    if scale not in ("apriori", "mad"):
-        raise InputError(f"Unknown scale {scale!r}; use 'apriori' or 'mad'.")
-    weight_fn = robust_weights(robust)
-    stations, theta, sig, batch_shape = _prepare(stations, angles, sigma)
-    S, M = theta.shape[:2]
-    if S < 2:
-        raise TooFewObservationsError(
-            "Intersection needs at least two stations; one transmitter gives only a line.",
-            "Add a second transmitter that sees the receivers.",
-        )
+def _solve_block(stations, theta, sig, weight_fn, method, sigma0):
+    """:func:`intersect` on one block of points (S, M, 2): a dict of flat result arrays
+    (points first), the Gauss–Newton and the reweighting iteration counts."""
+    M = theta.shape[1]
     observed = np.isfinite(theta)
     inv_sigma = np.where(observed, 1.0 / sig, 0.0)
     normals, offsets = _planes(stations, theta)
@@ -388,21 +367,10 @@ def intersect(
     P, r, J, H_inv, determined, converged, iterations = solve(
         everything, w, np.full((M, 3), np.nan)
     )
-    if not determined.any():
-        raise TooFewObservationsError(
-            "No point is determined: each needs fans of at least two stations, and the "
-            "point must not lie on the line through them.",
-            "Check that the receivers are seen by two or more transmitters.",
-        )
     u, Q = standardized(everything, P, r, J, w, H_inv)
     unresolved = np.zeros(M, dtype=bool)
-    sigma0 = 1.0
     robust_iterations = 0
     if weight_fn is not None:
-        if scale == "mad":
-            testable = u[:, determined][np.isfinite(u[:, determined])]
-            if testable.size >= MIN_SCALE_SAMPLE:
-                sigma0 = mad_scale(testable)
         # A redescending function (IGG rejects) needs a robust start: least squares smears a
         # gross error over the other residuals, and rejecting on those would throw good
         # observations away. So the monotone part (Huber with the same k0, a convex problem)
@@ -455,7 +423,6 @@ def intersect(
             # Weights still changing after the last round mean the reweighting oscillates.
             if max_rounds == _MAX_ROBUST_ITERATIONS:
                 converged &= ~pending
-    normalized = u
 
     predicted_ok = np.isfinite(P).all(axis=1)
     residuals = np.where(observed, r / np.where(observed, inv_sigma, 1.0), np.nan)
@@ -469,27 +436,109 @@ def intersect(
     variance_factors[~determined] = np.nan
     P = np.where((determined & predicted_ok)[:, None], P, np.nan)
     covariances = np.where(determined[:, None, None], H_inv, np.nan)
+    arrays = {
+        "points": P,
+        "covariances": covariances,
+        "residuals": residuals,
+        "residuals_mm": residuals_mm,
+        "normalized_residuals": np.where(observed, u, np.nan),
+        "weights": np.where(observed, w, np.nan),
+        "variance_factors": variance_factors,
+        "redundancy": redundancy,
+        "determined": determined,
+        "unresolved": unresolved,
+        "converged": converged,
+    }
+    return arrays, int(iterations), int(robust_iterations)
+
+
+# ---------------------------------------------------------------------------- public API
+def intersect(
+    stations,
+    angles,
+    robust: str | RobustWeights | None = None,
+    *,
+    sigma=DEFAULT_SIGMA,
+    method: Literal["ml", "linear"] = "ml",
+    scale: Literal["apriori", "mad"] = "apriori",
+) -> IntersectionResult:
+    """Receiver positions from scan angles of stations with known poses.
+
+    Args:
+        stations: list of :class:`Station` or ``(transmitter, rotation, translation)`` with
+            the pose ``world_from_tx`` (mm).
+        angles: (S, N, 2) scan angles in rad, NaN where unseen; or (S, *batch, 2).
+        robust: None (plain least squares), "igg" (001 eq 42) or "huber".
+        sigma: a-priori standard deviation of one scan angle (rad): a scalar, one per
+            station (S,), or an array broadcastable to ``angles``.
+        method: "ml" (angle-domain maximum likelihood, default) or "linear" (001 eq 15).
+        scale: how the robust weights standardize: "apriori" trusts ``sigma`` (σ0 = 1);
+            "mad" estimates σ0 from the median absolute standardized residual of the whole
+            batch (needs at least 20 testable residuals, else the a-priori one is used).
+
+    Points whose observations cannot fix them are NaN with ``determined`` False; if no
+    point at all can be determined, :class:`TooFewObservationsError` is raised.
+    """
+    if method not in ("ml", "linear"):
+        raise InputError(f"Unknown intersection method {method!r}; use 'ml' or 'linear'.")
+    if scale not in ("apriori", "mad"):
+        raise InputError(f"Unknown scale {scale!r}; use 'apriori' or 'mad'.")
+    weight_fn = robust_weights(robust)
+    stations, theta, sig, batch_shape = _prepare(stations, angles, sigma)
+    S, M = theta.shape[:2]
+    if S < 2:
+        raise TooFewObservationsError(
+            "Intersection needs at least two stations; one transmitter gives only a line.",
+            "Add a second transmitter that sees the receivers.",
+        )
+    blocks = [slice(i, min(i + _BLOCK_POINTS, M)) for i in range(0, M, _BLOCK_POINTS)]
+    sigma0 = 1.0
+    if weight_fn is not None and scale == "mad":
+        # The scale is pooled over the whole batch, from the plain solution's residuals.
+        pooled = []
+        for block in blocks:
+            plain, _, _ = _solve_block(stations, theta[:, block], sig[:, block], None, method, 1.0)
+            u = plain["normalized_residuals"][:, plain["determined"]]
+            pooled.append(u[np.isfinite(u)])
+        testable = np.concatenate(pooled)
+        if testable.size >= MIN_SCALE_SAMPLE:
+            sigma0 = mad_scale(testable)
+    parts, iterations, robust_iterations = [], 0, 0
+    for block in blocks:
+        arrays, gn, rounds = _solve_block(
+            stations, theta[:, block], sig[:, block], weight_fn, method, sigma0
+        )
+        parts.append(arrays)
+        iterations, robust_iterations = max(iterations, gn), max(robust_iterations, rounds)
+    per_point = {
+        "points",
+        "covariances",
+        "variance_factors",
+        "redundancy",
+        "determined",
+        "unresolved",
+        "converged",
+    }
+    merged = {
+        k: np.concatenate([p[k] for p in parts], axis=0 if k in per_point else 1) for k in parts[0]
+    }
+    if not merged["determined"].any():
+        raise TooFewObservationsError(
+            "No point is determined: each needs fans of at least two stations, and the "
+            "point must not lie on the line through them.",
+            "Check that the receivers are seen by two or more transmitters.",
+        )
 
     def out(a, lead=()):
         return a.reshape(*lead, *batch_shape, *a.shape[len(lead) + 1 :])
 
     return IntersectionResult(
-        points=out(P),
-        covariances=out(covariances),
-        residuals=out(residuals, (S,)),
-        residuals_mm=out(residuals_mm, (S,)),
-        normalized_residuals=out(np.where(observed, normalized, np.nan), (S,)),
-        weights=out(np.where(observed, w, np.nan), (S,)),
-        variance_factors=out(variance_factors),
-        redundancy=out(redundancy),
-        determined=out(determined),
-        unresolved=out(unresolved),
-        converged=out(converged),
+        **{k: out(v) if k in per_point else out(v, (S,)) for k, v in merged.items()},
         method=method,
         robust="none" if weight_fn is None else weight_fn.name,
         scale=float(sigma0),
-        iterations=int(iterations),
-        robust_iterations=int(robust_iterations),
+        iterations=iterations,
+        robust_iterations=robust_iterations,
     )
 
 
@@ -502,21 +551,25 @@ def predict_covariance(stations, points, sigma=DEFAULT_SIGMA) -> np.ndarray:
     scalar, one per station (S,), or an array (S, N, 2).
     """
     stations = as_stations(stations)
-    P = np.asarray(points, dtype=float)
+    P = _as_float_array(points, "Points")
     if P.ndim != 2 or P.shape[1] != 3 or not np.all(np.isfinite(P)):
         raise InputError(f"Points must be a finite (N, 3) array in mm; got shape {P.shape}.")
     S, N = len(stations), len(P)
-    sig = np.asarray(sigma, dtype=float)
+    sig = _as_float_array(sigma, "Angle sigmas")
     if sig.ndim == 1 and sig.size == S:
         sig = sig[:, None, None]
     sig = np.broadcast_to(sig, (S, N, 2))
     if np.any(~np.isfinite(sig)) or np.any(sig <= 0):
         raise InputError("Angle sigmas must be positive and finite.")
-    J = np.zeros((S, N, 2, 3))
-    for s, station in enumerate(stations):
-        seen = np.isfinite(station.predict_angles(P))
-        _, dtheta = station.angle_jacobian(P)
-        J[s] = np.where(seen[..., None], dtheta / sig[s][..., None], 0.0)
-    H, _ = _normal_equations(J, np.zeros((S, N, 2)), np.ones((S, N, 2)))
-    _, H_inv, _ = _solve_normal(H, np.zeros((N, 3)))
-    return H_inv
+    out = np.empty((N, 3, 3))
+    for start in range(0, N, _BLOCK_POINTS):  # planning maps may have millions of points
+        block = slice(start, min(start + _BLOCK_POINTS, N))
+        n = block.stop - block.start
+        J = np.zeros((S, n, 2, 3))
+        for s, station in enumerate(stations):
+            seen = np.isfinite(station.predict_angles(P[block]))
+            _, dtheta = station.angle_jacobian(P[block])
+            J[s] = np.where(seen[..., None], dtheta / sig[s, block][..., None], 0.0)
+        H, _ = _normal_equations(J, np.zeros((S, n, 2)), np.ones((S, n, 2)))
+        out[block] = _solve_normal(H, np.zeros((n, 3)))[1]
+    return out

@@ -133,7 +133,14 @@ class NetworkProblem:
         if not txs or not all(isinstance(t, Transmitter) for t in txs):
             raise InputError("A network problem needs a list of Transmitter objects.")
         S = len(txs)
-        theta = np.array(self.angles, dtype=float)
+        try:
+            theta = np.array(self.angles, dtype=float)
+            sig = np.asarray(self.sigma, dtype=float)
+        except (TypeError, ValueError):
+            raise InputError(
+                "Scan angles and sigmas must be numbers (NaN where a receiver was not seen).",
+                "Check the capture or the file the angles came from.",
+            ) from None
         if theta.ndim != 3 or theta.shape[0] != S or theta.shape[2] != 2 or theta.shape[1] < 1:
             raise InputError(
                 f"Angles must have shape ({S}, receivers, 2) — one (θ1, θ2) pair per "
@@ -144,7 +151,6 @@ class NetworkProblem:
                 "Scan angles contain infinity.", "Check the capture for corrupt events."
             )
         M = theta.shape[1]
-        sig = np.asarray(self.sigma, dtype=float)
         if sig.ndim == 1 and sig.size == S:
             sig = sig[:, None, None]
         try:
@@ -212,11 +218,17 @@ class NetworkProblem:
         if not isinstance(d, DistanceConstraint):
             try:
                 d = DistanceConstraint(*d)
-            except TypeError:
+            except (TypeError, ValueError):
                 raise InputError(
                     f"A distance must be (first, second, mm[, sigma]); got {d!r}."
                 ) from None
-        i, j = int(d.first), int(d.second)
+        try:
+            i, j = int(d.first), int(d.second)
+            d = DistanceConstraint(i, j, float(d.distance), float(d.sigma))
+        except (TypeError, ValueError):
+            raise InputError(
+                f"A distance must be (first, second, mm[, sigma]); got {d!r}."
+            ) from None
         if not (0 <= i < M and 0 <= j < M) or i == j:
             raise InputError(
                 f"Distance between receivers {d.first} and {d.second}: indices must be two "
@@ -233,11 +245,17 @@ class NetworkProblem:
         if not isinstance(p, KnownPoint):
             try:
                 p = KnownPoint(*p)
-            except TypeError:
+            except (TypeError, ValueError):
                 raise InputError(
                     f"A known point must be (receiver, (x, y, z)[, sigma]); got {p!r}."
                 ) from None
-        xyz = np.asarray(p.coordinates, dtype=float).reshape(-1)
+        try:
+            xyz = np.asarray(p.coordinates, dtype=float).reshape(-1)
+            p = KnownPoint(int(p.receiver), p.coordinates, float(p.sigma))
+        except (TypeError, ValueError):
+            raise InputError(
+                f"A known point must be (receiver, (x, y, z)[, sigma]); got {p!r}."
+            ) from None
         if not 0 <= int(p.receiver) < M:
             raise InputError(f"Known point: receiver index {p.receiver} is not in 0..{M - 1}.")
         if xyz.shape != (3,) or not np.all(np.isfinite(xyz)):

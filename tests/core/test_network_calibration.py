@@ -343,3 +343,19 @@ def test_an_inconsistent_frame_distance_is_named():
     )
     with pytest.raises(GeometryError, match=r"R1–R6 \(2163\.331 mm\) does not fit"):
         calibrate_network(problem)
+
+
+def test_garbage_problems_are_refused_readably():
+    stations = sc.table_i_stations()
+    txs = [s.transmitter for s in stations]
+    angles = sc.observe(stations, sc.table_i_frame())
+    with pytest.raises(InputError, match="must be numbers"):
+        network_problem(txs, [["x"] * 2] * 2)
+    with pytest.raises(InputError, match="A distance must be"):
+        network_problem(txs, angles, distances=[("R1", "R2", 400.0)])
+    with pytest.raises(InputError, match="A distance must be"):
+        network_problem(txs, angles, distances=[(0,)])
+    with pytest.raises(InputError, match="A known point must be"):
+        network_problem(txs, angles, known_points=[(0, "here")])
+    with pytest.raises(InputError, match="Transmitter objects"):
+        network_problem(["T1", "T2"], angles)

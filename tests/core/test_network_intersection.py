@@ -361,3 +361,59 @@ def test_bad_input_is_refused_readably():
         intersect(stations, good, method="bundle")
     with pytest.raises(InputError, match="finite"):
         predict_covariance(stations, np.array([[np.nan, 0, 0]]))
+
+
+def test_long_batches_are_solved_in_blocks_with_the_same_result(monkeypatch):
+    from core.network import intersection
+
+    stations = four_stations()
+    rng = np.random.default_rng(12)
+    points = room_points(rng, 60)
+    angles = observe(stations, points) + rng.normal(scale=2 * SIGMA, size=(4, 60, 2))
+    angles[1, ::7, 0] += 50 * SIGMA
+    whole = intersect(stations, angles, "igg", sigma=SIGMA, scale="mad")
+    predicted = predict_covariance(stations, points, SIGMA)
+    monkeypatch.setattr(intersection, "_BLOCK_POINTS", 7)
+    blocked = intersect(stations, angles, "igg", sigma=SIGMA, scale="mad")
+    np.testing.assert_allclose(blocked.points, whole.points, atol=1e-9)
+    np.testing.assert_array_equal(blocked.weights, whole.weights)
+    assert blocked.scale == whole.scale
+    assert blocked.rejected.sum() >= 8
+    np.testing.assert_array_equal(predict_covariance(stations, points, SIGMA), predicted)
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    angle=st.floats(-np.pi, np.pi),
+    axis=st.tuples(st.floats(-1, 1), st.floats(-1, 1), st.floats(0.1, 1)),
+    shift=st.tuples(*[st.floats(-1e5, 1e5)] * 3),
+)
+def test_moving_the_world_moves_the_points(seed, angle, axis, shift):
+    """Intersection is equivariant: the same angles with every pose re-expressed in another
+    world frame (q = R p + t) give the points in that frame."""
+    rng = np.random.default_rng(seed)
+    stations = four_stations()
+    points = room_points(rng, 10)
+    angles = observe(stations, points) + rng.normal(scale=SIGMA, size=(4, 10, 2))
+    R = Rotation.from_rotvec(angle * np.array(axis) / np.linalg.norm(axis)).as_matrix()
+    t = np.array(shift)
+    moved = [Station(s.transmitter, R @ s.rotation, R @ s.translation + t) for s in stations]
+    here = intersect(stations, angles, "igg", sigma=SIGMA)
+    there = intersect(moved, angles, "igg", sigma=SIGMA)
+    np.testing.assert_allclose(there.points, here.points @ R.T + t, atol=1e-6)
+    scale = np.trace(here.covariances, axis1=1, axis2=2)[:, None, None]
+    np.testing.assert_allclose(
+        there.covariances / scale, R @ here.covariances @ R.T / scale, atol=1e-6
+    )
+    np.testing.assert_allclose(there.weights, here.weights, atol=1e-4)
+
+
+def test_garbage_input_is_refused_readably():
+    stations = table_i_stations()
+    with pytest.raises(InputError, match="must be numbers"):
+        intersect(stations, [[["a", "b"]], [["c", "d"]]])
+    with pytest.raises(InputError, match="must be numbers"):
+        intersect(stations, np.zeros((2, 1, 2)), sigma="tiny")
+    with pytest.raises(InputError, match="must be numbers"):
+        predict_covariance(stations, [[b"\x00\x01", 2, 3]])
