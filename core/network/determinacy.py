@@ -38,7 +38,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy import sparse
 
-from core.errors import GeometryError
+from core.errors import FieldCalError
 from core.network.initial import initial_estimate
 from core.network.model import NetworkModel, NetworkProblem, NetworkState, nominal_internals
 
@@ -290,7 +290,7 @@ def check_determinacy(problem: NetworkProblem, initial: NetworkState | None = No
     if initial is None:
         try:
             initial = initial_estimate(problem).state
-        except GeometryError as error:
+        except FieldCalError as error:  # the set-up cannot even be started
             return replace(
                 counted,
                 problems=(error.message,),

@@ -28,11 +28,15 @@ measures:
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 from itertools import combinations
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
+from core.network.calibration import calibrate_network, network_problem
+from core.network.intersection import intersect
 from core.network.stations import Station
 from core.transmitter import Transmitter
 
@@ -251,8 +255,6 @@ def hall_network(
 
 
 def _rotation_xyz(rx: float, ry: float, rz: float) -> np.ndarray:
-    from scipy.spatial.transform import Rotation
-
     return Rotation.from_euler("xyz", [rx, ry, rz]).as_matrix()
 
 
@@ -300,11 +302,6 @@ def calibration_experiment(
     on the scan angles, then position Table V's receivers with 001's LSE (eq 15) from
     angles carrying the same error. ``internal="all"`` is 001's choice; it is determined
     only in theory for this frame, so it is solved with ``allow_weak``."""
-    import time
-
-    from core.network.calibration import calibrate_network, network_problem
-    from core.network.intersection import intersect
-
     rng = np.random.default_rng(seed)
     stations = table_i_stations()
     frame = table_i_frame()
@@ -372,8 +369,6 @@ def repeated_point_experiment(
     """§V.A.3: angles simulated from Table I's true stations, positioned with ``stations``
     (calibrated, or the true ones): Δd of 001's LSE (eq 15), its MLE (eq 41 with IGG),
     FieldCal's angle-domain ML, and ML with IGG, epoch by epoch."""
-    from core.network.intersection import intersect
-
     rng = np.random.default_rng(seed)
     point = np.array([SECTION_VA3_RECEIVER])
     angles = np.repeat(observe(table_i_stations(), point), epochs, axis=1)  # (S, epochs, 2)
@@ -424,8 +419,6 @@ def whole_space_experiment(
     ``stations``), for 001's LSE and MLE (eq 41 with IGG) and FieldCal's ML. 001 gives
     the cube's size but not its placement; the transmitters stand at its mid-height here,
     and Y = 0 (the baseline, where the two transmitters' planes cannot meet) is left out."""
-    from core.network.intersection import intersect
-
     rng = np.random.default_rng(seed)
     axis = np.arange(0.0, 10000.0 + step / 2, step)
     z = np.arange(z_range[0], z_range[1] + step / 2, step)
