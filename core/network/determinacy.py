@@ -192,9 +192,9 @@ def _deficit_advice(problem: NetworkProblem, deficit: int) -> str:
     options = [_count(deficit, "more known distance") + " between receivers"]
     options.append(_count(math.ceil(deficit / 3), "known point"))
     if 2 * S > 3:
+        who = "both transmitters" if S == 2 else f"all {S} transmitters"
         options.append(
-            _count(math.ceil(deficit / (2 * S - 3)), "more receiver") + f" seen by all {S} "
-            "transmitters"
+            _count(math.ceil(deficit / (2 * S - 3)), "more receiver") + f" seen by {who}"
         )
     internal = sum(len(names) for names in problem.internal)
     if internal:
