@@ -91,3 +91,23 @@ def test_unreachable_points_give_nan_rows_and_non_standard_frames_are_refused():
     )
     with pytest.raises(InputError, match=r"canonical\(\)"):
         turned.inclination_jacobian(np.array([[5000.0, 100.0, 0.0]]))
+
+
+def test_inclination_planes_vectorized_equal_the_constructor():
+    from core.transmitter import inclination_planes
+
+    rng = np.random.default_rng(5)
+    q = np.c_[
+        rng.uniform(30, 60, 12) * DEG,
+        rng.uniform(-60, -30, 12) * DEG,
+        rng.uniform(-120, -60, 12) * DEG,
+        rng.uniform(-1, 1, 12),
+    ]
+    normals, offsets = inclination_planes(*q.reshape(3, 4, 4).transpose(2, 0, 1))
+    assert normals.shape == (3, 4, 2, 3)
+    assert offsets.shape == (3, 4, 2)
+    for (a, b), row in zip(np.ndindex(3, 4), q, strict=True):
+        tx = Transmitter.from_inclinations(*row)
+        # (The constructor renormalizes, which may move the last bit.)
+        np.testing.assert_allclose(normals[a, b], tx.normals, atol=1e-15)
+        np.testing.assert_allclose(offsets[a, b], tx.offsets, atol=1e-15)
