@@ -25,7 +25,7 @@ from types import MappingProxyType
 
 import numpy as np
 
-from core import helmert
+from core import helmert, network
 from core.array import ReceiverArray
 from core.capture.events import EventBlock
 from core.control_points import ControlPointSet, read_control_points
@@ -293,6 +293,47 @@ class DockingRecord:
         object.__setattr__(self, "point_ids", MappingProxyType(dict(self.point_ids)))
 
 
+_NETWORK_OPTIONS = frozenset(inspect.signature(network.calibrate_network).parameters) - {
+    "problem",
+    "initial",
+    "swarm",
+    "search_box",
+}
+
+
+@dataclass(frozen=True)
+class NetworkSettings:
+    """Keyword options of :func:`core.network.calibrate_network` (algorithm, form, jacobian,
+    scale_by_variance_factor, allow_weak, max_evaluations, rng seed)."""
+
+    options: Mapping = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        unknown = sorted(set(self.options) - _NETWORK_OPTIONS)
+        if unknown:
+            raise InputError(f"Unknown network-calibration option(s): {', '.join(unknown)}.")
+        rng = self.options.get("rng", 0)
+        if rng is not None and not isinstance(rng, int):
+            raise InputError("A stored network calibration needs an integer seed (rng).")
+        object.__setattr__(self, "options", MappingProxyType(dict(self.options)))
+
+
+@dataclass(frozen=True, eq=False)
+class NetworkRecord:
+    """A network calibration: the problem it was solved from (transmitters, angles, sigmas,
+    distances, known points, what was estimated), the settings, and the result.
+    ``postures`` names the postures whose captures gave the angles, if any."""
+
+    id: str
+    problem: network.NetworkProblem
+    settings: NetworkSettings
+    calibration: object | None = None
+    postures: tuple[str, ...] = ()
+    solved_utc: str = ""
+    label: str = ""
+    notes: str = ""
+
+
 @dataclass(frozen=True)
 class LogEntry:
     """One thing the user did: when (UTC), who, on which computer, what, to what."""
@@ -322,7 +363,7 @@ class ProjectState:
     points: Mapping[str, MeasuredPoint] = field(default_factory=dict)
     control_points: Mapping[str, ControlPointRecord] = field(default_factory=dict)
     dockings: Mapping[str, DockingRecord] = field(default_factory=dict)
-    networks: Mapping[str, object] = field(default_factory=dict)
+    networks: Mapping[str, NetworkRecord] = field(default_factory=dict)
     log: tuple[LogEntry, ...] = ()
     next_ids: Mapping[str, int] = field(default_factory=dict)
     revision: int = 0
@@ -684,6 +725,45 @@ class Project:
             self._update("dockings", updated, "re-solve docking", f"scale {settings.scale}")
             return updated
 
+    # ------------------------------------------------------------ networks
+    def add_network(
+        self,
+        problem: network.NetworkProblem,
+        *,
+        settings: NetworkSettings | None = None,
+        calibration=None,
+        postures=(),
+        label: str = "",
+    ) -> NetworkRecord:
+        """Keep a network calibration; solved here (:func:`core.project.solve.solve_network`)
+        unless ``calibration`` is given."""
+        from core.project.solve import solve_network
+
+        settings = settings or NetworkSettings()
+        draft = NetworkRecord("", problem, settings, None, tuple(postures))
+        calibration = calibration if calibration is not None else solve_network(draft)
+        return self.add_record(
+            "networks",
+            lambda record_id: replace(
+                draft, id=record_id, calibration=calibration, solved_utc=utc_now(), label=label
+            ),
+            "calibrate network",
+            f"{len(problem.transmitters)} transmitters, {problem.angles.shape[1]} receivers",
+        )
+
+    def replace_network_solution(
+        self, network_id: str, *, settings: NetworkSettings, calibration
+    ) -> NetworkRecord:
+        with self._lock:
+            record = replace(
+                self._get("networks", network_id),
+                settings=settings,
+                calibration=calibration,
+                solved_utc=utc_now(),
+            )
+            self._update("networks", record, "re-solve network", _options_text(settings.options))
+            return record
+
     # ------------------------------------------------------------ other collections
     def add_record(self, collection: str, make, action: str, detail: str = ""):
         """Add a record built by ``make(record_id)`` to ``control_points``, ``dockings`` or
@@ -765,6 +845,10 @@ class Project:
 def _settings_text(settings: SolveSettings) -> str:
     sigma = "capture σ" if settings.sigma_source == "capture" else f"σ = {settings.sigma:g} rad"
     return f"{settings.method}, {sigma}, reject gross errors: {settings.reject_gross_errors}"
+
+
+def _options_text(options) -> str:
+    return ", ".join(f"{k}={v}" for k, v in sorted(options.items())) or "defaults"
 
 
 def _current_user() -> str:

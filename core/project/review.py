@@ -25,7 +25,7 @@ from core.project.codecs import H5_READ_ERRORS, DecodeError, Reader
 from core.project.errors import CorruptProjectError, Problem, ProjectFileError
 from core.project.lock import LockOwner, read_owner
 from core.project.rawevents import RawEvents
-from core.project.solve import solve_docking
+from core.project.solve import solve_docking, solve_network
 
 
 @dataclass(frozen=True, eq=False)
@@ -154,6 +154,10 @@ class ProjectReview:
         record = self.record("dockings", docking_id)
         control_points = self.record("control_points", record.control_points_id)
         return solve_docking(record, control_points.points, settings)
+
+    def resolve_network(self, network_id: str, settings: model.NetworkSettings | None = None):
+        """The network calibrated again from its stored problem (nothing is written)."""
+        return solve_network(self.record("networks", network_id), settings)
 
     def full_check(self) -> tuple[Problem, ...]:
         """Decode every record and read every raw event: all problems of the file at once."""

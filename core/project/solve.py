@@ -4,7 +4,7 @@ results (and re-solving with other settings shows what they change)."""
 
 from __future__ import annotations
 
-from core import helmert
+from core import helmert, network
 from core.control_points import ControlPointSet
 from core.project import model
 
@@ -24,3 +24,10 @@ def solve_docking(
         use=dict(record.use) or None,
         **dict(settings.options),
     )
+
+
+def solve_network(record: model.NetworkRecord, settings: model.NetworkSettings | None = None):
+    """The network calibration of ``record``'s problem with ``settings`` (default: the
+    record's own; the seed is stored, so a PSO run is repeated exactly)."""
+    settings = settings or record.settings
+    return network.calibrate_network(record.problem, **dict(settings.options))

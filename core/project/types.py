@@ -7,9 +7,11 @@ version when its fields change and give the upgrade from the old field dict; a f
 
 from __future__ import annotations
 
-from core import control_points, helmert, helmert_transform
+from core import control_points, helmert, helmert_transform, network
 from core.array import ReceiverArray
 from core.capture.events import EventBlock
+from core.network import determinacy, stations
+from core.network import model as network_model
 from core.project import model
 from core.project.codecs import register
 from core.project.rawevents import RawEvents  # noqa: F401 — registers itself (streamed)
@@ -32,6 +34,15 @@ register(helmert.PointTable, "fieldcal.PointTable", 1)
 register(helmert.LeaveOneOut, "fieldcal.LeaveOneOut", 1)
 register(helmert.HelmertEstimate, "fieldcal.HelmertEstimate", 1)
 
+# Multi-transmitter networks (issue 5: core/network/).
+register(stations.Station, "fieldcal.Station", 1)
+register(network_model.DistanceConstraint, "fieldcal.DistanceConstraint", 1, table=True)
+register(network_model.KnownPoint, "fieldcal.KnownPoint", 1)
+register(network.NetworkProblem, "fieldcal.NetworkProblem", 1)
+register(determinacy.Determinacy, "fieldcal.Determinacy", 1)
+register(network.PositioningCheck, "fieldcal.PositioningCheck", 1)
+register(network.NetworkCalibration, "fieldcal.NetworkCalibration", 1)
+
 # The project's own records (core/project/model.py).
 register(model.Instrument, "fieldcal.Instrument", 1, table=True)
 register(model.Metadata, "fieldcal.Metadata", 1)
@@ -44,4 +55,6 @@ register(model.MeasuredPoint, "fieldcal.MeasuredPoint", 1)
 register(model.ControlPointRecord, "fieldcal.ControlPointRecord", 1)
 register(model.DockingSettings, "fieldcal.DockingSettings", 1)
 register(model.DockingRecord, "fieldcal.DockingRecord", 1)
+register(model.NetworkSettings, "fieldcal.NetworkSettings", 1)
+register(model.NetworkRecord, "fieldcal.NetworkRecord", 1)
 register(model.LogEntry, "fieldcal.LogEntry", 1, table=True)

@@ -11,6 +11,8 @@ import numpy as np
 from core.capture.events import EventBlock
 from core.control_points import ControlPointSet
 from core.helmert_transform import Helmert, rotation_from_angles
+from core.network import network_problem
+from core.network.scenarios import hall_network
 from core.project import model
 from core.project.codecs import TAG_ATTR, write_text_attribute
 from core.project.rawevents import RawEvents
@@ -88,7 +90,23 @@ def build_project(
             )
     if points:
         add_docking(project, rng)
+        add_network(project, rng)
     return project
+
+
+def add_network(project: model.Project, rng: np.random.Generator) -> model.NetworkRecord:
+    """A small simulated hall (3 transmitters, 6 scale bars) calibrated by least squares."""
+    hall = hall_network(rng, transmitters=3, bars=6)
+    problem = network_problem(
+        [s.transmitter for s in hall.stations],
+        hall.angles(rng, sigma=SIGMA),
+        sigma=SIGMA,
+        distances=hall.distances,
+        internal="none",
+    )
+    return project.add_network(
+        problem, settings=model.NetworkSettings({"max_evaluations": 100}), label="hall"
+    )
 
 
 def add_docking(project: model.Project, rng: np.random.Generator) -> model.DockingRecord:

@@ -134,3 +134,15 @@ def test_an_accepted_re_solve_changes_the_stored_docking_only_when_saved(saved):
         store.read_project_file(store.backup_path(path)).state.dockings[docking_id].settings.scale
         is True
     )
+
+
+def test_a_network_re_solved_from_the_file_reproduces_the_stored_calibration(saved):
+    path, state = saved
+    review = ProjectReview.open(path)
+    (network,) = review.summary.networks
+    assert_same(state.networks[network.id], network)
+    assert network.calibration.redundancy > 0
+    assert_same(network.calibration, review.resolve_network(network.id))
+    paper = review.resolve_network(network.id, model.NetworkSettings({"form": "paper"}))
+    assert paper.form == "paper"
+    assert not np.array_equal(paper.receivers, network.calibration.receivers)
