@@ -1,5 +1,19 @@
-"""From sweep events to averaged scan angles (see :mod:`core.capture.events` for the record)."""
+"""From sweep events to averaged scan angles (see :mod:`core.capture.events` for the record,
+:mod:`core.capture.averaging` for the averaging and the live posture capture)."""
 
+from core.capture.averaging import (
+    DEFAULT_DURATION_S,
+    DEFAULT_REJECT_FLAGS,
+    DEFAULT_SCATTER_LIMIT_RAD,
+    DEFAULT_STILL_LIMIT_RAD,
+    REJECTION_REASONS,
+    AveragedAngles,
+    PostureCapture,
+    QualityGate,
+    as_sweep_events,
+    average_sweeps,
+    evaluate_gates,
+)
 from core.capture.events import (
     FLAG_DEVICE_ERROR,
     FLAG_LOW_SIGNAL,
@@ -16,6 +30,10 @@ from core.capture.events import (
 )
 
 __all__ = [
+    "DEFAULT_DURATION_S",
+    "DEFAULT_REJECT_FLAGS",
+    "DEFAULT_SCATTER_LIMIT_RAD",
+    "DEFAULT_STILL_LIMIT_RAD",
     "FLAG_DEVICE_ERROR",
     "FLAG_LOW_SIGNAL",
     "FLAG_MULTIPATH",
@@ -23,9 +41,16 @@ __all__ = [
     "FLAG_PLANE2_MISSING",
     "FLAG_SATURATED",
     "MISSING_TICK",
+    "REJECTION_REASONS",
     "SWEEP_EVENT_DTYPE",
+    "AveragedAngles",
     "EventBlock",
+    "PostureCapture",
+    "QualityGate",
+    "as_sweep_events",
+    "average_sweeps",
     "empty_events",
+    "evaluate_gates",
     "events_from_seconds",
     "ticks_to_seconds",
 ]

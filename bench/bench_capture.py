@@ -1,0 +1,172 @@
+"""Capture benchmark: averaging 2 s of sweep events, 8 receivers × 4 transmitters × 50 Hz.
+
+Run: ``.venv/bin/python bench/bench_capture.py``. Prints a table and writes
+``bench/results/capture.json``. The target of issue 3 is well under 10 ms to average the
+whole 2 s stream (all four transmitters). Variants are timed interleaved, call by call, so
+that machine load affects them alike; the ratios are what to compare across machines.
+"""
+
+from __future__ import annotations
+
+import json
+import pathlib
+import platform
+import time
+
+import numpy as np
+
+from core.array import ReceiverArray
+from core.capture import PostureCapture, average_sweeps
+from core.capture.events import MISSING_TICK
+from core.simulate import (
+    Pose,
+    seed000_array,
+    seed000_nest_postures,
+    seed000_transmitter,
+    simulate_sweep_events,
+)
+from core.transmitter import rot_z
+
+TICK_HZ = 100e6
+RATE_HZ = 50.0
+SECONDS = 2.0
+TRANSMITTERS = 4
+CALLS = 100
+TARGET_MS = 10.0
+
+
+def eight_receiver_array() -> ReceiverArray:
+    base = seed000_array()
+    extra = np.array([[150.0, 200.0, -600.0], [-250.0, 120.0, -300.0]])
+    return ReceiverArray(np.vstack([base.positions, extra]), (*base.names, "P6", "P7"))
+
+
+def stream(rng: np.random.Generator, *, junk: float = 0.0) -> np.ndarray:
+    """2 s of events of 8 receivers from 4 transmitters, interleaved in order of arrival.
+
+    Each transmitter sees the array from another side (the seed-000 posture turned about the
+    vertical). ``junk`` is the fraction of events corrupted (negative times, crossings outside
+    the revolution, missing strobes, period jumps).
+    """
+    tx = seed000_transmitter()
+    array = eight_receiver_array()
+    _, poses = seed000_nest_postures()
+    chunks = []
+    for t in range(TRANSMITTERS):
+        turn = rot_z(np.array(t * np.pi / 2 + 0.1))
+        pose = Pose(turn @ poses[0].rotation, turn @ poses[0].translation)
+        events = simulate_sweep_events(
+            tx,
+            pose.apply(array.positions),
+            rng,
+            revolutions=round(SECONDS * RATE_HZ),
+            period_s=1.0 / RATE_HZ * (1 + 0.01 * t),
+            tick_hz=TICK_HZ,
+            start_s=1.0 + 0.003 * t,
+            transmitter_id=t,
+            period_drift_ppm_per_s=2.0,
+            dropout=0.01,
+            gross_error_rate=0.005,
+        )
+        chunks.append(events)
+    events = np.concatenate(chunks)
+    events = events[np.argsort(events["host_time"], kind="stable")]
+    if junk:
+        bad = rng.random(len(events)) < junk
+        kind = rng.integers(0, 4, size=len(events))
+        events["t0"][bad & (kind == 0)] = -5
+        events["t1"][bad & (kind == 1)] = events["t0_next"][bad & (kind == 1)] + 1000
+        events["t0"][bad & (kind == 2)] = MISSING_TICK
+        events["t0_next"][bad & (kind == 3)] += 40_000
+    return events
+
+
+def timed_ms(fn) -> float:
+    t = time.perf_counter_ns()
+    fn()
+    return (time.perf_counter_ns() - t) / 1e6
+
+
+def main() -> None:
+    rng = np.random.default_rng(3)
+    ids = list(range(8))
+    clean = stream(rng)
+    dirty = stream(rng, junk=0.05)
+
+    def average_all(events, **options):
+        return [average_sweeps(events, TICK_HZ, ids, t, **options) for t in range(TRANSMITTERS)]
+
+    def live(events):
+        captures = [PostureCapture(ids, TICK_HZ, t) for t in range(TRANSMITTERS)]
+        for chunk in np.array_split(events, 100):  # 100 chunks of ~20 ms each
+            for capture in captures:
+                capture.add(chunk)
+        for capture in captures:
+            capture.gates()
+            capture.result()
+
+    variants = {
+        "average_sweeps × 4 transmitters (period from strobes)": lambda: average_all(clean),
+        "average_sweeps × 4 transmitters (period from fitted clock)": lambda: average_all(
+            clean, period_source="fit"
+        ),
+        "average_sweeps × 4 transmitters, 5 % corrupted events": lambda: average_all(dirty),
+        "PostureCapture × 4: 100 chunks added, then gates() + result()": lambda: live(clean),
+    }
+    samples = {name: [] for name in variants}
+    for _ in range(CALLS):
+        for name, fn in variants.items():
+            samples[name].append(timed_ms(fn))
+
+    results = average_all(dirty)
+    rejected = {k: sum(r.rejections[k] for r in results) for k in results[0].rejections}
+
+    reference = next(iter(samples))
+    ref_median = float(np.median(samples[reference]))
+    rows = []
+    for name, values in samples.items():
+        median = float(np.median(values))
+        rows.append(
+            {
+                "variant": name,
+                "median_ms": median,
+                "p95_ms": float(np.percentile(values, 95)),
+                "ratio_to_first": median / ref_median,
+                "fraction_of_target": median / TARGET_MS,
+            }
+        )
+    width = max(len(r["variant"]) for r in rows)
+    print(
+        f"Capture averaging: {len(clean)} events = {len(ids)} receivers × {TRANSMITTERS} "
+        f"transmitters × {RATE_HZ:g} Hz × {SECONDS:g} s; {CALLS} calls each, interleaved"
+    )
+    print(f"{'variant':<{width}}  {'median ms':>9}  {'p95 ms':>7}  {'ratio':>5}  {'of 10 ms':>8}")
+    for r in rows:
+        print(
+            f"{r['variant']:<{width}}  {r['median_ms']:9.2f}  {r['p95_ms']:7.2f}  "
+            f"{r['ratio_to_first']:5.2f}  {100 * r['fraction_of_target']:7.0f}%"
+        )
+    print(f"rejections in the corrupted stream (4 transmitters): {rejected}")
+
+    out = pathlib.Path(__file__).parent / "results" / "capture.json"
+    out.parent.mkdir(exist_ok=True)
+    out.write_text(
+        json.dumps(
+            {
+                "events": len(clean),
+                "receivers": len(ids),
+                "transmitters": TRANSMITTERS,
+                "rate_hz": RATE_HZ,
+                "seconds": SECONDS,
+                "target_ms": TARGET_MS,
+                "variants": rows,
+                "rejections_corrupted": rejected,
+                "machine": {"python": platform.python_version(), "processor": platform.machine()},
+            },
+            indent=2,
+        )
+    )
+
+
+if __name__ == "__main__":
+    main()
