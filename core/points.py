@@ -26,7 +26,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
-from scipy import stats
+from scipy import linalg, stats
 
 from core.array import ReceiverArray
 from core.errors import GeometryError, InputError, TooFewObservationsError
@@ -49,7 +49,7 @@ class BlockFit:
         residuals: (M, 3) ``A_i x̂ − b_i``.
         chi2, dof: ``Σ v_iᵀ C_i⁻¹ v_i`` and its degrees of freedom 3M − p.
         test_statistics: (M,) local test per block, ``v_iᵀ Q_i⁺ v_i`` with ``Q_i`` the
-            residual's covariance ``C_i − A_i Cov(x̂) A_iᵀ``; χ²(``test_dof``) under H0.
+            residual's covariance (block i of ``C − A Cov(x̂) Aᵀ``); χ²(``test_dof``) under H0.
         test_dof: (M,) rank of each ``Q_i`` (0 when a block has no redundancy).
         condition_number: of the normal matrix, after scaling its diagonal to one.
     """
@@ -64,7 +64,7 @@ class BlockFit:
     condition_number: float
 
 
-def _inverse_covariances(C: np.ndarray, what: str) -> np.ndarray:
+def _inverse_covariance(C: np.ndarray, what: str) -> np.ndarray:
     try:
         L = np.linalg.cholesky(C)
     except np.linalg.LinAlgError:
@@ -77,15 +77,30 @@ def _inverse_covariances(C: np.ndarray, what: str) -> np.ndarray:
     return np.linalg.inv(C)
 
 
+def joint_covariance(C) -> np.ndarray:
+    """(3M, 3M) covariance from per-block (M, 3, 3) covariances, or the joint one as given."""
+    C = np.asarray(C, dtype=float)
+    if C.ndim == 3:
+        return linalg.block_diag(*C)
+    return C
+
+
 def block_least_squares(A, b, C, *, what: str = "a posture") -> BlockFit:
-    """Solve ``A_i x ≈ b_i`` (A: (M, 3, p), b: (M, 3)) weighted by ``C_i`` (M, 3, 3)."""
+    """Solve ``A_i x ≈ b_i`` (A: (M, 3, p), b: (M, 3)) by generalized least squares.
+
+    ``C`` is the covariance of the b's: per block (M, 3, 3), or joint (3M, 3M) when the
+    blocks share an error (the same array calibration in every posture).
+    """
     A = np.asarray(A, dtype=float)
     b = np.asarray(b, dtype=float)
-    C = np.asarray(C, dtype=float)
     M, _, p = A.shape
-    W = _inverse_covariances(C, what)
-    AtW = np.einsum("mki,mkl->mil", A, W)  # A_iᵀ W_i, (M, p, 3)
-    normal = np.einsum("mil,mlj->ij", AtW, A)
+    C = joint_covariance(C)
+    if C.shape != (3 * M, 3 * M):
+        raise InputError(f"A covariance for {M} blocks must be (M, 3, 3) or (3M, 3M).")
+    W = _inverse_covariance(C, what)
+    A2 = A.reshape(3 * M, p)
+    AtW = A2.T @ W
+    normal = AtW @ A2
     scale = 1.0 / np.sqrt(np.diag(normal))
     eig = np.linalg.eigvalsh(normal * np.outer(scale, scale))
     condition = float(eig[-1] / eig[0]) if eig[0] > 0 else float("inf")
@@ -96,15 +111,18 @@ def block_least_squares(A, b, C, *, what: str = "a posture") -> BlockFit:
             "Add observations that differ in geometry.",
         )
     covariance = np.linalg.inv(normal)
-    estimate = covariance @ np.einsum("mil,ml->i", AtW, b)
-    residuals = A @ estimate - b
-    chi2 = float(np.einsum("mk,mkl,ml->", residuals, W, residuals))
-    Q = C - A @ covariance @ np.swapaxes(A, 1, 2)
+    estimate = covariance @ (AtW @ b.reshape(-1))
+    residuals = (A2 @ estimate - b.reshape(-1)).reshape(M, 3)
+    v = residuals.reshape(-1)
+    chi2 = float(v @ W @ v)
+    Q = C - A2 @ covariance @ A2.T
     statistics = np.zeros(M)
     ranks = np.zeros(M, dtype=int)
     for i in range(M):
-        values, vectors = np.linalg.eigh(0.5 * (Q[i] + Q[i].T))
-        keep = values > 1e-9 * max(values[-1], np.trace(C[i]) / 3.0, 1e-300)
+        block = slice(3 * i, 3 * i + 3)
+        Qi = 0.5 * (Q[block, block] + Q[block, block].T)
+        values, vectors = np.linalg.eigh(Qi)
+        keep = values > 1e-9 * max(values[-1], np.trace(C[block, block]) / 3.0, 1e-300)
         ranks[i] = int(keep.sum())
         projected = vectors[:, keep].T @ residuals[i]
         statistics[i] = float(np.sum(projected**2 / values[keep]))
@@ -204,7 +222,12 @@ class PostureSet:
     Attributes:
         point: (3,) covariance-weighted estimate in the tx frame, mm.
         covariance: (3, 3) its covariance propagated from the postures' (mm²).
-        postures: (M, 3) each posture's probe point; posture_covariances: (M, 3, 3).
+        postures: (M, 3) each posture's probe point; posture_covariances: (M, 3, 3) each
+            one's covariance (timing noise, plus the array's calibration error when the set
+            was combined with its array).
+        joint_covariance: (3M, 3M) of all postures together: the shared array error
+            correlates them (block diagonal when it was not modelled).
+        position_sigma: the array calibration error modelled, mm (0: timing noise only).
         residuals: (M, 3) posture − combined point.
         chi2, dof, p_value: the test of the spread, χ²(3M − 3) if the covariances are right.
         variance_factor: chi2 / dof (1 when the spread matches the covariances).
@@ -219,6 +242,8 @@ class PostureSet:
     covariance: np.ndarray
     postures: np.ndarray
     posture_covariances: np.ndarray
+    joint_covariance: np.ndarray
+    position_sigma: float
     residuals: np.ndarray
     chi2: float
     dof: int
@@ -251,9 +276,10 @@ class PostureSet:
         if len(self) < 2:
             raise TooFewObservationsError("A posture set needs at least one posture.")
         keep = [i for i in range(len(self)) if i != index]
+        rows = np.concatenate([np.arange(3 * i, 3 * i + 3) for i in keep])
         return combine_postures(
             self.postures[keep],
-            covariances=self.posture_covariances[keep],
+            covariances=self.joint_covariance[np.ix_(rows, rows)],
             labels=[self.labels[i] for i in keep],
             true_point=self.true_point,
             alpha=self.alpha,
@@ -322,28 +348,38 @@ def combine_postures(
     postures,
     *,
     covariances=None,
+    tx: Transmitter | None = None,
+    array: ReceiverArray | None = None,
+    position_sigma: float | None = None,
     labels: Sequence[str] | None = None,
     true_point=None,
     alpha: float = DEFAULT_ALPHA,
     apriori: bool = True,
 ) -> PostureSet:
-    """Combine postures with the probe on one spot into one point (covariance-weighted).
+    """Combine postures with the probe on one spot into one point (generalized least squares).
 
     Args:
         postures: resection results (their probe points and covariances are used), or an
-            (M, 3) array of probe points in mm with ``covariances`` (M, 3, 3) in mm².
+            (M, 3) array of probe points in mm with ``covariances``: (M, 3, 3) per posture, or
+            (3M, 3M) jointly, in mm².
+        tx, array: with resection results, the transmitter and the array they were solved
+            with. Then the array's calibration error (``position_sigma`` mm per coordinate,
+            default ``array.position_sigma``) is propagated into every posture through the
+            same Jacobians ``resect`` uses — and since it is one error shared by all postures,
+            into their correlation too. Without them only the postures' own (timing)
+            covariances count.
         labels: posture names (default "1", "2", ...).
         true_point: a known true value (3,), for deviations in the verification table.
         alpha: significance level of the spread test and of the local posture tests.
-        apriori: with resection results, weight by their a-priori covariances (default: from
-            the capture's standard errors; fixed, so the χ² test is exact when timing noise is
-            all there is) or, when False, by the a-posteriori ones (each scaled by a variance
-            factor with only 2N − 6 degrees of freedom, which makes the test reject too often).
+        apriori: with resection results, take their a-priori covariances (default: from the
+            capture's standard errors; fixed, so the χ² test is exact when the model is right)
+            or, when False, the a-posteriori ones (each scaled by a variance factor with only
+            2N − 6 degrees of freedom, which makes the test reject too often).
 
     When the spread test fails, the posture with the worst local test is named as the
     suspect only if the others agree without it; if they do not, the spread is systematic
-    (every posture scatters more than its timing noise explains — typically the array's
-    calibration error, 000 §4.2.1) and ``systematic`` is set instead.
+    (every posture scatters more than its covariance explains — typically an array
+    calibration error that was not modelled, 000 §4.2.1) and ``systematic`` is set instead.
     """
     if not 0.0 < alpha < 0.5:
         raise InputError("alpha must lie between 0 and 0.5.")
@@ -351,25 +387,38 @@ def combine_postures(
         raise TooFewObservationsError(
             "A posture set needs at least one posture.", "Capture a posture first."
         )
+    sigma_x = 0.0
     if all(isinstance(p, ResectionResult) for p in postures):
         if covariances is not None:
             raise InputError("Resection results carry their own covariances; give none.")
         points = np.array([p.probe for p in postures])
         block = "covariance_apriori" if apriori else "covariance"
-        C = np.array([getattr(p, block)[3:, 3:] for p in postures])
+        C = linalg.block_diag(*(getattr(p, block)[3:, 3:] for p in postures))
+        if (tx is None) != (array is None):
+            raise InputError("Give both the transmitter and the array, or neither.")
+        if array is not None:
+            sigma_x = array.position_sigma if position_sigma is None else float(position_sigma)
+            if not (np.isfinite(sigma_x) and sigma_x >= 0):
+                raise InputError("position_sigma must be a finite, non-negative length in mm.")
+            if sigma_x > 0:
+                gains = np.vstack([posture_array_gain(tx, array, p)[3:] for p in postures])
+                C = C + sigma_x**2 * gains @ gains.T
     else:
+        if tx is not None or array is not None:
+            raise InputError("The array error can only be modelled for resection results.")
         points = np.asarray(postures, dtype=float)
         if covariances is None:
-            raise InputError("Probe points need their covariances (M, 3, 3).")
+            raise InputError("Probe points need their covariances, (M, 3, 3) or (3M, 3M).")
         C = np.asarray(covariances, dtype=float)
     M = len(points)
-    if points.shape != (M, 3) or C.shape != (M, 3, 3):
+    if points.shape != (M, 3) or C.shape not in ((M, 3, 3), (3 * M, 3 * M)):
         raise InputError(
-            f"Postures must be (M, 3) points with (M, 3, 3) covariances; got {points.shape} "
-            f"and {C.shape}."
+            f"Postures must be (M, 3) points with (M, 3, 3) or (3M, 3M) covariances; got "
+            f"{points.shape} and {C.shape}."
         )
     if not (np.all(np.isfinite(points)) and np.all(np.isfinite(C))):
         raise InputError("Posture points or covariances contain NaN or infinity.")
+    C = joint_covariance(C)
     labels = tuple(labels) if labels is not None else tuple(str(i + 1) for i in range(M))
     if len(labels) != M:
         raise InputError(f"{len(labels)} labels for {M} postures.")
@@ -379,7 +428,8 @@ def combine_postures(
         if not np.all(np.isfinite(truth)):
             raise InputError("The true point contains NaN or infinity.")
 
-    fit = block_least_squares(np.broadcast_to(np.eye(3), (M, 3, 3)), points, C)
+    identity = np.broadcast_to(np.eye(3), (M, 3, 3))
+    fit = block_least_squares(identity, points, C)
     dof = fit.dof
     p_value = float(stats.chi2.sf(fit.chi2, dof)) if dof else 1.0
     consistent = bool(dof == 0 or p_value >= alpha)
@@ -387,16 +437,18 @@ def combine_postures(
     systematic = False
     if not consistent and M >= 3:
         keep = [i for i in range(M) if i != suspect] if suspect is not None else list(range(M))
-        rest = block_least_squares(
-            np.broadcast_to(np.eye(3), (len(keep), 3, 3)), points[keep], C[keep]
-        )
+        rows = np.concatenate([np.arange(3 * i, 3 * i + 3) for i in keep])
+        rest = block_least_squares(identity[keep], points[keep], C[np.ix_(rows, rows)])
         if stats.chi2.sf(rest.chi2, rest.dof) < alpha:
             suspect, systematic = None, True
+    marginals = np.array([C[3 * i : 3 * i + 3, 3 * i : 3 * i + 3] for i in range(M)])
     return PostureSet(
         point=fit.estimate,
         covariance=fit.covariance,
         postures=points.copy(),
-        posture_covariances=C.copy(),
+        posture_covariances=marginals,
+        joint_covariance=C.copy(),
+        position_sigma=sigma_x,
         residuals=points - fit.estimate,
         chi2=fit.chi2,
         dof=dof,
@@ -411,6 +463,18 @@ def combine_postures(
         labels=labels,
         true_point=truth,
     )
+
+
+def posture_array_gain(tx: Transmitter, array: ReceiverArray, result: ResectionResult):
+    """(6, 3N): how a solved posture's pose moves per millimetre of receiver-position error,
+    with the observations and sigmas that solve actually used."""
+    observed = np.isfinite(result.residuals)
+    sensitivity = _pose_sensitivity(
+        tx, array, result.rotation, result.translation, result.sigma, observed
+    )
+    if sensitivity is None:
+        raise GeometryError("A posture has fewer than 3 receivers; its array error is undefined.")
+    return sensitivity.array_gain
 
 
 # ---------------------------------------------------------------------------- the advisor
@@ -495,17 +559,20 @@ class _Sensitivity:
     array_gain: np.ndarray  # (6, 3N) pose error per receiver-position error
 
 
-def _pose_sensitivity(tx, array, R, T, angle_sigma) -> _Sensitivity | None:
+def _pose_sensitivity(tx, array, R, T, angle_sigma, observed=None) -> _Sensitivity | None:
     """How a posture's pose estimate responds to angle noise and to receiver-position errors
-    (the same linearization ``resect`` uses). None when fewer than 3 receivers are swept."""
+    (the same linearization and weights ``resect`` uses). ``angle_sigma`` is a scalar or
+    (N, 2); ``observed`` (N, 2) says which angles were used (default: all the fans reach).
+    None when fewer than 3 receivers are swept by both fans."""
     P = array.in_frame(R, T)
     theta, dtheta = tx.angle_jacobian(P)
-    swept = np.isfinite(theta).all(axis=1)
-    if swept.sum() < 3:
+    used = np.isfinite(theta) if observed is None else observed & np.isfinite(theta)
+    if used.all(axis=1).sum() < 3:
         return None
+    sigma = np.broadcast_to(np.asarray(angle_sigma, dtype=float), theta.shape)
     Rx = array.positions @ R.T
-    J = np.concatenate([dtheta @ skew(-Rx), dtheta], axis=2)[swept].reshape(-1, 6)
-    J /= angle_sigma
+    J = np.concatenate([dtheta @ skew(-Rx), dtheta], axis=2)  # (N, 2, 6)
+    J = (J / np.where(used, sigma, 1.0)[..., None])[used]
     normal = J.T @ J
     try:
         cov = np.linalg.inv(normal)
@@ -515,7 +582,7 @@ def _pose_sensitivity(tx, array, R, T, angle_sigma) -> _Sensitivity | None:
     N = len(array)
     G = np.zeros((N, 2, N, 3))
     G[np.arange(N), :, np.arange(N), :] = dtheta @ R
-    G = G[swept].reshape(-1, 3 * N) / angle_sigma
+    G = (G / np.where(used, sigma, 1.0)[..., None, None])[used].reshape(-1, 3 * N)
     return _Sensitivity(cov, cov @ J.T @ G)
 
 

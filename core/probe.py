@@ -26,13 +26,14 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import stats
+from scipy import linalg, stats
 
 from core.array import ReceiverArray, table2_frame
 from core.errors import GeometryError, InputError, TooFewObservationsError
-from core.points import DEFAULT_ALPHA, block_least_squares, flag_suspect
+from core.points import DEFAULT_ALPHA, block_least_squares, flag_suspect, posture_array_gain
 from core.resection import ResectionResult
 from core.rotations import skew
+from core.transmitter import Transmitter
 
 #: Largest accepted condition number of the unweighted design [R_i  −I]. It grows as
 #: ≈ 2 / (rotation spread in rad): 50 is about 2.3° of spread about the weakest axis.
@@ -150,6 +151,9 @@ def _spread(rotations: np.ndarray) -> tuple[float, np.ndarray]:
 def calibrate_probe(
     postures: Sequence[ResectionResult],
     *,
+    tx: Transmitter | None = None,
+    array: ReceiverArray | None = None,
+    position_sigma: float | None = None,
     weighted: bool = True,
     apriori: bool = True,
     min_postures: int = 4,
@@ -168,6 +172,10 @@ def calibrate_probe(
             standard errors, fixed, so the χ² test means what it says) or, when False, by
             their a-posteriori ones (each scaled by a variance factor of only 2N − 6 degrees
             of freedom: noisy weights, and a test that rejects too often).
+        tx, array: the transmitter and the (uncalibrated) array the postures were solved
+            with. Then the array's calibration error (``position_sigma`` mm per coordinate,
+            default ``array.position_sigma``), one error shared by every posture, enters the
+            weights and the covariance — correlations between postures included.
         min_postures: fewest postures accepted (3 determine the tip; 4, the default, leave
             redundancy to check it).
         max_condition: refuse postures whose design is worse conditioned than this.
@@ -190,6 +198,15 @@ def calibrate_probe(
     Sigma = np.array([getattr(p, block) for p in postures])
     if not (np.all(np.isfinite(R)) and np.all(np.isfinite(T)) and np.all(np.isfinite(Sigma))):
         raise InputError("A posture's pose or covariance contains NaN or infinity.")
+
+    if (tx is None) != (array is None):
+        raise InputError("Give both the transmitter and the array, or neither.")
+    sigma_x = 0.0
+    if array is not None:
+        sigma_x = array.position_sigma if position_sigma is None else float(position_sigma)
+        if not (np.isfinite(sigma_x) and sigma_x >= 0):
+            raise InputError("position_sigma must be a finite, non-negative length in mm.")
+    gains = np.array([posture_array_gain(tx, array, p) for p in postures]) if sigma_x > 0 else None
 
     A = _design(R)
     b = -T
@@ -214,6 +231,9 @@ def calibrate_probe(
             L[:, :, :3] = -skew(R @ x[:3])
             L[:, :, 3:] = np.eye(3)
             C = L @ Sigma @ np.swapaxes(L, 1, 2)
+            if gains is not None:  # the shared array error, correlating the postures
+                equation_gain = (L @ gains).reshape(3 * M, -1)
+                C = linalg.block_diag(*C) + sigma_x**2 * equation_gain @ equation_gain.T
             fit = block_least_squares(A, b, C, what="a posture's tip equation")
             change = np.abs(fit.estimate - x).max()
             x = fit.estimate

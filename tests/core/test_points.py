@@ -320,3 +320,67 @@ def test_advisor_bad_input():
     far = Pose(random_rotation(np.random.default_rng(8)), np.array([100.0, 0.0, 9000.0]))
     with pytest.raises(Exception, match="fewer than 3 receivers"):
         advise_postures(tx, array, [far])
+
+
+@pytest.mark.slow
+def test_modelling_the_array_error_makes_spread_and_uncertainty_honest():
+    """000 §4.2.1: the array's calibration error dominates. One error, shared by the four
+    postures, per trial: modelled, the spread test and the point's covariance are right;
+    ignored, every set looks inconsistent and the point looks far better than it is."""
+    tx, array = seed000_transmitter(), seed000_array(position_sigma=0.1)
+    nest, poses = seed000_nest_postures()
+    rng = np.random.default_rng(9)
+    chi2, nees, nees_plain, err, err_plain = [], [], [], [], []
+    rejected, rejected_plain = 0, 0
+    for _ in range(300):
+        true_array = ReceiverArray(
+            array.positions + rng.normal(scale=0.1, size=array.positions.shape)
+        )
+        results = [
+            resect(tx, array, simulate_angles(tx, true_array, p, rng, sigma=SIGMA), sigma=SIGMA)
+            for p in poses
+        ]
+        modelled = combine_postures(results, tx=tx, array=array, true_point=nest)
+        plain = combine_postures(results, true_point=nest)
+        assert modelled.position_sigma == 0.1
+        chi2.append(modelled.chi2)
+        e, f = modelled.point - nest, plain.point - nest
+        nees.append(e @ np.linalg.solve(modelled.covariance, e))
+        nees_plain.append(f @ np.linalg.solve(plain.covariance, f))
+        err.append(e)
+        err_plain.append(f)
+        rejected += not modelled.consistent
+        rejected_plain += not plain.consistent
+    assert stats.kstest(chi2, stats.chi2(9).cdf).pvalue > 0.001
+    assert np.mean(nees) == pytest.approx(3.0, abs=0.45)
+    assert np.mean(nees_plain) > 30
+    # The spread test at α = 1 %: ≈ 3 of 300 sets rejected when modelled, far more if not.
+    assert rejected < 12
+    assert rejected_plain > 100
+    # Generalized least squares with the shared error is also the better estimate.
+    assert np.mean(np.sum(np.square(err), 1)) < np.mean(np.sum(np.square(err_plain), 1))
+
+
+def test_array_model_needs_both_parts_and_resection_results():
+    tx, array = seed000_transmitter(), seed000_array(position_sigma=0.1)
+    _, poses = seed000_nest_postures()
+    rng = np.random.default_rng(10)
+    results = [
+        resect(tx, array, simulate_angles(tx, array, p, rng, sigma=SIGMA), sigma=SIGMA)
+        for p in poses
+    ]
+    with pytest.raises(InputError, match="both"):
+        combine_postures(results, tx=tx)
+    with pytest.raises(InputError, match="resection results"):
+        combine_postures(
+            np.zeros((2, 3)), covariances=np.broadcast_to(np.eye(3), (2, 3, 3)), tx=tx, array=array
+        )
+    modelled = combine_postures(results, tx=tx, array=array)
+    assert modelled.joint_covariance.shape == (12, 12)
+    # The shared error correlates the postures: off-diagonal blocks are not zero.
+    assert np.abs(modelled.joint_covariance[:3, 3:6]).max() > 0
+    dropped = modelled.without(1)
+    assert dropped.joint_covariance.shape == (9, 9)
+    np.testing.assert_allclose(
+        dropped.joint_covariance[3:6, 3:6], modelled.joint_covariance[6:9, 6:9]
+    )

@@ -263,3 +263,26 @@ def test_advisor_tells_the_crew_how_to_turn_a_poor_probe_set(scene):
     assert best.predicted_std_mm < 1.0
     # The best change is not another turn about the same axis.
     assert abs(best.axis_tx @ axis) < 0.9
+
+
+@pytest.mark.slow
+def test_modelling_the_array_error_keeps_the_offset_uncertainty_honest():
+    tx, measured, _, offset, _, postures = measured_scene(seed=11)
+    measured = ReceiverArray(measured.positions, measured.names, position_sigma=0.1)
+    rng = np.random.default_rng(12)
+    nees, nees_plain = [], []
+    for _ in range(300):
+        true_array = ReceiverArray(
+            measured.positions + rng.normal(scale=0.1, size=measured.positions.shape)
+        )
+        results = [
+            resect(tx, measured, simulate_angles(tx, true_array, p, rng, sigma=SIGMA), sigma=SIGMA)
+            for p in postures
+        ]
+        modelled = calibrate_probe(results, tx=tx, array=measured)
+        plain = calibrate_probe(results)
+        e, f = modelled.offset - offset, plain.offset - offset
+        nees.append(e @ np.linalg.solve(modelled.offset_covariance, e))
+        nees_plain.append(f @ np.linalg.solve(plain.offset_covariance, f))
+    assert np.mean(nees) == pytest.approx(3.0, abs=0.45)
+    assert np.mean(nees_plain) > 10
