@@ -586,7 +586,7 @@ def _pose_sensitivity(tx, array, R, T, angle_sigma, observed=None) -> _Sensitivi
     return _Sensitivity(cov, cov @ J.T @ G)
 
 
-def _predict(target, sens, rotations, position_sigma, probe_offset):
+def _predict(target, sens, rotations, position_sigma, probe_offset, weighting):
     """Predicted (total, timing, array) covariance of the point or the probe offset."""
     if target == "point":
         maps = [np.hstack([np.zeros((3, 3)), np.eye(3)]) for _ in sens]  # the probe = T
@@ -594,19 +594,20 @@ def _predict(target, sens, rotations, position_sigma, probe_offset):
     else:
         maps = [np.hstack([-skew(R @ probe_offset), np.eye(3)]) for R in rotations]
         A = [np.hstack([R, -np.eye(3)]) for R in rotations]
-    timing = [L @ s.cov_timing @ L.T for L, s in zip(maps, sens, strict=True)]
-    gain = [L @ s.array_gain for L, s in zip(maps, sens, strict=True)]
-    # Weighted as combine_postures and calibrate_probe weight by default: by the a-priori
-    # (timing) covariances; the array's error then adds to the result without weighting it.
-    W = [np.linalg.inv(t) for t in timing]
-    normal = sum(a.T @ w @ a for a, w in zip(A, W, strict=True))
+    timing = linalg.block_diag(*(L @ s.cov_timing @ L.T for L, s in zip(maps, sens, strict=True)))
+    gain = np.vstack([L @ s.array_gain for L, s in zip(maps, sens, strict=True)])
+    A = np.vstack(A)
+    if weighting == "joint":  # as combine_postures / calibrate_probe given tx and array
+        W = np.linalg.inv(timing + position_sigma**2 * gain @ gain.T)
+    else:  # as they weight without the array: by timing alone
+        W = np.linalg.inv(timing)
+    normal = A.T @ W @ A
     if np.linalg.cond(normal) > 1e12:
         inf = np.full((3, 3), np.inf)
         return inf, inf, inf
-    N_inv = np.linalg.inv(normal)
-    B = [N_inv @ a.T @ w for a, w in zip(A, W, strict=True)]
-    timing_cov = sum(b @ t @ b.T for b, t in zip(B, timing, strict=True))
-    array_gain = sum(b @ g for b, g in zip(B, gain, strict=True))
+    B = np.linalg.solve(normal, A.T @ W)
+    timing_cov = B @ timing @ B.T
+    array_gain = B @ gain
     array_cov = position_sigma**2 * array_gain @ array_gain.T
     # The unknowns are q (point) or (p, q) (probe): either way the first three are wanted.
     timing_cov, array_cov = timing_cov[:3, :3], array_cov[:3, :3]
@@ -640,6 +641,7 @@ def advise_postures(
     angles_deg: Sequence[float] = (15.0, 30.0),
     target_mm: float | None = None,
     max_extra: int = 8,
+    weighting: Literal["joint", "timing"] = "joint",
 ) -> PostureAdvice:
     """Predict the uncertainty the postures so far give, and which orientation change helps
     most (beyond the papers: "how many postures are enough?").
@@ -649,8 +651,10 @@ def advise_postures(
     per averaged angle — independent between postures) and by the array's calibration error
     (``position_sigma`` mm per coordinate, default ``array.position_sigma`` — the *same*
     error in every posture, so it shrinks only as far as different orientations decorrelate
-    it). Postures are combined as :func:`combine_postures` (or
-    :func:`core.probe.calibrate_probe`) would weight them.
+    it). Postures are combined as :func:`combine_postures` and
+    :func:`core.probe.calibrate_probe` combine them: given the transmitter and the array,
+    by generalized least squares with that shared error (``weighting="joint"``), else by
+    their timing covariances alone (``"timing"`` — then a posture can even make it worse).
 
     Candidate next postures pivot the array about the probe tip, starting from the latest
     posture: lean toward / away from the transmitter, lean left / right, turn about the
@@ -669,6 +673,8 @@ def advise_postures(
     """
     if target not in ("point", "probe"):
         raise InputError(f"Unknown advisor target {target!r}; use 'point' or 'probe'.")
+    if weighting not in ("joint", "timing"):
+        raise InputError(f"Unknown weighting {weighting!r}; use 'joint' or 'timing'.")
     if not (np.isfinite(angle_sigma) and angle_sigma > 0):
         raise InputError("angle_sigma must be a positive angle in rad.")
     sigma_x = array.position_sigma if position_sigma is None else float(position_sigma)
@@ -707,7 +713,7 @@ def advise_postures(
     def root_trace(cov):
         return float(np.sqrt(np.trace(cov))) if np.all(np.isfinite(cov)) else float("inf")
 
-    total, timing, arr = _predict(target, sens, rotations, sigma_x, probe_offset)
+    total, timing, arr = _predict(target, sens, rotations, sigma_x, probe_offset, weighting)
     current = root_trace(total)
 
     # Axes at the tip, in the tx frame, as the crew sees them from the transmitter.
@@ -744,7 +750,7 @@ def advise_postures(
         out = []
         for text, axis, degrees, R_new, T_new, s in candidates(R_base):
             cov, _, _ = _predict(
-                target, [*sens_now, s], [*rotations_now, R_new], sigma_x, probe_offset
+                target, [*sens_now, s], [*rotations_now, R_new], sigma_x, probe_offset, weighting
             )
             std = root_trace(cov)
             gain = (1.0 - std / reference) if np.isfinite(reference) else 1.0

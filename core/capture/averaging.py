@@ -498,7 +498,7 @@ class _Averager:
         clock, fits = _fit_strobe_clock(
             k[good], t_rel[good], own_period[good], opts.outlier_threshold
         )
-        if clock is None:
+        if clock is None or not fits.any():
             self._reject_events(row[good], "strobe_outlier")
             return self._empty(noted_gaps)
         inlier = np.zeros(len(t0), dtype=bool)
@@ -628,6 +628,8 @@ class _Averager:
         slope = np.where(fit_ok, sxy / np.where(fit_ok, sxx, 1.0), np.nan)
         resid = (centred**2).sum(-1) - np.where(fit_ok, slope**2 * sxx, 0.0)
         slope_var = np.maximum(resid, 0.0) / np.maximum(used - 2, 1) / np.where(fit_ok, sxx, 1.0)
+        # The lag-1 correlation that widens the mean's uncertainty widens the slope's alike.
+        slope_var *= np.where(used >= 2, mean_variance * safe_used / std**2, 1.0)
         drift = slope * duration_s
         drift_se = np.where(fit_ok, np.sqrt(slope_var) * duration_s, np.nan)
 

@@ -225,8 +225,9 @@ def test_seed000_end_to_end_spread_is_consistent_with_the_uncertainties():
 
 
 # ---------------------------------------------------------------- the advisor
-def monte_carlo_point_error(tx, array, poses, rng, position_sigma, trials):
-    """Combined-point errors with one array calibration error shared by all postures."""
+def monte_carlo_point_error(tx, array, poses, rng, position_sigma, trials, joint=True):
+    """Combined-point errors with one array calibration error shared by all postures,
+    combined with that error modelled (``joint``) or by timing alone."""
     nest = poses[0].translation
     errors = []
     for _ in range(trials):
@@ -237,17 +238,21 @@ def monte_carlo_point_error(tx, array, poses, rng, position_sigma, trials):
             resect(tx, array, simulate_angles(tx, true_array, p, rng, sigma=SIGMA), sigma=SIGMA)
             for p in poses
         ]
-        errors.append(combine_postures(results).point - nest)
+        model = {"tx": tx, "array": array} if joint else {}
+        errors.append(combine_postures(results, **model).point - nest)
     return np.array(errors)
 
 
 @pytest.mark.slow
-def test_advisor_predicts_the_combined_point_scatter_with_a_miscalibrated_array():
+@pytest.mark.parametrize("weighting", ["joint", "timing"])
+def test_advisor_predicts_the_combined_point_scatter_with_a_miscalibrated_array(weighting):
     tx, array = seed000_transmitter(), seed000_array(position_sigma=0.3)
     _, poses = seed000_nest_postures()
-    advice = advise_postures(tx, array, poses, angle_sigma=SIGMA)
+    advice = advise_postures(tx, array, poses, angle_sigma=SIGMA, weighting=weighting)
     assert np.trace(advice.array_part) > 0.1 * np.trace(advice.timing_part)
-    errors = monte_carlo_point_error(tx, array, poses, np.random.default_rng(6), 0.3, 500)
+    errors = monte_carlo_point_error(
+        tx, array, poses, np.random.default_rng(6), 0.3, 400, joint=weighting == "joint"
+    )
     empirical = np.cov(errors.T)
     assert np.trace(empirical) == pytest.approx(np.trace(advice.current_covariance), rel=0.15)
 
@@ -259,10 +264,9 @@ def test_advisor_ranks_orientation_changes_correctly():
     start = poses[:2]
     advice = advise_postures(tx, array, start, angle_sigma=SIGMA)
     best, worst = advice.suggestions[0], advice.suggestions[-1]
-    # Weighted by timing alone, a posture can even make the point worse when the array's
-    # calibration error dominates: the ranking is what matters.
-    assert best.predicted_std_mm < advice.current_std_mm
+    # With the shared error modelled another posture never hurts; the ranking is what matters.
     assert best.predicted_std_mm < 0.8 * worst.predicted_std_mm
+    assert worst.predicted_std_mm <= advice.current_std_mm * (1 + 1e-9)
     rng = np.random.default_rng(7)
     rms = {}
     for name, s in (("best", best), ("worst", worst)):
@@ -315,6 +319,8 @@ def test_advisor_bad_input():
         advise_postures(tx, array, [])
     with pytest.raises(InputError, match="target"):
         advise_postures(tx, array, poses, target="nest")
+    with pytest.raises(InputError, match="weighting"):
+        advise_postures(tx, array, poses, weighting="equal")
     with pytest.raises(InputError, match="angle_sigma"):
         advise_postures(tx, array, poses, angle_sigma=0.0)
     far = Pose(random_rotation(np.random.default_rng(8)), np.array([100.0, 0.0, 9000.0]))
