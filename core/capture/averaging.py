@@ -169,7 +169,7 @@ class AveragedAngles:
     missing: np.ndarray
     usable: np.ndarray
     rejections: dict
-    gaps: tuple
+    gaps: list
     period_s: float
     drift_ppm_per_s: float
     drift: np.ndarray
@@ -367,7 +367,7 @@ def _longest_absence(present: np.ndarray, revolutions: np.ndarray) -> np.ndarray
     return np.maximum(inner, last - last_seen[:, -1])
 
 
-def _merge_intervals(intervals) -> tuple[tuple[float, float], ...]:
+def _merge_intervals(intervals) -> list[tuple[float, float]]:
     items = sorted((float(a), float(b)) for a, b in intervals)
     merged: list[list[float]] = []
     for start, end in items:
@@ -375,7 +375,7 @@ def _merge_intervals(intervals) -> tuple[tuple[float, float], ...]:
             merged[-1][1] = max(merged[-1][1], end)
         else:
             merged.append([start, end])
-    return tuple((a, b) for a, b in merged)
+    return [(a, b) for a, b in merged]
 
 
 def _frozen(array: np.ndarray) -> np.ndarray:
@@ -700,8 +700,10 @@ class _Averager:
 class QualityGate:
     """One live check of a capture, for the crew.
 
-    ``value`` and ``threshold`` are in ``unit``; ``passed`` says whether the check holds now
-    and ``message`` says, in the crew's words, what it found and what to do.
+    ``value`` and ``threshold`` are in ``unit`` (rad, receivers or s, as core computes);
+    ``value_text`` and ``threshold_text`` are the same for people (arc-seconds for angles).
+    ``passed`` says whether the check holds now and ``message`` says, in the crew's words,
+    what it found and what to do.
     """
 
     name: str
@@ -711,6 +713,24 @@ class QualityGate:
     passed: bool
     message: str
     unit: str
+
+    @property
+    def value_text(self) -> str:
+        return _for_people(self.value, self.unit)
+
+    @property
+    def threshold_text(self) -> str:
+        return _for_people(self.threshold, self.unit)
+
+
+def _for_people(value: float, unit: str) -> str:
+    if not np.isfinite(value):
+        return "–"
+    if unit == "rad":
+        return f"{_arcsec(value):.1f}″"
+    if unit == "receivers":
+        return f"{value:.0f}"
+    return f"{value:.2f} {unit}"
 
 
 def _arcsec(rad: float) -> float:

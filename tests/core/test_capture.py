@@ -67,7 +67,7 @@ def test_noise_free_events_give_the_true_angles(scene):
     assert (averaged.std >= quantum / np.sqrt(6) * (1 - 1e-12)).all()
     assert averaged.period_s == pytest.approx(PERIOD, rel=1e-9)
     assert averaged.duration_s == pytest.approx(100 * PERIOD, rel=1e-9)
-    assert averaged.gaps == ()
+    assert averaged.gaps == []
 
 
 @pytest.mark.parametrize("source", ["strobes", "fit"])
@@ -410,7 +410,7 @@ def test_noted_gaps_fail_the_continuity_gate(scene):
     capture.note_gap(1.5, 1.9)
     capture.note_gap(1.8, 2.1)
     result = capture.result()
-    assert result.gaps == ((1.5, 2.1),)
+    assert result.gaps == [(1.5, 2.1)]
     gate = {g.name: g for g in capture.gates()}["continuous"]
     assert not gate.passed
     assert gate.value == pytest.approx(0.6)
@@ -468,6 +468,8 @@ def test_scatter_gate_fails_for_a_noisy_stream(scene):
     assert not scatter.passed
     assert scatter.value > scatter.threshold
     assert "″" in scatter.message
+    assert scatter.threshold_text == "5.2″"  # 2.5e-5 rad
+    assert scatter.value_text.endswith("″")
 
 
 def test_gates_before_any_data_say_so():
@@ -475,6 +477,8 @@ def test_gates_before_any_data_say_so():
     assert [g.name for g in gates] == ["visible", "scatter", "still", "continuous"]
     assert not any(g.passed for g in gates[:3])
     assert "not seen" in gates[0].message
+    assert gates[1].value_text == "–"
+    assert gates[0].threshold_text == "6"
 
 
 def test_reader_thread_and_gui_thread_together(scene):
