@@ -30,7 +30,13 @@ from scipy import linalg, stats
 
 from core.array import ReceiverArray, table2_frame
 from core.errors import GeometryError, InputError, TooFewObservationsError
-from core.points import DEFAULT_ALPHA, block_least_squares, flag_suspect, posture_array_gain
+from core.points import (
+    DEFAULT_ALPHA,
+    block_least_squares,
+    flag_suspect,
+    joint_covariance,
+    posture_array_gain,
+)
 from core.resection import ResectionResult
 from core.rotations import skew
 from core.transmitter import Transmitter
@@ -51,8 +57,10 @@ class ProbeCalibration:
         residuals: (M, 3) ``R_i p + T_i − q`` per posture in the tx frame, mm;
             residual_norms (M,); rms_mm: their root mean square.
         chi2, dof, p_value, variance_factor, consistent: the test of the fit (χ²(3M − 6)).
-        test_statistics, critical_values, suspect: the local test per posture (χ², one
-            suspect named at a time, None when all agree).
+        test_statistics, critical_values, suspect: the local test per posture (χ²); the
+            suspect is named only when the other postures agree without it.
+        systematic: the fit test fails and no single posture explains it (an array error
+            that was not modelled, or a nest that moved).
         condition_number: of the unweighted design; rotation_spread_deg: RMS rotation of the
             postures about their weakest axis; weakest_axis: that axis in the array frame.
         weighted: whether the postures' covariances weighted the solution; iterations.
@@ -72,6 +80,7 @@ class ProbeCalibration:
     test_statistics: np.ndarray
     critical_values: np.ndarray
     suspect: int | None
+    systematic: bool
     alpha: float
     condition_number: float
     rotation_spread_deg: float
@@ -247,7 +256,16 @@ def calibrate_probe(
         fit = block_least_squares(A, b, C, what="a posture's tip equation")
 
     p_value = float(stats.chi2.sf(fit.chi2, fit.dof)) if fit.dof > 0 else 1.0
+    consistent = bool(fit.dof == 0 or p_value >= alpha)
     critical, suspect = flag_suspect(fit.test_statistics, fit.test_dof, alpha)
+    systematic = False
+    if not consistent and M >= 4 and weighted:
+        # Name the suspect only if the others fit without it; else no posture explains it.
+        keep = [i for i in range(M) if i != suspect] if suspect is not None else list(range(M))
+        rows = np.concatenate([np.arange(3 * i, 3 * i + 3) for i in keep])
+        rest = block_least_squares(A[keep], b[keep], joint_covariance(C)[np.ix_(rows, rows)])
+        if stats.chi2.sf(rest.chi2, rest.dof) < alpha:
+            suspect, systematic = None, True
     norms = np.linalg.norm(fit.residuals, axis=1)
     return ProbeCalibration(
         offset=fit.estimate[:3].copy(),
@@ -260,10 +278,11 @@ def calibrate_probe(
         dof=fit.dof,
         p_value=p_value,
         variance_factor=fit.chi2 / fit.dof if fit.dof > 0 else float("nan"),
-        consistent=bool(fit.dof == 0 or p_value >= alpha),
+        consistent=consistent,
         test_statistics=fit.test_statistics,
         critical_values=critical,
         suspect=suspect,
+        systematic=systematic,
         alpha=alpha,
         condition_number=condition,
         rotation_spread_deg=float(np.degrees(spread)),

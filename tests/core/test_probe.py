@@ -171,6 +171,19 @@ def test_a_posture_whose_tip_slipped_is_named(scene):
     assert clean.suspect is None
 
 
+def test_a_nest_that_wanders_is_systematic_not_one_posture(scene):
+    tx, measured, _, offset, nest, postures = scene
+    rng = np.random.default_rng(13)
+    extra = [perturb_rotation(postures[k % 4].rotation, 0.25, rng) for k in range(3)]
+    poses = [*postures, *(Pose(R, nest - R @ offset) for R in extra)]
+    # Every posture's tip lands 1–2 mm from the others: no single one is to blame.
+    wandering = [Pose(p.rotation, p.translation + rng.normal(scale=1.0, size=3)) for p in poses]
+    calibration = calibrate_probe(solve(tx, measured, wandering, rng))
+    assert not calibration.consistent
+    assert calibration.systematic
+    assert calibration.suspect is None
+
+
 # ---------------------------------------------------------------- bad geometry and input
 def test_postures_too_similar_are_rejected_with_the_condition(scene):
     tx, measured, _, offset, nest, postures = scene
