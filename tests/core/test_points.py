@@ -194,24 +194,30 @@ def capture_posture(tx, array_true, pose, rng, revolutions=100, jitter=10e-9):
 
 
 @pytest.mark.slow
-def test_seed000_end_to_end_spread_is_consistent_with_the_uncertainties():
+@pytest.mark.parametrize("array_error_mm", [0.0, 0.1])
+def test_seed000_end_to_end_spread_is_consistent_with_the_uncertainties(array_error_mm):
     """000 Table 1 transmitter, Table 2 array, four postures on one point at ≈ 9.7 m, events
-    with 10 ns timing jitter → capture → resection → posture set, 150 times over."""
+    with 10 ns timing jitter → capture → resection → posture set, 150 times over; with a
+    perfect array, and with one whose calibration is off by 0.1 mm (modelled, as the demo
+    does)."""
     tx = seed000_transmitter()
-    array = seed000_array()
+    array = seed000_array(position_sigma=array_error_mm)
     nest, poses = seed000_nest_postures()
     assert np.linalg.norm(nest) == pytest.approx(9735, abs=20)
     rng = np.random.default_rng(5)
     chi2, nees = [], []
     for _ in range(150):
+        true_array = ReceiverArray(
+            array.positions + rng.normal(scale=array_error_mm, size=array.positions.shape)
+        )
         results = []
         for pose in poses:
-            capture = capture_posture(tx, array, pose, rng)
+            capture = capture_posture(tx, true_array, pose, rng)
             assert capture.is_complete
             assert all(g.passed for g in capture.gates())
             averaged = capture.result()
             results.append(resect(tx, array, averaged.angles, sigma=averaged.standard_errors))
-        posture_set = combine_postures(results, true_point=nest)
+        posture_set = combine_postures(results, tx=tx, array=array, true_point=nest)
         chi2.append(posture_set.chi2)
         e = posture_set.point - nest
         nees.append(e @ np.linalg.solve(posture_set.covariance, e))
