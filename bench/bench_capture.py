@@ -3,12 +3,15 @@
 Run: ``.venv/bin/python bench/bench_capture.py``. Prints a table and writes
 ``bench/results/capture.json``. The target of issue 3 is well under 10 ms to average the
 whole 2 s stream (all four transmitters). Variants are timed interleaved, call by call, so
-that machine load affects them alike; the ratios are what to compare across machines.
+that machine load affects them alike; the ratios are what to compare across machines. Each
+call's CPU time is reported beside its wall time: on a shared machine the wall time also
+counts the time spent waiting for a core.
 """
 
 from __future__ import annotations
 
 import json
+import os
 import pathlib
 import platform
 import time
@@ -31,7 +34,7 @@ TICK_HZ = 100e6
 RATE_HZ = 50.0
 SECONDS = 2.0
 TRANSMITTERS = 4
-CALLS = 100
+CALLS = 300
 TARGET_MS = 10.0
 
 
@@ -81,10 +84,12 @@ def stream(rng: np.random.Generator, *, junk: float = 0.0) -> np.ndarray:
     return events
 
 
-def timed_ms(fn) -> float:
-    t = time.perf_counter_ns()
+def timed_ms(fn) -> tuple[float, float]:
+    """Wall and CPU time of one call, ms. On a shared machine the wall time includes waiting
+    for a core; the CPU time is what the call itself costs."""
+    wall, cpu = time.perf_counter_ns(), time.process_time_ns()
     fn()
-    return (time.perf_counter_ns() - t) / 1e6
+    return (time.perf_counter_ns() - wall) / 1e6, (time.process_time_ns() - cpu) / 1e6
 
 
 def main() -> None:
@@ -122,17 +127,20 @@ def main() -> None:
     rejected = {k: sum(r.rejections[k] for r in results) for k in results[0].rejections}
 
     reference = next(iter(samples))
-    ref_median = float(np.median(samples[reference]))
+    ref_cpu = float(np.median([c for _, c in samples[reference]]))
     rows = []
     for name, values in samples.items():
-        median = float(np.median(values))
+        wall = np.array([w for w, _ in values])
+        cpu = np.array([c for _, c in values])
         rows.append(
             {
                 "variant": name,
-                "median_ms": median,
-                "p95_ms": float(np.percentile(values, 95)),
-                "ratio_to_first": median / ref_median,
-                "fraction_of_target": median / TARGET_MS,
+                "cpu_median_ms": float(np.median(cpu)),
+                "cpu_p95_ms": float(np.percentile(cpu, 95)),
+                "wall_median_ms": float(np.median(wall)),
+                "wall_p95_ms": float(np.percentile(wall, 95)),
+                "cpu_ratio_to_first": float(np.median(cpu)) / ref_cpu,
+                "cpu_fraction_of_target": float(np.median(cpu)) / TARGET_MS,
             }
         )
     width = max(len(r["variant"]) for r in rows)
@@ -140,13 +148,20 @@ def main() -> None:
         f"Capture averaging: {len(clean)} events = {len(ids)} receivers × {TRANSMITTERS} "
         f"transmitters × {RATE_HZ:g} Hz × {SECONDS:g} s; {CALLS} calls each, interleaved"
     )
-    print(f"{'variant':<{width}}  {'median ms':>9}  {'p95 ms':>7}  {'ratio':>5}  {'of 10 ms':>8}")
+    print(
+        f"{'variant':<{width}}  {'CPU ms':>6}  {'p95':>5}  {'wall ms':>7}  {'p95':>5}  "
+        f"{'ratio':>5}  {'of 10 ms':>8}"
+    )
     for r in rows:
         print(
-            f"{r['variant']:<{width}}  {r['median_ms']:9.2f}  {r['p95_ms']:7.2f}  "
-            f"{r['ratio_to_first']:5.2f}  {100 * r['fraction_of_target']:7.0f}%"
+            f"{r['variant']:<{width}}  {r['cpu_median_ms']:6.2f}  {r['cpu_p95_ms']:5.2f}  "
+            f"{r['wall_median_ms']:7.2f}  {r['wall_p95_ms']:5.2f}  "
+            f"{r['cpu_ratio_to_first']:5.2f}  {100 * r['cpu_fraction_of_target']:7.0f}%"
         )
+    print("ratio and 'of 10 ms' compare CPU medians (the wall time adds waiting for a core).")
     print(f"rejections in the corrupted stream (4 transmitters): {rejected}")
+    load = os.getloadavg()
+    print(f"machine load average during the run: {load[0]:.1f} (1 min) on {os.cpu_count()} cores")
 
     out = pathlib.Path(__file__).parent / "results" / "capture.json"
     out.parent.mkdir(exist_ok=True)
@@ -161,7 +176,12 @@ def main() -> None:
                 "target_ms": TARGET_MS,
                 "variants": rows,
                 "rejections_corrupted": rejected,
-                "machine": {"python": platform.python_version(), "processor": platform.machine()},
+                "machine": {
+                    "python": platform.python_version(),
+                    "processor": platform.machine(),
+                    "cores": os.cpu_count(),
+                    "load_average_1min": load[0],
+                },
             },
             indent=2,
         )

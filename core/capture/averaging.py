@@ -350,7 +350,10 @@ def _fit_strobe_clock(k: np.ndarray, t: np.ndarray, tn: np.ndarray, threshold: f
         clock = _StrobeClock(c0 + a, period0 + b / span, c / span**2)
         residual = t - clock.strobe(k)
         tolerance = max(threshold * _robust_sigma(residual[inliers]), _TICK_FLOOR)
-        inliers = np.abs(residual) <= tolerance
+        refined = np.abs(residual) <= tolerance
+        if np.array_equal(refined, inliers):
+            break  # the fit rests on the events it accepts: nothing to refine
+        inliers = refined
     if clock.c1 <= 0:
         return none
     return clock, inliers
