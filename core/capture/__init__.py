@@ -1,18 +1,15 @@
-"""From sweep events to averaged scan angles (see :mod:`core.capture.events` for the record,
-:mod:`core.capture.averaging` for the averaging and the live posture capture)."""
+"""From sweep events to averaged scan angles: :mod:`core.capture.events` (the record),
+:mod:`core.capture.averaging` (averaging and the live posture capture) and
+:mod:`core.capture.gates` (the quality gates the crew sees)."""
 
 from core.capture.averaging import (
     DEFAULT_DURATION_S,
     DEFAULT_REJECT_FLAGS,
-    DEFAULT_SCATTER_LIMIT_RAD,
-    DEFAULT_STILL_LIMIT_RAD,
     REJECTION_REASONS,
     AveragedAngles,
     PostureCapture,
-    QualityGate,
     as_sweep_events,
     average_sweeps,
-    evaluate_gates,
 )
 from core.capture.events import (
     FLAG_DEVICE_ERROR,
@@ -27,6 +24,12 @@ from core.capture.events import (
     empty_events,
     events_from_seconds,
     ticks_to_seconds,
+)
+from core.capture.gates import (
+    DEFAULT_SCATTER_LIMIT_RAD,
+    DEFAULT_STILL_LIMIT_RAD,
+    QualityGate,
+    evaluate_gates,
 )
 
 __all__ = [
