@@ -116,8 +116,7 @@ def _demo(args: argparse.Namespace) -> int:
     )
     print("The paper's measured Table 4 has ΔL of 2.6, 1.8, 0.4 and 1.0 mm (average 1.5 mm).")
     print()
-    angle_sigma = float(np.nanmedian([r.sigma for r in results]))
-    advice = advise_postures(tx, array, results, angle_sigma=angle_sigma)
+    advice = advise_postures(tx, array, results)
     print("Posture advisor: " + advice.summary())
     timing, arr = np.trace(advice.timing_part), np.trace(advice.array_part)
     print(

@@ -635,7 +635,7 @@ def advise_postures(
     postures,
     *,
     target: Literal["point", "probe"] = "point",
-    angle_sigma: float = DEFAULT_SIGMA,
+    angle_sigma: float | None = None,
     position_sigma: float | None = None,
     probe_offset=None,
     angles_deg: Sequence[float] = (15.0, 30.0),
@@ -647,8 +647,10 @@ def advise_postures(
     most (beyond the papers: "how many postures are enough?").
 
     The prediction is first-order, from the same Jacobians ``resect`` uses: each posture's
-    pose error is driven by angle noise (``angle_sigma``, rad, the capture's standard error
-    per averaged angle — independent between postures) and by the array's calibration error
+    pose error is driven by angle noise — for a solved posture the observations and sigmas it
+    was solved with; for a pose and for the candidates ``angle_sigma`` (rad per averaged
+    angle; default the median of the solved postures' sigmas), independent between
+    postures — and by the array's calibration error
     (``position_sigma`` mm per coordinate, default ``array.position_sigma`` — the *same*
     error in every posture, so it shrinks only as far as different orientations decorrelate
     it). Postures are combined as :func:`combine_postures` and
@@ -675,6 +677,11 @@ def advise_postures(
         raise InputError(f"Unknown advisor target {target!r}; use 'point' or 'probe'.")
     if weighting not in ("joint", "timing"):
         raise InputError(f"Unknown weighting {weighting!r}; use 'joint' or 'timing'.")
+    if angle_sigma is None:
+        sigmas = [
+            p.sigma[np.isfinite(p.residuals)] for p in postures if isinstance(p, ResectionResult)
+        ]
+        angle_sigma = float(np.median(np.concatenate(sigmas))) if sigmas else DEFAULT_SIGMA
     if not (np.isfinite(angle_sigma) and angle_sigma > 0):
         raise InputError("angle_sigma must be a positive angle in rad.")
     sigma_x = array.position_sigma if position_sigma is None else float(position_sigma)
@@ -700,8 +707,11 @@ def advise_postures(
     tip = np.mean([R @ probe_offset + T for R, T in zip(rotations, translations, strict=True)], 0)
 
     sens = []
-    for R, T in zip(rotations, translations, strict=True):
-        s = _pose_sensitivity(tx, array, R, T, angle_sigma)
+    for posture, R, T in zip(postures, rotations, translations, strict=True):
+        if isinstance(posture, ResectionResult):  # the observations and sigmas it was solved with
+            s = _pose_sensitivity(tx, array, R, T, posture.sigma, np.isfinite(posture.residuals))
+        else:
+            s = _pose_sensitivity(tx, array, R, T, angle_sigma)
         if s is None:
             raise GeometryError(
                 "A posture has fewer than 3 receivers that the fans reach, so its "

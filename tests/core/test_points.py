@@ -396,3 +396,23 @@ def test_array_model_needs_both_parts_and_resection_results():
     np.testing.assert_allclose(
         dropped.joint_covariance[3:6, 3:6], modelled.joint_covariance[6:9, 6:9]
     )
+
+
+def test_advisor_agrees_with_the_posture_set_it_predicts():
+    """For solved postures the advisor's 'now' is exactly what combine_postures reports."""
+    tx, array = seed000_transmitter(), seed000_array(position_sigma=0.1)
+    _, poses = seed000_nest_postures()
+    rng = np.random.default_rng(11)
+    sigma = rng.uniform(0.5, 2.0, size=(len(array), 2)) * SIGMA
+    results = []
+    for pose in poses:
+        angles = simulate_angles(tx, array, pose, rng, sigma=SIGMA)
+        angles[rng.integers(len(array)), rng.integers(2)] = np.nan  # a fan not seen
+        results.append(resect(tx, array, angles, sigma=sigma))
+    advice = advise_postures(tx, array, results)
+    posture_set = combine_postures(results, tx=tx, array=array)
+    np.testing.assert_allclose(advice.current_covariance, posture_set.covariance, rtol=1e-6)
+    timing_only = advise_postures(tx, array, results, weighting="timing", position_sigma=0.0)
+    np.testing.assert_allclose(
+        timing_only.current_covariance, combine_postures(results).covariance, rtol=1e-6
+    )
