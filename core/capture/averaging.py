@@ -12,10 +12,10 @@ The steps, in order (each rejection is counted under its reason, see
 1. Events of other transmitters are ignored; events of receivers not in the array, without a
    strobe, with negative times, or flagged by the front end are rejected.
 2. **The head's revolution clock.** The strobe times of all receivers are fitted robustly
-   against the (unwrapped, 32-bit) revolution counter, ``t0(k) = c0 + c1 k + c2 k²``: that
-   gives the period at every revolution and its drift (``c2``), even for revolutions whose
-   own next strobe is missing. Events whose strobe does not fit (a wrong time or a wrong
-   revolution number) are rejected.
+   against the (unwrapped, 32-bit) revolution counter, ``t0(k) = c0 + c1 k + c2 k²`` plus
+   one fixed latency per receiver channel: that gives the period at every revolution and its
+   drift (``c2``), even for revolutions whose own next strobe is missing. Events whose strobe
+   does not fit (a wrong time or a wrong revolution number) are rejected.
 3. Duplicated revolutions (the same receiver and revolution twice) keep the copy whose strobe
    fits best; the order of arrival does not matter.
 4. **The period of each revolution** comes from consecutive strobes (000 eq 4,
@@ -297,13 +297,34 @@ class _StrobeClock:
         return self.c1 + self.c2 * (2.0 * k + 1.0)
 
 
-def _fit_strobe_clock(k: np.ndarray, t: np.ndarray, tn: np.ndarray, threshold: float):
+def _group_median(values: np.ndarray, groups: np.ndarray, count: int) -> np.ndarray:
+    """Median of ``values`` per group 0..count−1 (0 for an empty group), vectorized."""
+    out = np.zeros(count)
+    if len(values) == 0:
+        return out
+    ordered = values[np.lexsort((values, groups))]
+    sizes = np.bincount(groups, minlength=count)
+    starts = np.cumsum(sizes) - sizes
+    last = len(values) - 1
+    lo = np.minimum(starts + np.maximum(sizes - 1, 0) // 2, last)
+    hi = np.minimum(starts + sizes // 2, last)
+    return np.where(sizes > 0, 0.5 * (ordered[lo] + ordered[hi]), out)
+
+
+def _fit_strobe_clock(
+    k: np.ndarray, t: np.ndarray, tn: np.ndarray, rows: np.ndarray, count: int, threshold: float
+):
     """Robust fit of strobe times ``t`` (ticks, float) against revolutions ``k``.
 
-    Returns ``(clock, inliers)`` or ``(None, all False)`` when the data cannot define a
-    period. ``tn`` holds each event's own period (NaN where unknown) for the initial guess.
+    Every receiver sees the one strobe through its own channel, whose fixed latency shifts
+    its strobe and crossings alike (harmless for its angles), so the model is a common clock
+    plus one offset per receiver row: ``t0 = c0 + c1 k + c2 k² + o_row``.
+
+    Returns ``(clock, inliers, offsets)``, or ``(None, all False, zeros)`` when the data
+    cannot define a period. ``tn`` holds each event's own period (NaN where unknown) for the
+    initial guess; ``rows`` each event's receiver row (of ``count``).
     """
-    none = (None, np.zeros(len(k), dtype=bool))
+    none = (None, np.zeros(len(k), dtype=bool), np.zeros(count))
     if len(k) == 0:
         return none
     own = tn[np.isfinite(tn) & (tn > 0)]
@@ -321,16 +342,16 @@ def _fit_strobe_clock(k: np.ndarray, t: np.ndarray, tn: np.ndarray, threshold: f
     # Robust straight line first; the quadratic is then fitted to what the line leaves, which
     # is small, so the normal equations lose no digits.
     c0 = _median(t - period0 * k)
-    base = _StrobeClock(c0, period0, 0.0)
-    remainder = t - base.strobe(k)
-    inliers = np.abs(remainder) <= max(threshold * _robust_sigma(remainder), _TICK_FLOOR)
-    clock = base
+    remainder = t - (c0 + period0 * k)
+    offsets = _group_median(remainder, rows, count)
+    adjusted = remainder - offsets[rows]
+    inliers = np.abs(adjusted) <= max(threshold * _robust_sigma(adjusted), _TICK_FLOOR)
     span = max(float(np.abs(k).max()), 1.0)
-    for _ in range(2):
+    for _ in range(2):  # the second pass refits with offsets free of the line's curvature
         u = k[inliers] / span
         if u.size < 2 or u.min() == u.max():
             return none
-        r = remainder[inliers]
+        r = adjusted[inliers]
         # Normal equations of r ≈ a + b u + c u² from moments (u in [−1, 1]: well
         # conditioned); a straight line when only two distinct revolutions remain.
         u2 = u * u
@@ -345,15 +366,18 @@ def _fit_strobe_clock(k: np.ndarray, t: np.ndarray, tn: np.ndarray, threshold: f
             b = (rhs[1] * normal[0, 0] - rhs[0] * normal[0, 1]) / det
             c = 0.0
         clock = _StrobeClock(c0 + a, period0 + b / span, c / span**2)
-        residual = t - clock.strobe(k)
+        raw = t - clock.strobe(k)
+        # Outliers are out of the inliers already: a mean per row is robust enough here.
+        members = np.bincount(rows[inliers], minlength=count)
+        sums = np.bincount(rows[inliers], weights=raw[inliers], minlength=count)
+        offsets = np.where(members > 0, sums / np.maximum(members, 1), 0.0)
+        residual = raw - offsets[rows]
+        adjusted = remainder - offsets[rows]
         tolerance = max(threshold * _robust_sigma(residual[inliers]), _TICK_FLOOR)
-        refined = np.abs(residual) <= tolerance
-        if np.array_equal(refined, inliers):
-            break  # the fit rests on the events it accepts: nothing to refine
-        inliers = refined
-    if clock.c1 <= 0:
+        inliers = np.abs(residual) <= tolerance
+    if clock.c1 <= 0 or not inliers.any():
         return none
-    return clock, inliers
+    return clock, inliers, offsets
 
 
 def _longest_absence(present: np.ndarray, revolutions: np.ndarray) -> np.ndarray:
@@ -495,10 +519,10 @@ class _Averager:
         origin = int(_median(t0[good])) if good.any() else 0
         t_rel = (t0 - origin).astype(float)
         own_period = np.where(tn != MISSING_TICK, (tn - t0).astype(float), np.nan)
-        clock, fits = _fit_strobe_clock(
-            k[good], t_rel[good], own_period[good], opts.outlier_threshold
+        clock, fits, latency = _fit_strobe_clock(
+            k[good], t_rel[good], own_period[good], row[good], self.n, opts.outlier_threshold
         )
-        if clock is None or not fits.any():
+        if clock is None:
             self._reject_events(row[good], "strobe_outlier")
             return self._empty(noted_gaps)
         inlier = np.zeros(len(t0), dtype=bool)
@@ -508,7 +532,7 @@ class _Averager:
 
         # Duplicates: keep the copy whose strobe fits the clock best.
         idx = np.flatnonzero(good)
-        misfit = np.abs(t_rel[idx] - clock.strobe(k[idx]))
+        misfit = np.abs(t_rel[idx] - clock.strobe(k[idx]) - latency[row[idx]])
         # Columns are the revolutions that occur, not every revolution between the first and
         # the last: the grid stays as small as the data, however the counter jumps.
         revolutions, col = np.unique(k[idx], return_inverse=True)

@@ -527,3 +527,20 @@ def test_bad_arguments_raise_clear_errors(scene):
         PostureCapture(IDS, TICK_HZ, duration_s=0)
     with pytest.raises(InputError, match="names"):
         PostureCapture(IDS, TICK_HZ, names=["a"])
+
+
+def test_a_receiver_channel_with_its_own_latency_is_not_rejected(scene):
+    """A fixed detection latency delays a receiver's strobe and crossings alike: its angles
+    are unaffected and none of its revolutions may be called strobe outliers."""
+    tx, points, _ = scene
+    rng = np.random.default_rng(23)
+    events = simulate(tx, points, rng, revolutions=100, period_drift_ppm_per_s=5.0)
+    clean = average_sweeps(events, TICK_HZ, IDS)
+    late = events.copy()
+    for receiver, ticks in ((3, 12), (5, -40)):  # +120 ns and −400 ns channels
+        mine = late["receiver"] == receiver
+        for name in ("t0", "t1", "t2", "t0_next"):
+            late[name][mine] += ticks
+    averaged = average_sweeps(late, TICK_HZ, IDS)
+    assert averaged.rejections["strobe_outlier"] == 0
+    np.testing.assert_allclose(averaged.angles, clean.angles, rtol=0, atol=1e-12)
