@@ -300,9 +300,15 @@ class _StrobeClock:
 def _group_median(values: np.ndarray, groups: np.ndarray, count: int) -> np.ndarray:
     """Median of ``values`` per group 0..count−1 (0 for an empty group), vectorized."""
     out = np.zeros(count)
-    if len(values) == 0:
+    m = len(values)
+    if m == 0:
         return out
-    ordered = values[np.lexsort((values, groups))]
+    # Sort by (group, value) through the values' ranks: one float and one integer sort cost
+    # less than lexsort, and ranks keep even absurd values in order.
+    by_value = np.argsort(values)
+    rank = np.empty(m, dtype=np.int64)
+    rank[by_value] = np.arange(m)
+    ordered = values[by_value][np.sort(groups * m + rank) % m]
     sizes = np.bincount(groups, minlength=count)
     starts = np.cumsum(sizes) - sizes
     last = len(values) - 1
@@ -311,22 +317,10 @@ def _group_median(values: np.ndarray, groups: np.ndarray, count: int) -> np.ndar
     return np.where(sizes > 0, 0.5 * (ordered[lo] + ordered[hi]), out)
 
 
-def _fit_strobe_clock(
-    k: np.ndarray, t: np.ndarray, tn: np.ndarray, rows: np.ndarray, count: int, threshold: float
-):
-    """Robust fit of strobe times ``t`` (ticks, float) against revolutions ``k``.
-
-    Every receiver sees the one strobe through its own channel, whose fixed latency shifts
-    its strobe and crossings alike (harmless for its angles), so the model is a common clock
-    plus one offset per receiver row: ``t0 = c0 + c1 k + c2 k² + o_row``.
-
-    Returns ``(clock, inliers, offsets)``, or ``(None, all False, zeros)`` when the data
-    cannot define a period. ``tn`` holds each event's own period (NaN where unknown) for the
-    initial guess; ``rows`` each event's receiver row (of ``count``).
-    """
-    none = (None, np.zeros(len(k), dtype=bool), np.zeros(count))
-    if len(k) == 0:
-        return none
+def _fit_clock(k: np.ndarray, t: np.ndarray, tn: np.ndarray, threshold: float):
+    """Robust fit of one clock ``t0 = c0 + c1 k + c2 k²`` to strobe times ``t`` (ticks, float)
+    against revolutions ``k``. Returns ``(clock, inliers)`` or None when the data cannot
+    define a period. ``tn`` holds each event's own period (NaN where unknown) for a start."""
     own = tn[np.isfinite(tn) & (tn > 0)]
     if own.size >= len(t) // 2 and own.size:
         period0 = _median(own)
@@ -335,23 +329,22 @@ def _fit_strobe_clock(
         dk = np.diff(k[order])
         steps = dk > 0
         if not steps.any():
-            return none
+            return None
         period0 = _median(np.diff(t[order])[steps] / dk[steps])
     if not np.isfinite(period0) or period0 <= 0:
-        return none
+        return None
     # Robust straight line first; the quadratic is then fitted to what the line leaves, which
     # is small, so the normal equations lose no digits.
     c0 = _median(t - period0 * k)
     remainder = t - (c0 + period0 * k)
-    offsets = _group_median(remainder, rows, count)
-    adjusted = remainder - offsets[rows]
-    inliers = np.abs(adjusted) <= max(threshold * _robust_sigma(adjusted), _TICK_FLOOR)
+    inliers = np.abs(remainder) <= max(threshold * _robust_sigma(remainder), _TICK_FLOOR)
     span = max(float(np.abs(k).max()), 1.0)
-    for _ in range(2):  # the second pass refits with offsets free of the line's curvature
+    clock = None
+    for _ in range(2):
         u = k[inliers] / span
         if u.size < 2 or u.min() == u.max():
-            return none
-        r = adjusted[inliers]
+            return None
+        r = remainder[inliers]
         # Normal equations of r ≈ a + b u + c u² from moments (u in [−1, 1]: well
         # conditioned); a straight line when only two distinct revolutions remain.
         u2 = u * u
@@ -366,18 +359,43 @@ def _fit_strobe_clock(
             b = (rhs[1] * normal[0, 0] - rhs[0] * normal[0, 1]) / det
             c = 0.0
         clock = _StrobeClock(c0 + a, period0 + b / span, c / span**2)
-        raw = t - clock.strobe(k)
-        # Outliers are out of the inliers already: a mean per row is robust enough here.
-        members = np.bincount(rows[inliers], minlength=count)
-        sums = np.bincount(rows[inliers], weights=raw[inliers], minlength=count)
-        offsets = np.where(members > 0, sums / np.maximum(members, 1), 0.0)
-        residual = raw - offsets[rows]
-        adjusted = remainder - offsets[rows]
+        residual = t - clock.strobe(k)
         tolerance = max(threshold * _robust_sigma(residual[inliers]), _TICK_FLOOR)
-        inliers = np.abs(residual) <= tolerance
-    if clock.c1 <= 0 or not inliers.any():
-        return none
-    return clock, inliers, offsets
+        refined = np.abs(residual) <= tolerance
+        if np.array_equal(refined, inliers):
+            break  # the fit rests on the events it accepts: nothing to refine
+        inliers = refined
+    if clock is None or clock.c1 <= 0 or not inliers.any():
+        return None
+    return clock, inliers
+
+
+def _fit_strobe_clock(
+    k: np.ndarray, t: np.ndarray, tn: np.ndarray, rows: np.ndarray, count: int, threshold: float
+):
+    """The head's clock from the strobe times of all receivers, and each channel's latency.
+
+    Every receiver sees the one strobe through its own channel, whose fixed latency shifts
+    its strobe and crossings alike (harmless for its angles). One common clock is fitted
+    first; if that throws out most of some receiver's events — the mark of a latency, not of
+    bad events — the latencies are estimated (median residual per receiver) and the clock is
+    fitted again to the strobes less their latency.
+
+    Returns ``(clock, inliers, latency)``, or ``(None, all False, zeros)`` when the data
+    cannot define a period; ``rows`` gives each event's receiver row (of ``count``).
+    """
+    latency = np.zeros(count)
+    fit = _fit_clock(k, t, tn, threshold) if len(k) else None
+    if fit is not None:
+        clock, inliers = fit
+        lost = np.bincount(rows[~inliers], minlength=count)
+        if np.any(lost > np.bincount(rows, minlength=count) // 2):
+            latency = _group_median(t - clock.strobe(k), rows, count)
+            latency -= np.median(latency)
+            fit = _fit_clock(k, t - latency[rows], tn, threshold)
+    if fit is None:
+        return None, np.zeros(len(k), dtype=bool), np.zeros(count)
+    return fit[0], fit[1], latency
 
 
 def _longest_absence(present: np.ndarray, revolutions: np.ndarray) -> np.ndarray:
