@@ -140,7 +140,10 @@ def main() -> None:
                 "wall_median_ms": float(np.median(wall)),
                 "wall_p95_ms": float(np.percentile(wall, 95)),
                 "cpu_ratio_to_first": float(np.median(cpu)) / ref_cpu,
-                "cpu_fraction_of_target": float(np.median(cpu)) / TARGET_MS,
+                # The target is for averaging the 2 s; the live row also buffers 400 chunks.
+                "cpu_fraction_of_target": (
+                    float(np.median(cpu)) / TARGET_MS if name.startswith("average_sweeps") else None
+                ),
             }
         )
     width = max(len(r["variant"]) for r in rows)
@@ -156,9 +159,17 @@ def main() -> None:
         print(
             f"{r['variant']:<{width}}  {r['cpu_median_ms']:6.2f}  {r['cpu_p95_ms']:5.2f}  "
             f"{r['wall_median_ms']:7.2f}  {r['wall_p95_ms']:5.2f}  "
-            f"{r['cpu_ratio_to_first']:5.2f}  {100 * r['cpu_fraction_of_target']:7.0f}%"
+            f"{r['cpu_ratio_to_first']:5.2f}  "
+            + (
+                f"{100 * r['cpu_fraction_of_target']:7.0f}%"
+                if r["cpu_fraction_of_target"] is not None
+                else f"{'—':>8}"
+            )
         )
-    print("ratio and 'of 10 ms' compare CPU medians (the wall time adds waiting for a core).")
+    print(
+        "ratio and 'of 10 ms' compare CPU medians (the wall time adds waiting for a core); the "
+        "live row also buffers 400 chunks, so the averaging target does not apply to it."
+    )
     print(f"rejections in the corrupted stream (4 transmitters): {rejected}")
     load = os.getloadavg()
     print(f"machine load average during the run: {load[0]:.1f} (1 min) on {os.cpu_count()} cores")
