@@ -1,5 +1,16 @@
-"""From sweep events to averaged scan angles (see :mod:`core.capture.events` for the record)."""
+"""From sweep events to averaged scan angles: :mod:`core.capture.events` (the record),
+:mod:`core.capture.averaging` (averaging and the live posture capture) and
+:mod:`core.capture.gates` (the quality gates the crew sees)."""
 
+from core.capture.averaging import (
+    DEFAULT_DURATION_S,
+    DEFAULT_REJECT_FLAGS,
+    REJECTION_REASONS,
+    AveragedAngles,
+    PostureCapture,
+    as_sweep_events,
+    average_sweeps,
+)
 from core.capture.events import (
     FLAG_DEVICE_ERROR,
     FLAG_LOW_SIGNAL,
@@ -14,8 +25,18 @@ from core.capture.events import (
     events_from_seconds,
     ticks_to_seconds,
 )
+from core.capture.gates import (
+    DEFAULT_SCATTER_LIMIT_RAD,
+    DEFAULT_STILL_LIMIT_RAD,
+    QualityGate,
+    evaluate_gates,
+)
 
 __all__ = [
+    "DEFAULT_DURATION_S",
+    "DEFAULT_REJECT_FLAGS",
+    "DEFAULT_SCATTER_LIMIT_RAD",
+    "DEFAULT_STILL_LIMIT_RAD",
     "FLAG_DEVICE_ERROR",
     "FLAG_LOW_SIGNAL",
     "FLAG_MULTIPATH",
@@ -23,9 +44,16 @@ __all__ = [
     "FLAG_PLANE2_MISSING",
     "FLAG_SATURATED",
     "MISSING_TICK",
+    "REJECTION_REASONS",
     "SWEEP_EVENT_DTYPE",
+    "AveragedAngles",
     "EventBlock",
+    "PostureCapture",
+    "QualityGate",
+    "as_sweep_events",
+    "average_sweeps",
     "empty_events",
+    "evaluate_gates",
     "events_from_seconds",
     "ticks_to_seconds",
 ]
