@@ -27,14 +27,29 @@ import numpy as np
 
 from core import helmert, network
 from core.array import ReceiverArray
+from core.capture import AveragedAngles, average_sweeps
 from core.capture.events import EventBlock
 from core.control_points import ControlPointSet, read_control_points
 from core.errors import InputError
+from core.points import PostureSet
+from core.probe import ProbeCalibration, calibrate_probe
 from core.project.rawevents import RawEvents
 from core.resection import DEFAULT_SIGMA, ResectionResult
 from core.transmitter import Transmitter
 
 PARAMETER_SOURCES = ("factory file", "entered", "calibrated")
+_AVERAGING_OPTIONS = frozenset(inspect.signature(average_sweeps).parameters) - {
+    "events",
+    "tick_hz",
+    "receiver_ids",
+    "transmitter_id",
+}
+_POINT_OPTIONS = frozenset({"position_sigma", "alpha", "apriori"})
+_PROBE_OPTIONS = frozenset(inspect.signature(calibrate_probe).parameters) - {
+    "postures",
+    "tx",
+    "array",
+}
 LENGTH_UNITS = ("mm", "m")
 ANGLE_UNITS = ("deg", "gon", "arcsec", "rad")
 SIGMA_SOURCES = ("capture", "fixed")
@@ -149,7 +164,13 @@ class SolveSettings:
         _check_choice(self.initial, ("auto", "linear", "p3p"), "initial estimate")
         if not (np.isfinite(self.sigma) and self.sigma > 0):
             raise InputError("The angle sigma must be a positive number of radians.")
-        object.__setattr__(self, "averaging", MappingProxyType(dict(self.averaging)))
+        unknown = sorted(set(self.averaging) - _AVERAGING_OPTIONS)
+        if unknown:
+            raise InputError(f"Unknown averaging option(s): {', '.join(unknown)}.")
+        averaging = dict(self.averaging)
+        if "noted_gaps" in averaging:  # stored as tuples, compared as tuples
+            averaging["noted_gaps"] = tuple(tuple(map(float, g)) for g in averaging["noted_gaps"])
+        object.__setattr__(self, "averaging", MappingProxyType(averaging))
 
     def resect_options(self) -> dict:
         return {
@@ -172,7 +193,7 @@ class Posture:
     array_id: str
     events: RawEvents
     settings: SolveSettings
-    averaged: object | None = None  # the averaged scan angles of the capture
+    averaged: AveragedAngles | None = None  # the averaged scan angles of the capture
     resection: ResectionResult | None = None
     captured_utc: str = ""
     label: str = ""
@@ -192,12 +213,22 @@ class ArrayRecord:
     source_file: str = ""
     source_sha256: str = ""
     serial: str = ""
-    probe_calibration: object | None = None
+    probe_calibration: ProbeCalibration | None = None
     calibration_postures: tuple[Posture, ...] = ()
+    # The geometry the calibration postures were solved with, when the calibration then
+    # replaced ``array`` by the calibrated one (000 Table 2 frame); None: ``array`` itself.
+    calibration_array: ReceiverArray | None = None
+    calibration_options: Mapping = field(default_factory=dict)  # of calibrate_probe
     notes: str = ""
 
     def __post_init__(self) -> None:
         _check_choice(self.source, PARAMETER_SOURCES, "array source")
+        unknown = sorted(set(self.calibration_options) - _PROBE_OPTIONS)
+        if unknown:
+            raise InputError(f"Unknown probe-calibration option(s): {', '.join(unknown)}.")
+        object.__setattr__(
+            self, "calibration_options", MappingProxyType(dict(self.calibration_options))
+        )
         ids = tuple(int(i) for i in self.receiver_ids)
         if len(ids) != len(self.array):
             raise InputError(
@@ -208,6 +239,13 @@ class ArrayRecord:
         object.__setattr__(self, "receiver_ids", ids)
         object.__setattr__(self, "calibration_postures", tuple(self.calibration_postures))
 
+    def geometry_of(self, posture: Posture) -> ReceiverArray:
+        """The array geometry a posture of this array was (and is re-)solved with."""
+        calibrating = any(p.id == posture.id for p in self.calibration_postures)
+        if calibrating and self.calibration_array is not None:
+            return self.calibration_array
+        return self.array
+
 
 @dataclass(frozen=True, eq=False)
 class MeasuredPoint:
@@ -216,13 +254,23 @@ class MeasuredPoint:
     id: str
     name: str
     postures: tuple[Posture, ...] = ()
-    estimate: object | None = None  # the combined estimate of its postures
+    estimate: PostureSet | None = None  # the combined estimate of its included postures
     description: str = ""
+    estimate_options: Mapping = field(default_factory=dict)  # of core.points.combine_postures
 
     def __post_init__(self) -> None:
         if not self.name.strip():
             raise InputError("A measured point needs a name.")
+        unknown = sorted(set(self.estimate_options) - _POINT_OPTIONS)
+        if unknown:
+            raise InputError(f"Unknown point-estimate option(s): {', '.join(unknown)}.")
         object.__setattr__(self, "postures", tuple(self.postures))
+        object.__setattr__(self, "estimate_options", MappingProxyType(dict(self.estimate_options)))
+
+    @property
+    def included(self) -> tuple[Posture, ...]:
+        """The postures that take part in the estimate (not excluded, solved)."""
+        return tuple(p for p in self.postures if not p.excluded and p.resection is not None)
 
     def posture(self, posture_id: str) -> Posture:
         for p in self.postures:
@@ -541,18 +589,31 @@ class Project:
             return record
 
     def set_probe_calibration(
-        self, array_id: str, calibration, postures=(), calibrated_array: ReceiverArray | None = None
+        self,
+        array_id: str,
+        calibration: ProbeCalibration,
+        postures=(),
+        calibrated_array: ReceiverArray | None = None,
+        options=None,
     ) -> ArrayRecord:
-        """Store a probe calibration, the postures it was solved from, and optionally the
-        array re-expressed in the 000 Table 2 frame it produced."""
+        """Store a probe calibration, the postures it was solved from (and the options of
+        :func:`core.probe.calibrate_probe`), and optionally the array re-expressed in the
+        000 Table 2 frame it produced — the geometry used so far is then kept as
+        ``calibration_array``."""
         with self._lock:
             record = self._get("arrays", array_id)
             postures = tuple(self._posture_from(p) for p in postures)
             for p in postures:
                 self._check_posture(p, array_id=array_id)
-            changes = {"probe_calibration": calibration, "calibration_postures": postures}
+            changes = {
+                "probe_calibration": calibration,
+                "calibration_postures": postures,
+                "calibration_options": dict(options or {}),
+            }
             if calibrated_array is not None:
-                changes.update(array=calibrated_array, source="calibrated")
+                changes.update(
+                    array=calibrated_array, source="calibrated", calibration_array=record.array
+                )
             record = replace(record, **changes)
             self._update("arrays", record, "calibrate probe", f"{len(postures)} postures")
             return record
@@ -651,9 +712,14 @@ class Project:
             kept = tuple(p for p in point.postures if p.id != posture_id)
             self._update("points", replace(point, postures=kept), "remove posture", posture_id)
 
-    def set_point_estimate(self, point_id: str, estimate) -> MeasuredPoint:
+    def set_point_estimate(self, point_id: str, estimate, options=None) -> MeasuredPoint:
+        """Store the combined estimate of a point (``options``: those it was combined with,
+        of :func:`core.points.combine_postures`)."""
         with self._lock:
-            point = replace(self._get("points", point_id), estimate=estimate)
+            changes = {"estimate": estimate}
+            if options is not None:
+                changes["estimate_options"] = dict(options)
+            point = replace(self._get("points", point_id), **changes)
             self._update("points", point, "estimate point", point.name)
             return point
 

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import h5py
+import numpy as np
 
 from core.capture.events import EventBlock
 from core.project import model, schema, store
@@ -25,7 +26,14 @@ from core.project.codecs import H5_READ_ERRORS, DecodeError, Reader
 from core.project.errors import CorruptProjectError, Problem, ProjectFileError
 from core.project.lock import LockOwner, read_owner
 from core.project.rawevents import RawEvents
-from core.project.solve import solve_docking, solve_network
+from core.project.solve import (
+    PostureSolution,
+    solve_docking,
+    solve_network,
+    solve_point,
+    solve_posture,
+    solve_probe_calibration,
+)
 
 
 @dataclass(frozen=True, eq=False)
@@ -147,7 +155,94 @@ class ProjectReview:
         except KeyError:
             raise ProjectFileError(self.path, f"The project has no {record_id}.") from None
 
+    def point(self, point_id: str) -> model.MeasuredPoint:
+        """One measured point with all its postures (events left on disk)."""
+        if self._migrated is not None:
+            return self._migrated.state.points[point_id]
+        with self._file() as file:
+            reader = Reader(file, path=str(self.path))
+            try:
+                point = reader.read_node(file[f"/points/{point_id}"])
+            except (DecodeError, *H5_READ_ERRORS):
+                point = None
+        if not isinstance(point, model.MeasuredPoint):
+            raise ProjectFileError(self.path, f"The project has no readable point {point_id}.")
+        return point
+
     # ------------------------------------------------------------ re-solving
+    def resolve_posture(
+        self, posture_id: str, settings: model.SolveSettings | None = None
+    ) -> PostureSolution:
+        """A posture solved again from its raw events — with its stored settings (which
+        reproduces the stored result) or with ``settings``. Nothing is written."""
+        posture = self.posture(posture_id)
+        array = self.array(posture.array_id)
+        return solve_posture(
+            posture.events,
+            self.transmitter(posture.transmitter_id),
+            array,
+            settings or posture.settings,
+            geometry=array.geometry_of(posture),
+        )
+
+    def resolve_point(self, point_id: str, options=None):
+        """A point's combined estimate from its stored postures (nothing is written)."""
+        point = self.point(point_id)
+        return solve_point(self._small_state(points={point.id: point}), point_id, options)
+
+    def resolve_probe_calibration(self, array_id: str, options=None):
+        """An array's probe calibration from its stored calibration postures."""
+        return solve_probe_calibration(self._small_state(), array_id, options)
+
+    def _small_state(self, **collections) -> model.ProjectState:
+        header = self.summary.header
+        return model.ProjectState(
+            header.project_id,
+            header.created_utc,
+            self.summary.metadata,
+            transmitters=self._transmitters,
+            arrays=self._arrays,
+            **collections,
+        )
+
+    def check_reproducible(self, *, rtol: float = 1e-9) -> tuple[str, ...]:
+        """Solve every stored result again from what the file holds, with its stored
+        settings, and list each one that does not come out the same (empty: all do)."""
+        differences = []
+        for row in self.summary.postures:
+            posture = self.posture(row.posture_id)
+            if posture.resection is None:
+                continue
+            again = self.resolve_posture(row.posture_id)
+            differences += _differ(
+                f"posture {row.posture_id}", posture.resection, again.resection, rtol
+            )
+            if posture.averaged is not None:
+                differences += _differ(
+                    f"posture {row.posture_id} averaging", posture.averaged, again.averaged, rtol
+                )
+        for row in self.summary.points:
+            if row.has_estimate:
+                stored = self.point(row.point_id).estimate
+                differences += _differ(
+                    f"point {row.name}", stored, self.resolve_point(row.point_id), rtol
+                )
+        for array in self.summary.arrays:
+            if array.probe_calibration is not None:
+                again = self.resolve_probe_calibration(array.id)
+                differences += _differ(
+                    f"probe calibration {array.id}", array.probe_calibration, again, rtol
+                )
+        for docking in self.summary.dockings:
+            if docking.estimate is not None:
+                again = self.resolve_docking(docking.id)
+                differences += _differ(f"docking {docking.id}", docking.estimate, again, rtol)
+        for net in self.summary.networks:
+            if net.calibration is not None:
+                again = self.resolve_network(net.id)
+                differences += _differ(f"network {net.id}", net.calibration, again, rtol)
+        return tuple(differences)
+
     def resolve_docking(self, docking_id: str, settings: model.DockingSettings | None = None):
         """The docking solved again from its stored inputs — with its own settings (which
         reproduces the stored estimate) or with ``settings``. Nothing is written."""
@@ -255,3 +350,21 @@ def _summary_from_state(path: Path, loaded: store.LoadedFile) -> ProjectSummary:
         read_owner(path),
         loaded.problems,
     )
+
+
+def _differ(what: str, stored, again, rtol: float) -> list[str]:
+    """Names of the array fields of two results that differ beyond ``rtol``."""
+    out = []
+    for name in stored.__dataclass_fields__:
+        a, b = getattr(stored, name), getattr(again, name, None)
+        if isinstance(a, np.ndarray) and a.dtype.kind in "biuf":
+            same = a.shape == np.shape(b) and np.allclose(a, b, rtol=rtol, atol=0, equal_nan=True)
+        elif isinstance(a, float):
+            same = isinstance(b, float) and (
+                np.isclose(a, b, rtol=rtol, atol=0) or (np.isnan(a) and np.isnan(b))
+            )
+        else:
+            continue
+        if not same:
+            out.append(f"{what}: {name} differs")
+    return out

@@ -1,12 +1,145 @@
-"""Solving from what a project file holds — the same functions at capture time and when a
-saved project is reviewed, so that re-solving with the stored settings gives the stored
-results (and re-solving with other settings shows what they change)."""
+"""Solving from what a project holds — the same functions at capture time and when a saved
+project is reviewed, so that re-solving with the stored settings gives the stored results
+(and re-solving with other settings shows what they change).
+
+* a posture: raw events → :func:`core.capture.average_sweeps` → :func:`core.resection.resect`;
+* a point: its included postures → :func:`core.points.combine_postures`;
+* a probe calibration: the calibration postures → :func:`core.probe.calibrate_probe`;
+* a docking: the stored inputs → :func:`core.helmert.dock`;
+* a network: the stored problem → :func:`core.network.calibrate_network`.
+"""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 from core import helmert, network
+from core.capture import AveragedAngles, PostureCapture, average_sweeps
+from core.capture.events import EventBlock
 from core.control_points import ControlPointSet
+from core.errors import InputError
+from core.points import PostureSet, combine_postures
+from core.probe import ProbeCalibration, calibrate_probe
 from core.project import model
+from core.project.rawevents import RawEvents
+from core.resection import ResectionResult, resect
+
+
+@dataclass(frozen=True, eq=False)
+class PostureSolution:
+    """A posture solved from its raw events with ``settings`` — not stored anywhere yet."""
+
+    settings: model.SolveSettings
+    averaged: AveragedAngles
+    resection: ResectionResult
+
+
+def solve_posture(
+    events: RawEvents | EventBlock,
+    transmitter: model.TransmitterRecord,
+    array: model.ArrayRecord,
+    settings: model.SolveSettings,
+    *,
+    geometry=None,
+) -> PostureSolution:
+    """Average a posture's raw events and resect the array from them.
+
+    The events of ``transmitter.channel`` are averaged per receiver (the array's receiver
+    IDs, in array order) with ``settings.averaging``; the resection uses the averaging's
+    standard errors (``sigma_source="capture"``) or ``settings.sigma``. ``geometry``
+    overrides the array's receiver positions (the geometry a calibration posture was
+    captured with).
+    """
+    block = events.load() if isinstance(events, RawEvents) else events
+    averaged = average_sweeps(
+        block.events,
+        block.tick_hz,
+        array.receiver_ids,
+        transmitter.channel,
+        **dict(settings.averaging),
+    )
+    sigma = averaged.standard_errors if settings.sigma_source == "capture" else settings.sigma
+    result = resect(
+        transmitter.transmitter,
+        geometry if geometry is not None else array.array,
+        averaged.angles,
+        sigma=sigma,
+        **settings.resect_options(),
+    )
+    return PostureSolution(settings, averaged, result)
+
+
+def solve_capture(
+    capture: PostureCapture,
+    transmitter: model.TransmitterRecord,
+    array: model.ArrayRecord,
+    settings: model.SolveSettings | None = None,
+) -> tuple[EventBlock, PostureSolution]:
+    """A finished live capture as the project stores it: its raw events, and their solution
+    with the gaps the transport noted kept in the settings (so re-solving sees them too)."""
+    settings = settings or model.SolveSettings()
+    averaging = {**dict(settings.averaging), "noted_gaps": capture.noted_gaps}
+    settings = model.SolveSettings(
+        **{**_fields(settings), "averaging": averaging},
+    )
+    block = EventBlock(capture.events, capture.tick_hz, "capture")
+    return block, solve_posture(block, transmitter, array, settings)
+
+
+def _fields(settings: model.SolveSettings) -> dict:
+    return {name: getattr(settings, name) for name in settings.__dataclass_fields__}
+
+
+def solve_stored_posture(
+    state: model.ProjectState, posture_id: str, settings: model.SolveSettings | None = None
+) -> PostureSolution:
+    """A posture of a project solved again from its raw events (default: its own settings)."""
+    _, posture = state.find_posture(posture_id)
+    array = state.arrays[posture.array_id]
+    return solve_posture(
+        posture.events,
+        state.transmitters[posture.transmitter_id],
+        array,
+        settings or posture.settings,
+        geometry=array.geometry_of(posture),
+    )
+
+
+def solve_point(state: model.ProjectState, point_id: str, options=None) -> PostureSet:
+    """The combined estimate of a point from its included postures (default: its options)."""
+    point = state.points[point_id]
+    postures = point.included
+    if not postures:
+        raise InputError(f"Point {point.name} has no solved, included posture to combine.")
+    options = dict(point.estimate_options if options is None else options)
+    same = {(p.transmitter_id, p.array_id) for p in postures}
+    tx = array = None
+    if len(same) == 1:  # one set-up: its array's calibration error can be modelled
+        tx_id, array_id = same.pop()
+        tx, array = state.transmitters[tx_id].transmitter, state.arrays[array_id].array
+    return combine_postures(
+        [p.resection for p in postures],
+        tx=tx,
+        array=array,
+        labels=[p.label or p.id for p in postures],
+        **options,
+    )
+
+
+def solve_probe_calibration(
+    state: model.ProjectState, array_id: str, options=None
+) -> ProbeCalibration:
+    """The probe calibration of an array from its calibration postures (default: its
+    stored options)."""
+    record = state.arrays[array_id]
+    postures = [p for p in record.calibration_postures if not p.excluded and p.resection]
+    if not postures:
+        raise InputError(f"Array {record.serial or array_id} has no calibration postures.")
+    transmitters = {p.transmitter_id for p in postures}
+    tx = state.transmitters[transmitters.pop()].transmitter if len(transmitters) == 1 else None
+    geometry = record.calibration_array or record.array
+    options = dict(record.calibration_options if options is None else options)
+    return calibrate_probe([p.resection for p in postures], tx=tx, array=geometry, **options)
 
 
 def solve_docking(

@@ -9,9 +9,12 @@ from __future__ import annotations
 
 from core import control_points, helmert, helmert_transform, network
 from core.array import ReceiverArray
+from core.capture import AveragedAngles
 from core.capture.events import EventBlock
 from core.network import determinacy, stations
 from core.network import model as network_model
+from core.points import PostureSet
+from core.probe import ProbeCalibration
 from core.project import model
 from core.project.codecs import register
 from core.project.rawevents import RawEvents  # noqa: F401 — registers itself (streamed)
@@ -23,6 +26,11 @@ register(Transmitter, "fieldcal.Transmitter", 1)
 register(ReceiverArray, "fieldcal.ReceiverArray", 1)
 register(ResectionResult, "fieldcal.ResectionResult", 1)
 register(EventBlock, "fieldcal.EventBlock", 1)
+
+# Measurement workflow (issue 3: core/capture/, core/probe.py, core/points.py).
+register(AveragedAngles, "fieldcal.AveragedAngles", 1)
+register(ProbeCalibration, "fieldcal.ProbeCalibration", 1)
+register(PostureSet, "fieldcal.PostureSet", 1)
 
 # Total-station docking (issue 4: core/control_points.py, core/helmert.py).
 register(control_points.ImportIssue, "fieldcal.ImportIssue", 1, table=True)

@@ -7,21 +7,23 @@ import json
 from collections.abc import Mapping
 
 import numpy as np
+import pytest
 
+from core.array import ReceiverArray
 from core.capture.events import EventBlock
 from core.control_points import ControlPointSet
 from core.helmert_transform import Helmert, rotation_from_angles
 from core.network import network_problem
 from core.network.scenarios import hall_network
+from core.probe import calibrate_probe
 from core.project import model
 from core.project.codecs import TAG_ATTR, write_text_attribute
 from core.project.rawevents import RawEvents
-from core.resection import resect
+from core.project.solve import solve_point, solve_posture
 from core.simulate import (
     seed000_array,
     seed000_nest_postures,
     seed000_transmitter,
-    simulate_angles,
     simulate_sweep_events,
 )
 
@@ -36,11 +38,15 @@ def build_project(
     revolutions: int = 50,
     spool=None,
     user: str = "tester",
+    calibrate: bool = True,
 ) -> model.Project:
-    """The seed-000 scene: Table 1 transmitter, Table 2 array, points measured from the
-    Table 3 postures, each posture with simulated raw sweep events and its resection."""
+    """The seed-000 scene, solved the way the program solves it: Table 1 transmitter,
+    Table 2 array, simulated raw sweep events (10 ns jitter) for each posture, averaged and
+    resected by :func:`core.project.solve.solve_posture`; a probe calibration from the four
+    Table 3 postures on one nest; points from those postures, combined; a docking and a
+    small network calibration."""
     tx = seed000_transmitter()
-    array = seed000_array()
+    array = seed000_array(position_sigma=0.02)
     _, poses = seed000_nest_postures()
     project = model.Project.new(
         model.Metadata(
@@ -67,27 +73,46 @@ def build_project(
         serial="TX-0042",
     )
     array_record = project.add_array(array, receiver_ids=tuple(range(10, 16)), serial="ARR-7")
+    settings = model.SolveSettings(averaging={"min_revolutions": 5})
+
+    def capture(pose, label):
+        events = simulate_sweep_events(
+            tx,
+            pose.apply(array.positions),
+            rng,
+            revolutions=revolutions,
+            receiver_ids=array_record.receiver_ids,
+        )
+        block = EventBlock(events, 100e6, "simulator", {"label": label})
+        current = project.state.arrays[array_record.id]
+        solved = solve_posture(block, tx_record, current, settings)
+        return project.new_posture(
+            transmitter_id=tx_record.id,
+            array_id=array_record.id,
+            events=block,
+            settings=settings,
+            averaged=solved.averaged,
+            resection=solved.resection,
+            label=label,
+        )
+
+    if calibrate:
+        calibration_postures = [capture(pose, f"nest {j + 1}") for j, pose in enumerate(poses)]
+        calibration = calibrate_probe(
+            [p.resection for p in calibration_postures], tx=tx, array=array
+        )
+        calibrated = ReceiverArray.from_measured(
+            array.positions, calibration.offset, array.names, position_sigma=0.02
+        )
+        project.set_probe_calibration(
+            array_record.id, calibration, calibration_postures, calibrated_array=calibrated
+        )
     for k in range(points):
         point = project.add_point(f"N{k + 1}", description=f"nest {k + 1}")
         for j in range(postures):
-            pose = poses[(k + j) % len(poses)]
-            events = simulate_sweep_events(
-                tx,
-                pose.apply(array.positions),
-                rng,
-                revolutions=revolutions,
-                receiver_ids=array_record.receiver_ids,
-            )
-            angles = simulate_angles(tx, array, pose, rng, sigma=SIGMA)
-            project.add_posture(
-                point.id,
-                transmitter_id=tx_record.id,
-                array_id=array_record.id,
-                events=EventBlock(events, 100e6, "simulator", {"seed": k, "posture": j}),
-                settings=model.SolveSettings(sigma_source="fixed", sigma=SIGMA),
-                resection=resect(tx, array, angles, sigma=SIGMA),
-                label=f"posture {j + 1}",
-            )
+            project.add_posture(point.id, capture(poses[(k + j) % len(poses)], f"posture {j + 1}"))
+        estimate = solve_point(project.state, point.id)
+        project.set_point_estimate(point.id, estimate)
     if points:
         add_docking(project, rng)
         add_network(project, rng)
@@ -148,8 +173,9 @@ def raw_block(rng: np.random.Generator, revolutions: int = 20) -> EventBlock:
     return EventBlock(events, 100e6, "simulator")
 
 
-def assert_same(a, b, where: str = "") -> None:
-    """Deep equality of records: arrays bit for bit (NaN equal), raw events by content."""
+def assert_same(a, b, where: str = "", *, rtol: float = 0.0) -> None:
+    """Deep equality of records: arrays bit for bit (NaN equal) — or to ``rtol`` for
+    results solved again —, raw events by content."""
     if isinstance(a, RawEvents) or isinstance(b, RawEvents):
         assert isinstance(a, RawEvents)
         assert isinstance(b, RawEvents), where
@@ -162,7 +188,7 @@ def assert_same(a, b, where: str = "") -> None:
     if dataclasses.is_dataclass(a) and not isinstance(a, type):
         assert type(a) is type(b), f"{where}: {type(a).__name__} vs {type(b).__name__}"
         for f in dataclasses.fields(a):
-            assert_same(getattr(a, f.name), getattr(b, f.name), f"{where}.{f.name}")
+            assert_same(getattr(a, f.name), getattr(b, f.name), f"{where}.{f.name}", rtol=rtol)
         return
     if isinstance(a, np.ndarray):
         assert isinstance(b, np.ndarray), where
@@ -170,6 +196,8 @@ def assert_same(a, b, where: str = "") -> None:
         assert a.shape == b.shape, where
         if a.dtype.names:
             assert a.tobytes() == b.tobytes(), where
+        elif rtol and a.dtype.kind == "f":
+            np.testing.assert_allclose(a, b, rtol=rtol, atol=0, equal_nan=True, err_msg=where)
         else:
             np.testing.assert_array_equal(a, b, err_msg=where)
         return
@@ -177,17 +205,29 @@ def assert_same(a, b, where: str = "") -> None:
         assert isinstance(b, Mapping), where
         assert list(a) == list(b), f"{where}: keys {list(a)} vs {list(b)}"
         for key in a:
-            assert_same(a[key], b[key], f"{where}[{key!r}]")
+            assert_same(a[key], b[key], f"{where}[{key!r}]", rtol=rtol)
         return
     if isinstance(a, (tuple, list)):
         assert type(a) is type(b), f"{where}: {type(a).__name__} vs {type(b).__name__}"
         assert len(a) == len(b), where
         for i, (x, y) in enumerate(zip(a, b, strict=True)):
-            assert_same(x, y, f"{where}[{i}]")
+            assert_same(x, y, f"{where}[{i}]", rtol=rtol)
         return
-    if isinstance(a, float) and np.isnan(a):
-        assert isinstance(b, float), where
-        assert np.isnan(b), where
+    numbers = (int, float, np.integer, np.floating)
+    if isinstance(a, numbers) and not isinstance(a, (bool, np.bool_)):
+        # A numpy scalar comes back as the Python number it equals.
+        assert isinstance(b, numbers), f"{where}: {type(a).__name__} vs {type(b).__name__}"
+        assert isinstance(b, (float, np.floating)) == isinstance(a, (float, np.floating)), where
+        if np.isnan(a):
+            assert np.isnan(b), where
+        elif rtol:
+            assert a == pytest.approx(b, rel=rtol, abs=0), where
+        else:
+            assert a == b, f"{where}: {a!r} vs {b!r}"
+        return
+    if isinstance(a, (bool, np.bool_)):
+        assert isinstance(b, (bool, np.bool_)), where
+        assert bool(a) == bool(b), where
         return
     assert type(a) is type(b), f"{where}: {type(a).__name__} vs {type(b).__name__}"
     assert a == b, f"{where}: {a!r} vs {b!r}"

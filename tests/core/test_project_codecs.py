@@ -226,10 +226,14 @@ def test_any_transmitter_round_trips_and_predicts_the_same(
         phi1, phi2, theta_off, delta_z, rotation_sign=sign, max_elevation=max_elevation, name=name
     )
     back = roundtrip(tx, REGISTRY)
-    assert_same(tx, back)
+    # The file holds the normals bit for bit; Transmitter renormalizes what it is given,
+    # which may move the last bit.
+    assert_same(tx, back, rtol=4e-16)
     points = np.array([[9000.0, 1000.0, -200.0], [-3000.0, 4000.0, 100.0]])
-    np.testing.assert_array_equal(
-        tx.predict_angles(points, unreachable="nan"), back.predict_angles(points, unreachable="nan")
+    np.testing.assert_allclose(
+        tx.predict_angles(points, unreachable="nan"),
+        back.predict_angles(points, unreachable="nan"),
+        rtol=1e-14,
     )
 
 

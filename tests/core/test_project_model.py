@@ -140,7 +140,7 @@ def test_refused_changes_say_why_and_change_nothing():
         project.add_point(point.name)
     with pytest.raises(InputError, match="needs a name"):
         project.add_point("   ")
-    with pytest.raises(InputError, match="used by 1 posture"):
+    with pytest.raises(InputError, match=r"used by \d+ posture"):
         project.remove_transmitter(next(iter(before.transmitters)))
     with pytest.raises(InputError, match="unknown transmitter"):
         project.add_posture(

@@ -78,7 +78,8 @@ def test_a_crashed_session_is_offered_and_recovers_everything_captured(crashed, 
     assert offer.has_autosave
     assert offer.info.project_path == str(project_path)
     assert "Hall 3" in offer.describe()
-    assert offer.spool_blocks == 5  # four postures and the late capture; not the torn one
+    # Four calibration postures, four postures and the late capture; not the torn one.
+    assert offer.spool_blocks == 9
 
     recovered = recover(offer, user="day shift")
     expected = build_project(np.random.default_rng(4), points=2, postures=2).snapshot()

@@ -36,12 +36,13 @@ def test_the_summary_lists_everything_without_reading_postures_or_events(saved, 
     assert [p.name for p in summary.points] == ["N1", "N2", "N3"]
     assert [p.posture_count for p in summary.points] == [3, 3, 3]
     assert summary.event_count == state.event_count
-    assert len(summary.postures) == 9
+    assert len(summary.postures) == 9 + 4  # and the four probe-calibration postures
+    assert [r.owner_kind for r in summary.postures].count("calibration") == 4
     assert len(summary.log) == len(state.log)
     assert summary.locked_by is None
     assert summary.problems == ()
     first = next(iter(state.points.values())).postures[0]
-    row = summary.postures[0]
+    row = summary.postures_of(next(iter(state.points)))[0]
     assert (row.posture_id, row.owner_name, row.label) == (first.id, "N1", "posture 1")
     np.testing.assert_array_equal([row.probe_x, row.probe_y, row.probe_z], first.resection.probe)
     np.testing.assert_allclose(
@@ -78,7 +79,7 @@ def test_a_missing_catalog_is_rebuilt_from_the_postures(saved):
     with h5py.File(path, "r+", locking=False) as f:
         del f["catalog"]
     summary = ProjectReview.open(path).summary
-    assert len(summary.postures) == 9
+    assert len(summary.postures) == 9 + 4
     assert any("catalog" in p.location for p in summary.problems)
     assert all(p.severity == "warning" for p in summary.problems)
 
@@ -103,7 +104,7 @@ def test_a_docking_re_solved_from_the_file_reproduces_the_stored_one(saved):
     (docking,) = review.summary.dockings
     stored = state.dockings[docking.id]
     assert_same(stored, docking)
-    assert_same(stored.estimate, review.resolve_docking(docking.id))
+    assert_same(stored.estimate, review.resolve_docking(docking.id), rtol=1e-12)
     # Other settings give another answer, and the file is not touched.
     before = path.read_bytes()
     rigid = review.resolve_docking(docking.id, model.DockingSettings(scale=False))
@@ -142,7 +143,59 @@ def test_a_network_re_solved_from_the_file_reproduces_the_stored_calibration(sav
     (network,) = review.summary.networks
     assert_same(state.networks[network.id], network)
     assert network.calibration.redundancy > 0
-    assert_same(network.calibration, review.resolve_network(network.id))
+    assert_same(network.calibration, review.resolve_network(network.id), rtol=1e-12)
     paper = review.resolve_network(network.id, model.NetworkSettings({"form": "paper"}))
     assert paper.form == "paper"
     assert not np.array_equal(paper.receivers, network.calibration.receivers)
+
+
+def test_everything_re_solved_from_the_stored_raw_events_gives_the_stored_results(saved):
+    """The issue's reproducibility promise, for every kind of result the file holds."""
+    path, state = saved
+    review = ProjectReview.open(path)
+    assert review.check_reproducible() == ()
+    # The same code on the same numbers: equal to rounding (1e-12), field by field.
+    for _, posture in state.postures():
+        again = review.resolve_posture(posture.id)
+        assert_same(posture.averaged, again.averaged, rtol=1e-12)
+        assert_same(posture.resection, again.resection, rtol=1e-12)
+    for point in state.points.values():
+        assert_same(point.estimate, review.resolve_point(point.id), rtol=1e-12)
+    array = next(iter(state.arrays.values()))
+    assert array.calibration_array is not None  # calibration postures used the old geometry
+    assert_same(array.probe_calibration, review.resolve_probe_calibration(array.id), rtol=1e-12)
+
+
+def test_re_solving_with_other_settings_changes_results_not_the_file(saved):
+    path, state = saved
+    before = path.read_bytes()
+    review = ProjectReview.open(path)
+    posture = next(iter(state.points.values())).postures[0]
+    fixed = model.SolveSettings(sigma_source="fixed", sigma=5e-5, averaging={"min_revolutions": 5})
+    again = review.resolve_posture(posture.id, fixed)
+    assert again.settings is fixed
+    np.testing.assert_allclose(again.resection.sigma, 5e-5)
+    assert not np.array_equal(again.resection.covariance, posture.resection.covariance)
+    paper = review.resolve_posture(
+        posture.id, model.SolveSettings(method="paper", averaging={"min_revolutions": 5})
+    )
+    assert paper.resection.method == "paper"
+    assert path.read_bytes() == before
+    assert review.check_reproducible() == ()
+
+
+def test_a_result_that_no_longer_matches_its_raw_events_is_reported(saved):
+    path, state = saved
+    point = next(iter(state.points.values()))
+    with h5py.File(path, "r+", locking=False) as f:
+        resection = f[f"points/{point.id}/postures/0/resection"]
+        translation = resection.attrs["translation"]
+        resection.attrs["translation"] = translation + np.array([0.5, 0.0, 0.0])
+    differences = ProjectReview.open(path).check_reproducible()
+    # The tampered posture, and the point estimate combined from the stored postures.
+    assert differences[0] == f"posture {point.postures[0].id}: translation differs"
+    assert f"point {point.name}: point differs" in differences
+    assert all(
+        d.startswith((f"posture {point.postures[0].id}:", f"point {point.name}:"))
+        for d in differences
+    )

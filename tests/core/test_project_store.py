@@ -78,7 +78,7 @@ def test_the_file_follows_the_documented_layout(saved):
         assert events.chunks is not None
         assert tag_of(f["log"])["container"] == "table"
         assert f["log/action"].shape == (len(state.log),)
-        assert f["catalog/postures/posture_id"].shape == (6,)
+        assert f["catalog/postures/posture_id"].shape == (6 + 4,)  # 4 calibration postures
         tx = f[f"transmitters/{next(iter(state.transmitters))}"]
         assert tag_of(tx)["fields"]["source"] == "factory file"
         resection = tag_of(f[f"points/{point.id}/postures/0/resection"])
@@ -114,7 +114,7 @@ def test_unchanged_raw_events_are_copied_between_saves_not_re_encoded(saved, mon
     document.project.add_point("N99")
     report = document.save(verify="full")
     assert streamed == []  # every block came over by H5Ocopy
-    assert len(report.blocks) == 6
+    assert len(report.blocks) == 6 + 4
     assert store.read_project_file(path, deep=True).problems == ()
     document.close()
 
