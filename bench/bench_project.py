@@ -6,7 +6,9 @@ that peak memory (``ru_maxrss``) is the measurement's own; compression variants 
 repeated, and the medians are reported.
 
 Scenario: a day's work is 25 points × 5 postures; a posture is a 5 s capture of
-4 transmitters × 8 receivers at 50 Hz (8000 sweep events), so 125 postures hold 10⁶ events.
+4 transmitters × 8 receivers at 50 Hz (8000 sweep events), so 125 postures hold 10⁶ events;
+each posture is averaged and resected from its own events (``core.project.solve``), so the
+file holds what a real one does.
 The review scenario has ten times as many postures (10⁷ events). The recording scenario
 appends an hour of that rig (5.76 × 10⁶ events) to the spool in 50 ms chunks, as the GUI's
 I/O thread does, then saves it as one project.
@@ -46,23 +48,29 @@ def peak_mb() -> float:
 
 
 # ---------------------------------------------------------------------------- building
-def posture_events(rng, revolutions: int, first_revolution: int):
-    """One posture's events: 4 transmitters (different channels and phases) × 8 receivers."""
+def bench_array():
+    """The seed-000 array (000 Table 2) with two more receivers: 8, as the scenario says."""
     import numpy as np
 
-    from core.simulate import (
-        seed000_array,
-        seed000_nest_postures,
-        seed000_transmitter,
-        simulate_sweep_events,
+    from core.array import ReceiverArray
+    from core.simulate import SEED000_ARRAY
+
+    positions = np.vstack(
+        [np.array(list(SEED000_ARRAY.values())), [[150, 200, -600], [-250, 120, -300]]]
     )
+    return ReceiverArray(positions, (*SEED000_ARRAY, "P6", "P7"), position_sigma=0.02)
+
+
+def posture_events(rng, revolutions: int, first_revolution: int, pose_index: int = 0):
+    """One posture's events: 4 transmitters (channels 0–3, own phases and periods) × the
+    8 receivers (IDs 0–7) of the array in one Table 3 pose."""
+    import numpy as np
+
+    from core.simulate import seed000_nest_postures, seed000_transmitter, simulate_sweep_events
 
     tx = seed000_transmitter()
-    array = seed000_array()
     _, poses = seed000_nest_postures()
-    points = poses[0].apply(array.positions)
-    offsets = np.array([[150.0, 80.0, 40.0], [-90.0, 120.0, -60.0]])
-    points = np.vstack([points, points[:2] + offsets])
+    points = poses[pose_index % len(poses)].apply(bench_array().positions)
     blocks = [
         simulate_sweep_events(
             tx,
@@ -81,44 +89,40 @@ def posture_events(rng, revolutions: int, first_revolution: int):
 
 
 def build(path: pathlib.Path, postures: int, spool_path: pathlib.Path) -> dict:
-    """A project of ``postures`` postures recorded through a spool, saved to ``path``."""
+    """A project of ``postures`` postures recorded through a spool, each averaged and
+    resected from its own raw events as the program does it, saved to ``path``."""
     import numpy as np
 
     from core.capture.events import EventBlock
     from core.project import model, store
+    from core.project.solve import solve_posture
     from core.project.spool import EventSpool
-    from core.resection import resect
-    from core.simulate import (
-        seed000_array,
-        seed000_nest_postures,
-        seed000_transmitter,
-        simulate_angles,
-    )
+    from core.simulate import seed000_transmitter
 
     rng = np.random.default_rng(1)
-    tx, array = seed000_transmitter(), seed000_array()
-    _, poses = seed000_nest_postures()
     spool = EventSpool.create(spool_path)
     project = model.Project.new(model.Metadata("Benchmark", "Hall 3", "bench"), spool=spool)
-    tx_id = project.add_transmitter(tx, "entered").id
-    array_id = project.add_array(array).id
+    tx_record = project.add_transmitter(seed000_transmitter(), "entered")
+    array_record = project.add_array(bench_array())
+    settings = model.SolveSettings()
     revolutions = int(RATE_HZ * POSTURE_S)
-    template = posture_events(rng, revolutions, 0)
+    templates = [posture_events(rng, revolutions, 0, j) for j in range(5)]
     for k in range(postures // 5):
         point = project.add_point(f"P{k + 1:04d}")
         for j in range(5):
-            events = template.copy()
+            events = templates[j].copy()
             events["revolution"] += (k * 5 + j) * revolutions  # every block its own capture
             events["t0"] += rng.integers(-3, 4, len(events))
-            pose = poses[j % len(poses)]
-            angles = simulate_angles(tx, array, pose, rng, sigma=1e-5)
+            block = EventBlock(events, 100e6, "bench")
+            solved = solve_posture(block, tx_record, array_record, settings)
             project.add_posture(
                 point.id,
-                transmitter_id=tx_id,
-                array_id=array_id,
-                events=EventBlock(events, 100e6, "bench"),
-                settings=model.SolveSettings(sigma_source="fixed"),
-                resection=resect(tx, array, angles, sigma=1e-5),
+                transmitter_id=tx_record.id,
+                array_id=array_record.id,
+                events=block,
+                settings=settings,
+                averaged=solved.averaged,
+                resection=solved.resection,
             )
     document = store.create_project(path, project)
     document.close()
@@ -154,6 +158,7 @@ def measure_save_load(workdir: pathlib.Path, variant: str, postures: int) -> dic
                 array_id=array_id,
                 events=EventBlock(block.events, block.tick_hz, block.source),
                 settings=p.settings,
+                averaged=p.averaged,
                 resection=p.resection,
             )
     target = workdir / f"v{abs(hash(variant))}.fieldcal"
@@ -237,11 +242,11 @@ def measure_recording(workdir: pathlib.Path, seconds: float) -> dict:
     template = posture_events(rng, revolutions, 0)  # 5 s of the rig
     per_chunk = int(TRANSMITTERS * RECEIVERS * RATE_HZ * chunk_s)
     spool = EventSpool.create(workdir / "hour.spool")
-    from core.simulate import seed000_array, seed000_transmitter
+    from core.simulate import seed000_transmitter
 
     project = model.Project.new(model.Metadata("Hour"), spool=spool)
     tx_id = project.add_transmitter(seed000_transmitter(), "entered").id
-    array_id = project.add_array(seed000_array()).id
+    array_id = project.add_array(bench_array()).id
     point = project.add_point("long capture")
     writer = spool.begin(100e6, "bench")
     t = time.perf_counter()
