@@ -40,7 +40,11 @@ VARIANTS = {
     "gzip-6 + shuffle": {"compression": "gzip", "compression_level": 6},
     "lzf + shuffle": {"compression": "lzf"},
     "uncompressed": {"compression": None, "shuffle": False},
+    # The default storage, but the save checks the records and event counts only, without
+    # reading every new event back: what the read-back costs.
+    "gzip-1, verify=structure": {"compression": "gzip", "compression_level": 1},
 }
+VERIFY = {"gzip-1, verify=structure": "structure"}
 
 
 def peak_mb() -> float:
@@ -163,8 +167,9 @@ def measure_save_load(workdir: pathlib.Path, variant: str, postures: int) -> dic
             )
     target = workdir / f"v{abs(hash(variant))}.fieldcal"
     target.unlink(missing_ok=True)
+    verify = VERIFY.get(variant, "new")
     t = time.perf_counter()
-    document = store.create_project(target, project, options=options)
+    document = store.create_project(target, project, options=options, verify=verify)
     save_s = time.perf_counter() - t
     document.close()
     spool.close()
@@ -180,7 +185,7 @@ def measure_save_load(workdir: pathlib.Path, variant: str, postures: int) -> dic
     assert count == events
     opened.project.set_metadata(notes="re-saved")
     t = time.perf_counter()
-    opened.save(options=options)
+    opened.save(options=options, verify=verify)
     resave_s = time.perf_counter() - t
     opened.close()
     return {

@@ -618,6 +618,23 @@ class Project:
             self._update("arrays", record, "calibrate probe", f"{len(postures)} postures")
             return record
 
+    def replace_probe_calibration(
+        self, array_id: str, calibration: ProbeCalibration, options=None
+    ) -> ArrayRecord:
+        """Accept a probe calibration re-solved from the stored calibration postures."""
+        with self._lock:
+            changes = {"probe_calibration": calibration}
+            if options is not None:
+                changes["calibration_options"] = dict(options)
+            record = replace(self._get("arrays", array_id), **changes)
+            self._update(
+                "arrays",
+                record,
+                "re-solve probe calibration",
+                _options_text(changes.get("calibration_options", {})),
+            )
+            return record
+
     # ------------------------------------------------------------ points and postures
     def add_point(self, name: str, description: str = "") -> MeasuredPoint:
         with self._lock:
