@@ -1,0 +1,1 @@
+"""Reusable widgets: plots, tables, status indicators, the step navigator."""

@@ -1,0 +1,353 @@
+"""pyqtgraph plots that stay responsive with live data: bounded buffers, timed redraws."""
+
+from __future__ import annotations
+
+import numpy as np
+import pyqtgraph as pg
+from PySide6.QtCore import QTimer
+from PySide6.QtGui import QColor, QFont
+from PySide6.QtWidgets import QVBoxLayout, QWidget
+
+from app.theme import current_theme, series_color
+
+ARCSEC = np.pi / 648000.0
+
+
+def _styled_plot(title: str = "") -> pg.PlotWidget:
+    theme = current_theme()
+    plot = pg.PlotWidget(background=theme.surface)
+    plot.showGrid(x=True, y=True, alpha=0.35)
+    if title:
+        plot.setTitle(title, color=theme.text, size=f"{theme.base_point_size + 1}pt")
+    font = QFont("DejaVu Sans", theme.base_point_size - 1)
+    for axis in ("left", "bottom"):
+        ax = plot.getAxis(axis)
+        ax.setPen(pg.mkPen(theme.text, width=1))
+        ax.setTextPen(pg.mkPen(theme.text))
+        ax.setStyle(tickFont=font)
+    return plot
+
+
+class RingBuffer:
+    """Fixed-capacity buffer of rows (time, values...), oldest dropped first. O(1) memory."""
+
+    def __init__(self, capacity: int, width: int):
+        self.data = np.full((capacity, width), np.nan)
+        self.capacity = capacity
+        self.count = 0
+        self.head = 0
+
+    def extend(self, rows: np.ndarray) -> None:
+        rows = np.asarray(rows, dtype=float)
+        if len(rows) >= self.capacity:
+            rows = rows[-self.capacity :]
+        n = len(rows)
+        end = self.head + n
+        if end <= self.capacity:
+            self.data[self.head : end] = rows
+        else:
+            split = self.capacity - self.head
+            self.data[self.head :] = rows[:split]
+            self.data[: n - split] = rows[split:]
+        self.head = end % self.capacity
+        self.count = min(self.capacity, self.count + n)
+
+    def view(self) -> np.ndarray:
+        """Rows oldest → newest (a copy, safe to hand to a plot)."""
+        if self.count < self.capacity:
+            return self.data[: self.count].copy()
+        return np.concatenate([self.data[self.head :], self.data[: self.head]])
+
+    def clear(self) -> None:
+        self.count = 0
+        self.head = 0
+
+
+class AngleTraceWidget(QWidget):
+    """Live scan-angle traces per receiver: θ − its median over the window, in arc-seconds.
+
+    Data arrive in blocks (``append``) at any rate; the plot redraws on a timer (default
+    10 Hz) from a bounded buffer, so a 50 Hz × 32-channel stream costs the GUI a few
+    milliseconds per second.
+    """
+
+    def __init__(self, receiver_names, window_s: float = 20.0, rate_hz: float = 50.0, parent=None):
+        super().__init__(parent)
+        self.names = list(receiver_names)
+        n = len(self.names)
+        self.buffer = RingBuffer(int(window_s * rate_hz) + 1, 1 + 2 * n)
+        layout = QVBoxLayout(self)
+        layout.setContentsMargins(0, 0, 0, 0)
+        self.plots = [
+            _styled_plot("Fan 1 — θ1 deviation (″)"),
+            _styled_plot("Fan 2 — θ2 deviation (″)"),
+        ]
+        self.curves = []
+        for j, plot in enumerate(self.plots):
+            plot.setLabel("bottom", "time", units="s")
+            plot.setLabel("left", "deviation", units="″")
+            legend = plot.addLegend(offset=(-10, 10)) if j == 0 else None
+            row = []
+            for k, name in enumerate(self.names):
+                curve = plot.plot(pen=pg.mkPen(series_color(k), width=2), name=name)
+                curve.setDownsampling(auto=True, method="peak")
+                curve.setClipToView(True)
+                row.append(curve)
+            if legend is not None:
+                legend.setLabelTextColor(current_theme().text)
+            self.curves.append(row)
+            layout.addWidget(plot)
+        self.plots[1].setXLink(self.plots[0])
+        self._dirty = False
+        self.timer = QTimer(self)
+        self.timer.timeout.connect(self.redraw)
+        self.timer.start(100)
+
+    def append(self, times_s: np.ndarray, angles: np.ndarray) -> None:
+        """``times_s`` (K,), ``angles`` (K, N, 2) in rad (NaN where unseen)."""
+        times_s = np.asarray(times_s, dtype=float)
+        if times_s.size == 0:
+            return
+        rows = np.concatenate(
+            [times_s[:, None], np.asarray(angles).reshape(len(times_s), -1)], axis=1
+        )
+        self.buffer.extend(rows)
+        self._dirty = True
+
+    def clear(self) -> None:
+        self.buffer.clear()
+        self._dirty = True
+
+    def redraw(self) -> None:
+        if not self._dirty or not self.isVisible():
+            return
+        self._dirty = False
+        data = self.buffer.view()
+        if len(data) == 0:
+            for row in self.curves:
+                for curve in row:
+                    curve.setData([], [])
+            return
+        t = data[:, 0] - data[-1, 0]
+        angles = data[:, 1:].reshape(len(data), len(self.names), 2)
+        with np.errstate(all="ignore"):
+            reference = np.nanmedian(angles, axis=0)
+        deviation = np.angle(np.exp(1j * (angles - reference))) / ARCSEC
+        for j in range(2):
+            for k, curve in enumerate(self.curves[j]):
+                y = deviation[:, k, j]
+                finite = np.isfinite(y)
+                curve.setData(t[finite], y[finite])
+
+
+class ResidualBars(QWidget):
+    """Residuals per receiver and fan as bars, flagged receivers drawn in the warning colour."""
+
+    def __init__(self, title: str = "Residuals", unit: str = "″", parent=None):
+        super().__init__(parent)
+        layout = QVBoxLayout(self)
+        layout.setContentsMargins(0, 0, 0, 0)
+        self.plot = _styled_plot(title)
+        self.plot.setLabel("left", unit)
+        layout.addWidget(self.plot)
+        self.unit = unit
+        self.items: list = []
+
+    def set_residuals(self, names, values: np.ndarray, flagged=None, limit: float | None = None):
+        """``values`` (N, 2): fan 1 and fan 2 residual of each receiver, in the widget's unit."""
+        theme = current_theme()
+        for item in self.items:
+            self.plot.removeItem(item)
+        self.items = []
+        values = np.asarray(values, dtype=float)
+        n = len(names)
+        x = np.arange(n)
+        flagged = np.zeros(n, bool) if flagged is None else np.asarray(flagged, bool)
+        for j, offset in enumerate((-0.18, 0.18)):
+            brushes = [
+                QColor(theme.bad) if flagged[k] else QColor(series_color(j)) for k in range(n)
+            ]
+            heights = np.nan_to_num(values[:, j])
+            bars = pg.BarGraphItem(
+                x=x + offset,
+                height=heights,
+                width=0.34,
+                brushes=brushes,
+                pen=pg.mkPen(theme.text, width=1),
+            )
+            self.plot.addItem(bars)
+            self.items.append(bars)
+        if limit is not None:
+            for sign in (-1, 1):
+                line = pg.InfiniteLine(
+                    pos=sign * limit,
+                    angle=0,
+                    pen=pg.mkPen(theme.warn, width=2, style=pg.QtCore.Qt.PenStyle.DashLine),
+                )
+                self.plot.addItem(line)
+                self.items.append(line)
+        axis = self.plot.getAxis("bottom")
+        axis.setTicks([[(k, str(name)) for k, name in enumerate(names)]])
+        self.plot.setXRange(-0.7, n - 0.3, padding=0)
+
+
+class PlanView(QWidget):
+    """Plan view (East/North) of points with residual vectors drawn to an exaggerated scale."""
+
+    def __init__(self, title: str = "Residuals in plan", parent=None):
+        super().__init__(parent)
+        layout = QVBoxLayout(self)
+        layout.setContentsMargins(0, 0, 0, 0)
+        self.plot = _styled_plot(title)
+        self.plot.setAspectLocked(True)
+        self.plot.setLabel("bottom", "E", units="m")
+        self.plot.setLabel("left", "N", units="m")
+        layout.addWidget(self.plot)
+        self.scale = 1.0
+
+    def set_vectors(self, ids, east_m, north_m, d_east_mm, d_north_mm, roles, flagged=None):
+        """Points (m) and residual vectors (mm). ``roles``: "docking" / "check" / "off"."""
+        theme = current_theme()
+        self.plot.clear()
+        east_m = np.asarray(east_m, float)
+        north_m = np.asarray(north_m, float)
+        d = np.hypot(d_east_mm, d_north_mm)
+        extent = max(
+            np.ptp(east_m) if len(east_m) else 1.0, np.ptp(north_m) if len(north_m) else 1.0, 1.0
+        )
+        biggest = np.nanmax(d) if len(d) and np.isfinite(d).any() and np.nanmax(d) > 0 else 1.0
+        # Largest vector drawn at 15 % of the plot extent; the legend states the scale.
+        self.scale = 0.15 * extent / biggest  # m per mm
+        flagged = np.zeros(len(ids), bool) if flagged is None else np.asarray(flagged, bool)
+        symbols = {"docking": "t", "check": "o", "off": "x"}
+        for k, point_id in enumerate(ids):
+            role = roles[k]
+            color = theme.bad if flagged[k] else (theme.accent if role == "docking" else theme.good)
+            if role == "off":
+                color = theme.muted
+            self.plot.plot(
+                [east_m[k]],
+                [north_m[k]],
+                pen=None,
+                symbol=symbols.get(role, "o"),
+                symbolSize=14,
+                symbolBrush=color,
+                symbolPen=pg.mkPen(theme.text),
+            )
+            if np.isfinite(d_east_mm[k]) and role != "off":
+                self.plot.plot(
+                    [east_m[k], east_m[k] + d_east_mm[k] * self.scale],
+                    [north_m[k], north_m[k] + d_north_mm[k] * self.scale],
+                    pen=pg.mkPen(color, width=3),
+                )
+            label = pg.TextItem(str(point_id), color=theme.text, anchor=(0, 1))
+            label.setPos(east_m[k], north_m[k])
+            self.plot.addItem(label)
+        note = pg.TextItem(
+            f"vectors ×{self.scale * 1000:,.0f}  (1 mm drawn as {self.scale * 1000:,.0f} mm)",
+            color=theme.muted,
+            anchor=(0, 0),
+        )
+        self.plot.addItem(note)
+        if len(east_m):
+            note.setPos(np.min(east_m), np.max(north_m) + 0.1 * extent)
+
+
+class HeatMap(QWidget):
+    """A scalar field over a plane (e.g. expected point error in mm) with a colour bar."""
+
+    def __init__(self, title: str = "", unit: str = "mm", parent=None):
+        super().__init__(parent)
+        layout = QVBoxLayout(self)
+        layout.setContentsMargins(0, 0, 0, 0)
+        self.plot = _styled_plot(title)
+        self.plot.setAspectLocked(True)
+        self.image = pg.ImageItem()
+        self.plot.addItem(self.image)
+        self.colorbar = pg.ColorBarItem(
+            colorMap=pg.colormap.get("viridis"), label=unit, interactive=False
+        )
+        self.colorbar.setImageItem(self.image, insert_in=self.plot.getPlotItem())
+        self.markers = []
+        layout.addWidget(self.plot)
+
+    def set_field(self, values: np.ndarray, x_range, y_range, x_label="X", y_label="Y", units="m"):
+        """``values`` (ny, nx) on a regular grid spanning ``x_range`` × ``y_range``."""
+        values = np.asarray(values, float)
+        self.image.setImage(values.T, autoLevels=False)
+        finite = values[np.isfinite(values)]
+        low, high = (float(finite.min()), float(finite.max())) if finite.size else (0.0, 1.0)
+        if high <= low:
+            high = low + 1e-9
+        self.colorbar.setLevels((low, high))
+        x0, x1 = x_range
+        y0, y1 = y_range
+        self.image.setRect(pg.QtCore.QRectF(x0, y0, x1 - x0, y1 - y0))
+        self.plot.setLabel("bottom", x_label, units=units)
+        self.plot.setLabel("left", y_label, units=units)
+
+    def set_markers(self, points_xy, labels=()):
+        theme = current_theme()
+        for item in self.markers:
+            self.plot.removeItem(item)
+        self.markers = []
+        for k, (x, y) in enumerate(points_xy):
+            dot = pg.ScatterPlotItem(
+                [x], [y], symbol="star", size=18, brush=theme.bad, pen=pg.mkPen(theme.text)
+            )
+            self.plot.addItem(dot)
+            self.markers.append(dot)
+            if k < len(labels):
+                text = pg.TextItem(labels[k], color=theme.text, anchor=(0, 1))
+                text.setPos(x, y)
+                self.plot.addItem(text)
+                self.markers.append(text)
+
+
+class ArrayDrawing(QWidget):
+    """The receiver array seen from above (x–y) and from the side (x–z), probe tip marked."""
+
+    def __init__(self, parent=None):
+        super().__init__(parent)
+        layout = QVBoxLayout(self)
+        layout.setContentsMargins(0, 0, 0, 0)
+        self.top = _styled_plot("Array from above (x–y, mm)")
+        self.side = _styled_plot("Array from the side (x–z, mm)")
+        for plot in (self.top, self.side):
+            plot.setAspectLocked(True)
+            layout.addWidget(plot)
+
+    def set_array(self, positions: np.ndarray, names, highlight: int | None = None):
+        theme = current_theme()
+        positions = np.asarray(positions, float).reshape(-1, 3)
+        for plot, (i, j) in ((self.top, (0, 1)), (self.side, (0, 2))):
+            plot.clear()
+            if len(positions) == 0:
+                continue
+            # Lines from the probe to each receiver show the array's frame.
+            for p in positions:
+                plot.plot([0, p[i]], [0, p[j]], pen=pg.mkPen(theme.muted, width=1))
+            plot.plot(
+                positions[:, i],
+                positions[:, j],
+                pen=None,
+                symbol="o",
+                symbolSize=16,
+                symbolBrush=theme.accent,
+                symbolPen=pg.mkPen(theme.text, width=1),
+            )
+            plot.plot(
+                [0],
+                [0],
+                pen=None,
+                symbol="+",
+                symbolSize=22,
+                symbolPen=pg.mkPen(theme.bad, width=3),
+            )
+            probe = pg.TextItem("probe", color=theme.bad, anchor=(0, 0))
+            plot.addItem(probe)
+            for k, name in enumerate(names):
+                color = theme.bad if highlight == k else theme.text
+                text = pg.TextItem(str(name), color=color, anchor=(-0.2, 1.2))
+                text.setPos(positions[k, i], positions[k, j])
+                plot.addItem(text)
