@@ -1,0 +1,1 @@
+"""The pages of the guided workflow, one per step."""
