@@ -235,6 +235,7 @@ def simulate_sweep_events(
     gross_error_rate: float = 0.0,
     gross_error_s: float = 2e-6,
     host_latency_s: float = 0.002,
+    first_strobe_s: np.ndarray | None = None,
 ) -> np.ndarray:
     """Sweep events of receivers at ``points_tx`` (N, 3) for consecutive revolutions.
 
@@ -251,6 +252,9 @@ def simulate_sweep_events(
             those times (someone walking through the beam).
         gross_error_rate: probability that a crossing is timed off by ``±gross_error_s``
             (a reflection).
+        first_strobe_s: (N,) strobe times (s) the receivers detected at the start of the
+            first revolution, NaN where unknown — the previous call's last ``t0_next`` — so
+            that consecutive calls chain into one stream (the device simulator does this).
     Returns a structured array of ``SWEEP_EVENT_DTYPE``, ordered by revolution.
     """
     from core.capture.events import (
@@ -269,6 +273,9 @@ def simulate_sweep_events(
     periods = period_s * (1.0 + period_drift_ppm_per_s * 1e-6 * (k * period_s))
     t0_true = start_s + np.concatenate([[0.0], np.cumsum(periods[:-1])])
     strobe = t0_true[None, :] + rng.normal(scale=timing_jitter_s, size=(n, len(k)))
+    if first_strobe_s is not None:
+        known = np.isfinite(first_strobe_s)
+        strobe[known, 0] = np.asarray(first_strobe_s, dtype=float)[known]
     crossings = (
         t0_true[None, :-1, None] + theta[:, None, :] / (2 * np.pi) * periods[None, :-1, None]
     )

@@ -45,6 +45,7 @@ class ParseResult:
 
     events: np.ndarray  # SWEEP_EVENT_DTYPE, in stream order
     messages: tuple  # decoded non-event messages, in stream order
+    sequences: tuple = ()  # the frame sequence number of each message (a device ACKs it)
 
     def __bool__(self) -> bool:
         return bool(len(self.events) or self.messages)
@@ -145,6 +146,7 @@ class StreamParser:
         rejections = self._rejections
         blocks: list[tuple[int, int, int, int]] = []  # (records start, count, size, base)
         messages: list = []
+        sequences: list[int] = []
         find = buf.find
         unpack_header = _HEADER_CHECKED.unpack_from
         crc16 = p.crc16
@@ -215,13 +217,17 @@ class StreamParser:
                     continue
                 try:
                     messages.append(p.decode_payload(mtype, bytes(view[payload_start:body_end])))
+                    sequences.append(sequence)
                 except KeyError:
+                    # Counted, and passed on so that a device can answer "unknown command".
                     rejections["unknown_type"] += 1
+                    messages.append(p.UnknownMessage(mtype))
+                    sequences.append(sequence)
                 except (ValueError, struct.error, UnicodeDecodeError, IndexError):
                     rejections["malformed_payload"] += 1
             events = self._events_from_blocks(view, blocks, host_time) if blocks else _EMPTY_EVENTS
         del buf[:pos]
-        return ParseResult(events, tuple(messages))
+        return ParseResult(events, tuple(messages), tuple(sequences))
 
     def _block(self, buf, start: int, length: int):
         if length < p.BLOCK_HEADER.size:

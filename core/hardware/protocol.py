@@ -193,6 +193,13 @@ class SetPosture:
     translation: tuple[float, float, float]
 
 
+@dataclass(frozen=True)
+class UnknownMessage:
+    """An intact frame of a type this version does not know (a newer minor version)."""
+
+    type: int
+
+
 Message = DeviceInfo | Status | DeviceErrorMessage | Ack | Command | SetRate | SetPosture
 
 

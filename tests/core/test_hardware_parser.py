@@ -181,9 +181,13 @@ def test_reset_drops_a_partial_frame_and_counts_it():
     assert_accounted(parser)
 
 
-def test_unknown_type_is_skipped_and_counted():
-    _, rejected = rejections_of(frame_with(mtype=0x7E, payload=b"future") + GOOD)
+def test_unknown_type_is_counted_and_passed_on_for_an_answer():
+    frame = frame_with(mtype=0x7E, payload=b"future")
+    _, rejected = rejections_of(frame + GOOD)
     assert rejected == {"unknown_type": 1}
+    result = StreamParser().feed(frame + GOOD)
+    assert result.messages == (p.UnknownMessage(0x7E), STATUS)
+    assert result.sequences == (0, 1)
 
 
 @pytest.mark.parametrize(
