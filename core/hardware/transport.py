@@ -1,0 +1,614 @@
+"""The serial link to a receiver: a reader thread, a bounded queue, statistics, reconnects.
+
+:class:`ReceiverLink` opens any pyserial URL (``/dev/ttyACM0``, ``COM3``,
+``socket://127.0.0.1:7777``, ``rfc2217://…``, ``loop://``) with ``serial_for_url`` and
+reads it in a thread of its own. What it reads goes, in order, into a queue the caller
+drains with :meth:`ReceiverLink.get` — :class:`EventBatch` (sweep events as one
+``SWEEP_EVENT_DTYPE`` array), :class:`MessageReceived`, :class:`StateChanged` and
+:class:`LinkGap`. Commands (:meth:`ReceiverLink.command` and its wrappers) may be sent from
+any thread; each waits for the device's ACK.
+
+When the port vanishes (cable pulled) or goes silent, the link says so at once
+(:class:`StateChanged`), retries with exponential back-off, restores what the host had
+asked for (streaming, report rate) when the port is back, and when data flows again puts a
+:class:`LinkGap` (host times) in the queue before the first new events — so a capture
+keeps everything received and knows where the hole is.
+
+Back-pressure: the queue is bounded in *events*. The reader never blocks on a slow
+consumer (the serial port would overflow, invisibly); it drops the newest batch instead,
+counts the events, and reports the dropped interval as a :class:`LinkGap` once the queue
+has room. :meth:`ReceiverLink.statistics` is a cheap snapshot for a GUI to poll.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import enum
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+import serial
+
+from core.hardware import protocol as p
+from core.hardware.errors import CommandRejectedError, DeviceTimeoutError, PortUnavailableError
+from core.hardware.parser import StreamParser
+
+
+class LinkState(enum.Enum):
+    CONNECTING = "connecting"  # opening the port for the first time
+    CONNECTED = "connected"  # port open, data flowing
+    SILENT = "silent"  # port open, but nothing received for silence_timeout_s
+    DISCONNECTED = "disconnected"  # port gone; retrying with back-off
+    CLOSED = "closed"
+
+
+@dataclass(frozen=True)
+class EventBatch:
+    events: np.ndarray  # SWEEP_EVENT_DTYPE
+    host_time: float
+
+
+@dataclass(frozen=True)
+class MessageReceived:
+    message: object  # a core.hardware.protocol message
+    host_time: float
+
+
+@dataclass(frozen=True)
+class StateChanged:
+    state: LinkState
+    detail: str
+    host_time: float
+
+
+@dataclass(frozen=True)
+class LinkGap:
+    """No events were received between these host times (``time.time()`` seconds)."""
+
+    start: float
+    end: float
+    reason: str
+
+
+@dataclass(frozen=True)
+class ReconnectPolicy:
+    """Exponential back-off between attempts to reopen a port.
+
+    No random jitter: one host retries one port, so there is no crowd of clients to
+    spread out, and a deterministic schedule is easier to reason about in the field.
+    """
+
+    initial_s: float = 0.05
+    factor: float = 2.0
+    max_s: float = 2.0
+
+    def delay(self, attempt: int) -> float:
+        return min(self.max_s, self.initial_s * self.factor**attempt)
+
+
+@dataclass(frozen=True)
+class LinkStatistics:
+    url: str
+    state: LinkState
+    detail: str  # why the state is what it is (the last error, for people)
+    connects: int  # successful opens of the port
+    reconnects: int  # opens after a loss
+    connect_failures: int
+    bytes_received: int
+    frames: int
+    events: int
+    events_per_s: float  # over the last rate window
+    channel_rates: dict  # (transmitter, receiver) → events per second, same window
+    parse_errors: dict  # rejection reason → count (core.hardware.parser)
+    bytes_skipped: int
+    frames_lost: int  # gaps in the device's frame numbering
+    queue_events: int  # events waiting in the queue now
+    queue_high_water: int
+    events_dropped: int  # dropped here because the consumer was too slow
+    device_events_dropped: int  # the device's own FIFO overflows (from its STATUS)
+    gaps: tuple  # every LinkGap so far
+    seconds_since_data: float
+    commands_sent: int
+    command_timeouts: int
+    device_info: p.DeviceInfo | None = None
+    last_status: p.Status | None = None
+
+
+@dataclass
+class _Waiter:
+    event: threading.Event = field(default_factory=threading.Event)
+    ack: p.Ack | None = None
+    error: Exception | None = None
+
+
+class ReceiverLink:
+    """A receiver on a serial port, read in a background thread. Thread-safe.
+
+    Args:
+        url: anything ``serial.serial_for_url`` opens.
+        baudrate: ignored by USB CDC and sockets; see docs/receiver-protocol.md for sizing.
+        queue_events: capacity of the queue, in events (default: 100 s of 4 × 8 × 50 Hz).
+        reconnect: back-off between attempts to reopen the port.
+        read_timeout: how long one read waits; bounds shutdown time and latency when idle.
+        silence_timeout_s: no byte for this long (the device sends STATUS every second)
+            means the line is dead even though the port is open (an RS-422 cable pulled
+            behind a USB adapter): the link reports SILENT and pokes the device.
+        rate_window_s: window of the events-per-second statistics.
+        clock: host clock for ``host_time`` stamps (UNIX seconds).
+    """
+
+    def __init__(
+        self,
+        url: str,
+        *,
+        baudrate: int = 921_600,
+        queue_events: int = 160_000,
+        reconnect: ReconnectPolicy = ReconnectPolicy(),
+        read_timeout: float = 0.05,
+        silence_timeout_s: float = 3.0,
+        rate_window_s: float = 2.0,
+        clock=time.time,
+        serial_options: dict | None = None,
+    ):
+        self.url = url
+        self.baudrate = baudrate
+        self.queue_capacity = queue_events
+        self.reconnect_policy = reconnect
+        self.read_timeout = read_timeout
+        self.silence_timeout_s = silence_timeout_s
+        self.rate_window_s = rate_window_s
+        self._clock = clock
+        self._serial_options = dict(serial_options or {})
+        self._parser = StreamParser()
+        self._port = None
+        self._socket_like = False
+        self._state = LinkState.CONNECTING
+        self._detail = ""
+        self._lock = threading.Lock()  # statistics, state, waiters
+        self._write_lock = threading.Lock()
+        self._queue: deque = deque()
+        self._queue_events = 0
+        self._queue_high_water = 0
+        self._not_empty = threading.Condition(threading.Lock())
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._waiters: dict[int, _Waiter] = {}
+        self._sequence = 0
+        self._want_streaming = False
+        self._want_rate: float | None = None
+        self._device_info: p.DeviceInfo | None = None
+        self._info_event = threading.Event()
+        self._last_status: p.Status | None = None
+        self._connects = 0
+        self._reconnects = 0
+        self._connect_failures = 0
+        self._commands_sent = 0
+        self._command_timeouts = 0
+        self._events_dropped = 0
+        self._gaps: list[LinkGap] = []
+        self._gap_start: float | None = None  # the link has been down since
+        self._gap_reason = ""
+        self._overflow: list | None = None  # [start, end, events] dropped for the consumer
+        self._last_rx = self._clock()
+        self._rates: deque = deque()  # (host_time, channel keys, counts)
+
+    # ------------------------------------------------------------------ lifecycle
+    def open(self, *, wait_s: float | None = 3.0) -> ReceiverLink:
+        """Start the reader thread; with ``wait_s``, wait until the device has identified
+        itself (DEVICE_INFO) and raise if it does not within that time."""
+        if self._thread is None:
+            self._stop.clear()
+            self._thread = threading.Thread(target=self._run, name="fieldcal-link", daemon=True)
+            self._thread.start()
+        if wait_s is not None and not self._info_event.wait(wait_s):
+            detail = self._detail
+            self.close()
+            if self._connects == 0:
+                raise PortUnavailableError(
+                    f"Cannot open the receiver port {self.url}: {detail or 'no answer'}.",
+                    "Check that the receiver is plugged in and that no other program has the "
+                    "port open; pick the port again from the list.",
+                )
+            raise DeviceTimeoutError(
+                f"The port {self.url} opened, but no receiver answered within {wait_s:g} s.",
+                "Check that the receiver is switched on and that the baud rate matches.",
+            )
+        return self
+
+    def close(self) -> None:
+        self._stop.set()
+        port = self._port
+        if port is not None:
+            with contextlib.suppress(Exception):
+                port.cancel_read()
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+            self._thread = None
+        self._close_port()
+        now = self._clock()
+        with self._lock:
+            if self._gap_start is not None:
+                self._record_gap(LinkGap(self._gap_start, now, self._gap_reason))
+                self._gap_start = None
+            self._set_state(LinkState.CLOSED, "closed by the host", now)
+            for waiter in self._waiters.values():
+                waiter.error = PortUnavailableError("The receiver link was closed.")
+                waiter.event.set()
+            self._waiters.clear()
+
+    def __enter__(self) -> ReceiverLink:
+        return self.open()
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # ------------------------------------------------------------------ consumer side
+    def get(self, timeout: float | None = None):
+        """The next item (EventBatch, MessageReceived, StateChanged, LinkGap), or None."""
+        with self._not_empty:
+            if not self._queue and not self._not_empty.wait_for(
+                lambda: self._queue, timeout=timeout
+            ):
+                return None
+            item = self._queue.popleft()
+            if isinstance(item, EventBatch):
+                self._queue_events -= len(item.events)
+            return item
+
+    def drain(self) -> list:
+        """Everything queued now, without waiting."""
+        with self._not_empty:
+            items = list(self._queue)
+            self._queue.clear()
+            self._queue_events = 0
+            return items
+
+    @property
+    def device_info(self) -> p.DeviceInfo | None:
+        return self._device_info
+
+    @property
+    def state(self) -> LinkState:
+        return self._state
+
+    # ------------------------------------------------------------------ commands
+    def command(self, message, *, timeout: float = 1.0, retries: int = 2) -> p.Ack:
+        """Send a command and wait for its ACK; repeat on timeout (commands are idempotent).
+
+        Raises PortUnavailableError (port gone), DeviceTimeoutError (no ACK), or
+        CommandRejectedError (the device refused it; ``error.ack`` has the answer).
+        """
+        mtype, payload = p.encode_payload(message)
+        for _ in range(retries + 1):
+            waiter = _Waiter()
+            with self._write_lock:
+                port = self._port
+                if port is None:
+                    raise PortUnavailableError(
+                        f"The receiver port {self.url} is not connected ({self._detail}).",
+                        "Reconnect the receiver; the link retries by itself.",
+                    )
+                sequence = self._sequence
+                self._sequence = (self._sequence + 1) % p.SEQUENCE_MODULUS
+                with self._lock:
+                    self._waiters[sequence] = waiter
+                    self._commands_sent += 1
+                try:
+                    port.write(p.encode_frame(mtype, payload, sequence))
+                except (serial.SerialException, OSError) as error:
+                    with self._lock:
+                        self._waiters.pop(sequence, None)
+                    raise PortUnavailableError(
+                        f"Writing to the receiver port failed: {error}.",
+                        "Check the cable; the link reconnects by itself when it is back.",
+                    ) from error
+            if waiter.event.wait(timeout):
+                if waiter.error is not None:
+                    raise waiter.error
+                ack = waiter.ack
+                if not ack.ok:
+                    raise CommandRejectedError(
+                        f"The receiver refused {p.MessageType(mtype).name}: "
+                        f"{ack.result.name.lower().replace('_', ' ')}"
+                        + (f" ({ack.message})" if ack.message else "")
+                        + ".",
+                        "Check the command's arguments and the receiver's firmware version.",
+                        ack=ack,
+                    )
+                return ack
+            with self._lock:
+                self._waiters.pop(sequence, None)
+                self._command_timeouts += 1
+        raise DeviceTimeoutError(
+            f"The receiver did not acknowledge {p.MessageType(mtype).name} "
+            f"({retries + 1} attempts, {timeout:g} s each).",
+            "Check that the receiver is switched on and the cable is sound.",
+        )
+
+    def query_info(self, **kwargs) -> p.DeviceInfo:
+        self.command(p.Command(p.MessageType.QUERY_INFO), **kwargs)
+        return self._device_info  # the device sends DEVICE_INFO before the ACK
+
+    def query_status(self, **kwargs) -> p.Status:
+        self.command(p.Command(p.MessageType.QUERY_STATUS), **kwargs)
+        return self._last_status
+
+    def start_streaming(self, **kwargs) -> p.Ack:
+        self._want_streaming = True
+        return self.command(p.Command(p.MessageType.START_STREAMING), **kwargs)
+
+    def stop_streaming(self, **kwargs) -> p.Ack:
+        self._want_streaming = False
+        return self.command(p.Command(p.MessageType.STOP_STREAMING), **kwargs)
+
+    def set_rate(self, report_hz: float, **kwargs) -> p.Ack:
+        ack = self.command(p.SetRate(report_hz), **kwargs)
+        self._want_rate = report_hz
+        return ack
+
+    def set_posture(self, rotation_vector, translation, **kwargs) -> p.Ack:
+        """Simulator only: move the simulated array (world_from_array, rad and mm)."""
+        rotvec = tuple(float(v) for v in rotation_vector)
+        shift = tuple(float(v) for v in translation)
+        return self.command(p.SetPosture(rotvec, shift), **kwargs)
+
+    # ------------------------------------------------------------------ statistics
+    def statistics(self) -> LinkStatistics:
+        now = self._clock()
+        parsed = self._parser.statistics()
+        with self._lock:
+            while self._rates and self._rates[0][0] < now - self.rate_window_s:
+                self._rates.popleft()
+            channel_rates: dict = {}
+            total = 0
+            if self._rates:
+                keys = np.concatenate([k for _, k, _ in self._rates])
+                counts = np.concatenate([c for _, _, c in self._rates])
+                unique, index = np.unique(keys, return_inverse=True)
+                sums = np.bincount(index, weights=counts)
+                total = float(sums.sum())
+                for key, count in zip(unique.tolist(), sums.tolist(), strict=True):
+                    channel_rates[(key >> 16, key & 0xFFFF)] = count / self.rate_window_s
+            status = self._last_status
+            return LinkStatistics(
+                url=self.url,
+                state=self._state,
+                detail=self._detail,
+                connects=self._connects,
+                reconnects=self._reconnects,
+                connect_failures=self._connect_failures,
+                bytes_received=parsed.bytes_received,
+                frames=parsed.frames,
+                events=parsed.events,
+                events_per_s=total / self.rate_window_s,
+                channel_rates=channel_rates,
+                parse_errors=parsed.rejections,
+                bytes_skipped=parsed.bytes_skipped,
+                frames_lost=parsed.frames_lost,
+                queue_events=self._queue_events,
+                queue_high_water=self._queue_high_water,
+                events_dropped=self._events_dropped,
+                device_events_dropped=status.events_dropped if status else 0,
+                gaps=tuple(self._gaps),
+                seconds_since_data=now - self._last_rx,
+                commands_sent=self._commands_sent,
+                command_timeouts=self._command_timeouts,
+                device_info=self._device_info,
+                last_status=status,
+            )
+
+    # ------------------------------------------------------------------ reader thread
+    def _run(self) -> None:
+        attempt = 0
+        while not self._stop.is_set():
+            if self._port is None:
+                if not self._connect():
+                    self._stop.wait(self.reconnect_policy.delay(attempt))
+                    attempt += 1
+                continue
+            attempt = 0
+            try:
+                data = self._read(self._port)
+            except (serial.SerialException, OSError) as error:
+                if self._stop.is_set():
+                    break
+                self._lost(f"the port went away ({error})")
+                continue
+            now = self._clock()
+            if data:
+                self._received(data, now)
+            elif now - self._last_rx > self.silence_timeout_s:
+                self._silent(now)
+
+    def _connect(self) -> bool:
+        try:
+            port = serial.serial_for_url(
+                self.url,
+                baudrate=self.baudrate,
+                timeout=self.read_timeout,
+                **self._serial_options,
+            )
+        except (serial.SerialException, OSError, ValueError) as error:
+            with self._lock:
+                self._connect_failures += 1
+                state = LinkState.CONNECTING if self._connects == 0 else LinkState.DISCONNECTED
+                self._set_state(state, str(error), self._clock())
+            return False
+        self._socket_like = type(port).__module__.endswith("protocol_socket")
+        now = self._clock()
+        with self._write_lock:
+            self._port = port
+        with self._lock:
+            if self._connects:
+                self._reconnects += 1
+            self._connects += 1
+            self._last_rx = now
+            self._set_state(LinkState.CONNECTED, f"port {self.url} open", now)
+        self._restore(port)
+        return True
+
+    def _restore(self, port) -> None:
+        """Identify the device and re-apply what the host asked for; ACKs are not awaited
+        here (the reader thread is the one that would receive them)."""
+        frames = [p.Command(p.MessageType.QUERY_INFO)]
+        if self._want_rate is not None:
+            frames.append(p.SetRate(self._want_rate))
+        if self._want_streaming:
+            frames.append(p.Command(p.MessageType.START_STREAMING))
+        with self._write_lock:
+            try:
+                for message in frames:
+                    port.write(p.encode_message(message, self._sequence))
+                    self._sequence = (self._sequence + 1) % p.SEQUENCE_MODULUS
+            except (serial.SerialException, OSError):
+                pass  # the next read fails too and reports the loss
+
+    def _read(self, port) -> bytes:
+        if self._socket_like:
+            # pyserial's socket:// in_waiting only says "readable" (0 or 1), so wait for one
+            # byte, then take whatever else has arrived without waiting.
+            port.timeout = self.read_timeout
+            first = port.read(1)
+            if not first:
+                return first
+            port.timeout = 0
+            return first + port.read(1 << 16)
+        data = port.read(port.in_waiting or 1)
+        if data:
+            waiting = port.in_waiting
+            if waiting:
+                data += port.read(waiting)
+        return data
+
+    def _close_port(self) -> None:
+        with self._write_lock:
+            port, self._port = self._port, None
+        if port is not None:
+            with contextlib.suppress(Exception):
+                port.close()
+
+    def _lost(self, reason: str) -> None:
+        self._close_port()
+        now = self._clock()
+        self._parser.reset()  # a frame cut by the loss is counted as truncated
+        with self._lock:
+            if self._gap_start is None:
+                self._gap_start = self._last_rx
+                self._gap_reason = reason
+            self._set_state(LinkState.DISCONNECTED, reason, now)
+            for waiter in self._waiters.values():
+                waiter.error = PortUnavailableError(
+                    f"The receiver port went away while waiting for an answer: {reason}.",
+                    "Reconnect the receiver; the link retries by itself.",
+                )
+                waiter.event.set()
+            self._waiters.clear()
+
+    def _silent(self, now: float) -> None:
+        with self._lock:
+            if self._state is not LinkState.SILENT:
+                self._gap_start = self._last_rx if self._gap_start is None else self._gap_start
+                self._gap_reason = f"no data for more than {self.silence_timeout_s:g} s"
+                self._set_state(LinkState.SILENT, self._gap_reason, now)
+            self._last_rx = now  # poke again one silence period later (back-off by period)
+        self._restore(self._port)
+
+    def _received(self, data: bytes, now: float) -> None:
+        result = self._parser.feed(data, host_time=now)
+        with self._lock:
+            self._last_rx = now
+            if self._state is not LinkState.CONNECTED:
+                self._set_state(LinkState.CONNECTED, "data flowing again", now)
+            if result and self._gap_start is not None:
+                self._record_gap(LinkGap(self._gap_start, now, self._gap_reason))
+                self._gap_start = None
+        for message in result.messages:
+            self._dispatch(message, now)
+        if len(result.events):
+            self._put_events(result.events, now)
+
+    def _dispatch(self, message, now: float) -> None:
+        if isinstance(message, p.DeviceInfo):
+            self._device_info = message
+            self._info_event.set()
+        elif isinstance(message, p.Status):
+            self._last_status = message
+        elif isinstance(message, p.Ack):
+            with self._lock:
+                waiter = self._waiters.pop(message.command_sequence, None)
+            if waiter is not None:
+                waiter.ack = message
+                waiter.event.set()
+        self._put(MessageReceived(message, now))
+
+    def _put_events(self, events: np.ndarray, now: float) -> None:
+        keys = (events["transmitter"].astype(np.int64) << 16) | events["receiver"]
+        unique, counts = np.unique(keys, return_counts=True)
+        with self._lock:
+            self._rates.append((now, unique, counts))
+        with self._not_empty:
+            if self._queue_events + len(events) > self.queue_capacity:
+                self._events_dropped += len(events)
+                if self._overflow is None:
+                    self._overflow = [now, now, 0]
+                self._overflow[1] = now
+                self._overflow[2] += len(events)
+                return
+            if self._overflow is not None:
+                start, end, count = self._overflow
+                self._overflow = None
+                gap = LinkGap(start, end, f"{count} events dropped: the consumer was too slow")
+                self._gaps.append(gap)  # a list append is atomic; statistics() copies it
+                self._queue.append(gap)
+            self._queue.append(EventBatch(events, now))
+            self._queue_events += len(events)
+            self._queue_high_water = max(self._queue_high_water, self._queue_events)
+            self._not_empty.notify_all()
+
+    def _put(self, item) -> None:
+        # Lock order: self._lock may be held here, never the other way round.
+        with self._not_empty:
+            self._queue.append(item)
+            self._not_empty.notify_all()
+
+    def _record_gap(self, gap: LinkGap) -> None:
+        # Called with self._lock held.
+        self._gaps.append(gap)
+        self._put(gap)
+
+    def _set_state(self, state: LinkState, detail: str, now: float) -> None:
+        # Called with self._lock held.
+        changed = state is not self._state
+        self._state = state
+        self._detail = detail
+        if changed:
+            self._put(StateChanged(state, detail, now))
+
+
+def feed_capture(link: ReceiverLink, capture, *, timeout_s: float, until=None) -> list:
+    """Move what the link receives into a posture capture until it is complete.
+
+    ``capture`` is a :class:`core.capture.PostureCapture` (anything with ``add``,
+    ``note_gap`` and ``is_complete``): events go to ``add``, gaps to ``note_gap``. Stops when
+    ``until()`` (default: ``capture.is_complete``) is true or after ``timeout_s``; returns
+    the other items (messages, state changes) in order, for the caller to log or show.
+    """
+    done = until or (lambda: capture.is_complete)
+    others = []
+    deadline = time.monotonic() + timeout_s
+    while not done():
+        left = deadline - time.monotonic()
+        if left <= 0:
+            break
+        item = link.get(timeout=min(left, 0.1))
+        if isinstance(item, EventBatch):
+            capture.add(item.events)
+        elif isinstance(item, LinkGap):
+            capture.note_gap(item.start, item.end)
+            others.append(item)
+        elif item is not None:
+            others.append(item)
+    return others
