@@ -79,6 +79,64 @@ def _demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _simulate_device(args: argparse.Namespace) -> int:
+    import signal
+    import threading
+    import time
+
+    from core.hardware.device_sim import SimulatedDevice, demo_scene
+
+    scene = demo_scene(
+        args.transmitters,
+        args.receivers,
+        posture=args.posture,
+        rate_hz=args.rate,
+        timing_jitter_s=args.jitter_ns * 1e-9,
+        dropout=args.dropout,
+        gross_error_rate=args.gross_errors,
+    )
+    device = SimulatedDevice(
+        scene,
+        "tcp" if args.tcp is not None else "pty",
+        tcp_port=args.tcp or 0,
+        seed=args.seed,
+        tick_hz=args.tick_hz,
+        speed=args.speed,
+        garbage_rate=args.garbage,
+        corrupt_rate=args.corrupt,
+        keep_log=False,
+    )
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    with device:
+        print(
+            f"FieldCal simulated receiver: {args.transmitters} transmitter(s) × "
+            f"{args.receivers} receivers, heads at {args.rate:g} Hz, posture {args.posture} "
+            f"of 000 Table 3, seed {args.seed}"
+        )
+        print(f"  port: {device.url}")
+        print("  open it in FieldCal, or from Python:")
+        print(f"    ReceiverLink({device.url!r}).open()")
+        print("  Ctrl-C stops the device.", flush=True)
+        started = time.monotonic()
+        try:
+            while not stop.wait(args.report_every):
+                s = device.statistics()
+                print(
+                    f"  {time.monotonic() - started:7.1f} s  host "
+                    f"{'attached' if s.host_attached else 'not attached'}, "
+                    f"{s.commands} commands, {s.events_sent} events sent, "
+                    f"{s.events_dropped} dropped",
+                    flush=True,
+                )
+                if args.duration and time.monotonic() - started >= args.duration:
+                    break
+        except KeyboardInterrupt:
+            pass
+    print("  device stopped.", flush=True)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="fieldcal",
@@ -96,6 +154,40 @@ def build_parser() -> argparse.ArgumentParser:
         "--geometry-mm", type=float, default=0.1, help="array calibration error, mm (per axis)"
     )
     demo.set_defaults(run=_demo)
+
+    sim = sub.add_parser(
+        "simulate-device",
+        help="run a simulated receiver on a pseudo-terminal or a TCP port on 127.0.0.1",
+        description="A simulated receiver front end speaking the receiver protocol "
+        "(docs/receiver-protocol.md) from the seed-000 scene. It prints the port to open.",
+    )
+    sim.add_argument(
+        "--tcp",
+        type=int,
+        metavar="PORT",
+        help="listen on 127.0.0.1:PORT (0: any free port) instead of a pseudo-terminal",
+    )
+    sim.add_argument("--transmitters", type=int, default=1, help="1 to 8 (default 1)")
+    sim.add_argument("--receivers", type=int, default=6, help="3 to 16 (default 6, 000 Table 2)")
+    sim.add_argument("--rate", type=float, default=50.0, help="head rotation rate, Hz")
+    sim.add_argument("--posture", type=int, default=0, choices=range(4), help="000 Table 3 row")
+    sim.add_argument("--seed", type=int, default=2020, help="random seed (default 2020)")
+    sim.add_argument("--tick-hz", type=float, default=100e6, help="front-end clock, Hz")
+    sim.add_argument("--jitter-ns", type=float, default=10.0, help="timing jitter, ns (1σ)")
+    sim.add_argument("--dropout", type=float, default=0.0, help="probability a fan is missed")
+    sim.add_argument(
+        "--gross-errors", type=float, default=0.0, help="probability of a reflection (2 µs)"
+    )
+    sim.add_argument(
+        "--garbage", type=float, default=0.0, help="probability of junk bytes before a block"
+    )
+    sim.add_argument(
+        "--corrupt", type=float, default=0.0, help="probability a block is damaged in transit"
+    )
+    sim.add_argument("--speed", type=float, default=1.0, help="simulated seconds per second")
+    sim.add_argument("--duration", type=float, default=0.0, help="stop after S seconds (0: never)")
+    sim.add_argument("--report-every", type=float, default=5.0, help="seconds between status lines")
+    sim.set_defaults(run=_simulate_device)
     return parser
 
 

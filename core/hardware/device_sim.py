@@ -28,6 +28,7 @@ import numpy as np
 
 from core.array import ReceiverArray
 from core.capture.events import MISSING_TICK, SWEEP_EVENT_DTYPE
+from core.errors import InputError
 from core.hardware import protocol as p
 from core.hardware.parser import StreamParser
 from core.hardware.pty_bridge import PtyEndpoint, TcpEndpoint
@@ -71,10 +72,10 @@ class SimulatedScene:
         if not self.receiver_ids:
             object.__setattr__(self, "receiver_ids", tuple(range(len(self.array))))
         if len(self.receiver_ids) != len(self.array):
-            raise p.ProtocolError("One receiver ID is needed per receiver of the array.")
+            raise InputError("One receiver ID is needed per receiver of the array.")
         ids = [t.transmitter_id for t in self.transmitters]
         if not ids or len(set(ids)) != len(ids):
-            raise p.ProtocolError("The scene needs transmitters with distinct IDs.")
+            raise InputError("The scene needs transmitters with distinct IDs.")
 
     def receivers_in(self, transmitter: SimulatedTransmitter, world_from_array: Pose):
         """Receiver positions (N, 3) in a transmitter's frame for an array posture."""
@@ -102,7 +103,7 @@ def demo_array(receivers: int = 6) -> ReceiverArray:
     """The seed-000 array (000 Table 2), cut to ``receivers`` or extended up to 16."""
     base = seed000_array()
     if not 3 <= receivers <= len(base) + len(_EXTRA_RECEIVERS):
-        raise p.ProtocolError(f"The demo array has 3 to 16 receivers, not {receivers}.")
+        raise InputError(f"The demo array has 3 to 16 receivers, not {receivers}.")
     positions = np.vstack([base.positions, _EXTRA_RECEIVERS])[:receivers]
     names = (*base.names, *(f"P{k}" for k in range(6, 16)))[:receivers]
     return ReceiverArray(positions, names)
@@ -123,7 +124,7 @@ def demo_scene(
     on a circle around the nest point at the same distance, heads at slightly different
     rates so their sweeps do not stay in step."""
     if not 1 <= transmitters <= 8:
-        raise p.ProtocolError(f"The demo scene has 1 to 8 transmitters, not {transmitters}.")
+        raise InputError(f"The demo scene has 1 to 8 transmitters, not {transmitters}.")
     nest, postures = seed000_nest_postures()
     model = seed000_transmitter()
     towards_tx0 = -nest
@@ -210,7 +211,7 @@ class SimulatedDevice:
         elif endpoint == "tcp":
             endpoint = TcpEndpoint(tcp_port)
         if not (speed > 0 and tick_hz > 0 and block_interval_s > 0):
-            raise p.ProtocolError("speed, tick_hz and block_interval_s must be positive.")
+            raise InputError("speed, tick_hz and block_interval_s must be positive.")
         self.endpoint = endpoint
         self.scene = scene
         self.tick_hz = float(tick_hz)

@@ -181,6 +181,7 @@ class ReceiverLink:
         self._want_rate: float | None = None
         self._device_info: p.DeviceInfo | None = None
         self._info_event = threading.Event()
+        self._connected = threading.Event()
         self._last_status: p.Status | None = None
         self._connects = 0
         self._reconnects = 0
@@ -284,6 +285,7 @@ class ReceiverLink:
         mtype, payload = p.encode_payload(message)
         for _ in range(retries + 1):
             waiter = _Waiter()
+            self._connected.wait(timeout)  # a port being (re)opened gets a moment
             with self._write_lock:
                 port = self._port
                 if port is None:
@@ -441,6 +443,7 @@ class ReceiverLink:
         now = self._clock()
         with self._write_lock:
             self._port = port
+        self._connected.set()
         with self._lock:
             if self._connects:
                 self._reconnects += 1
@@ -484,6 +487,7 @@ class ReceiverLink:
         return data
 
     def _close_port(self) -> None:
+        self._connected.clear()
         with self._write_lock:
             port, self._port = self._port, None
         if port is not None:
