@@ -69,6 +69,8 @@ class ParserStatistics:
 
 
 _EMPTY_EVENTS = np.zeros(0, SWEEP_EVENT_DTYPE)
+_EMPTY_EVENTS.flags.writeable = False
+_NOTHING = ParseResult(_EMPTY_EVENTS, ())
 
 
 class StreamParser:
@@ -80,6 +82,9 @@ class StreamParser:
     def __init__(self, *, max_payload: int = p.MAX_PAYLOAD):
         self.max_payload = max_payload
         self._buffer = bytearray()
+        # Length the buffer must reach before the frame at its start (header already
+        # checked) can be complete: small reads then cost almost nothing until it is.
+        self._awaiting = 0
         self._bytes_received = 0
         self._bytes_skipped = 0
         self._bytes_in_frames = 0
@@ -95,6 +100,8 @@ class StreamParser:
         """Parse ``data`` (any bytes-like, any length); ``host_time`` stamps its events."""
         self._bytes_received += len(data)
         self._buffer += data
+        if len(self._buffer) < self._awaiting:
+            return _NOTHING
         return self._scan(host_time, final=False)
 
     def flush(self, host_time: float = 0.0) -> ParseResult:
@@ -110,6 +117,7 @@ class StreamParser:
             if self._buffer.find(p.SYNC) >= 0:
                 self._rejections["truncated"] += 1
             self._buffer.clear()
+        self._awaiting = 0
         self._last_sequence = None
 
     def statistics(self) -> ParserStatistics:
@@ -143,6 +151,7 @@ class StreamParser:
         buf = self._buffer
         n = len(buf)
         pos = 0
+        self._awaiting = 0
         rejections = self._rejections
         blocks: list[tuple[int, int, int, int]] = []  # (records start, count, size, base)
         messages: list = []
@@ -189,6 +198,7 @@ class StreamParser:
                 end = i + overhead + length
                 if end > n:
                     if not final:
+                        self._awaiting = end - i
                         break
                     # The stream ended inside this frame: look for frames within it.
                     rejections["truncated"] += 1
