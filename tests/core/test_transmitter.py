@@ -124,6 +124,7 @@ def test_inclinations_round_trip(phi1, phi2, theta_off, delta_z, sign):
 )
 def test_alphas_round_trip_and_equivalent_inclinations(alpha0, alpha1, alpha2, sign):
     assume(abs(alpha1 - alpha2) > 2 or abs(alpha0) > 2)
+    assume(abs(alpha2 - 90) > 1e-6)  # plane 2 then contains the axis: no 001 Δz exists
     tx = Transmitter.from_alphas(alpha0 * DEG, alpha1 * DEG, alpha2 * DEG, rotation_sign=sign)
     np.testing.assert_allclose(tx.to_alphas(), np.array([alpha0, alpha1, alpha2]) * DEG, atol=1e-12)
     inc = tx.to_inclinations()
