@@ -529,10 +529,12 @@ class ReceiverLink:
             if result and self._gap_start is not None:
                 self._record_gap(LinkGap(self._gap_start, now, self._gap_reason))
                 self._gap_start = None
-        for message in result.messages:
-            self._dispatch(message, now)
+        # Events first: an ACK then guarantees that everything the device sent before it is
+        # already in the queue (the parser returns one chunk's events together).
         if len(result.events):
             self._put_events(result.events, now)
+        for message in result.messages:
+            self._dispatch(message, now)
 
     def _dispatch(self, message, now: float) -> None:
         if isinstance(message, p.DeviceInfo):
@@ -592,24 +594,39 @@ class ReceiverLink:
             self._put(StateChanged(state, detail, now))
 
 
-def feed_capture(link: ReceiverLink, capture, *, timeout_s: float, until=None) -> list:
+def feed_capture(
+    link: ReceiverLink,
+    capture,
+    *,
+    timeout_s: float,
+    since_ticks: int | None = None,
+    until=None,
+) -> list:
     """Move what the link receives into a posture capture until it is complete.
 
     ``capture`` is a :class:`core.capture.PostureCapture` (anything with ``add``,
-    ``note_gap`` and ``is_complete``): events go to ``add``, gaps to ``note_gap``. Stops when
-    ``until()`` (default: ``capture.is_complete``) is true or after ``timeout_s``; returns
-    the other items (messages, state changes) in order, for the caller to log or show.
+    ``note_gap`` and ``is_complete``): events go to ``add``, gaps to ``note_gap``. Events
+    whose strobe is before ``since_ticks`` (e.g. an ACK's ``device_time`` after the array
+    was moved) belong to the previous posture and are left out. Stops when ``until()``
+    (default: ``capture.is_complete``, checked after each batch of events) is true or after
+    ``timeout_s``; returns the other items (messages, state changes, gaps) in order.
     """
     done = until or (lambda: capture.is_complete)
     others = []
     deadline = time.monotonic() + timeout_s
-    while not done():
+    while True:
         left = deadline - time.monotonic()
         if left <= 0:
             break
         item = link.get(timeout=min(left, 0.1))
         if isinstance(item, EventBatch):
-            capture.add(item.events)
+            events = item.events
+            if since_ticks is not None:
+                events = events[events["t0"] >= since_ticks]
+            if len(events):
+                capture.add(events)
+                if done():
+                    break
         elif isinstance(item, LinkGap):
             capture.note_gap(item.start, item.end)
             others.append(item)

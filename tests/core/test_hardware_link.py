@@ -1,6 +1,7 @@
 """Device simulator and serial link: command → reply exchanges over a real pty, the reader
 thread, statistics, faults, back-pressure, reconnects and port discovery."""
 
+import contextlib
 import socket
 import subprocess
 import sys
@@ -10,6 +11,7 @@ import time
 import numpy as np
 import pytest
 import serial
+from serial.rfc2217 import PortManager
 from serial.tools.list_ports_common import ListPortInfo
 
 from core.capture.events import MISSING_TICK
@@ -91,14 +93,14 @@ def test_query_info_gets_device_info_then_its_ack(pty_device):
     sequence = host.send(p.Command(p.MessageType.QUERY_INFO))
     host.read_until(lambda: host.acks())
     # The hello (sent at power-on, held until the host spoke) and the answer, then the ACK.
-    kinds = [type(m) for m in host.messages]
-    assert kinds == [p.DeviceInfo, p.DeviceInfo, p.Ack]
-    info = host.messages[1]
+    answers = [m for m in host.messages if not isinstance(m, p.Status)]  # not heartbeats
+    assert [type(m) for m in answers] == [p.DeviceInfo, p.DeviceInfo, p.Ack]
+    info = answers[1]
     assert info.is_simulator
     assert info.capabilities & p.CAPABILITY_SET_POSTURE
     assert info.tick_hz == 100e6
     assert not info.streaming
-    ack = host.messages[2]
+    ack = answers[2]
     assert (ack.command_sequence, ack.command_type, ack.result) == (
         sequence,
         p.MessageType.QUERY_INFO,
@@ -145,7 +147,7 @@ def test_set_rate_decimates_and_bad_arguments_are_refused(pty_device):
     assert np.all(np.diff(revolutions) == 5)  # 50 Hz head reported at 10 Hz
     host.send(p.Command(p.MessageType.QUERY_INFO))
     host.read_until(lambda: len(host.acks()) == 4)
-    assert host.messages[-2].report_hz == 10.0
+    assert [m for m in host.messages if isinstance(m, p.DeviceInfo)][-1].report_hz == 10.0
 
 
 def test_unknown_and_misdirected_commands_are_answered(pty_device):
@@ -171,7 +173,7 @@ def test_a_damaged_command_gets_no_ack(pty_device):
     host.read_until(lambda: host.acks())
     host.read_for(0.1)
     assert [a.command_sequence for a in host.acks()] == [0]  # the intact one only (seq 0)
-    assert sum(isinstance(m, p.Status) for m in host.messages) == 1
+    assert pty_device.statistics().commands == 1
 
 
 def angles_of(events):
@@ -449,6 +451,79 @@ def test_loop_url_is_read_by_the_same_reader():
             echoed = item.message
     link.close()
     assert echoed == p.Command(p.MessageType.QUERY_INFO)
+
+
+class PtyWithoutModemLines:
+    """A pty has no modem lines (their ioctls fail); RFC 2217 asks for them: fixed values."""
+
+    cts = dsr = cd = True
+    ri = False
+
+    def __init__(self, port):
+        object.__setattr__(self, "_port", port)
+
+    def __getattr__(self, name):
+        return getattr(self._port, name)
+
+    def __setattr__(self, name, value):
+        if name not in ("rts", "dtr", "break_condition"):
+            setattr(self._port, name, value)
+
+
+class Rfc2217Server:
+    """A minimal RFC 2217 port server (as pyserial's example) in front of a device's port."""
+
+    def __init__(self, device_url):
+        self.port = serial.serial_for_url(device_url, timeout=0.01)
+        self.listener = socket.socket()
+        self.listener.bind(("127.0.0.1", 0))
+        self.listener.listen(1)
+        self.url = f"rfc2217://127.0.0.1:{self.listener.getsockname()[1]}"
+        self.running = True
+        threading.Thread(target=self._serve, daemon=True).start()
+
+    def _serve(self):
+        connection, _ = self.listener.accept()
+        self.connection = connection
+        manager = PortManager(PtyWithoutModemLines(self.port), self)
+        threading.Thread(target=self._to_network, args=(manager,), daemon=True).start()
+        with connection, contextlib.suppress(OSError):  # OSError: closed at the end
+            while self.running and (data := connection.recv(4096)):
+                self.port.write(b"".join(manager.filter(data)))
+
+    def write(self, data):  # PortManager's connection
+        self.connection.sendall(data)
+
+    def _to_network(self, manager):
+        with contextlib.suppress(OSError):  # SerialException is an OSError
+            while self.running:
+                data = self.port.read(self.port.in_waiting or 1)
+                if data:
+                    self.connection.sendall(b"".join(manager.escape(data)))
+
+    def close(self):
+        self.running = False
+        self.listener.close()
+        with contextlib.suppress(AttributeError, OSError):
+            self.connection.shutdown(socket.SHUT_RDWR)
+        time.sleep(0.05)
+        self.port.close()
+
+
+def test_rfc2217_url_through_a_port_server(pty_device):
+    server = Rfc2217Server(pty_device.url)
+    try:
+        with ReceiverLink(server.url) as link:
+            assert link.device_info.is_simulator
+            link.start_streaming()
+            item = None
+            while not isinstance(item, EventBatch):
+                item = link.get(timeout=3.0)
+                assert item is not None
+            assert len(item.events) > 0
+            assert sum(link.statistics().parse_errors.values()) == 0
+    finally:
+        server.close()
 
 
 # ---------------------------------------------------------------- discovery

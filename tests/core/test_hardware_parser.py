@@ -268,7 +268,9 @@ def encode_item(item, sequence):
 
 
 def cut_frame(frame, at):
-    return frame[: min(at, len(frame) - 1)]
+    # At least the 4 check bytes are cut off. With fewer, the next frame's first bytes may
+    # complete the frame correctly (its last byte was 0xA5, say) — then it *is* a frame.
+    return frame[: min(at, len(frame) - 4)]
 
 
 @st.composite
