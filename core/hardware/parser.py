@@ -250,6 +250,12 @@ class StreamParser:
         return (start + p.BLOCK_HEADER.size, count, record_size, base)
 
     def _events_from_blocks(self, view, blocks, host_time: float) -> np.ndarray:
+        if len(blocks) == 1:  # the common case of a live link: one block per read
+            start, count, size, base = blocks[0]
+            records = np.frombuffer(bytes(view[start : start + count * size]), p.wire_dtype(size))
+            events = p.decode_sweep_records(records, base, host_time)
+            self._events += len(events)
+            return events
         record_size = blocks[0][2]
         # A sender mixing record sizes is rare: then decode block by block, in stream order.
         uniform = all(b[2] == record_size for b in blocks)

@@ -31,6 +31,7 @@ from binascii import crc_hqx
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.lib.stride_tricks import as_strided
 
 from core.capture.events import (
     FLAG_PLANE1_MISSING,
@@ -453,24 +454,47 @@ def encode_sweep_blocks(
     return b"".join(frames), sequence % SEQUENCE_MODULUS
 
 
-def decode_sweep_records(records: np.ndarray, bases: np.ndarray, host_time: float) -> np.ndarray:
-    """Host events from wire records (any ``wire_dtype``) and each record's block time base."""
+def decode_sweep_records(records: np.ndarray, bases, host_time: float) -> np.ndarray:
+    """Host events from wire records (a 1-D array of any ``wire_dtype``) and each record's
+    block time base (an array, or one number for all).
+
+    The four times are adjacent in both layouts, so they are converted as one (n, 4) block
+    through strided views: a feed often carries a single block of a dozen events, and then
+    the number of numpy calls, not the number of events, is the cost.
+    """
     n = len(records)
     events = np.empty(n, SWEEP_EVENT_DTYPE)
-    t0 = bases + records["t0"]
-    events["t0"] = t0
-    for name in ("transmitter", "receiver", "revolution", "quality"):
-        events[name] = records[name]
-    flags = records["flags"].copy()
-    for name, bit in (("t1", FLAG_PLANE1_MISSING), ("t2", FLAG_PLANE2_MISSING), ("t0_next", 0)):
-        offset = records[name]
-        missing = offset == WIRE_MISSING
-        events[name] = np.where(missing, MISSING_TICK, t0 + offset)
-        if bit:
-            flags |= np.where(missing, bit, 0).astype(np.uint8)
-    events["flags"] = flags
+    if n == 0:
+        return events
+    times = _four_times(records, "<i4").astype(np.int64)
+    missing = times[:, 1:] == _WIRE_MISSING_64
+    times[:, 0] += bases
+    times[:, 1:] += times[:, :1]
+    if missing.any():
+        times[:, 1:][missing] = MISSING_TICK
+    _four_times(events, "<i8")[...] = times
+    events["transmitter"] = records["transmitter"]
+    events["receiver"] = records["receiver"]
+    events["revolution"] = records["revolution"]
+    events["quality"] = records["quality"]
+    events["flags"] = records["flags"] | np.dot(missing[:, :2], _PLANE_BITS)
     events["host_time"] = host_time
     return events
+
+
+_WIRE_MISSING_64 = np.int64(WIRE_MISSING)
+_PLANE_BITS = np.array([FLAG_PLANE1_MISSING, FLAG_PLANE2_MISSING], dtype=np.uint8)
+
+
+def _four_times(records: np.ndarray, dtype: str) -> np.ndarray:
+    """(n, 4) view of the adjacent fields t0, t1, t2, t0_next of a 1-D record array."""
+    n = len(records)
+    offset = records.dtype.fields["t0"][1]
+    stride = records.strides[0] if n > 1 else records.dtype.itemsize
+    step = np.dtype(dtype).itemsize
+    if records.flags.c_contiguous:  # np.ndarray on the buffer is ~3× cheaper than as_strided
+        return np.ndarray((n, 4), dtype, buffer=records, offset=offset, strides=(stride, step))
+    return as_strided(records["t0"], shape=(n, 4), strides=(stride, step))
 
 
 # ---------------------------------------------------------------------------- link budget
