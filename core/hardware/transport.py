@@ -555,6 +555,8 @@ class ReceiverLink:
         unique, counts = np.unique(keys, return_counts=True)
         with self._lock:
             self._rates.append((now, unique, counts))
+            while self._rates[0][0] < now - self.rate_window_s:  # bounded without polling
+                self._rates.popleft()
         with self._not_empty:
             if self._queue_events + len(events) > self.queue_capacity:
                 self._events_dropped += len(events)

@@ -637,3 +637,34 @@ def test_scene_posture_round_trip_via_python_api(pty_device):
     assert moved_at <= pty_device.now_ticks()
     assert pty_device.posture_at(moved_at / 100e6 + 1e-6) is postures[1]
     assert isinstance(pty_device.posture_at(0.0), Pose)
+
+
+def test_commands_from_several_threads_each_get_their_own_ack(pty_device):
+    link = ReceiverLink(pty_device.url).open()
+    link.start_streaming()
+    results, errors = [], []
+
+    def worker():
+        try:
+            for _ in range(15):
+                results.append(link.query_status())
+        except Exception as error:  # reported below, with the failing thread's error
+            errors.append(error)
+
+    threads = [threading.Thread(target=worker) for _ in range(3)]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    stats = link.statistics()
+    link.close()
+    link.close()  # closing twice is harmless
+    assert errors == []
+    assert len(results) == 45
+    assert all(isinstance(s, p.Status) for s in results)
+    assert stats.commands_sent == 46
+    assert stats.command_timeouts == 0
+    assert not any(t.name == "fieldcal-link" and t.is_alive() for t in threading.enumerate())
+    assert link.state is LinkState.CLOSED
+    with pytest.raises(PortUnavailableError):
+        link.query_info(timeout=0.05, retries=0)
