@@ -185,7 +185,8 @@ class SimulatedDevice:
         garbage_rate: probability that random bytes precede a block.
         corrupt_rate: probability that a block has one bit flipped on the way.
         fifo_bytes: the output FIFO; beyond it blocks are dropped and counted.
-        keep_log: keep every event sent, dropped or corrupted, for tests to compare with.
+        keep_log: keep every event sent, dropped or corrupted, for tests to compare with
+            (about 60 bytes per event: switch it off for long runs, as the CLI does).
     """
 
     def __init__(
