@@ -1,4 +1,51 @@
 """The receiver hardware link: protocol, parser, serial transport, discovery, simulator.
 
-Qt-free; the GUI runs :class:`~core.hardware.transport.ReceiverLink` in a worker.
+Qt-free; the GUI runs a :class:`ReceiverLink` in a worker. The protocol is specified in
+``docs/receiver-protocol.md``.
 """
+
+from core.hardware.device_sim import SimulatedDevice, SimulatedScene, demo_scene
+from core.hardware.discovery import Match, PortCandidate, identify, list_receivers
+from core.hardware.errors import (
+    CommandRejectedError,
+    DeviceTimeoutError,
+    HardwareError,
+    PortUnavailableError,
+)
+from core.hardware.parser import ParseResult, StreamParser
+from core.hardware.transport import (
+    EventBatch,
+    LinkGap,
+    LinkState,
+    LinkStatistics,
+    MessageReceived,
+    ReceiverLink,
+    ReconnectPolicy,
+    StateChanged,
+    feed_capture,
+)
+
+__all__ = [
+    "CommandRejectedError",
+    "DeviceTimeoutError",
+    "EventBatch",
+    "HardwareError",
+    "LinkGap",
+    "LinkState",
+    "LinkStatistics",
+    "Match",
+    "MessageReceived",
+    "ParseResult",
+    "PortCandidate",
+    "PortUnavailableError",
+    "ReceiverLink",
+    "ReconnectPolicy",
+    "SimulatedDevice",
+    "SimulatedScene",
+    "StateChanged",
+    "StreamParser",
+    "demo_scene",
+    "feed_capture",
+    "identify",
+    "list_receivers",
+]
