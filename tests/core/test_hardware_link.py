@@ -28,6 +28,7 @@ from core.hardware.transport import (
     ReceiverLink,
     ReconnectPolicy,
     StateChanged,
+    feed_capture,
 )
 from core.rotations import rotvec_from_matrix
 from core.simulate import Pose, seed000_nest_postures, seed000_transmitter
@@ -668,3 +669,46 @@ def test_commands_from_several_threads_each_get_their_own_ack(pty_device):
     assert link.state is LinkState.CLOSED
     with pytest.raises(PortUnavailableError):
         link.query_info(timeout=0.05, retries=0)
+
+
+class RecordingCapture:
+    """Stands in for a PostureCapture: records what feed_capture gives it."""
+
+    def __init__(self, wanted):
+        self.wanted = wanted
+        self.chunks = []
+        self.gaps = []
+
+    def add(self, events):
+        self.chunks.append(events)
+
+    def note_gap(self, start, end):
+        self.gaps.append((start, end))
+
+    @property
+    def is_complete(self):
+        return sum(map(len, self.chunks)) >= self.wanted
+
+
+def test_feed_capture_passes_events_after_a_posture_change_and_gaps():
+    _, postures = seed000_nest_postures()
+    retry = ReconnectPolicy(initial_s=0.02, factor=2.0, max_s=0.2)
+    with SimulatedDevice(demo_scene(1, 6), "tcp", seed=21, speed=2.0) as device:
+        link = ReceiverLink(device.url, reconnect=retry).open()
+        link.start_streaming()
+        time.sleep(0.2)
+        pose = postures[3]
+        ack = link.set_posture(rotvec_from_matrix(pose.rotation), pose.translation)
+        capture = RecordingCapture(wanted=600)
+        timer = threading.Timer(0.3, device.pull_cable, args=(0.3,))
+        timer.start()
+        others = feed_capture(link, capture, timeout_s=10.0, since_ticks=ack.device_time)
+        timer.join()
+        link.close()
+    events = np.concatenate(capture.chunks)
+    assert capture.is_complete
+    assert events["t0"].min() >= ack.device_time
+    gaps = [o for o in others if isinstance(o, LinkGap)]
+    assert capture.gaps == [(g.start, g.end) for g in gaps]
+    assert len(gaps) == 1
+    assert any(isinstance(o, StateChanged) for o in others)
