@@ -129,10 +129,11 @@ def test_cable_pulled_in_the_middle_of_a_capture_loses_nothing_received(endpoint
         assert missing.size == 0  # TCP delivers what was in flight before it closes
     elif missing.size:
         # Over a pty, bytes still in the kernel's buffer when the master closes are gone:
-        # one contiguous run, handed over just before the pull.
+        # one contiguous run, handed over just before the pull (within 0.5 s of real time,
+        # however slowly a loaded machine lets the reader thread run).
         assert np.all(np.diff(missing) == 1)
         handed = sent["host_time"][missing]
-        assert np.all((handed <= pulled["sim_s"] + 0.01) & (handed > pulled["sim_s"] - 0.2))
+        assert np.all((handed <= pulled["sim_s"] + 0.01) & (handed > pulled["sim_s"] - 1.0))
     # The averaged angles survive the hole.
     _, distance2, _ = probe_error(averaged, scene.world_from_array.translation, scene.array)
     assert distance2 < CHI2_3

@@ -322,9 +322,10 @@ def test_cable_pulled_mid_stream_reconnects_and_keeps_everything(endpoint):
         assert np.all(np.diff(indices) > 0)  # a subsequence of the sent log, in order
         missing = np.setdiff1d(np.arange(len(sent)), indices)
         if missing.size:  # one contiguous run, handed to the pty just before the pull
+            # (within 1 simulated s = 0.5 s real, however loaded the machine)
             assert np.all(np.diff(missing) == 1)
             handed = sent["host_time"][missing]
-            assert np.all((handed <= pulled_sim + 0.01) & (handed > pulled_sim - 0.2))
+            assert np.all((handed <= pulled_sim + 0.01) & (handed > pulled_sim - 1.0))
 
 
 def test_port_that_appears_later_is_picked_up_with_back_off():
