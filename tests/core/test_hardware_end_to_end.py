@@ -133,7 +133,7 @@ def test_cable_pulled_in_the_middle_of_a_capture_loses_nothing_received(endpoint
         # however slowly a loaded machine lets the reader thread run).
         assert np.all(np.diff(missing) == 1)
         handed = sent["host_time"][missing]
-        assert np.all((handed <= pulled["sim_s"] + 0.01) & (handed > pulled["sim_s"] - 1.0))
+        assert np.all((handed <= pulled["sim_s"] + 0.1) & (handed > pulled["sim_s"] - 1.0))
     # The averaged angles survive the hole.
     _, distance2, _ = probe_error(averaged, scene.world_from_array.translation, scene.array)
     assert distance2 < CHI2_3

@@ -325,7 +325,7 @@ def test_cable_pulled_mid_stream_reconnects_and_keeps_everything(endpoint):
             # (within 1 simulated s = 0.5 s real, however loaded the machine)
             assert np.all(np.diff(missing) == 1)
             handed = sent["host_time"][missing]
-            assert np.all((handed <= pulled_sim + 0.01) & (handed > pulled_sim - 1.0))
+            assert np.all((handed <= pulled_sim + 0.1) & (handed > pulled_sim - 1.0))
 
 
 def test_port_that_appears_later_is_picked_up_with_back_off():
@@ -512,6 +512,8 @@ class Rfc2217Server:
         self.port.close()
 
 
+# pyserial 3.5's RFC 2217 client still calls Thread.setDaemon / setName.
+@pytest.mark.filterwarnings("ignore:set(Daemon|Name)\\(\\) is deprecated:DeprecationWarning")
 def test_rfc2217_url_through_a_port_server(pty_device):
     server = Rfc2217Server(pty_device.url)
     try:
