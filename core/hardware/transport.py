@@ -411,16 +411,19 @@ class ReceiverLink:
                     self._stop.wait(self.reconnect_policy.delay(attempt))
                     attempt += 1
                 continue
-            attempt = 0
             try:
                 data = self._read(self._port)
             except (serial.SerialException, OSError) as error:
                 if self._stop.is_set():
                     break
                 self._lost(f"the port went away ({error})")
+                # Back off here too: a port that opens but fails every read must not spin.
+                self._stop.wait(self.reconnect_policy.delay(attempt))
+                attempt += 1
                 continue
             now = self._clock()
             if data:
+                attempt = 0  # only data proves the connection good
                 self._received(data, now)
             elif now - self._last_rx > self.silence_timeout_s:
                 self._silent(now)

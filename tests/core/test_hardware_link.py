@@ -715,3 +715,36 @@ def test_feed_capture_passes_events_after_a_posture_change_and_gaps():
     assert capture.gaps == [(g.start, g.end) for g in gaps]
     assert len(gaps) == 1
     assert any(isinstance(o, StateChanged) for o in others)
+
+
+def test_a_port_that_opens_but_fails_every_read_is_retried_with_back_off(monkeypatch):
+    """No busy loop: the reconnections follow the back-off schedule."""
+    opened = []
+
+    class BrokenPort:
+        in_waiting = 0
+
+        def read(self, size):
+            raise serial.SerialException("read failed: [Errno 5] Input/output error")
+
+        def write(self, data):
+            return len(data)
+
+        def close(self):
+            pass
+
+    def fake_open(url, **kwargs):
+        opened.append(time.monotonic())
+        return BrokenPort()
+
+    monkeypatch.setattr("serial.serial_for_url", fake_open)
+    policy = ReconnectPolicy(initial_s=0.05, factor=2.0, max_s=0.4)
+    link = ReceiverLink("/dev/ttyBroken", reconnect=policy).open(wait_s=None)
+    time.sleep(1.2)
+    stats = link.statistics()
+    link.close()
+    # 0.05 + 0.1 + 0.2 + 0.4 + 0.4 … ≥ 1.15 s for six opens: at most six, never hundreds.
+    assert 2 <= len(opened) <= 7
+    assert np.all(np.diff(opened) >= 0.04)
+    assert stats.state is LinkState.DISCONNECTED
+    assert "Input/output error" in stats.detail
