@@ -6,7 +6,8 @@ cable: a pty disappears (the host's reads fail with EIO, as with a USB device th
 unplugged) and comes back under the same path, through a symlink that is re-pointed; a TCP
 port stops listening and listens again on the same number.
 
-All I/O here is non-blocking; the simulator's loop polls it. Linux and macOS only (ptys).
+All I/O here is non-blocking; the simulator's loop polls it. Pseudo-terminals exist on Linux
+and macOS only; on Windows use the TCP endpoint.
 """
 
 from __future__ import annotations
@@ -16,7 +17,8 @@ import errno
 import os
 import socket
 import tempfile
-import tty
+
+from core.hardware.errors import HardwareError
 
 
 class PtyEndpoint:
@@ -45,7 +47,15 @@ class PtyEndpoint:
     def plug(self) -> None:
         if self._master is not None:
             return
-        master, slave = os.openpty()
+        try:
+            import tty  # POSIX only: importing it on Windows fails (no termios)
+
+            master, slave = os.openpty()
+        except (ImportError, AttributeError, OSError) as error:
+            raise HardwareError(
+                f"This system cannot make a pseudo-terminal ({error}).",
+                "Run the simulator on a TCP port instead: fieldcal simulate-device --tcp 0.",
+            ) from error
         # Raw at once: with the default line discipline the slave would echo the device's
         # own bytes back to it and translate newlines inside binary frames.
         tty.setraw(slave)
