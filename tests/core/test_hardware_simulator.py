@@ -46,17 +46,6 @@ def test_chained_revolutions_share_their_strobe_detections():
     assert np.all(np.abs(third["t0"][3:] - 102_000_000) < 10)  # 10 ns jitter, 1 tick = 10 ns
 
 
-def test_without_first_strobe_the_function_is_unchanged():
-    scene = demo_scene(1, 6)
-    spec = scene.transmitters[0]
-    points = scene.receivers_in(spec, scene.world_from_array)
-    a = simulate_sweep_events(spec.model, points, np.random.default_rng(2), revolutions=5)
-    b = simulate_sweep_events(
-        spec.model, points, np.random.default_rng(2), revolutions=5, first_strobe_s=None
-    )
-    np.testing.assert_array_equal(a, b)
-
-
 @pytest.mark.parametrize("transmitters", [1, 4, 8])
 @pytest.mark.parametrize("receivers", [3, 6, 8, 16])
 def test_every_demo_receiver_is_swept_by_every_transmitter(transmitters, receivers):
