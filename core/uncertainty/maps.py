@@ -1,0 +1,185 @@
+"""Maps of predicted point uncertainty over a plane or a box of a working volume (001 Figs
+8–9), for heat maps in the planner.
+
+A :class:`MapGrid` holds the points and their axes; values are indexed like the axes,
+``values[i, j]`` at ``(axes[0][i], axes[1][j])`` (``numpy.meshgrid(..., indexing="ij")``,
+which is also pyqtgraph's ``ImageItem`` order: first index along x). A map is pure
+covariance propagation (:mod:`core.uncertainty.points`), so a 100 × 100 map takes a
+fraction of a second (``bench/bench_uncertainty.py``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from core.errors import InputError
+from core.uncertainty.coverage import PROBABILITY, mean_radial_error, radial_quantile
+from core.uncertainty.points import PointPrediction, predict_network, predict_resection
+
+
+def _axis(values, name) -> np.ndarray:
+    a = np.asarray(values, dtype=float).ravel()
+    if a.size == 0 or not np.all(np.isfinite(a)):
+        raise InputError(f"The {name} axis of a map must be a non-empty list of finite mm.")
+    return a
+
+
+@dataclass(frozen=True, eq=False)
+class MapGrid:
+    """Points of a map: ``points`` (*shape, 3) in mm, ``axes`` one 1-D array per grid
+    dimension (mm along the named directions), ``frame`` the points' frame."""
+
+    points: np.ndarray
+    axes: tuple
+    axis_names: tuple
+    frame: str = "world"
+
+    @property
+    def shape(self) -> tuple:
+        return self.points.shape[:-1]
+
+    @classmethod
+    def plane(cls, origin, u_direction, v_direction, u, v, *, names=("u", "v"), frame="world"):
+        """Points ``origin + u·û + v·v̂`` for the values ``u``, ``v`` (mm) along two
+        directions (normalized; they must not be parallel)."""
+        o = np.asarray(origin, dtype=float).reshape(3)
+        du = np.asarray(u_direction, dtype=float).reshape(3)
+        dv = np.asarray(v_direction, dtype=float).reshape(3)
+        if np.linalg.norm(np.cross(du, dv)) < 1e-9 * np.linalg.norm(du) * np.linalg.norm(dv):
+            raise InputError("The two directions of a map plane are parallel (or zero).")
+        du, dv = du / np.linalg.norm(du), dv / np.linalg.norm(dv)
+        u, v = _axis(u, names[0]), _axis(v, names[1])
+        U, V = np.meshgrid(u, v, indexing="ij")
+        return cls(o + U[..., None] * du + V[..., None] * dv, (u, v), tuple(names), frame)
+
+    @classmethod
+    def horizontal(cls, z, x, y, *, frame="world"):
+        """The plane Z = z over the x and y values (mm)."""
+        return cls.plane((0, 0, z), (1, 0, 0), (0, 1, 0), x, y, names=("x", "y"), frame=frame)
+
+    @classmethod
+    def vertical(cls, y, x, z, *, frame="world"):
+        """The plane Y = y over the x and z values (mm), e.g. 001's Y = 10 m."""
+        return cls.plane((0, y, 0), (1, 0, 0), (0, 0, 1), x, z, names=("x", "z"), frame=frame)
+
+    @classmethod
+    def box(cls, x, y, z, *, frame="world"):
+        """A 3-D grid over the x, y and z values (mm), e.g. 001's 10 m cube."""
+        x, y, z = _axis(x, "x"), _axis(y, "y"), _axis(z, "z")
+        X, Y, Z = np.meshgrid(x, y, z, indexing="ij")
+        return cls(np.stack([X, Y, Z], axis=-1), (x, y, z), ("x", "y", "z"), frame)
+
+
+@dataclass(frozen=True, eq=False)
+class UncertaintyMap:
+    """Predicted uncertainty at every point of a grid.
+
+    Attributes:
+        grid: the points and axes.
+        radius: (*shape) radius (mm) of the sphere holding the true point with
+            ``probability`` — the planner's "± x mm (95 %)"; NaN where not determined.
+        mean_error: (*shape) expected distance error E‖δ‖ (mm), 001's ME Δd.
+        std: (*shape, 3) coordinate standard uncertainties (mm).
+        covariance: (*shape, 3, 3) mm².
+        component_radius: name → (*shape): the radius from that contribution alone.
+        determined: (*shape) False where the set-up does not fix the point.
+        probability: the coverage probability of ``radius``.
+        assumptions: what the map rests on.
+    """
+
+    grid: MapGrid
+    radius: np.ndarray
+    mean_error: np.ndarray
+    std: np.ndarray
+    covariance: np.ndarray
+    component_radius: dict
+    determined: np.ndarray
+    probability: float
+    assumptions: str
+
+    def summary(self) -> dict:
+        """Coverage and the spread of the radius over the determined points."""
+        r = self.radius[self.determined]
+        return {
+            "points": int(self.radius.size),
+            "determined": int(self.determined.sum()),
+            "radius_min": float(r.min()) if r.size else float("nan"),
+            "radius_median": float(np.median(r)) if r.size else float("nan"),
+            "radius_max": float(r.max()) if r.size else float("nan"),
+            "mean_error": float(np.mean(self.mean_error[self.determined]))
+            if r.size
+            else float("nan"),
+        }
+
+
+def _map(grid: MapGrid, prediction: PointPrediction, probability: float) -> UncertaintyMap:
+    shape = grid.shape
+    cov = prediction.covariance
+    return UncertaintyMap(
+        grid=grid,
+        radius=radial_quantile(cov, probability).reshape(shape),
+        mean_error=mean_radial_error(cov).reshape(shape),
+        std=prediction.std.reshape(*shape, 3),
+        covariance=cov.reshape(*shape, 3, 3),
+        component_radius={
+            k: radial_quantile(v, probability).reshape(shape)
+            for k, v in prediction.components.items()
+        },
+        determined=prediction.determined.reshape(shape),
+        probability=probability,
+        assumptions=prediction.assumptions,
+    )
+
+
+def _check_grid(grid) -> MapGrid:
+    if not isinstance(grid, MapGrid):
+        raise InputError("A map needs a MapGrid (MapGrid.plane, .horizontal, .vertical, .box).")
+    return grid
+
+
+def network_map(
+    stations,
+    grid: MapGrid,
+    *,
+    noise=None,
+    station_covariances=None,
+    probability: float = PROBABILITY,
+) -> UncertaintyMap:
+    """Map of the uncertainty of receivers intersected by a network (see
+    :func:`core.uncertainty.points.predict_network` for the arguments)."""
+    grid = _check_grid(grid)
+    prediction = predict_network(
+        stations,
+        grid.points.reshape(-1, 3),
+        noise=noise,
+        station_covariances=station_covariances,
+    )
+    return _map(grid, prediction, probability)
+
+
+def resection_map(
+    station,
+    array,
+    grid: MapGrid,
+    *,
+    postures=None,
+    noise=None,
+    array_sigma: float | None = None,
+    array_covariance=None,
+    probability: float = PROBABILITY,
+) -> UncertaintyMap:
+    """Map of the probe uncertainty of single-station resection with a receiver array (see
+    :func:`core.uncertainty.points.predict_resection` for the arguments)."""
+    grid = _check_grid(grid)
+    prediction = predict_resection(
+        station,
+        array,
+        grid.points.reshape(-1, 3),
+        postures=postures,
+        noise=noise,
+        array_sigma=array_sigma,
+        array_covariance=array_covariance,
+    )
+    return _map(grid, prediction, probability)
