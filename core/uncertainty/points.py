@@ -273,9 +273,10 @@ def predict_resection(
     determined = np.zeros(M, dtype=bool)
     for start in range(0, M, _BLOCK_POINTS):
         block = slice(start, min(M, start + _BLOCK_POINTS))
-        ca, cx, ok = _resection_block(
-            tx, array, probes_tx[block], rotations[block], noise.sigma, Sigma_x
-        )
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            ca, cx, ok = _resection_block(
+                tx, array, probes_tx[block], rotations[block], noise.sigma, Sigma_x
+            )
         cov_angles[block], cov_array[block], determined[block] = ca, cx, ok
     # Back to the frame of the points.
     cov_angles = R_world @ cov_angles @ R_world.T
@@ -307,6 +308,8 @@ def _resection_block(tx, array, probes_tx, rotations, sigma, Sigma_x):
     theta = tx.predict_angles(receivers.reshape(-1, 3), unreachable="nan").reshape(E, K, 2)
     inv_sigma = np.full((E, K, 2), 1.0 / sigma)
     _, J, unusable = _batch_model(tx, x, theta, inv_sigma, R, T)
+    unusable |= ~np.isfinite(J).all(axis=-1)  # a receiver exactly at a fan's limit
+    J[unusable] = 0.0
     both = (~unusable).all(axis=2).sum(axis=1) >= 3
     Jf = J.reshape(E, 2 * K, 6)
     N = np.einsum("emi,emj->eij", Jf, Jf)
@@ -416,7 +419,10 @@ def predict_network(
     noise = _noise(AngleNoise() if noise is None else noise)
     P = _points(points)
     S, M = len(stations), len(P)
-    cov_angles = predict_covariance(stations, P, sigma=noise.sigma)
+    # A point exactly at a fan's elevation limit has an infinite angle derivative there
+    # (Transmitter.angle_jacobian divides by g = 0); it comes out undetermined, quietly.
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        cov_angles = predict_covariance(stations, P, sigma=noise.sigma)
     determined = np.all(np.isfinite(cov_angles), axis=(1, 2))
     components = {"angle noise": cov_angles}
     total = cov_angles.copy()
@@ -426,9 +432,10 @@ def predict_network(
         cov_stations = np.full((M, 3, 3), np.nan)
         for start in range(0, M, _BLOCK_POINTS):
             block = slice(start, min(M, start + _BLOCK_POINTS))
-            cov_stations[block] = _station_block(
-                stations, P[block], cov_angles[block], noise.sigma, C
-            )
+            with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+                cov_stations[block] = _station_block(
+                    stations, P[block], cov_angles[block], noise.sigma, C
+                )
         components["station calibration"] = cov_stations
         total = total + cov_stations
         text += "; station poses with their calibration covariance"

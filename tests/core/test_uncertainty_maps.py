@@ -180,3 +180,16 @@ def test_coverage_comes_before_precision_in_the_ranking():
         rank_placements([far], targets, array=array, names=["a", "b"])
     with pytest.raises(InputError, match="Targets"):
         rank_placements([far], [[1.0, 2.0]], array=array)
+
+
+def test_points_exactly_at_a_fan_limit_are_quietly_undetermined():
+    # (0, 500, -500) is at exactly T1's 45° fan limit: an infinite angle derivative.
+    # The test suite turns RuntimeWarnings into errors, so this also checks that none leaks.
+    points = np.array([[0.0, 500.0, -500.0], [5000.0, 10000.0, 400.0]])
+    p = predict_network(sc.table_i_stations(), points, station_covariances=np.zeros((2, 6, 6)))
+    np.testing.assert_array_equal(np.isfinite(p.radius()), p.determined)
+    assert p.determined[1]
+    tx, array = seed000_transmitter(), seed000_array()
+    limit = np.tan(tx.elevation_limits()[0])
+    probe = [4000.0, 0.0, -4000.0 * limit]
+    assert np.isfinite(predict_resection(tx, array, [probe, [9000.0, 0.0, -1000.0]]).radius()[1])
