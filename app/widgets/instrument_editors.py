@@ -373,17 +373,23 @@ class TransmitterEditor(QWidget):
 class ArrayEditor(QWidget):
     """Receiver positions in a table, a drawing, and the validation of ``ReceiverArray``."""
 
-    array_changed = Signal(object)  # ReceiverArray
+    array_changed = Signal(object)  # ReceiverArray; the channels are in ``receiver_ids``
+
+    COLUMNS = ("Receiver", "Channel", "x (mm)", "y (mm)", "z (mm)")
 
     def __init__(self, parent=None):
         super().__init__(parent)
         self.array: ReceiverArray | None = None
+        self.receiver_ids: tuple[int, ...] = ()
         self._updating = False
         layout = QHBoxLayout(self)
         left = QVBoxLayout()
         layout.addLayout(left, 4)
-        self.table = QTableWidget(0, 4)
-        self.table.setHorizontalHeaderLabels(["Receiver", "x (mm)", "y (mm)", "z (mm)"])
+        self.table = QTableWidget(0, len(self.COLUMNS))
+        self.table.setHorizontalHeaderLabels(list(self.COLUMNS))
+        self.table.horizontalHeaderItem(1).setToolTip(
+            "The receiver ID this receiver has in the event stream (its photodiode channel)."
+        )
         self.table.horizontalHeader().setSectionResizeMode(QHeaderView.ResizeMode.Stretch)
         self.table.setSelectionBehavior(QAbstractItemView.SelectionBehavior.SelectRows)
         self.table.verticalHeader().setVisible(False)
@@ -433,13 +439,14 @@ class ArrayEditor(QWidget):
         self.frame_button.clicked.connect(self._reframe)
         self.removed_rows: list[list[tuple[int, list[str]]]] = []  # for undo
 
-    def set_array(self, array: ReceiverArray | None) -> None:
+    def set_array(self, array: ReceiverArray | None, receiver_ids=None) -> None:
         self._updating = True
         try:
             self.table.setRowCount(0)
             if array is not None:
-                for name, p in zip(array.names, array.positions, strict=True):
-                    self._append([name, *(f"{v:.3f}" for v in p)])
+                ids = list(receiver_ids) if receiver_ids is not None else list(range(len(array)))
+                for name, channel, p in zip(array.names, ids, array.positions, strict=True):
+                    self._append([name, str(channel), *(f"{v:.3f}" for v in p)])
                 self.sigma.set_value(array.position_sigma)
         finally:
             self._updating = False
@@ -447,7 +454,10 @@ class ArrayEditor(QWidget):
 
     def rows(self) -> list[list[str]]:
         return [
-            [(self.table.item(r, c).text() if self.table.item(r, c) else "") for c in range(4)]
+            [
+                (self.table.item(r, c).text() if self.table.item(r, c) else "")
+                for c in range(len(self.COLUMNS))
+            ]
             for r in range(self.table.rowCount())
         ]
 
@@ -461,8 +471,10 @@ class ArrayEditor(QWidget):
             self.table.setItem(row, c, item)
 
     def _add_row(self) -> None:
-        self._append([f"P{self.table.rowCount()}", "0.000", "0.000", "0.000"])
-        self.table.setCurrentCell(self.table.rowCount() - 1, 1)
+        used = {int(c) for _, c, *_ in self.rows() if c.strip().isdigit()}
+        channel = next(k for k in range(len(used) + 1) if k not in used)
+        self._append([f"P{self.table.rowCount()}", str(channel), "0.000", "0.000", "0.000"])
+        self.table.setCurrentCell(self.table.rowCount() - 1, 2)
 
     def _remove_rows(self) -> None:
         rows = sorted({i.row() for i in self.table.selectedIndexes()}, reverse=True)
@@ -491,17 +503,24 @@ class ArrayEditor(QWidget):
     def _rebuild(self, emit: bool = True) -> None:
         if self._updating:
             return
-        names, xyz, problems = [], [], []
-        for r, (name, *coords) in enumerate(self.rows(), start=1):
+        names, xyz, channels, problems = [], [], [], []
+        for r, (name, channel, *coords) in enumerate(self.rows(), start=1):
+            label = f"row {r} ({name or 'unnamed'})"
             try:
                 values = [float(c.replace(",", ".").replace("−", "-")) for c in coords]
                 if not all(math.isfinite(v) for v in values):
                     raise ValueError
             except ValueError:
-                problems.append(f"row {r} ({name or 'unnamed'}): x, y, z must be numbers in mm")
+                problems.append(f"{label}: x, y, z must be numbers in mm")
+                continue
+            if not channel.strip().isdigit() or int(channel) > 65535:
+                problems.append(f"{label}: the channel must be a whole number from 0 to 65535")
                 continue
             names.append(name.strip() or f"P{r - 1}")
+            channels.append(int(channel))
             xyz.append(values)
+        if len(set(channels)) != len(channels):
+            problems.append("two receivers have the same channel; each needs its own")
         self.warning.setVisible(False)
         if problems:
             self._fail("; ".join(problems) + ".")
@@ -519,12 +538,14 @@ class ArrayEditor(QWidget):
             self.warning.setText("⚠ " + " ".join(array.warnings))
             self.warning.setVisible(True)
         self.array = array
+        self.receiver_ids = tuple(channels)
         self.drawing.set_array(array.positions, array.names)
         if emit:
             self.array_changed.emit(array)
 
     def _fail(self, text: str) -> None:
         self.array = None
+        self.receiver_ids = ()
         self.message.setText("✖ " + text)
         self.message.setVisible(True)
 
@@ -581,5 +602,5 @@ class ArrayEditor(QWidget):
         except FieldCalError as error:
             self._fail(str(error))
             return
-        self.set_array(array)
+        self.set_array(array, self.receiver_ids)
         self.array_changed.emit(array)

@@ -66,78 +66,85 @@ class RingBuffer:
 class AngleTraceWidget(QWidget):
     """Live scan-angle traces per receiver: θ − its median over the window, in arc-seconds.
 
-    Data arrive in blocks (``append``) at any rate; the plot redraws on a timer (default
-    10 Hz) from a bounded buffer, so a 50 Hz × 32-channel stream costs the GUI a few
-    milliseconds per second.
+    Events arrive in batches (``append``) at any rate into one bounded buffer per receiver;
+    the plot redraws on a timer (10 Hz) and only while visible, so a 4 × 8 × 50 Hz stream
+    costs the GUI a few milliseconds per second and memory stays fixed however long it runs.
     """
 
     def __init__(self, receiver_names, window_s: float = 20.0, rate_hz: float = 50.0, parent=None):
         super().__init__(parent)
-        self.names = list(receiver_names)
-        n = len(self.names)
-        self.buffer = RingBuffer(int(window_s * rate_hz) + 1, 1 + 2 * n)
         layout = QVBoxLayout(self)
         layout.setContentsMargins(0, 0, 0, 0)
         self.plots = [
-            _styled_plot("Fan 1 — θ1 deviation (″)"),
-            _styled_plot("Fan 2 — θ2 deviation (″)"),
+            _styled_plot("Fan 1 — θ1 − median (″)"),
+            _styled_plot("Fan 2 — θ2 − median (″)"),
         ]
-        self.curves = []
-        for j, plot in enumerate(self.plots):
-            plot.setLabel("bottom", "time", units="s")
-            plot.setLabel("left", "deviation", units="″")
-            legend = plot.addLegend(offset=(-10, 10)) if j == 0 else None
-            row = []
-            for k, name in enumerate(self.names):
-                curve = plot.plot(pen=pg.mkPen(series_color(k), width=2), name=name)
-                curve.setDownsampling(auto=True, method="peak")
-                curve.setClipToView(True)
-                row.append(curve)
-            if legend is not None:
-                legend.setLabelTextColor(current_theme().text)
-            self.curves.append(row)
+        for plot in self.plots:
+            plot.setLabel("bottom", "time before now", units="s")
             layout.addWidget(plot)
         self.plots[1].setXLink(self.plots[0])
-        self._dirty = False
+        self.capacity = int(window_s * rate_hz * 1.2) + 1
+        self.set_receivers(receiver_names)
         self.timer = QTimer(self)
         self.timer.timeout.connect(self.redraw)
         self.timer.start(100)
 
-    def append(self, times_s: np.ndarray, angles: np.ndarray) -> None:
-        """``times_s`` (K,), ``angles`` (K, N, 2) in rad (NaN where unseen)."""
-        times_s = np.asarray(times_s, dtype=float)
-        if times_s.size == 0:
-            return
-        rows = np.concatenate(
-            [times_s[:, None], np.asarray(angles).reshape(len(times_s), -1)], axis=1
-        )
-        self.buffer.extend(rows)
+    def set_receivers(self, receiver_names) -> None:
+        self.names = list(receiver_names)
+        self.buffers = [RingBuffer(self.capacity, 3) for _ in self.names]
+        for plot in self.plots:
+            plot.clear()
+        legend = self.plots[0].addLegend(offset=(-10, 10), labelTextColor=current_theme().text)
+        legend.clear()
+        self.curves = []
+        for plot in self.plots:
+            row = []
+            for k, name in enumerate(self.names):
+                curve = plot.plot(
+                    pen=pg.mkPen(series_color(k), width=2),
+                    name=name if plot is self.plots[0] else None,
+                )
+                curve.setDownsampling(auto=True, method="peak")
+                curve.setClipToView(True)
+                row.append(curve)
+            self.curves.append(row)
         self._dirty = True
 
+    def append(self, receiver_index: np.ndarray, times_s: np.ndarray, theta: np.ndarray) -> None:
+        """Events: their receiver's index in ``names`` (−1: not ours), strobe time, (θ1, θ2)."""
+        receiver_index = np.asarray(receiver_index)
+        rows = np.column_stack([times_s, theta])
+        for k, buffer in enumerate(self.buffers):
+            mine = receiver_index == k
+            if mine.any():
+                buffer.extend(rows[mine])
+                self._dirty = True
+
     def clear(self) -> None:
-        self.buffer.clear()
+        for buffer in self.buffers:
+            buffer.clear()
         self._dirty = True
 
     def redraw(self) -> None:
         if not self._dirty or not self.isVisible():
             return
         self._dirty = False
-        data = self.buffer.view()
-        if len(data) == 0:
-            for row in self.curves:
-                for curve in row:
+        views = [b.view() for b in self.buffers]
+        latest = max((v[-1, 0] for v in views if len(v)), default=None)
+        for k, data in enumerate(views):
+            for j in range(2):
+                curve = self.curves[j][k]
+                if len(data) == 0 or latest is None:
                     curve.setData([], [])
-            return
-        t = data[:, 0] - data[-1, 0]
-        angles = data[:, 1:].reshape(len(data), len(self.names), 2)
-        with np.errstate(all="ignore"):
-            reference = np.nanmedian(angles, axis=0)
-        deviation = np.angle(np.exp(1j * (angles - reference))) / ARCSEC
-        for j in range(2):
-            for k, curve in enumerate(self.curves[j]):
-                y = deviation[:, k, j]
-                finite = np.isfinite(y)
-                curve.setData(t[finite], y[finite])
+                    continue
+                theta = data[:, 1 + j]
+                finite = np.isfinite(theta)
+                if not finite.any():
+                    curve.setData([], [])
+                    continue
+                reference = np.median(theta[finite])
+                deviation = np.angle(np.exp(1j * (theta[finite] - reference))) / ARCSEC
+                curve.setData(data[finite, 0] - latest, deviation)
 
 
 class ResidualBars(QWidget):

@@ -78,12 +78,16 @@ def test_array_table_validates_and_draws(page, qtbot):
     assert page.step_state().state == "todo"  # transmitter still missing
     # Make the array collinear: the editor refuses it and says why.
     for row in range(editor.table.rowCount()):
-        for col in (1, 2, 3):
+        for col in (2, 3, 4):
             editor.table.item(row, col).setText(str(100 * row))
     assert editor.array is None
     assert "one line" in editor.message.text()
-    editor.table.item(1, 1).setText("x")
+    editor.table.item(1, 2).setText("x")
     assert "row 2 (P1)" in editor.message.text()
+    editor.import_file(str(RESOURCES / "seed000_array.csv"))
+    assert editor.receiver_ids == (0, 1, 2, 3, 4, 5)
+    editor.table.item(2, 1).setText("1")
+    assert "same channel" in editor.message.text()
 
 
 def test_removed_receivers_can_be_put_back(page, qtbot):

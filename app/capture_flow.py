@@ -1,0 +1,168 @@
+"""One posture capture, start to finish: buffer events, watch the gates, average, resect.
+
+Used by the probe-calibration and point-measurement pages. The events flow from the device
+pump thread straight into a :class:`core.capture.PostureCapture`; this object polls it a
+few times a second for the countdown and the live quality gates, and when the duration is
+reached solves the posture on a worker thread.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from PySide6.QtCore import QObject, QTimer, Signal
+
+from app.device import DeviceController
+from app.workers import TaskRunner
+from core.array import ReceiverArray
+from core.capture import AveragedAngles, EventBlock, PostureCapture
+from core.capture.gates import QualityGate
+from core.errors import FieldCalError, TooFewObservationsError
+from core.resection import DEFAULT_SIGMA, ResectionResult, resect
+from core.transmitter import Transmitter
+
+
+@dataclass(frozen=True)
+class CapturedPosture:
+    """What one capture produced. ``resection`` is None when it could not be solved, and
+    ``problem`` then says why (the raw events are kept either way)."""
+
+    events: EventBlock
+    averaged: AveragedAngles
+    resection: ResectionResult | None
+    problem: FieldCalError | None
+    gates: tuple[QualityGate, ...]
+    captured_utc: str
+    sigma_floor: float
+
+
+def solve_capture(
+    tx: Transmitter,
+    array: ReceiverArray,
+    averaged: AveragedAngles,
+    *,
+    sigma_floor: float = 1e-7,
+    **resect_options,
+) -> ResectionResult:
+    """Resect a posture from its averaged angles, weighting each by its standard error.
+
+    ``sigma_floor`` (rad) keeps a receiver whose angles were unusually steady from getting an
+    unbounded weight; 1e-7 rad is 0.02″, far below what a transmitter delivers.
+    """
+    sigma = np.where(np.isfinite(averaged.standard_errors), averaged.standard_errors, DEFAULT_SIGMA)
+    return resect(
+        tx, array, averaged.angles, sigma=np.maximum(sigma, sigma_floor), **resect_options
+    )
+
+
+class PostureCaptureRunner(QObject):
+    """Runs one capture at a time; the pages show its countdown, gates and result."""
+
+    progressed = Signal(float, float, object)  # elapsed s, duration s, gates (tuple)
+    finished = Signal(object)  # CapturedPosture
+    failed = Signal(object)  # FieldCalError
+
+    def __init__(self, device: DeviceController, runner: TaskRunner, parent=None):
+        super().__init__(parent)
+        self.device = device
+        self.runner = runner
+        self.capture: PostureCapture | None = None
+        self.timer = QTimer(self)
+        self.timer.timeout.connect(self._poll)
+        self._context = None
+        self._started = 0.0
+        self._last_growth = 0.0
+        self._last_count = 0
+
+    @property
+    def active(self) -> bool:
+        return self.capture is not None
+
+    def start(
+        self,
+        tx: Transmitter,
+        array: ReceiverArray,
+        receiver_ids,
+        transmitter_id: int,
+        *,
+        duration_s: float = 2.0,
+        resect_options: dict | None = None,
+        no_data_timeout_s: float = 5.0,
+    ) -> None:
+        if self.capture is not None:
+            return
+        if not self.device.connected or not self.device.tick_hz:
+            self.failed.emit(
+                FieldCalError(
+                    "The receiver is not connected, so nothing can be captured.",
+                    "Connect it on the Receiver connection page (or start the simulator).",
+                )
+            )
+            return
+        self.capture = PostureCapture(
+            tuple(receiver_ids),
+            self.device.tick_hz,
+            transmitter_id=transmitter_id,
+            duration_s=duration_s,
+        )
+        self._context = (tx, array, dict(resect_options or {}), no_data_timeout_s)
+        self._started = self._last_growth = time.monotonic()
+        self._last_count = 0
+        self.device.start_capture(self.capture)
+        self.timer.start(200)
+
+    def cancel(self) -> None:
+        if self.capture is not None:
+            self.device.stop_capture()
+            self.capture = None
+            self.timer.stop()
+
+    def _poll(self) -> None:
+        capture = self.capture
+        if capture is None:
+            return
+        count = len(capture.events)
+        now = time.monotonic()
+        if count > self._last_count:
+            self._last_count = count
+            self._last_growth = now
+        timeout = self._context[3]
+        if now - self._last_growth > timeout:
+            self.cancel()
+            self.failed.emit(
+                TooFewObservationsError(
+                    f"No events from this transmitter for {timeout:.0f} s; the capture stopped "
+                    "and nothing was kept.",
+                    "Check that the transmitter is running and the array faces it, then "
+                    "capture again.",
+                )
+            )
+            return
+        gates = capture.gates() if count else ()
+        self.progressed.emit(capture.elapsed_s, capture.duration_s, gates)
+        if capture.is_complete:
+            self.timer.stop()
+            self.device.stop_capture()
+            self.capture = None
+            tx, array, options, _ = self._context
+            self.runner.submit(
+                lambda ctx, c=capture: self._solve(c, tx, array, options),
+                description="solve posture",
+                on_done=self.finished.emit,
+                on_error=self.failed.emit,
+            )
+
+    @staticmethod
+    def _solve(capture: PostureCapture, tx, array, options) -> CapturedPosture:
+        averaged = capture.result()
+        gates = tuple(capture.gates())
+        events = EventBlock(capture.events, capture.tick_hz, source="capture")
+        try:
+            result = solve_capture(tx, array, averaged, **options)
+            problem = None
+        except FieldCalError as error:
+            result, problem = None, error
+        stamp = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+        return CapturedPosture(events, averaged, result, problem, gates, stamp, 1e-7)

@@ -1,0 +1,282 @@
+"""The receiver connection, run off the GUI thread.
+
+:class:`DeviceController` owns a :class:`core.hardware.ReceiverLink` (and, for the demo, an
+in-process :class:`core.hardware.SimulatedDevice`). A pump thread drains the link's queue
+and hands every event batch, at once, to the active posture capture and to the raw-event
+recorder; only summaries reach the GUI, throttled to ``ui_hz`` so that a 4 × 8 × 50 Hz
+stream costs the event loop a few milliseconds per second.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import threading
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from PySide6.QtCore import QObject, QTimer, Signal
+from scipy.spatial.transform import Rotation
+
+from core.capture import MISSING_TICK, PostureCapture
+from core.errors import FieldCalError
+from core.hardware import (
+    EventBatch,
+    LinkGap,
+    LinkState,
+    MessageReceived,
+    ReceiverLink,
+    SimulatedDevice,
+    StateChanged,
+    demo_scene,
+    list_receivers,
+)
+from core.transmitter import TWO_PI
+
+log = logging.getLogger(__name__)
+
+STATE_WORDS = {
+    LinkState.CONNECTING: ("idle", "Connecting…"),
+    LinkState.CONNECTED: ("good", "Connected"),
+    LinkState.SILENT: ("warn", "Connected, but the receiver is silent"),
+    LinkState.DISCONNECTED: ("bad", "Disconnected — retrying"),
+    LinkState.CLOSED: ("idle", "Not connected"),
+}
+
+
+@dataclass(frozen=True)
+class LiveSample:
+    """Scan angles of events received since the last update, for the live traces."""
+
+    transmitter: np.ndarray  # (K,)
+    receiver: np.ndarray  # (K,)
+    time_s: np.ndarray  # (K,) strobe time, s
+    theta: np.ndarray  # (K, 2) rad, NaN where a fan was missed
+    quality: np.ndarray  # (K,)
+
+
+@dataclass(frozen=True)
+class LinkSummary:
+    """What the connection page shows, polled at ``ui_hz``."""
+
+    state: LinkState
+    detail: str
+    url: str
+    events_per_s: float
+    channel_rates: dict
+    parse_errors: dict
+    events_dropped: int
+    reconnects: int
+    gaps: int
+    seconds_since_data: float
+    device: str
+    tick_hz: float | None
+
+
+def live_angles(events: np.ndarray, tick_hz: float) -> LiveSample:
+    """Per-event scan angles for display (not for solving: the capture does that robustly)."""
+    t0 = events["t0"].astype(float)
+    period = np.where(events["t0_next"] != MISSING_TICK, events["t0_next"] - events["t0"], np.nan)
+    theta = np.full((len(events), 2), np.nan)
+    for j, name in enumerate(("t1", "t2")):
+        t = events[name]
+        ok = (t != MISSING_TICK) & np.isfinite(period) & (period > 0)
+        theta[ok, j] = np.mod(TWO_PI * (t[ok] - events["t0"][ok]) / period[ok], TWO_PI)
+    return LiveSample(
+        events["transmitter"].astype(int),
+        events["receiver"].astype(int),
+        t0 / tick_hz,
+        theta,
+        events["quality"].astype(int),
+    )
+
+
+class DeviceController(QObject):
+    """Connect, stream, feed captures; report state and statistics to the GUI thread."""
+
+    state_changed = Signal(str, str, str)  # status (good/warn/bad/idle), headline, detail
+    summary = Signal(object)  # LinkSummary
+    live = Signal(object)  # LiveSample
+    gap = Signal(float, float, str)  # host times and the reason
+    error = Signal(object)  # a FieldCalError for the user
+
+    def __init__(self, parent=None, ui_hz: float = 10.0):
+        super().__init__(parent)
+        self.link: ReceiverLink | None = None
+        self.simulator: SimulatedDevice | None = None
+        self._capture: PostureCapture | None = None
+        self._capture_since_ticks: int | None = None
+        self._capture_lock = threading.Lock()
+        self._recorders: list = []
+        self._pending: list[np.ndarray] = []
+        self._pending_lock = threading.Lock()
+        self._stop = threading.Event()
+        self._pump: threading.Thread | None = None
+        self.tick_hz: float | None = None
+        self.last_state = LinkState.CLOSED
+        self.timer = QTimer(self)
+        self.timer.timeout.connect(self._publish)
+        self.timer.start(int(1000 / ui_hz))
+
+    # ------------------------------------------------------------------ ports
+    @staticmethod
+    def discover():
+        """Serial ports with a description and whether they look like our receiver."""
+        return list_receivers(include_other=True)
+
+    @property
+    def connected(self) -> bool:
+        return self.link is not None and self.last_state in (LinkState.CONNECTED, LinkState.SILENT)
+
+    def connect_url(self, url: str) -> None:
+        """Open a port (``/dev/ttyACM0``, ``COM3``, ``socket://…``) and start streaming."""
+        self._close_link()
+        self._stop.clear()
+        link = ReceiverLink(url)
+        try:
+            link.open(wait_s=3.0)
+            info = link.query_info()
+            self.tick_hz = float(info.tick_hz)
+            link.start_streaming()
+        except FieldCalError as error:
+            link.close()
+            self.state_changed.emit("bad", "Could not connect", str(error))
+            self.error.emit(error)
+            return
+        self.link = link
+        self.last_state = LinkState.CONNECTED
+        self._pump = threading.Thread(target=self._run, name="fieldcal-device", daemon=True)
+        self._pump.start()
+        self.state_changed.emit("good", "Connected", f"{info.model}, serial {info.serial_number}")
+
+    def start_simulator(
+        self, transmitters: int = 1, receivers: int = 6, posture: int = 0, **faults
+    ):
+        """The built-in simulated receiver (seed-000 scene) on a local TCP port."""
+        self.disconnect()
+        scene = demo_scene(transmitters, receivers, posture=posture)
+        self.simulator = SimulatedDevice(scene, "tcp", keep_log=False, seed=2020, **faults).start()
+        self.connect_url(self.simulator.url)
+
+    def disconnect(self) -> None:
+        """Close the port and stop the built-in simulator, if it runs."""
+        self._close_link()
+        if self.simulator is not None:
+            self.simulator.stop()
+            self.simulator = None
+
+    def _close_link(self) -> None:
+        self._stop.set()
+        if self._pump is not None:
+            self._pump.join(2.0)
+            self._pump = None
+        if self.link is not None:
+            with contextlib.suppress(FieldCalError):
+                self.link.close()
+            self.link = None
+        self.last_state = LinkState.CLOSED
+
+    # ------------------------------------------------------------------ data flow
+    def add_recorder(self, sink) -> None:
+        """``sink(events)`` is called from the pump thread with every batch received."""
+        self._recorders.append(sink)
+
+    def remove_recorder(self, sink) -> None:
+        if sink in self._recorders:
+            self._recorders.remove(sink)
+
+    def start_capture(self, capture: PostureCapture) -> None:
+        """Feed ``capture`` with events whose strobe is after now (the array is in place)."""
+        with self._capture_lock:
+            self._capture = capture
+            self._capture_since_ticks = self._device_now_ticks()
+
+    def stop_capture(self) -> PostureCapture | None:
+        with self._capture_lock:
+            capture, self._capture = self._capture, None
+        return capture
+
+    def _device_now_ticks(self) -> int | None:
+        if self.simulator is not None:
+            return self.simulator.now_ticks()
+        return None  # a real front end: the first batch after now is taken as it comes
+
+    def set_simulated_posture(self, world_from_array) -> None:
+        """Demo only: move the simulated array (what a crew does by hand)."""
+        if self.link is None:
+            return
+        rotvec = Rotation.from_matrix(world_from_array.rotation).as_rotvec()
+        self.link.set_posture(rotvec, world_from_array.translation)
+
+    def _run(self) -> None:
+        link = self.link
+        while not self._stop.is_set() and link is not None:
+            try:
+                item = link.get(timeout=0.05)
+            except FieldCalError as error:  # the link was closed under us
+                log.info("link pump stopped: %s", error)
+                return
+            if item is None:
+                continue
+            if isinstance(item, EventBatch):
+                events = item.events
+                for sink in list(self._recorders):
+                    try:
+                        sink(events)
+                    except Exception:
+                        log.exception("raw-event recorder failed")
+                with self._capture_lock:
+                    capture = self._capture
+                    since = self._capture_since_ticks
+                if capture is not None:
+                    chosen = events if since is None else events[events["t0"] >= since]
+                    if len(chosen):
+                        capture.add(chosen)
+                with self._pending_lock:
+                    self._pending.append(events)
+            elif isinstance(item, LinkGap):
+                with self._capture_lock:
+                    if self._capture is not None:
+                        self._capture.note_gap(item.start, item.end)
+                self.gap.emit(item.start, item.end, item.reason)
+            elif isinstance(item, StateChanged):
+                self.last_state = item.state
+                status, headline = STATE_WORDS.get(item.state, ("idle", str(item.state)))
+                self.state_changed.emit(status, headline, item.detail)
+            elif isinstance(item, MessageReceived):
+                pass  # status heartbeats show up in the statistics
+
+    def _publish(self) -> None:
+        """Timer on the GUI thread: hand the live traces and the statistics to the pages."""
+        if self.link is None:
+            return
+        with self._pending_lock:
+            pending, self._pending = self._pending, []
+        if pending and self.tick_hz:
+            self.live.emit(live_angles(np.concatenate(pending), self.tick_hz))
+        stats = self.link.statistics()
+        info = stats.device_info
+        self.summary.emit(
+            LinkSummary(
+                state=stats.state,
+                detail=stats.detail,
+                url=stats.url,
+                events_per_s=stats.events_per_s,
+                channel_rates=dict(stats.channel_rates),
+                parse_errors=dict(stats.parse_errors),
+                events_dropped=stats.events_dropped + stats.device_events_dropped,
+                reconnects=stats.reconnects,
+                gaps=len(stats.gaps),
+                seconds_since_data=stats.seconds_since_data,
+                device=f"{info.model} · {info.serial_number} · firmware {info.firmware}"
+                if info
+                else "",
+                tick_hz=info.tick_hz if info else None,
+            )
+        )
+
+    def shutdown(self) -> None:
+        self.timer.stop()
+        self.disconnect()
+        time.sleep(0)
