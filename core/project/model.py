@@ -36,6 +36,7 @@ from core.probe import ProbeCalibration, calibrate_probe
 from core.project.rawevents import RawEvents
 from core.resection import DEFAULT_SIGMA, ResectionResult
 from core.transmitter import Transmitter
+from core.units import DisplayUnits
 
 PARAMETER_SOURCES = ("factory file", "entered", "calibrated")
 _AVERAGING_OPTIONS = frozenset(inspect.signature(average_sweeps).parameters) - {
@@ -50,8 +51,6 @@ _PROBE_OPTIONS = frozenset(inspect.signature(calibrate_probe).parameters) - {
     "tx",
     "array",
 }
-LENGTH_UNITS = ("mm", "m")
-ANGLE_UNITS = ("deg", "gon", "arcsec", "rad")
 SIGMA_SOURCES = ("capture", "fixed")
 
 
@@ -84,13 +83,16 @@ class Metadata:
     operator: str = ""
     instruments: tuple[Instrument, ...] = ()
     notes: str = ""
-    length_unit: str = "m"  # how the GUI and reports show lengths (core works in mm)
-    angle_unit: str = "deg"
+    length_unit: str = "m"  # how the GUI and reports show numbers (core.units.DisplayUnits;
+    angle_unit: str = "deg"  # core itself works in mm and rad)
 
     def __post_init__(self) -> None:
-        _check_choice(self.length_unit, LENGTH_UNITS, "length unit")
-        _check_choice(self.angle_unit, ANGLE_UNITS, "angle unit")
+        DisplayUnits(self.length_unit, self.angle_unit)  # its check: mm or m; deg, gon, arcsec
         object.__setattr__(self, "instruments", tuple(self.instruments))
+
+    @property
+    def display_units(self) -> DisplayUnits:
+        return DisplayUnits(self.length_unit, self.angle_unit)
 
 
 # ---------------------------------------------------------------------------- instruments

@@ -177,3 +177,12 @@ def test_snapshots_taken_while_another_thread_changes_the_project_are_consistent
     finally:
         stop.set()
         worker.join()
+
+
+def test_display_units_are_those_the_gui_knows():
+    metadata = model.Metadata(length_unit="mm", angle_unit="gon")
+    assert metadata.display_units.angle == "gon"
+    with pytest.raises(InputError, match="angle unit"):
+        model.Metadata(angle_unit="rad")  # core's unit, not one to show a crew
+    with pytest.raises(InputError, match="length unit"):
+        model.Metadata(length_unit="ft")
