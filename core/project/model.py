@@ -1,0 +1,943 @@
+"""The in-memory project: immutable records, one mutable holder, an append-only log.
+
+Records are frozen dataclasses. A :class:`Project` holds one immutable
+:class:`ProjectState`; every change builds a new state (sharing all unchanged records) and
+appends a :class:`LogEntry` saying who did what and when (UTC). So :meth:`Project.snapshot`
+is free — it returns the current state — and the GUI hands it to its I/O thread to save
+while the crew keeps working; the next change simply makes another state.
+
+Raw events never live here: a posture holds a :class:`~core.project.rawevents.RawEvents`
+handle (in the spool while capturing, in the project file once saved).
+"""
+
+from __future__ import annotations
+
+import getpass
+import hashlib
+import inspect
+import socket
+import threading
+import uuid
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass, field, replace
+from datetime import UTC, datetime
+from types import MappingProxyType
+
+import numpy as np
+
+from core import helmert, network
+from core.array import ReceiverArray
+from core.capture import AveragedAngles, average_sweeps
+from core.capture.events import EventBlock
+from core.control_points import ControlPointSet, read_control_points
+from core.errors import InputError
+from core.points import PostureSet
+from core.probe import ProbeCalibration, calibrate_probe
+from core.project.rawevents import RawEvents
+from core.resection import DEFAULT_SIGMA, ResectionResult
+from core.transmitter import Transmitter
+from core.units import DisplayUnits
+
+PARAMETER_SOURCES = ("factory file", "entered", "calibrated")
+_AVERAGING_OPTIONS = frozenset(inspect.signature(average_sweeps).parameters) - {
+    "events",
+    "tick_hz",
+    "receiver_ids",
+    "transmitter_id",
+}
+_POINT_OPTIONS = frozenset({"position_sigma", "alpha", "apriori"})
+_PROBE_OPTIONS = frozenset(inspect.signature(calibrate_probe).parameters) - {
+    "postures",
+    "tx",
+    "array",
+}
+SIGMA_SOURCES = ("capture", "fixed")
+
+
+def utc_now() -> str:
+    """The current time as ISO 8601 UTC with milliseconds, e.g. 2026-12-14T17:11:00.123Z."""
+    return datetime.now(UTC).isoformat(timespec="milliseconds").replace("+00:00", "Z")
+
+
+def _check_choice(value: str, choices: tuple[str, ...], what: str) -> None:
+    if value not in choices:
+        raise InputError(f"Unknown {what} {value!r}; use one of {', '.join(choices)}.")
+
+
+# ---------------------------------------------------------------------------- metadata
+@dataclass(frozen=True)
+class Instrument:
+    """One instrument of the set-up (transmitter, receiver array, total station, …)."""
+
+    role: str
+    model: str = ""
+    serial: str = ""
+
+
+@dataclass(frozen=True)
+class Metadata:
+    """Site metadata, shown on every report."""
+
+    project_name: str = ""
+    site: str = ""
+    operator: str = ""
+    instruments: tuple[Instrument, ...] = ()
+    notes: str = ""
+    length_unit: str = "m"  # how the GUI and reports show numbers (core.units.DisplayUnits;
+    angle_unit: str = "deg"  # core itself works in mm and rad)
+
+    def __post_init__(self) -> None:
+        DisplayUnits(self.length_unit, self.angle_unit)  # its check: mm or m; deg, gon, arcsec
+        object.__setattr__(self, "instruments", tuple(self.instruments))
+
+    @property
+    def display_units(self) -> DisplayUnits:
+        return DisplayUnits(self.length_unit, self.angle_unit)
+
+
+# ---------------------------------------------------------------------------- instruments
+@dataclass(frozen=True, eq=False)
+class ParameterUncertainty:
+    """Covariance of named parameters, e.g. 001's (phi1, phi2, theta_off, delta_z) in
+    rad and mm, as a factory certificate or a network calibration gives it."""
+
+    names: tuple[str, ...]
+    covariance: np.ndarray
+
+    def __post_init__(self) -> None:
+        cov = np.array(self.covariance, dtype=float)
+        k = len(self.names)
+        if cov.shape != (k, k):
+            raise InputError(f"A covariance of {k} parameters must be {k}×{k}; got {cov.shape}.")
+        if not np.all(np.isfinite(cov)) or not np.allclose(cov, cov.T, rtol=1e-9, atol=0):
+            raise InputError("A parameter covariance must be finite and symmetric.")
+        if k and np.linalg.eigvalsh(cov).min() < -1e-12 * max(np.abs(cov).max(), 1e-300):
+            raise InputError("A parameter covariance must be positive semi-definite.")
+        cov.flags.writeable = False
+        object.__setattr__(self, "names", tuple(self.names))
+        object.__setattr__(self, "covariance", cov)
+
+    @property
+    def std(self) -> np.ndarray:
+        return np.sqrt(np.diag(self.covariance))
+
+
+@dataclass(frozen=True, eq=False)
+class TransmitterRecord:
+    """A transmitter of the set-up with where its internal parameters came from."""
+
+    id: str
+    transmitter: Transmitter
+    source: str  # "factory file", "entered" or "calibrated"
+    source_file: str = ""  # factory file name, or the calibration the parameters came from
+    source_sha256: str = ""
+    uncertainty: ParameterUncertainty | None = None
+    channel: int = 0  # its ID on the shared optical channel (events' "transmitter" field)
+    serial: str = ""
+    notes: str = ""
+
+    def __post_init__(self) -> None:
+        _check_choice(self.source, PARAMETER_SOURCES, "parameter source")
+
+
+@dataclass(frozen=True)
+class SolveSettings:
+    """How a posture's raw events became its result — enough to do it again.
+
+    ``sigma_source="capture"`` weights each angle by its standard error from averaging;
+    ``"fixed"`` uses ``sigma`` (rad) for all. The resection options are those of
+    :func:`core.resection.resect`; ``averaging`` holds the options given to the averaging.
+    """
+
+    sigma_source: str = "capture"
+    sigma: float = DEFAULT_SIGMA
+    method: str = "so3"
+    initial: str = "auto"
+    scale_by_variance_factor: bool = True
+    reject_gross_errors: bool = False
+    alpha: float = 0.001
+    penalty: float = 1e8
+    max_evaluations: int = 200
+    averaging: Mapping = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        _check_choice(self.sigma_source, SIGMA_SOURCES, "sigma source")
+        _check_choice(self.method, ("so3", "paper"), "resection method")
+        _check_choice(self.initial, ("auto", "linear", "p3p"), "initial estimate")
+        if not (np.isfinite(self.sigma) and self.sigma > 0):
+            raise InputError("The angle sigma must be a positive number of radians.")
+        unknown = sorted(set(self.averaging) - _AVERAGING_OPTIONS)
+        if unknown:
+            raise InputError(f"Unknown averaging option(s): {', '.join(unknown)}.")
+        averaging = dict(self.averaging)
+        if "noted_gaps" in averaging:  # stored as tuples, compared as tuples
+            averaging["noted_gaps"] = tuple(tuple(map(float, g)) for g in averaging["noted_gaps"])
+        object.__setattr__(self, "averaging", MappingProxyType(averaging))
+
+    def resect_options(self) -> dict:
+        return {
+            "method": self.method,
+            "initial": self.initial,
+            "scale_by_variance_factor": self.scale_by_variance_factor,
+            "reject_gross_errors": self.reject_gross_errors,
+            "alpha": self.alpha,
+            "penalty": self.penalty,
+            "max_evaluations": self.max_evaluations,
+        }
+
+
+@dataclass(frozen=True, eq=False)
+class Posture:
+    """One capture of the array in one position: raw events, how they were solved, results."""
+
+    id: str
+    transmitter_id: str
+    array_id: str
+    events: RawEvents
+    settings: SolveSettings
+    averaged: AveragedAngles | None = None  # the averaged scan angles of the capture
+    resection: ResectionResult | None = None
+    captured_utc: str = ""
+    label: str = ""
+    excluded: bool = False  # left out of its point's estimate by the user
+    notes: str = ""
+
+
+@dataclass(frozen=True, eq=False)
+class ArrayRecord:
+    """A receiver array: its geometry, how its receivers appear in the events, and its
+    probe calibration with the postures that gave it."""
+
+    id: str
+    array: ReceiverArray
+    receiver_ids: tuple[int, ...]  # the events' receiver ID of each receiver, array order
+    source: str = "entered"
+    source_file: str = ""
+    source_sha256: str = ""
+    serial: str = ""
+    probe_calibration: ProbeCalibration | None = None
+    calibration_postures: tuple[Posture, ...] = ()
+    # The geometry the calibration postures were solved with, when the calibration then
+    # replaced ``array`` by the calibrated one (000 Table 2 frame); None: ``array`` itself.
+    calibration_array: ReceiverArray | None = None
+    calibration_options: Mapping = field(default_factory=dict)  # of calibrate_probe
+    notes: str = ""
+
+    def __post_init__(self) -> None:
+        _check_choice(self.source, PARAMETER_SOURCES, "array source")
+        unknown = sorted(set(self.calibration_options) - _PROBE_OPTIONS)
+        if unknown:
+            raise InputError(f"Unknown probe-calibration option(s): {', '.join(unknown)}.")
+        object.__setattr__(
+            self, "calibration_options", MappingProxyType(dict(self.calibration_options))
+        )
+        ids = tuple(int(i) for i in self.receiver_ids)
+        if len(ids) != len(self.array):
+            raise InputError(
+                f"{len(ids)} receiver IDs were given for an array of {len(self.array)}."
+            )
+        if len(set(ids)) != len(ids):
+            raise InputError("Each receiver of an array needs its own receiver ID.")
+        object.__setattr__(self, "receiver_ids", ids)
+        object.__setattr__(self, "calibration_postures", tuple(self.calibration_postures))
+
+    def geometry_of(self, posture: Posture) -> ReceiverArray:
+        """The array geometry a posture of this array was (and is re-)solved with."""
+        calibrating = any(p.id == posture.id for p in self.calibration_postures)
+        if calibrating and self.calibration_array is not None:
+            return self.calibration_array
+        return self.array
+
+
+@dataclass(frozen=True, eq=False)
+class MeasuredPoint:
+    """A point the probe was held on, from one or more postures."""
+
+    id: str
+    name: str
+    postures: tuple[Posture, ...] = ()
+    estimate: PostureSet | None = None  # the combined estimate of its included postures
+    description: str = ""
+    estimate_options: Mapping = field(default_factory=dict)  # of core.points.combine_postures
+
+    def __post_init__(self) -> None:
+        if not self.name.strip():
+            raise InputError("A measured point needs a name.")
+        unknown = sorted(set(self.estimate_options) - _POINT_OPTIONS)
+        if unknown:
+            raise InputError(f"Unknown point-estimate option(s): {', '.join(unknown)}.")
+        object.__setattr__(self, "postures", tuple(self.postures))
+        object.__setattr__(self, "estimate_options", MappingProxyType(dict(self.estimate_options)))
+
+    @property
+    def included(self) -> tuple[Posture, ...]:
+        """The postures that take part in the estimate (not excluded, solved)."""
+        return tuple(p for p in self.postures if not p.excluded and p.resection is not None)
+
+    def posture(self, posture_id: str) -> Posture:
+        for p in self.postures:
+            if p.id == posture_id:
+                return p
+        raise InputError(f"Point {self.name} has no posture {posture_id}.")
+
+
+@dataclass(frozen=True, eq=False)
+class ControlPointRecord:
+    """Control points from the total station, with the file they came from."""
+
+    id: str
+    points: ControlPointSet
+    source_file: str = ""  # the file's name as imported
+    source_sha256: str = ""  # of the file's bytes, so the report can name exactly which
+    imported_utc: str = ""
+    notes: str = ""
+
+
+_DOCK_OPTIONS = frozenset(inspect.signature(helmert.estimate).parameters) - {
+    "source",
+    "target",
+    "scale",
+    "ids",
+    "use",
+}
+
+
+@dataclass(frozen=True)
+class DockingSettings:
+    """How a docking was solved: the scale (True: estimated, False: 1, a number: held) and
+    keyword options of :func:`core.helmert.dock` (robust, alpha, lock, covariances …)."""
+
+    scale: bool | float = True
+    options: Mapping = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        unknown = sorted(set(self.options) - _DOCK_OPTIONS)
+        if unknown:
+            raise InputError(f"Unknown docking option(s): {', '.join(unknown)}.")
+        object.__setattr__(self, "options", MappingProxyType(dict(self.options)))
+
+
+@dataclass(frozen=True, eq=False)
+class DockingRecord:
+    """A docking of the transmitter to control points: the inputs as solved, the settings,
+    and the estimate (parameters, covariance, per-point residuals and use, check table).
+
+    ``source`` holds the transmitter-frame points as they were docked (with covariances), so
+    that the docking can be solved again exactly; ``point_ids`` says which measured point
+    each came from; ``use`` maps point IDs to "docking", "check" or "off".
+    """
+
+    id: str
+    control_points_id: str
+    source: ControlPointSet
+    use: Mapping[str, str]
+    settings: DockingSettings
+    estimate: object | None = None
+    point_ids: Mapping[str, str] = field(default_factory=dict)
+    solved_utc: str = ""
+    label: str = ""
+    notes: str = ""
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "use", MappingProxyType(dict(self.use)))
+        object.__setattr__(self, "point_ids", MappingProxyType(dict(self.point_ids)))
+
+
+_NETWORK_OPTIONS = frozenset(inspect.signature(network.calibrate_network).parameters) - {
+    "problem",
+    "initial",
+    "swarm",
+    "search_box",
+}
+
+
+@dataclass(frozen=True)
+class NetworkSettings:
+    """Keyword options of :func:`core.network.calibrate_network` (algorithm, form, jacobian,
+    scale_by_variance_factor, allow_weak, max_evaluations, rng seed)."""
+
+    options: Mapping = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        unknown = sorted(set(self.options) - _NETWORK_OPTIONS)
+        if unknown:
+            raise InputError(f"Unknown network-calibration option(s): {', '.join(unknown)}.")
+        rng = self.options.get("rng", 0)
+        if rng is not None and not isinstance(rng, int):
+            raise InputError("A stored network calibration needs an integer seed (rng).")
+        object.__setattr__(self, "options", MappingProxyType(dict(self.options)))
+
+
+@dataclass(frozen=True, eq=False)
+class NetworkRecord:
+    """A network calibration: the problem it was solved from (transmitters, angles, sigmas,
+    distances, known points, what was estimated), the settings, and the result.
+    ``postures`` names the postures whose captures gave the angles, if any."""
+
+    id: str
+    problem: network.NetworkProblem
+    settings: NetworkSettings
+    calibration: object | None = None
+    postures: tuple[str, ...] = ()
+    solved_utc: str = ""
+    label: str = ""
+    notes: str = ""
+
+
+@dataclass(frozen=True)
+class LogEntry:
+    """One thing the user did: when (UTC), who, on which computer, what, to what."""
+
+    time_utc: str
+    user: str
+    host: str
+    action: str
+    target: str = ""
+    detail: str = ""
+
+
+# ---------------------------------------------------------------------------- the state
+COLLECTIONS = ("transmitters", "arrays", "points", "control_points", "dockings", "networks")
+
+
+@dataclass(frozen=True, eq=False)
+class ProjectState:
+    """Everything a project holds, immutable. Collections map record id → record in the
+    order the records were made."""
+
+    project_id: str
+    created_utc: str
+    metadata: Metadata = field(default_factory=Metadata)
+    transmitters: Mapping[str, TransmitterRecord] = field(default_factory=dict)
+    arrays: Mapping[str, ArrayRecord] = field(default_factory=dict)
+    points: Mapping[str, MeasuredPoint] = field(default_factory=dict)
+    control_points: Mapping[str, ControlPointRecord] = field(default_factory=dict)
+    dockings: Mapping[str, DockingRecord] = field(default_factory=dict)
+    networks: Mapping[str, NetworkRecord] = field(default_factory=dict)
+    log: tuple[LogEntry, ...] = ()
+    next_ids: Mapping[str, int] = field(default_factory=dict)
+    revision: int = 0
+
+    def __post_init__(self) -> None:
+        for name in (*COLLECTIONS, "next_ids"):
+            object.__setattr__(self, name, MappingProxyType(dict(getattr(self, name))))
+        object.__setattr__(self, "log", tuple(self.log))
+
+    def postures(self) -> Iterator[tuple[str, Posture]]:
+        """Every posture with the id of its owner (a point or, for calibration, an array)."""
+        for array in self.arrays.values():
+            for p in array.calibration_postures:
+                yield array.id, p
+        for point in self.points.values():
+            for p in point.postures:
+                yield point.id, p
+
+    def find_posture(self, posture_id: str) -> tuple[str, Posture]:
+        for owner, p in self.postures():
+            if p.id == posture_id:
+                return owner, p
+        raise InputError(f"The project has no posture {posture_id}.")
+
+    def raw_event_blocks(self) -> dict[str, RawEvents]:
+        return {p.events.block_id: p.events for _, p in self.postures()}
+
+    @property
+    def event_count(self) -> int:
+        return sum(p.events.count for _, p in self.postures())
+
+
+def _record_id(prefix: str, counters: dict) -> str:
+    n = counters.get(prefix, 0) + 1
+    counters[prefix] = n
+    return f"{prefix}-{n:04d}"
+
+
+# ---------------------------------------------------------------------------- the holder
+class Project:
+    """The project a session works on. Change it only through its methods (each one is
+    logged); read it through :meth:`snapshot` or the properties.
+
+    ``spool`` (an :class:`~core.project.spool.EventSpool`) is where raw events handed in as
+    :class:`EventBlock` are put, so they leave RAM; without one they stay in memory.
+    """
+
+    def __init__(self, state: ProjectState, *, user: str | None = None, spool=None):
+        self._state = state
+        self._lock = threading.RLock()
+        self.user = user or _current_user()
+        self.host = socket.gethostname()
+        self.spool = spool
+        self.saved_revision = state.revision
+
+    @classmethod
+    def new(cls, metadata: Metadata | None = None, *, user=None, spool=None) -> Project:
+        state = ProjectState(uuid.uuid4().hex, utc_now(), metadata or Metadata())
+        project = cls(state, user=user, spool=spool)
+        project.saved_revision = -1  # never saved
+        project._commit(state, "create project", "", metadata.project_name if metadata else "")
+        return project
+
+    # ------------------------------------------------------------ reading
+    def snapshot(self) -> ProjectState:
+        """The current state: immutable, safe to hand to another thread."""
+        return self._state
+
+    @property
+    def state(self) -> ProjectState:
+        return self._state
+
+    @property
+    def revision(self) -> int:
+        return self._state.revision
+
+    @property
+    def dirty(self) -> bool:
+        """True when there are changes since the last save (or it was never saved)."""
+        return self._state.revision != self.saved_revision
+
+    # ------------------------------------------------------------ bookkeeping
+    def _commit(self, state: ProjectState, action: str, target: str, detail: str = "") -> None:
+        entry = LogEntry(utc_now(), self.user, self.host, action, target, detail)
+        self._state = replace(state, log=(*state.log, entry), revision=state.revision + 1)
+
+    def _update(self, collection: str, record, action: str, detail: str = "", **extra) -> None:
+        with self._lock:
+            state = self._state
+            records = dict(getattr(state, collection))
+            records[record.id] = record
+            self._commit(
+                replace(state, **{collection: records}, **extra), action, record.id, detail
+            )
+
+    def _new_id(self, prefix: str) -> tuple[str, dict]:
+        counters = dict(self._state.next_ids)
+        return _record_id(prefix, counters), counters
+
+    def log(self, action: str, target: str = "", detail: str = "") -> None:
+        """Record something the user did that changes no record (an export, a report)."""
+        with self._lock:
+            self._commit(self._state, action, target, detail)
+
+    def mark_saved(self, revision: int, path, blocks) -> None:
+        """After a successful save of the snapshot at ``revision`` to ``path``: re-point the
+        saved raw-event handles at the file (so the spool may go) and clear ``dirty`` if
+        nothing changed since."""
+        with self._lock:
+            self._relocate(path, set(blocks))
+            self.saved_revision = revision
+
+    def _relocate(self, path, blocks: set[str]) -> None:
+        def moved(p: Posture) -> Posture:
+            if p.events.block_id in blocks:
+                return replace(p, events=p.events.in_file(path))
+            return p
+
+        state = self._state
+        arrays = {
+            k: replace(a, calibration_postures=tuple(moved(p) for p in a.calibration_postures))
+            for k, a in state.arrays.items()
+        }
+        points = {
+            k: replace(pt, postures=tuple(moved(p) for p in pt.postures))
+            for k, pt in state.points.items()
+        }
+        # Same content, same revision: relocating is not a change the user made.
+        self._state = replace(state, arrays=arrays, points=points)
+
+    # ------------------------------------------------------------ metadata
+    def set_metadata(self, **changes) -> Metadata:
+        with self._lock:
+            metadata = replace(self._state.metadata, **changes)
+            detail = ", ".join(sorted(changes))
+            self._commit(replace(self._state, metadata=metadata), "edit metadata", "", detail)
+            return metadata
+
+    # ------------------------------------------------------------ transmitters
+    def add_transmitter(self, transmitter: Transmitter, source: str, **fields) -> TransmitterRecord:
+        with self._lock:
+            record_id, counters = self._new_id("tx")
+            record = TransmitterRecord(record_id, transmitter, source, **fields)
+            detail = f"{transmitter.name or 'unnamed'} from {source}"
+            self._update("transmitters", record, "add transmitter", detail, next_ids=counters)
+            return record
+
+    def update_transmitter(self, transmitter_id: str, **changes) -> TransmitterRecord:
+        with self._lock:
+            record = replace(self._get("transmitters", transmitter_id), **changes)
+            self._update("transmitters", record, "edit transmitter", ", ".join(sorted(changes)))
+            return record
+
+    def remove_transmitter(self, transmitter_id: str) -> None:
+        with self._lock:
+            self._get("transmitters", transmitter_id)
+            users = [p.id for _, p in self._state.postures() if p.transmitter_id == transmitter_id]
+            if users:
+                raise InputError(
+                    f"Transmitter {transmitter_id} is used by {len(users)} posture(s).",
+                    "Remove those postures first, or keep the transmitter.",
+                )
+            self._remove("transmitters", transmitter_id, "remove transmitter")
+
+    # ------------------------------------------------------------ arrays
+    def add_array(
+        self, array: ReceiverArray, receiver_ids=None, source: str = "entered", **fields
+    ) -> ArrayRecord:
+        ids = tuple(range(len(array))) if receiver_ids is None else tuple(receiver_ids)
+        with self._lock:
+            record_id, counters = self._new_id("array")
+            record = ArrayRecord(record_id, array, ids, source, **fields)
+            detail = f"{len(array)} receivers from {source}"
+            self._update("arrays", record, "add receiver array", detail, next_ids=counters)
+            return record
+
+    def set_probe_calibration(
+        self,
+        array_id: str,
+        calibration: ProbeCalibration,
+        postures=(),
+        calibrated_array: ReceiverArray | None = None,
+        options=None,
+    ) -> ArrayRecord:
+        """Store a probe calibration, the postures it was solved from (and the options of
+        :func:`core.probe.calibrate_probe`), and optionally the array re-expressed in the
+        000 Table 2 frame it produced — the geometry used so far is then kept as
+        ``calibration_array``."""
+        with self._lock:
+            record = self._get("arrays", array_id)
+            postures = tuple(self._posture_from(p) for p in postures)
+            for p in postures:
+                self._check_posture(p, array_id=array_id)
+            changes = {
+                "probe_calibration": calibration,
+                "calibration_postures": postures,
+                "calibration_options": dict(options or {}),
+            }
+            if calibrated_array is not None:
+                changes.update(
+                    array=calibrated_array, source="calibrated", calibration_array=record.array
+                )
+            record = replace(record, **changes)
+            self._update("arrays", record, "calibrate probe", f"{len(postures)} postures")
+            return record
+
+    def replace_probe_calibration(
+        self, array_id: str, calibration: ProbeCalibration, options=None
+    ) -> ArrayRecord:
+        """Accept a probe calibration re-solved from the stored calibration postures."""
+        with self._lock:
+            changes = {"probe_calibration": calibration}
+            if options is not None:
+                changes["calibration_options"] = dict(options)
+            record = replace(self._get("arrays", array_id), **changes)
+            self._update(
+                "arrays",
+                record,
+                "re-solve probe calibration",
+                _options_text(changes.get("calibration_options", {})),
+            )
+            return record
+
+    # ------------------------------------------------------------ points and postures
+    def add_point(self, name: str, description: str = "") -> MeasuredPoint:
+        with self._lock:
+            self._check_unique_name(name)
+            record_id, counters = self._new_id("point")
+            point = MeasuredPoint(record_id, name.strip(), (), None, description)
+            self._update("points", point, "add point", point.name, next_ids=counters)
+            return point
+
+    def rename_point(self, point_id: str, name: str) -> MeasuredPoint:
+        with self._lock:
+            point = self._get("points", point_id)
+            self._check_unique_name(name, except_id=point_id)
+            renamed = replace(point, name=name.strip())
+            self._update("points", renamed, "rename point", f"{point.name} → {renamed.name}")
+            return renamed
+
+    def remove_point(self, point_id: str) -> None:
+        with self._lock:
+            self._get("points", point_id)
+            self._remove("points", point_id, "remove point")
+
+    def new_posture(
+        self,
+        *,
+        transmitter_id: str,
+        array_id: str,
+        events: EventBlock | RawEvents,
+        settings: SolveSettings | None = None,
+        averaged=None,
+        resection: ResectionResult | None = None,
+        captured_utc: str | None = None,
+        label: str = "",
+    ) -> Posture:
+        """A posture record with a fresh id (not yet in the project): for
+        :meth:`add_posture` or :meth:`set_probe_calibration`."""
+        with self._lock:
+            posture_id, counters = self._new_id("posture")
+            self._state = replace(self._state, next_ids=counters)
+            return Posture(
+                posture_id,
+                transmitter_id,
+                array_id,
+                self._raw(events),
+                settings or SolveSettings(),
+                averaged,
+                resection,
+                captured_utc or utc_now(),
+                label,
+            )
+
+    def add_posture(self, point_id: str, posture: Posture | None = None, **fields) -> Posture:
+        """Add a posture to a point: a :class:`Posture` from :meth:`new_posture`, or the
+        fields :meth:`new_posture` takes."""
+        with self._lock:
+            point = self._get("points", point_id)
+            if posture is None:
+                self._check_references(fields.get("transmitter_id"), fields.get("array_id"))
+                posture = self.new_posture(**fields)
+            posture = self._posture_from(posture)
+            self._check_posture(posture)
+            updated = replace(point, postures=(*point.postures, posture))
+            detail = f"{posture.id}, {posture.events.count} events"
+            self._update("points", updated, "add posture", detail)
+            return posture
+
+    def set_posture_excluded(self, point_id: str, posture_id: str, excluded: bool) -> Posture:
+        with self._lock:
+            point = self._get("points", point_id)
+            posture = replace(point.posture(posture_id), excluded=bool(excluded))
+            action = "exclude posture" if excluded else "include posture"
+            self._replace_posture(point, posture, action)
+            return posture
+
+    def replace_posture_solution(
+        self, point_id: str, posture_id: str, *, settings: SolveSettings, averaged, resection
+    ) -> Posture:
+        """Accept a re-solve (see :mod:`core.project.review`): the posture's stored result
+        and settings are replaced; its raw events stay as they are."""
+        with self._lock:
+            point = self._get("points", point_id)
+            posture = replace(
+                point.posture(posture_id), settings=settings, averaged=averaged, resection=resection
+            )
+            self._replace_posture(point, posture, "re-solve posture", _settings_text(settings))
+            return posture
+
+    def remove_posture(self, point_id: str, posture_id: str) -> None:
+        with self._lock:
+            point = self._get("points", point_id)
+            point.posture(posture_id)
+            kept = tuple(p for p in point.postures if p.id != posture_id)
+            self._update("points", replace(point, postures=kept), "remove posture", posture_id)
+
+    def set_point_estimate(self, point_id: str, estimate, options=None) -> MeasuredPoint:
+        """Store the combined estimate of a point (``options``: those it was combined with,
+        of :func:`core.points.combine_postures`)."""
+        with self._lock:
+            changes = {"estimate": estimate}
+            if options is not None:
+                changes["estimate_options"] = dict(options)
+            point = replace(self._get("points", point_id), **changes)
+            self._update("points", point, "estimate point", point.name)
+            return point
+
+    # ------------------------------------------------------------ control points, dockings
+    def import_control_points(self, path, **options) -> ControlPointRecord:
+        """Read a total-station file (CSV, TXT, GSI; see :mod:`core.control_points`) and keep
+        its points with the file's name and SHA-256. ``options`` go to the reader."""
+        from pathlib import Path
+
+        path = Path(path)
+        points = read_control_points(path, **options)
+        digest = hashlib.sha256(path.read_bytes()).hexdigest()
+        return self.add_control_points(points, source_file=path.name, source_sha256=digest)
+
+    def add_control_points(self, points: ControlPointSet, **fields) -> ControlPointRecord:
+        if not isinstance(points, ControlPointSet):
+            raise InputError("Control points must be a ControlPointSet.")
+        fields.setdefault("imported_utc", utc_now())
+        detail = f"{len(points)} points from {fields.get('source_file') or 'entry'}"
+        return self.add_record(
+            "control_points",
+            lambda record_id: ControlPointRecord(record_id, points, **fields),
+            "import control points",
+            detail,
+        )
+
+    def add_docking(
+        self,
+        control_points_id: str,
+        source: ControlPointSet,
+        *,
+        use=None,
+        settings: DockingSettings | None = None,
+        estimate=None,
+        point_ids=None,
+        label: str = "",
+    ) -> DockingRecord:
+        """Dock ``source`` (transmitter-frame points) to a control-point record; solved here
+        with :func:`core.project.solve.solve_docking` unless ``estimate`` is given."""
+        from core.project.solve import solve_docking
+
+        settings = settings or DockingSettings()
+        with self._lock:
+            target = self._get("control_points", control_points_id)
+            draft = DockingRecord(
+                "", control_points_id, source, dict(use or {}), settings, None, point_ids or {}
+            )
+            estimate = estimate if estimate is not None else solve_docking(draft, target.points)
+            record = self.add_record(
+                "dockings",
+                lambda record_id: replace(
+                    draft, id=record_id, estimate=estimate, solved_utc=utc_now(), label=label
+                ),
+                "dock to control points",
+                f"{control_points_id}, {len(source)} points",
+            )
+            return record
+
+    def replace_docking_solution(
+        self, docking_id: str, *, settings: DockingSettings, estimate, use=None
+    ) -> DockingRecord:
+        """Accept a re-solved docking (see :mod:`core.project.review`)."""
+        with self._lock:
+            record = self._get("dockings", docking_id)
+            changes = {"settings": settings, "estimate": estimate, "solved_utc": utc_now()}
+            if use is not None:
+                changes["use"] = dict(use)
+            updated = replace(record, **changes)
+            self._update("dockings", updated, "re-solve docking", f"scale {settings.scale}")
+            return updated
+
+    # ------------------------------------------------------------ networks
+    def add_network(
+        self,
+        problem: network.NetworkProblem,
+        *,
+        settings: NetworkSettings | None = None,
+        calibration=None,
+        postures=(),
+        label: str = "",
+    ) -> NetworkRecord:
+        """Keep a network calibration; solved here (:func:`core.project.solve.solve_network`)
+        unless ``calibration`` is given."""
+        from core.project.solve import solve_network
+
+        settings = settings or NetworkSettings()
+        draft = NetworkRecord("", problem, settings, None, tuple(postures))
+        calibration = calibration if calibration is not None else solve_network(draft)
+        return self.add_record(
+            "networks",
+            lambda record_id: replace(
+                draft, id=record_id, calibration=calibration, solved_utc=utc_now(), label=label
+            ),
+            "calibrate network",
+            f"{len(problem.transmitters)} transmitters, {problem.angles.shape[1]} receivers",
+        )
+
+    def replace_network_solution(
+        self, network_id: str, *, settings: NetworkSettings, calibration
+    ) -> NetworkRecord:
+        with self._lock:
+            record = replace(
+                self._get("networks", network_id),
+                settings=settings,
+                calibration=calibration,
+                solved_utc=utc_now(),
+            )
+            self._update("networks", record, "re-solve network", _options_text(settings.options))
+            return record
+
+    # ------------------------------------------------------------ other collections
+    def add_record(self, collection: str, make, action: str, detail: str = ""):
+        """Add a record built by ``make(record_id)`` to ``control_points``, ``dockings`` or
+        ``networks`` (their record types come from the solvers that make them)."""
+        if collection not in ("control_points", "dockings", "networks"):
+            raise InputError(f"Unknown record collection {collection!r}.")
+        prefix = {"control_points": "cps", "dockings": "docking", "networks": "network"}
+        with self._lock:
+            record_id, counters = self._new_id(prefix[collection])
+            record = make(record_id)
+            self._update(collection, record, action, detail, next_ids=counters)
+            return record
+
+    def replace_record(self, collection: str, record, action: str, detail: str = ""):
+        with self._lock:
+            self._get(collection, record.id)
+            self._update(collection, record, action, detail)
+            return record
+
+    def remove_record(self, collection: str, record_id: str, action: str) -> None:
+        with self._lock:
+            self._get(collection, record_id)
+            self._remove(collection, record_id, action)
+
+    # ------------------------------------------------------------ helpers
+    def _get(self, collection: str, record_id: str):
+        try:
+            return getattr(self._state, collection)[record_id]
+        except KeyError:
+            raise InputError(f"The project has no {collection[:-1]} {record_id}.") from None
+
+    def _remove(self, collection: str, record_id: str, action: str) -> None:
+        records = dict(getattr(self._state, collection))
+        del records[record_id]
+        self._commit(replace(self._state, **{collection: records}), action, record_id)
+
+    def _replace_posture(self, point: MeasuredPoint, posture: Posture, action, detail="") -> None:
+        postures = tuple(posture if p.id == posture.id else p for p in point.postures)
+        self._update("points", replace(point, postures=postures), action, detail or posture.id)
+
+    def _check_unique_name(self, name: str, except_id: str | None = None) -> None:
+        taken = {p.name for p in self._state.points.values() if p.id != except_id}
+        if name.strip() in taken:
+            raise InputError(f"There is already a point named {name.strip()!r}.")
+
+    def _raw(self, events) -> RawEvents:
+        if isinstance(events, RawEvents):
+            return events
+        if not isinstance(events, EventBlock):
+            raise InputError("A posture's events must be an EventBlock or RawEvents.")
+        if self.spool is None:
+            return RawEvents.from_block(events)
+        writer = self.spool.begin(events.tick_hz, events.source, events.metadata)
+        writer.append(events.events)
+        return writer.finish()
+
+    def _posture_from(self, posture: Posture) -> Posture:
+        if not isinstance(posture, Posture):
+            raise InputError("Expected a Posture record (see Project.new_posture).")
+        return posture
+
+    def _check_references(self, transmitter_id, array_id) -> None:
+        if transmitter_id not in self._state.transmitters:
+            raise InputError(f"The posture names an unknown transmitter {transmitter_id}.")
+        if array_id not in self._state.arrays:
+            raise InputError(f"The posture names an unknown receiver array {array_id}.")
+
+    def _check_posture(self, posture: Posture, array_id: str | None = None) -> None:
+        state = self._state
+        self._check_references(posture.transmitter_id, posture.array_id)
+        if array_id is not None and posture.array_id != array_id:
+            raise InputError(f"Posture {posture.id} was captured with another array.")
+        if any(p.id == posture.id for _, p in state.postures()):
+            raise InputError(f"Posture {posture.id} is already in the project.")
+        if posture.events.block_id in state.raw_event_blocks():
+            raise InputError("These raw events already belong to another posture.")
+
+
+def _settings_text(settings: SolveSettings) -> str:
+    sigma = "capture σ" if settings.sigma_source == "capture" else f"σ = {settings.sigma:g} rad"
+    return f"{settings.method}, {sigma}, reject gross errors: {settings.reject_gross_errors}"
+
+
+def _options_text(options) -> str:
+    return ", ".join(f"{k}={v}" for k, v in sorted(options.items())) or "defaults"
+
+
+def _current_user() -> str:
+    try:
+        return getpass.getuser()
+    except (OSError, KeyError):  # no login name (a service, some containers)
+        return "unknown"
