@@ -544,6 +544,22 @@ class Project:
         # Same content, same revision: relocating is not a change the user made.
         self._state = replace(state, arrays=arrays, points=points)
 
+    def restore(self, earlier: ProjectState, undone: str) -> None:
+        """Undo: make the records of an ``earlier`` state of this project current again.
+
+        The log is append-only, so it keeps every entry and gains one saying what was
+        undone; record ids are never reused, so the id counters only move forward.
+        """
+        with self._lock:
+            state = self._state
+            if earlier.project_id != state.project_id:
+                raise InputError("Only a state of the same project can be restored.")
+            counters = dict(earlier.next_ids)
+            for key, value in state.next_ids.items():
+                counters[key] = max(value, counters.get(key, 0))
+            restored = replace(earlier, log=state.log, next_ids=counters, revision=state.revision)
+            self._commit(restored, "undo", "", undone)
+
     # ------------------------------------------------------------ metadata
     def set_metadata(self, **changes) -> Metadata:
         with self._lock:
@@ -618,6 +634,43 @@ class Project:
                 )
             record = replace(record, **changes)
             self._update("arrays", record, "calibrate probe", f"{len(postures)} postures")
+            return record
+
+    def set_calibration_postures(self, array_id: str, postures) -> ArrayRecord:
+        """Keep the probe-calibration postures captured so far, before there is a calibration
+        to accept, so that none is lost if the session ends. The array must not hold an
+        accepted calibration (start over with :meth:`clear_probe_calibration`)."""
+        with self._lock:
+            record = self._get("arrays", array_id)
+            if record.probe_calibration is not None:
+                raise InputError(
+                    f"Array {array_id} already has an accepted probe calibration.",
+                    "Start the probe calibration over to capture new postures.",
+                )
+            postures = tuple(self._posture_from(p) for p in postures)
+            for p in postures:
+                self._check_posture(p, array_id=array_id)
+            record = replace(record, calibration_postures=postures)
+            self._update("arrays", record, "keep calibration postures", f"{len(postures)} postures")
+            return record
+
+    def clear_probe_calibration(self, array_id: str) -> ArrayRecord:
+        """Start the probe calibration over: drop the calibration and its postures and go
+        back to the geometry the postures were solved with."""
+        with self._lock:
+            record = self._get("arrays", array_id)
+            geometry = record.calibration_array or record.array
+            source = "entered" if record.source == "calibrated" else record.source
+            record = replace(
+                record,
+                array=geometry,
+                source=source,
+                probe_calibration=None,
+                calibration_postures=(),
+                calibration_array=None,
+                calibration_options={},
+            )
+            self._update("arrays", record, "start probe calibration over")
             return record
 
     def replace_probe_calibration(
