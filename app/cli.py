@@ -184,13 +184,32 @@ def _simulate_device(args: argparse.Namespace) -> int:
     return 0
 
 
+def _gui(args: argparse.Namespace, demo: bool = False) -> int:
+    from app.gui import run
+
+    return run(demo=demo)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="fieldcal",
         description="Field calibration of rotary-laser (wMPS / iGPS) transmitters.",
     )
-    sub = parser.add_subparsers(dest="command", required=True)
-    demo = sub.add_parser("demo", help="simulate and solve the seed-000 posture test")
+    sub = parser.add_subparsers(dest="command")
+    gui = sub.add_parser("gui", help="open the desktop application (the default)")
+    gui.set_defaults(run=_gui)
+    demo = sub.add_parser(
+        "demo",
+        help="open the application on a ready demo project with the built-in simulator",
+        description="Open the application on a ready demo project: the seed-000 instruments "
+        "entered and the simulated receiver running. With --headless, run the same seed-000 "
+        "posture test without a window and print its self-verification table.",
+    )
+    demo.add_argument(
+        "--headless",
+        action="store_true",
+        help="no window: simulate, solve and print the 000 Table 4 style table",
+    )
     demo.add_argument("--seed", type=int, default=2020, help="random seed (default 2020)")
     demo.add_argument(
         "--seconds", type=_number(0, inclusive=False), default=2.0, help="capture per posture, s"
@@ -222,7 +241,7 @@ def build_parser() -> argparse.ArgumentParser:
         default=0.002,
         help="fraction of crossings mistimed by 2 µs",
     )
-    demo.set_defaults(run=_demo)
+    demo.set_defaults(run=lambda args: _demo(args) if args.headless else _gui(args, demo=True))
 
     sim = sub.add_parser(
         "simulate-device",
@@ -262,6 +281,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if args.command is None:
+        args.run = _gui
     try:
         return args.run(args)
     except FieldCalError as error:

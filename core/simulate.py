@@ -315,3 +315,56 @@ def simulate_sweep_events(
         np.uint8
     )
     return events.reshape(-1)
+
+
+# 000 Table 5: the transform from the single-station (RASS) frame to the total-station (RTS)
+# frame, read as position-vector angles in rad (the paper does not state the order), K the
+# scale factor; and Table 6's RTS coordinates of the 11 check points (mm).
+SEED000_TABLE5 = {
+    "translation_mm": (113526.6, 97152.5, 8704.9),
+    "angles_rad": (-0.0240148, -0.028201, 0.889006),
+    "scale": 0.99880,
+}
+SEED000_TABLE6_RTS = (
+    (106367.8, 103597.0, 10061.9),
+    (106166.7, 105443.3, 10060.8),
+    (106156.3, 106285.1, 10071.0),
+    (108045.9, 108595.1, 10092.2),
+    (109667.7, 107222.4, 10097.9),
+    (108026.8, 105480.6, 10086.4),
+    (112321.8, 104221.2, 10079.4),
+    (122829.8, 93402.2, 10026.6),
+    (126278.7, 96203.8, 10097.0),
+    (110704.1, 102478.5, 10061.2),
+    (110464.1, 105179.0, 10084.5),
+)
+
+
+def seed000_site_from_tx():
+    """000 Table 5 as a :class:`core.helmert_transform.Helmert` (``site_from_tx``)."""
+    from core.helmert_transform import Helmert
+
+    t = SEED000_TABLE5
+    return Helmert.from_parameters(
+        t["translation_mm"], t["angles_rad"], (t["scale"] - 1.0) * 1e6, convention="position_vector"
+    )
+
+
+def seed000_site_points() -> tuple[tuple[str, ...], np.ndarray, np.ndarray]:
+    """The 11 check points of 000 Table 6: IDs, site coordinates (RTS, mm) and where they lie
+    in the transmitter frame if Table 5 holds exactly (mm)."""
+    site = np.array(SEED000_TABLE6_RTS)
+    tx = seed000_site_from_tx().inverse().apply(site)
+    return tuple(str(k) for k in range(1, len(site) + 1)), site, tx
+
+
+def posture_on_point(point_tx: np.ndarray, posture: int) -> Pose:
+    """A posture of the seed-000 array with its probe on ``point_tx``: 000 Table 3's rotation
+    ``posture`` (0–3), turned about the transmitter's axis so that the array faces the
+    transmitter as it did on the nest point."""
+    from core.transmitter import rot_z
+
+    nest = np.array(SEED000_TABLE4_AVERAGE)
+    turn = np.arctan2(point_tx[1], point_tx[0]) - np.arctan2(nest[1], nest[0])
+    base = seed000_postures()[posture].rotation
+    return Pose(rot_z(turn) @ base, np.asarray(point_tx, dtype=float))

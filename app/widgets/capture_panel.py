@@ -72,7 +72,9 @@ class CapturePanel(QWidget):
         self.outcome = QLabel()
         self.outcome.setWordWrap(True)
         layout.addWidget(self.outcome)
-        self.capture_button.clicked.connect(lambda: self.capture_requested.emit(self.duration.value()))
+        self.capture_button.clicked.connect(
+            lambda: self.capture_requested.emit(self.duration.value())
+        )
         self.cancel_button.clicked.connect(self.cancel_requested.emit)
         for key in (Qt.Key.Key_Space, Qt.Key.Key_F5):
             shortcut = QShortcut(QKeySequence(key), self)
@@ -103,7 +105,9 @@ class CapturePanel(QWidget):
         fraction = 0.0 if duration <= 0 else min(1.0, elapsed / duration)
         self.progress.setValue(int(fraction * 1000))
         remaining = max(0.0, duration - elapsed)
-        self.progress.setFormat(f"Hold still — {remaining:.1f} s to go" if fraction < 1 else "solving…")
+        self.progress.setFormat(
+            f"Hold still — {remaining:.1f} s to go" if fraction < 1 else "solving…"
+        )
         self.gates.set_gates(gates_for_people(gates))
 
     def show_outcome(self, status: str, text: str) -> None:

@@ -63,6 +63,8 @@ class TransmitterEditor(QWidget):
         super().__init__(parent)
         self.angle_unit = "deg" if angle_unit == "arcsec" else angle_unit
         self.info: TransmitterFile | None = None
+        self.source_kind = "entered"  # "factory file" or "entered", as core.project records it
+        self.source_file = ""
         self._updating = False
         layout = QVBoxLayout(self)
 
@@ -216,6 +218,7 @@ class TransmitterEditor(QWidget):
             self._show(tx, skip=tab)
         finally:
             self._updating = False
+        self.source_kind, self.source_file = "entered", ""
         self._describe("Entered by hand")
         self.export_button.setEnabled(True)
         self.transmitter_changed.emit(self.info)
@@ -355,6 +358,7 @@ class TransmitterEditor(QWidget):
             self.message.setVisible(True)
             return False
         self.message.setVisible(False)
+        self.source_kind, self.source_file = "factory file", Path(path).name
         self.set_transmitter(info, f"Factory file {Path(path).name}")
         self.tabs.setCurrentIndex(("normals", "inclinations", "alphas").index(info.parametrization))
         self.transmitter_changed.emit(info)

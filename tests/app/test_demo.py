@@ -6,7 +6,7 @@ from app.cli import main
 
 
 def test_demo_prints_the_self_verification_table(capsys):
-    assert main(["demo", "--seed", "3"]) == 0
+    assert main(["demo", "--headless", "--seed", "3"]) == 0
     out = capsys.readouterr().out
     assert "Self-verification (mm)" in out
     assert out.count("all passed") == 4  # every posture's quality gates
@@ -16,7 +16,7 @@ def test_demo_prints_the_self_verification_table(capsys):
 
 def test_demo_reports_postures_it_cannot_solve(capsys):
     # 0.1 s at 50 Hz is 5 revolutions: too few for any receiver, so nothing is solved.
-    assert main(["demo", "--seconds", "0.1"]) == 1
+    assert main(["demo", "--headless", "--seconds", "0.1"]) == 1
     out = capsys.readouterr().out
     assert "not solved" in out
     assert "receivers usable" in out
@@ -24,5 +24,5 @@ def test_demo_reports_postures_it_cannot_solve(capsys):
 
 def test_demo_rejects_impossible_options():
     with pytest.raises(SystemExit) as info:
-        main(["demo", "--rate", "0"])
+        main(["demo", "--headless", "--rate", "0"])
     assert info.value.code == 2

@@ -13,14 +13,10 @@ from core.errors import (
 )
 from core.helmert import Helmert, estimate, rotation_from_angles
 from core.rotations import fit_similarity, rodrigues
+from core.simulate import SEED000_TABLE6_RTS, seed000_site_from_tx
 
 # 000 Table 5 (angles in rad, translations in mm, K the scale factor).
-TABLE5 = Helmert.from_parameters(
-    [113526.6, 97152.5, 8704.9],
-    [-0.0240148, -0.028201, 0.889006],
-    (0.99880 - 1.0) * 1e6,
-    convention="position_vector",
-)
+TABLE5 = seed000_site_from_tx()
 
 
 def site_points(rng, n, spread=12000.0):
@@ -426,21 +422,7 @@ def test_covariance_scaling_follows_the_variance_factor():
 # ---------------------------------------------------------------- 000 Table 6
 # 000 Table 6: RTS and RASS (transformed) coordinates of the 11 check points (mm) and the
 # printed DX, DY, DZ, ΔL. Re-typed from the paper.
-TABLE6_RTS = np.array(
-    [
-        [106367.8, 103597.0, 10061.9],
-        [106166.7, 105443.3, 10060.8],
-        [106156.3, 106285.1, 10071.0],
-        [108045.9, 108595.1, 10092.2],
-        [109667.7, 107222.4, 10097.9],
-        [108026.8, 105480.6, 10086.4],
-        [112321.8, 104221.2, 10079.4],
-        [122829.8, 93402.2, 10026.6],
-        [126278.7, 96203.8, 10097.0],
-        [110704.1, 102478.5, 10061.2],
-        [110464.1, 105179.0, 10084.5],
-    ]
-)
+TABLE6_RTS = np.array(SEED000_TABLE6_RTS)
 TABLE6_RASS = np.array(
     [
         [106367.0, 103595.5, 10063.5],

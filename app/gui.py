@@ -1,0 +1,59 @@
+"""Starting the desktop application (``fieldcal`` and ``fieldcal demo``)."""
+
+from __future__ import annotations
+
+import pathlib
+import sys
+
+RESOURCES = pathlib.Path(__file__).resolve().parents[1] / "resources"
+
+
+def build_app(argv=None):
+    from PySide6.QtWidgets import QApplication
+
+    from app.errors import configure_logging, install_excepthook
+    from app.theme import apply_theme
+
+    app = QApplication.instance() or QApplication(list(argv or sys.argv))
+    app.setApplicationName("FieldCal")
+    app.setOrganizationName("FieldCal")
+    configure_logging()
+    install_excepthook()
+    apply_theme(app, "sunlight")
+    return app
+
+
+def prepare_demo(window) -> None:
+    """A ready demo project: the seed-000 instruments entered and the simulator running."""
+    from core.array import ReceiverArray
+    from core.instrument_files import read_array_file, read_transmitter_file
+
+    session = window.session
+    session.new_project(
+        {
+            "project_name": "Demo — seed 000 set-up",
+            "site": "Simulated test hall (000 Tables 1–6)",
+            "operator": "demo",
+            "transmitter_serial": "000-T1",
+            "notes": "The built-in simulator plays the receiver and the crew. Move the "
+            "simulated array with the Simulator panel at the bottom.",
+        }
+    )
+    info = read_transmitter_file(RESOURCES / "instruments" / "seed000_transmitter.fctx.json")
+    array: ReceiverArray = read_array_file(RESOURCES / "instruments" / "seed000_array.csv")
+    session.set_transmitter(info, "factory file", "seed000_transmitter.fctx.json")
+    session.set_array(array, tuple(range(len(array))))
+    window.start_simulator(1, len(array))
+    window.go_to(2)
+
+
+def run(*, demo: bool = False, argv=None) -> int:
+    app = build_app(argv)
+    from app.main_window import MainWindow
+    from app.session import Session
+
+    window = MainWindow(Session())
+    window.show()
+    if demo:
+        prepare_demo(window)
+    return app.exec()

@@ -1,0 +1,492 @@
+"""The main window: the step navigator, the pages of the guided workflow, menus, status."""
+
+from __future__ import annotations
+
+from PySide6.QtCore import Qt, QTimer
+from PySide6.QtGui import QAction, QKeySequence
+from PySide6.QtWidgets import (
+    QComboBox,
+    QDockWidget,
+    QFileDialog,
+    QHBoxLayout,
+    QLabel,
+    QMainWindow,
+    QMessageBox,
+    QProgressBar,
+    QPushButton,
+    QSplitter,
+    QStackedWidget,
+    QVBoxLayout,
+    QWidget,
+)
+
+from app.capture_flow import PostureCaptureRunner
+from app.device import DeviceController
+from app.errors import show_error
+from app.pages.connection import ConnectionPage
+from app.pages.docking import DockingPage
+from app.pages.instruments import InstrumentsPage
+from app.pages.points import PointsPage
+from app.pages.probe import ProbePage
+from app.pages.project_page import ProjectPage
+from app.pages.report import ReportPage
+from app.session import PROJECT_SUFFIX, Session, metadata_as_dict
+from app.theme import apply_theme
+from app.widgets.status import StepNavigator, StepState, set_status
+from core.instrument_files import TransmitterFile
+from core.simulate import posture_on_point, seed000_nest_postures, seed000_site_points
+
+STEPS = ("Project", "Instruments", "Receivers", "Probe calibration", "Points", "Docking", "Report")
+FILE_FILTER = f"FieldCal project (*{PROJECT_SUFFIX});;All files (*)"
+
+
+class SimulatorPanel(QWidget):
+    """Demo only: move the simulated array, as a crew would carry the real one."""
+
+    def __init__(self, device: DeviceController, parent=None):
+        super().__init__(parent)
+        self.device = device
+        layout = QVBoxLayout(self)
+        layout.addWidget(
+            QLabel("The built-in simulator plays the crew: put the probe where the page asks.")
+        )
+        row = QHBoxLayout()
+        self.target = QComboBox()
+        self.target.addItem("Calibration nest", None)
+        ids, _, tx_points = seed000_site_points()
+        for point_id, p in zip(ids, tx_points, strict=True):
+            self.target.addItem(f"Point {point_id} (000 Table 6)", p)
+        self.posture = QComboBox()
+        for k in range(4):
+            self.posture.addItem(f"posture {k + 1} (000 Table 3)", k)
+        self.move_button = QPushButton("Move the array")
+        row.addWidget(self.target, 2)
+        row.addWidget(self.posture, 2)
+        row.addWidget(self.move_button, 1)
+        layout.addLayout(row)
+        self.move_button.clicked.connect(self.move)
+
+    def move(self) -> None:
+        point = self.target.currentData()
+        k = int(self.posture.currentData())
+        if point is None:
+            _nest, postures = seed000_nest_postures()
+            pose = postures[k]
+        else:
+            pose = posture_on_point(point, k)
+        self.device.set_simulated_posture(pose)
+
+    def choose(self, target_index: int, posture: int) -> None:
+        self.target.setCurrentIndex(target_index)
+        self.posture.setCurrentIndex(posture)
+        self.move()
+
+
+class MainWindow(QMainWindow):
+    def __init__(self, session: Session, device: DeviceController | None = None, parent=None):
+        super().__init__(parent)
+        self.session = session
+        self.device = device or DeviceController(self)
+        self.capture = PostureCaptureRunner(self.device, session.runner, self)
+        self.setWindowTitle("FieldCal")
+        self.resize(1366, 768)
+
+        self.pages = [
+            ProjectPage(),
+            InstrumentsPage(),
+            ConnectionPage(),
+            ProbePage(session, self.capture, self.station),
+            PointsPage(session, self.capture, self.station),
+            DockingPage(session),
+            ReportPage(session),
+        ]
+        (
+            self.project_page,
+            self.instruments_page,
+            self.connection_page,
+            self.probe_page,
+            self.points_page,
+            self.docking_page,
+            self.report_page,
+        ) = self.pages
+        self.stack = QStackedWidget()
+        for page in self.pages:
+            self.stack.addWidget(page)
+        self.navigator = StepNavigator(list(STEPS))
+        splitter = QSplitter()
+        splitter.addWidget(self.navigator)
+        splitter.addWidget(self.stack)
+        splitter.setStretchFactor(1, 1)
+        splitter.setSizes([270, 1096])
+        self.setCentralWidget(splitter)
+        self.navigator.step_selected.connect(self.go_to)
+
+        self._build_status_bar()
+        self._build_menus()
+        self.simulator_dock = QDockWidget("Simulator", self)
+        self.simulator_panel = SimulatorPanel(self.device)
+        self.simulator_dock.setWidget(self.simulator_panel)
+        self.simulator_dock.setFeatures(QDockWidget.DockWidgetFeature.NoDockWidgetFeatures)
+        self.addDockWidget(Qt.DockWidgetArea.BottomDockWidgetArea, self.simulator_dock)
+        self.simulator_dock.hide()
+
+        # Session → pages.
+        session.changed.connect(self._session_changed)
+        session.failed.connect(lambda error: show_error(self, error))
+        session.message.connect(self._message)
+        session.busy.connect(self._busy)
+        # Pages → session.
+        p = self.project_page
+        p.new_requested.connect(self.new_project)
+        p.open_requested.connect(self.open_project)
+        p.review_requested.connect(self.open_review)
+        p.metadata_changed.connect(session.set_metadata)
+        p.units_changed.connect(session.set_units)
+        p.recover_requested.connect(self._recover)
+        p.discard_recovery_requested.connect(self._discard_recovery)
+        self.instruments_page.transmitter_changed.connect(self._transmitter_entered)
+        self.instruments_page.array_changed.connect(
+            lambda array: session.set_array(array, self.instruments_page.array_editor.receiver_ids)
+        )
+        c = self.connection_page
+        c.connect_requested.connect(self.connect_port)
+        c.simulator_requested.connect(self.start_simulator)
+        c.disconnect_requested.connect(self.disconnect)
+        c.refresh_requested.connect(self.refresh_ports)
+        c.station_changed.connect(session.set_channel)
+        # Device → pages.
+        self.device.state_changed.connect(self._device_state)
+        self.device.summary.connect(self.connection_page.show_summary)
+        self.device.summary.connect(lambda _: self._update_navigator())
+        self.device.live.connect(self.connection_page.show_live)
+        self.device.error.connect(lambda error: show_error(self, error))
+
+        self.review_windows = []
+        self.tool_windows = []
+        self._offer_recovery()
+        self.project_page.set_recent(session.recent())
+        QTimer.singleShot(0, self.refresh_ports)
+        self.go_to(0)
+        self._session_changed("project")
+
+    # ------------------------------------------------------------------ chrome
+    def _build_status_bar(self) -> None:
+        bar = self.statusBar()
+        self.connection_status = QLabel()
+        set_status(self.connection_status, "idle", "Receiver: not connected")
+        self.save_status = QLabel()
+        self.busy_label = QLabel()
+        self.busy_bar = QProgressBar()
+        self.busy_bar.setRange(0, 0)
+        self.busy_bar.setMaximumWidth(160)
+        self.busy_bar.hide()
+        self.message_label = QLabel()
+        bar.addWidget(self.message_label, 1)
+        bar.addPermanentWidget(self.busy_label)
+        bar.addPermanentWidget(self.busy_bar)
+        bar.addPermanentWidget(self.save_status)
+        bar.addPermanentWidget(self.connection_status)
+
+    def _build_menus(self) -> None:
+        def action(menu, text, slot, shortcut=None):
+            a = QAction(text, self)
+            if shortcut:
+                a.setShortcut(QKeySequence(shortcut))
+            a.triggered.connect(slot)
+            menu.addAction(a)
+            return a
+
+        file_menu = self.menuBar().addMenu("&File")
+        action(file_menu, "&New project", self.new_project, QKeySequence.StandardKey.New)
+        action(file_menu, "&Open…", lambda: self.open_project(""), QKeySequence.StandardKey.Open)
+        action(file_menu, "Open for &review (read-only)…", lambda: self.open_review(""))
+        file_menu.addSeparator()
+        self.save_action = action(file_menu, "&Save", self.save, QKeySequence.StandardKey.Save)
+        action(file_menu, "Save &as…", self.save_as, QKeySequence.StandardKey.SaveAs)
+        file_menu.addSeparator()
+        action(file_menu, "E&xport site coordinates (CSV)…", self.report_page._export)
+        file_menu.addSeparator()
+        action(file_menu, "&Quit", self.close, QKeySequence.StandardKey.Quit)
+        edit_menu = self.menuBar().addMenu("&Edit")
+        self.undo_action = action(
+            edit_menu, "&Undo", self.session.undo, QKeySequence.StandardKey.Undo
+        )
+        view_menu = self.menuBar().addMenu("&View")
+        for k, title in enumerate(STEPS):
+            action(
+                view_menu, f"{k + 1}. {title}", lambda _=False, k=k: self.go_to(k), f"Ctrl+{k + 1}"
+            )
+        view_menu.addSeparator()
+        action(view_menu, "Sunlight theme (high contrast)", lambda: self._theme("sunlight"))
+        action(view_menu, "Standard theme", lambda: self._theme("standard"))
+        tools = self.menuBar().addMenu("&Tools")
+        action(tools, "&Network calibration…", self.open_network_tool)
+        action(tools, "&Uncertainty planner…", self.open_planner)
+        help_menu = self.menuBar().addMenu("&Help")
+        action(help_menu, "About FieldCal", self._about)
+
+    def _theme(self, name: str) -> None:
+        from PySide6.QtWidgets import QApplication
+
+        apply_theme(QApplication.instance(), name)
+
+    def _about(self) -> None:
+        QMessageBox.about(
+            self,
+            "FieldCal",
+            "FieldCal — field calibration of rotary-laser positioning systems.\n"
+            "Single-station resection with a receiver array (Xiong & Bai 2020), networks "
+            "(Hao et al. 2021), angle uncertainty (Muelaner et al. 2009).",
+        )
+
+    def _message(self, status: str, text: str) -> None:
+        set_status(self.message_label, status, text)
+
+    def _busy(self, busy: bool, text: str) -> None:
+        self.busy_bar.setVisible(busy)
+        self.busy_label.setText(text if busy else "")
+
+    # ------------------------------------------------------------------ navigation
+    def go_to(self, index: int) -> None:
+        self.stack.setCurrentIndex(index)
+        if self.navigator.currentRow() != index:
+            self.navigator.blockSignals(True)
+            self.navigator.setCurrentRow(index)
+            self.navigator.blockSignals(False)
+        self._update_navigator()
+
+    def _update_navigator(self) -> None:
+        states = [page.step_state() for page in self.pages]
+        if self.session.project is None:
+            states = [states[0]] + [StepState("blocked", "start or open a project")] * (
+                len(STEPS) - 1
+            )
+        for k, state in enumerate(states):
+            self.navigator.states[k] = state
+        self.navigator.refresh()
+
+    def station(self):
+        """The transmitter channel to capture from, or None and why not."""
+        if not self.device.connected:
+            return None, "Connect the receiver (or start the simulator) on the Receivers page."
+        tx = self.session.transmitter
+        if tx is None:
+            return None, "Enter the transmitter on the Instruments page."
+        return tx.channel, ""
+
+    # ------------------------------------------------------------------ session
+    def _session_changed(self, topic: str) -> None:
+        session = self.session
+        state = session.state
+        name = state.metadata.project_name if state else ""
+        dirty = session.project is not None and session.project.dirty
+        path = session.path
+        title = "FieldCal"
+        if state is not None:
+            title += f" — {name or 'untitled'}{' *' if dirty else ''}"
+            if path:
+                title += f" ({path})"
+            if session.read_only:
+                title += " — read-only"
+        self.setWindowTitle(title)
+        self.save_status.setText(("● unsaved changes" if dirty else "saved") if state else "")
+        self.undo_action.setEnabled(session.can_undo)
+        if topic in ("project", "metadata", "file") and state is not None:
+            self.project_page.show_project(
+                metadata_as_dict(state.metadata), session.units, str(path or "")
+            )
+        if topic in ("project", "instruments", "calibration"):
+            self._show_instruments()
+        if state is not None:
+            self.probe_page.refresh()
+            self.points_page.refresh()
+            self.docking_page.refresh()
+            self.report_page.refresh()
+        self._update_navigator()
+
+    def _show_instruments(self) -> None:
+        tx, array = self.session.transmitter, self.session.array
+        page = self.instruments_page
+        editor = page.transmitter_editor
+        if tx is not None and (
+            editor.transmitter is None or editor.transmitter is not tx.transmitter
+        ):
+            label = (
+                f"Factory file {tx.source_file}"
+                if tx.source == "factory file"
+                else tx.source.capitalize()
+            )
+            editor.set_transmitter(TransmitterFile(tx.transmitter, serial=tx.serial), label)
+        if array is not None and page.array_editor.array is not array.array:
+            page.array_editor.set_array(array.array, array.receiver_ids)
+        locked = array is not None and (
+            array.probe_calibration is not None or bool(array.calibration_postures)
+        )
+        page.array_editor.setEnabled(not locked)
+        page.array_editor.setToolTip(
+            "Locked while a probe calibration uses this geometry (start it over to edit)."
+            if locked
+            else ""
+        )
+        page._retitle()
+        if array is not None:
+            self.connection_page.set_array(array.array.names, array.receiver_ids)
+
+    def _transmitter_entered(self, info: TransmitterFile) -> None:
+        editor = self.instruments_page.transmitter_editor
+        if self.session.project is None:
+            self.session.new_project({})
+        self.session.set_transmitter(info, editor.source_kind, editor.source_file)
+
+    def new_project(self) -> None:
+        if not self._confirm_discard():
+            return
+        self.session.new_project({})
+        self.instruments_page.transmitter_editor.set_transmitter(None)
+        self.instruments_page.array_editor.set_array(None)
+        self.go_to(0)
+
+    def open_project(self, path: str = "") -> None:
+        if not self._confirm_discard():
+            return
+        if not path:
+            path, _ = QFileDialog.getOpenFileName(self, "Open project", "", FILE_FILTER)
+        if path:
+            self.session.open_project(path)
+
+    def open_review(self, path: str = "") -> None:
+        if not path:
+            path, _ = QFileDialog.getOpenFileName(self, "Open project for review", "", FILE_FILTER)
+        if not path:
+            return
+        from app.review import ReviewWindow
+
+        window = ReviewWindow(path, self.session.io, self.session.runner)
+        self.review_windows.append(window)
+        window.show()
+
+    def open_network_tool(self) -> None:
+        from app.tools.network_tool import NetworkToolWindow
+
+        window = NetworkToolWindow(
+            self.session.runner, device=self.device, store=self._store_network
+        )
+        self.tool_windows.append(window)
+        window.show()
+
+    def open_planner(self) -> None:
+        from app.tools.planner import PlannerWindow
+
+        window = PlannerWindow(self.session.runner, session=self.session)
+        self.tool_windows.append(window)
+        window.show()
+
+    def _store_network(self, *args, **kwargs) -> None:
+        project = self.session.project
+        if project is None:
+            raise ValueError("no project")
+        self.session._edit(
+            "add network calibration", "project", lambda p: p.add_network(*args, **kwargs)
+        )
+
+    def save(self) -> bool:
+        if self.session.project is None:
+            return False
+        if self.session.document is None:
+            return self.save_as()
+        self.session.save()
+        return True
+
+    def save_as(self) -> bool:
+        if self.session.project is None:
+            return False
+        name = self.session.state.metadata.project_name or "project"
+        path, _ = QFileDialog.getSaveFileName(
+            self, "Save project", f"{name}{PROJECT_SUFFIX}", FILE_FILTER
+        )
+        if not path:
+            return False
+        self.session.save(path)
+        return True
+
+    def _confirm_discard(self) -> bool:
+        project = self.session.project
+        if project is None or not project.dirty or self.session.read_only:
+            return True
+        answer = QMessageBox.question(
+            self,
+            "Unsaved changes",
+            "The project has changes that are not saved. Save them first?",
+            QMessageBox.StandardButton.Save
+            | QMessageBox.StandardButton.Discard
+            | QMessageBox.StandardButton.Cancel,
+        )
+        if answer == QMessageBox.StandardButton.Save:
+            return self.save()
+        return answer == QMessageBox.StandardButton.Discard
+
+    def _offer_recovery(self) -> None:
+        candidates = self.session.recoverable()
+        self._recoverable = candidates
+        if candidates:
+            c = candidates[0]
+            self.project_page.offer_recovery(str(c.directory), c.describe())
+        else:
+            self.project_page.offer_recovery("", "")
+
+    def _recover(self, directory: str) -> None:
+        for c in self._recoverable:
+            if str(c.directory) == directory:
+                self.session.recover(c)
+        self.project_page.offer_recovery("", "")
+
+    def _discard_recovery(self, directory: str) -> None:
+        for c in self._recoverable:
+            if str(c.directory) == directory:
+                self.session.discard_recovery(c)
+        self.project_page.offer_recovery("", "")
+
+    # ------------------------------------------------------------------ receiver
+    def refresh_ports(self) -> None:
+        try:
+            self.connection_page.set_ports(self.device.discover())
+        except Exception as error:
+            show_error(self, error)
+
+    def connect_port(self, url: str) -> None:
+        self.session.runner.submit(lambda ctx: self.device.connect_url(url), description="connect")
+
+    def start_simulator(self, transmitters: int = 1, receivers: int = 6) -> None:
+        def started(_):
+            self.simulator_dock.setVisible(self.device.simulator is not None)
+
+        self.session.runner.submit(
+            lambda ctx: self.device.start_simulator(transmitters, receivers),
+            description="start simulator",
+            on_done=started,
+            on_error=lambda error: show_error(self, error),
+        )
+
+    def disconnect(self) -> None:
+        self.device.disconnect()
+        self.simulator_dock.hide()
+        set_status(self.connection_status, "idle", "Receiver: not connected")
+
+    def _device_state(self, status: str, headline: str, detail: str) -> None:
+        self.connection_page.show_state(status, headline, detail)
+        set_status(self.connection_status, status, f"Receiver: {headline.lower()}")
+        if status == "bad":
+            self._message("bad", f"Receiver: {headline}. {detail}")
+        self._update_navigator()
+
+    # ------------------------------------------------------------------ closing
+    def closeEvent(self, event) -> None:  # noqa: N802 — Qt's name
+        if not self._confirm_discard():
+            event.ignore()
+            return
+        self.capture.cancel()
+        self.device.shutdown()
+        for window in self.review_windows + self.tool_windows:
+            window.close()
+        self.session.shutdown()
+        event.accept()

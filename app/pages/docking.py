@@ -1,0 +1,303 @@
+"""Step 6 — Total-station docking: import control points, match, choose roles, compute."""
+
+from __future__ import annotations
+
+import numpy as np
+from PySide6.QtWidgets import (
+    QCheckBox,
+    QComboBox,
+    QFileDialog,
+    QGridLayout,
+    QGroupBox,
+    QHBoxLayout,
+    QHeaderView,
+    QLabel,
+    QPushButton,
+    QRadioButton,
+    QTableWidget,
+    QTableWidgetItem,
+    QTabWidget,
+    QVBoxLayout,
+    QWidget,
+)
+
+from app.pages.base import Page
+from app.widgets.plots import PlanView
+from app.widgets.status import StepState, set_status
+from core.control_points import match
+from core.helmert import ARCSEC
+from core.units import format_length
+
+ROLES = ("docking", "check", "off")
+PARAMETER_LABELS = ("tX", "tY", "tZ", "rX", "rY", "rZ", "scale")
+
+
+class DockingPage(Page):
+    title = "Total-station docking"
+    instruction = (
+        "Import the total station's coordinates of the control points, choose which points "
+        "dock the transmitter and which only check it, and compute the transform."
+    )
+
+    def __init__(self, session, parent=None):
+        super().__init__(parent)
+        self.session = session
+        self.role_boxes: dict[str, QComboBox] = {}
+        top = QHBoxLayout()
+        self.import_button = QPushButton("Import control points…")
+        self.import_summary = QLabel("No control points yet (CSV, TXT or Leica GSI).")
+        self.import_summary.setWordWrap(True)
+        top.addWidget(self.import_button)
+        top.addWidget(self.import_summary, 1)
+        self.body.addLayout(top)
+
+        self.tabs = QTabWidget()
+        self.body.addWidget(self.tabs, 1)
+
+        # --- matching and roles
+        match_tab = QWidget()
+        match_layout = QHBoxLayout(match_tab)
+        left = QVBoxLayout()
+        match_layout.addLayout(left, 3)
+        self.match_table = QTableWidget(0, 5)
+        self.match_table.setHorizontalHeaderLabels(
+            ["Point", "Measured", "Total station", "Use as", "Note"]
+        )
+        self.match_table.horizontalHeader().setSectionResizeMode(QHeaderView.ResizeMode.Stretch)
+        self.match_table.verticalHeader().setVisible(False)
+        left.addWidget(self.match_table, 1)
+        self.issues = QLabel()
+        self.issues.setObjectName("InlineWarning")
+        self.issues.setWordWrap(True)
+        left.addWidget(self.issues)
+        options = QGroupBox("Options")
+        grid = QGridLayout(options)
+        self.free_scale = QRadioButton("Free scale (7 parameters)")
+        self.fixed_scale = QRadioButton("Scale fixed to 1 (6 parameters, rigid)")
+        self.free_scale.setChecked(True)
+        self.robust = QCheckBox("Robust (IGG weights) — for a suspected blunder")
+        grid.addWidget(self.free_scale, 0, 0)
+        grid.addWidget(self.fixed_scale, 1, 0)
+        grid.addWidget(self.robust, 2, 0)
+        self.compute_button = QPushButton("Compute transform")
+        self.compute_button.setObjectName("Primary")
+        grid.addWidget(self.compute_button, 0, 1, 3, 1)
+        match_layout.addWidget(options, 2)
+        self.tabs.addTab(match_tab, "1. Points and roles")
+
+        # --- results
+        result_tab = QWidget()
+        result_layout = QHBoxLayout(result_tab)
+        tables = QVBoxLayout()
+        result_layout.addLayout(tables, 3)
+        self.verdict = QLabel()
+        self.verdict.setWordWrap(True)
+        tables.addWidget(self.verdict)
+        self.parameters = QTableWidget(7, 3)
+        self.parameters.setHorizontalHeaderLabels(["Parameter", "Value", "Std. dev."])
+        self.parameters.horizontalHeader().setSectionResizeMode(QHeaderView.ResizeMode.Stretch)
+        self.parameters.verticalHeader().setVisible(False)
+        self.parameters.setEditTriggers(QTableWidget.EditTrigger.NoEditTriggers)
+        self.parameters.setMaximumHeight(260)
+        tables.addWidget(self.parameters)
+        self.residual_table = QTableWidget(0, 7)
+        self.residual_table.setHorizontalHeaderLabels(
+            ["Point", "Use", "DX (mm)", "DY (mm)", "DZ (mm)", "ΔL (mm)", "Test"]
+        )
+        self.residual_table.horizontalHeader().setSectionResizeMode(QHeaderView.ResizeMode.Stretch)
+        self.residual_table.verticalHeader().setVisible(False)
+        self.residual_table.setEditTriggers(QTableWidget.EditTrigger.NoEditTriggers)
+        tables.addWidget(self.residual_table, 1)
+        self.accept_button = QPushButton("Accept this transform")
+        self.accept_button.setObjectName("Primary")
+        tables.addWidget(self.accept_button)
+        self.plan = PlanView("Residuals in plan (E, N)")
+        result_layout.addWidget(self.plan, 2)
+        self.tabs.addTab(result_tab, "2. Transform and residuals")
+
+        self.import_button.clicked.connect(self._import)
+        self.compute_button.clicked.connect(self._compute)
+        self.accept_button.clicked.connect(self._accept)
+        self.current_docking_id: str | None = None
+
+    # ------------------------------------------------------------------ actions
+    def _import(self) -> None:
+        path, _ = QFileDialog.getOpenFileName(
+            self, "Import control points", "", "Total station (*.csv *.txt *.gsi);;All files (*)"
+        )
+        if path:
+            self.session.import_control_points(path)
+
+    def roles(self) -> dict[str, str]:
+        return {point_id: box.currentText() for point_id, box in self.role_boxes.items()}
+
+    def _compute(self) -> None:
+        scale = bool(self.free_scale.isChecked())
+        self.session.dock(
+            self.roles(), scale=scale, robust=self.robust.isChecked(), on_done=self._docked
+        )
+
+    def _docked(self, record) -> None:
+        self.current_docking_id = record.id
+        self.refresh()
+        self.tabs.setCurrentIndex(1)
+
+    def _accept(self) -> None:
+        if self.current_docking_id:
+            self.session.accept_docking(self.current_docking_id)
+
+    # ------------------------------------------------------------------ showing
+    def refresh(self) -> None:
+        control = self.session.control_points
+        measured = self.session.measured_points()
+        if control is not None:
+            report = control.points.report
+            text = report.summary() if report is not None else f"{len(control.points)} points"
+            self.import_summary.setText(f"{control.source_file}: {text}")
+            problems = [f"line {i.line}: {i.message}" for i in (report.issues if report else ())]
+            self.issues.setText("\n".join(problems[:8]) + ("\n…" if len(problems) > 8 else ""))
+            self.issues.setVisible(bool(problems))
+        self._fill_matches(control, measured)
+        state = self.session.state
+        dockings = list(state.dockings.values()) if state else []
+        record = None
+        if self.current_docking_id and state and self.current_docking_id in state.dockings:
+            record = state.dockings[self.current_docking_id]
+        elif dockings:
+            record = dockings[-1]
+            self.current_docking_id = record.id
+        self._show_result(record)
+
+    def _fill_matches(self, control, measured) -> None:
+        previous = self.roles()
+        measured_ids = set(measured.ids) if measured is not None else set()
+        control_ids = set(control.points.ids) if control is not None else set()
+        if control is not None and measured is not None:
+            m = match(measured, control.points)
+            common = list(m.ids)
+        else:
+            common = []
+        rows = common + sorted((measured_ids | control_ids) - set(common))
+        self.match_table.setRowCount(len(rows))
+        self.role_boxes = {}
+        for r, point_id in enumerate(rows):
+            in_measured = point_id in measured_ids
+            in_control = point_id in control_ids or point_id in common
+            self.match_table.setItem(r, 0, QTableWidgetItem(point_id))
+            self.match_table.setItem(
+                r, 1, QTableWidgetItem("✔" if in_measured or point_id in common else "—")
+            )
+            self.match_table.setItem(r, 2, QTableWidgetItem("✔" if in_control else "—"))
+            if point_id in common:
+                box = QComboBox()
+                box.addItems(ROLES)
+                box.setCurrentText(previous.get(point_id, "docking"))
+                self.match_table.setCellWidget(r, 3, box)
+                self.role_boxes[point_id] = box
+                note = ""
+            else:
+                self.match_table.setItem(r, 3, QTableWidgetItem("—"))
+                note = "only measured" if in_measured else "only in the total-station file"
+            self.match_table.setItem(r, 4, QTableWidgetItem(note))
+        docking = sum(1 for b in self.role_boxes.values() if b.currentText() == "docking")
+        self.compute_button.setEnabled(len(self.role_boxes) >= 3 and not self.session.read_only)
+        if len(self.role_boxes) < 3:
+            self.compute_button.setToolTip(
+                "At least three points must be both measured and in the file."
+            )
+        del docking
+
+    def _show_result(self, record) -> None:
+        accepted = self.session.accepted_docking
+        self.accept_button.setEnabled(
+            record is not None
+            and (accepted is None or accepted.id != record.id)
+            and not self.session.read_only
+        )
+        if record is None or record.estimate is None:
+            set_status(self.verdict, "idle", "No transform computed yet.")
+            self.parameters.clearContents()
+            self.residual_table.setRowCount(0)
+            self.plan.plot.clear()
+            return
+        est = record.estimate
+        params = est.parameters("position_vector")
+        values, stds = params.values, params.std
+        rows = []
+        for k in range(3):
+            rows.append(
+                (
+                    PARAMETER_LABELS[k],
+                    format_length(values[k], "m", 4),
+                    format_length(stds[k], "mm", 1),
+                )
+            )
+        for k in range(3, 6):
+            rows.append(
+                (
+                    f"{PARAMETER_LABELS[k]} (position vector)",
+                    f"{values[k] / ARCSEC:,.2f}″",
+                    f"{stds[k] / ARCSEC:.2f}″",
+                )
+            )
+        rows.append(("scale", f"{est.scale:.8f}  ({values[6]:+.1f} ppm)", f"{stds[6]:.1f} ppm"))
+        for r, (name, value, std) in enumerate(rows):
+            for c, text in enumerate((name, value, std)):
+                self.parameters.setItem(r, c, QTableWidgetItem(text))
+        table = est.points
+        w = table.w_max
+        self.residual_table.setRowCount(len(table))
+        for r, point_id in enumerate(table.ids):
+            d = table.residuals[r]
+            test = "—" if not np.isfinite(w[r]) else f"|w| {w[r]:.1f}"
+            if est.suspect == point_id:
+                test = f"⚠ suspect, {test}"
+            cells = (
+                point_id,
+                table.use[r],
+                *(f"{v:.1f}" for v in d),
+                f"{np.linalg.norm(d):.1f}",
+                test,
+            )
+            for c, text in enumerate(cells):
+                self.residual_table.setItem(r, c, QTableWidgetItem(text))
+        status = "good"
+        message = (
+            f"σ̂0² = {est.variance_factor:.2f} on {est.redundancy} degrees of freedom "
+            f"(global test p = {est.global_test_p:.2f})."
+        )
+        if est.suspect is not None:
+            status = "warn"
+            message = (
+                f"Point {est.suspect} looks like a blunder — set it to check or off and "
+                "compute again. "
+                + message
+            )
+        if len(est.check):
+            rms = est.check.rms
+            worst = np.max(np.abs(est.check.lengths))
+            message += f" Check points: RMS ΔL {rms[3]:.1f} mm, max {worst:.1f} mm."
+        if accepted is not None and accepted.id == record.id:
+            message = "✔ Accepted. " + message
+        set_status(self.verdict, status, message)
+        # Plan view: site E (x) and N (y) in m; residuals in mm.
+        target = table.target
+        self.plan.set_vectors(
+            table.ids,
+            target[:, 0] / 1000,
+            target[:, 1] / 1000,
+            table.residuals[:, 0],
+            table.residuals[:, 1],
+            table.use,
+            flagged=[est.suspect == i for i in table.ids],
+        )
+
+    def step_state(self) -> StepState:
+        measured = self.session.measured_points()
+        if measured is None or len(measured) < 3:
+            return StepState("blocked", "needs ≥ 3 measured points")
+        if self.session.control_points is None:
+            return StepState("todo", "import the control points")
+        if self.session.accepted_docking is not None:
+            return StepState("done", "transform accepted")
+        return StepState("todo", "compute and accept the transform")

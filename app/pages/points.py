@@ -1,0 +1,371 @@
+"""Step 5 — Point measurement: name a point, capture postures, see it with its uncertainty."""
+
+from __future__ import annotations
+
+import numpy as np
+from PySide6.QtCore import Qt
+from PySide6.QtWidgets import (
+    QGroupBox,
+    QHBoxLayout,
+    QHeaderView,
+    QLabel,
+    QLineEdit,
+    QListWidget,
+    QListWidgetItem,
+    QPushButton,
+    QTableWidget,
+    QTableWidgetItem,
+    QVBoxLayout,
+)
+
+from app.capture_flow import CapturedPosture, PostureCaptureRunner
+from app.pages.base import Page
+from app.widgets.capture_panel import CapturePanel
+from app.widgets.status import StepState, set_status
+from core.points import PostureSet, advise_postures
+from core.units import format_length, format_length_with_sigma
+
+MIN_POINTS_FOR_DOCKING = 3
+
+
+class PointsPage(Page):
+    title = "Point measurement"
+    instruction = (
+        "Name the point, put the probe tip on it and capture. Capture two or more postures "
+        "(turn the array between them): the table shows how well they agree."
+    )
+
+    def __init__(self, session, capture: PostureCaptureRunner, station, parent=None):
+        super().__init__(parent)
+        self.session = session
+        self.capture = capture
+        self.station = station
+        self.selected_id: str | None = None
+        self._capturing = False
+        row = QHBoxLayout()
+        self.body.addLayout(row, 1)
+
+        left = QVBoxLayout()
+        row.addLayout(left, 2)
+        name_row = QHBoxLayout()
+        self.name = QLineEdit()
+        self.name.setPlaceholderText("point name, e.g. CP101")
+        self.add_button = QPushButton("New point")
+        name_row.addWidget(self.name, 1)
+        name_row.addWidget(self.add_button)
+        left.addLayout(name_row)
+        self.name_message = QLabel()
+        self.name_message.setObjectName("InlineError")
+        self.name_message.setVisible(False)
+        left.addWidget(self.name_message)
+        self.points = QListWidget()
+        left.addWidget(self.points, 1)
+        self.remove_point_button = QPushButton("Remove point")
+        self.remove_point_button.setObjectName("Danger")
+        left.addWidget(self.remove_point_button)
+
+        middle = QVBoxLayout()
+        row.addLayout(middle, 3)
+        self.panel = CapturePanel()
+        middle.addWidget(self.panel)
+        self.advice = QLabel()
+        self.advice.setWordWrap(True)
+        middle.addWidget(self.advice)
+        middle.addStretch(1)
+
+        right = QVBoxLayout()
+        row.addLayout(right, 4)
+        estimate_box = QGroupBox("The point in the transmitter frame")
+        estimate_layout = QVBoxLayout(estimate_box)
+        self.estimate = QLabel("—")
+        self.estimate.setObjectName("BigNumber")
+        self.estimate.setWordWrap(True)
+        self.consistency = QLabel()
+        self.consistency.setWordWrap(True)
+        estimate_layout.addWidget(self.estimate)
+        estimate_layout.addWidget(self.consistency)
+        right.addWidget(estimate_box)
+        table_box = QGroupBox("Self-verification (000 Table 4): deviations from the combined point")
+        table_layout = QVBoxLayout(table_box)
+        self.table = QTableWidget(0, 9)
+        self.table.setHorizontalHeaderLabels(
+            ["Posture", "X", "Y", "Z", "ΔX", "ΔY", "ΔZ", "ΔL", "Test"]
+        )
+        self.table.horizontalHeader().setSectionResizeMode(QHeaderView.ResizeMode.Stretch)
+        self.table.verticalHeader().setVisible(False)
+        self.table.setEditTriggers(QTableWidget.EditTrigger.NoEditTriggers)
+        self.table.setSelectionBehavior(QTableWidget.SelectionBehavior.SelectRows)
+        table_layout.addWidget(self.table)
+        posture_buttons = QHBoxLayout()
+        self.exclude_button = QPushButton("Exclude / include posture")
+        self.remove_posture_button = QPushButton("Remove posture")
+        posture_buttons.addWidget(self.exclude_button)
+        posture_buttons.addWidget(self.remove_posture_button)
+        table_layout.addLayout(posture_buttons)
+        right.addWidget(table_box, 1)
+
+        self.add_button.clicked.connect(self._add_point)
+        self.name.returnPressed.connect(self._add_point)
+        self.points.currentItemChanged.connect(self._select)
+        self.remove_point_button.clicked.connect(self._remove_point)
+        self.exclude_button.clicked.connect(self._toggle_excluded)
+        self.remove_posture_button.clicked.connect(self._remove_posture)
+        self.panel.capture_requested.connect(self._capture)
+        self.panel.cancel_requested.connect(self._cancel)
+        self.capture.progressed.connect(self._progress)
+        self.capture.finished.connect(self._captured)
+        self.capture.failed.connect(self._failed)
+
+    # ------------------------------------------------------------------ points
+    def _add_point(self) -> None:
+        name = self.name.text().strip()
+        state = self.session.state
+        if not name:
+            self._name_error("Type a name for the point.")
+            return
+        if state and any(p.name == name for p in state.points.values()):
+            self._name_error(f"There is already a point named {name}; pick it in the list.")
+            return
+        self.name_message.setVisible(False)
+        self.name.clear()
+        self.session.add_point(name, on_done=lambda point: self._select_id(point.id))
+
+    def _name_error(self, text: str) -> None:
+        self.name_message.setText("✖ " + text)
+        self.name_message.setVisible(True)
+
+    def _select_id(self, point_id: str) -> None:
+        self.selected_id = point_id
+        self.refresh()
+
+    def _select(self, current, _previous=None) -> None:
+        if current is not None:
+            self.selected_id = current.data(Qt.ItemDataRole.UserRole)
+            self._show_point()
+
+    def _remove_point(self) -> None:
+        if self.selected_id:
+            self.session.remove_point(self.selected_id)
+            self.selected_id = None
+
+    def _selected_posture(self):
+        point = self._point()
+        rows = sorted({i.row() for i in self.table.selectedIndexes()})
+        if point is None or not rows or rows[0] >= len(point.postures):
+            return None, None  # nothing, or the Average / Combined rows
+        return point, point.postures[rows[0]]
+
+    def _toggle_excluded(self) -> None:
+        point, posture = self._selected_posture()
+        if posture is not None:
+            self.session.set_posture_excluded(point.id, posture.id, not posture.excluded)
+
+    def _remove_posture(self) -> None:
+        point, posture = self._selected_posture()
+        if posture is not None:
+            self.session.remove_posture(point.id, posture.id)
+
+    def _point(self):
+        state = self.session.state
+        return state.points.get(self.selected_id) if state and self.selected_id else None
+
+    # ------------------------------------------------------------------ capturing
+    def _capture(self, duration: float) -> None:
+        channel, why = self.station()
+        tx, array = self.session.transmitter, self.session.array
+        point = self._point()
+        if point is None:
+            self.panel.show_outcome("warn", "Name the point first (or pick one in the list).")
+            return
+        if channel is None or tx is None or array is None:
+            self.panel.show_outcome("bad", why or "Enter the instruments first.")
+            return
+        self._capturing = True
+        self._capturing_point = point.id
+        self.panel.set_capturing(True)
+        self.capture.start(
+            tx.transmitter, array.array, array.receiver_ids, channel, duration_s=duration
+        )
+
+    def _cancel(self) -> None:
+        self.capture.cancel()
+        self._capturing = False
+        self.panel.set_capturing(False)
+        self.panel.show_outcome("idle", "Capture cancelled; nothing was kept.")
+
+    def _progress(self, elapsed, duration, gates) -> None:
+        if self._capturing:
+            self.panel.show_progress(elapsed, duration, gates)
+
+    def _captured(self, captured: CapturedPosture) -> None:
+        if not self._capturing:
+            return
+        self._capturing = False
+        self.panel.set_capturing(False)
+        failed = [g.label for g in captured.gates if not g.passed]
+        if captured.resection is None:
+            self.panel.show_outcome("bad", f"Posture kept but not solved: {captured.problem}")
+        elif failed:
+            self.panel.show_outcome(
+                "warn", "Captured, but these checks failed: " + ", ".join(failed) + "."
+            )
+        else:
+            self.panel.show_outcome("good", "Posture captured.")
+        self.session.add_point_posture(self._capturing_point, captured)
+
+    def _failed(self, error) -> None:
+        if self._capturing:
+            self._capturing = False
+            self.panel.set_capturing(False)
+            self.panel.show_outcome("bad", str(error))
+
+    # ------------------------------------------------------------------ showing
+    def refresh(self) -> None:
+        state = self.session.state
+        self.points.blockSignals(True)
+        self.points.clear()
+        current_row = -1
+        for k, point in enumerate(state.points.values() if state else ()):
+            estimate = point.estimate if isinstance(point.estimate, PostureSet) else None
+            n = len(point.postures)
+            if estimate is None:
+                text, mark = f"{point.name} — {n} posture(s)", "○"
+            else:
+                sigma = float(np.sqrt(np.trace(estimate.covariance)))
+                mark = "✔" if estimate.consistent else "⚠"
+                text = f"{point.name} — {n} posture(s), ±{sigma:.1f} mm"
+            item = QListWidgetItem(f"{mark} {text}")
+            item.setData(Qt.ItemDataRole.UserRole, point.id)
+            self.points.addItem(item)
+            if point.id == self.selected_id:
+                current_row = k
+        if current_row >= 0:
+            self.points.setCurrentRow(current_row)
+        self.points.blockSignals(False)
+        self._show_point()
+
+    def _show_point(self) -> None:
+        point = self._point()
+        units = self.session.units
+        self.panel.capture_button.setText(
+            f"Capture posture of {point.name}  [Space]" if point else "Capture posture  [Space]"
+        )
+        if point is None:
+            self.estimate.setText("—")
+            self.consistency.setText("")
+            self.table.setRowCount(0)
+            self.panel.set_instruction("Type a point name and press New point.")
+            self.advice.setText("")
+            return
+        estimate = point.estimate if isinstance(point.estimate, PostureSet) else None
+        n = len(point.postures)
+        self.panel.set_instruction(
+            f"{point.name}: put the probe tip on the point and press Capture."
+            if n == 0
+            else f"{point.name}: turn the array (tip on the point) and capture posture {n + 1}."
+        )
+        if estimate is None:
+            self.estimate.setText("—")
+            self.consistency.setText("No solved posture yet.")
+            self.table.setRowCount(0)
+            self.advice.setText("")
+            return
+        digits = 1 if units.length == "mm" else 4
+        axes = ("X", "Y", "Z")
+        self.estimate.setText(
+            "\n".join(
+                f"{a} {format_length_with_sigma(v, s, units.length, digits)}"
+                for a, v, s in zip(axes, estimate.point, estimate.std, strict=True)
+            )
+        )
+        if n < 2:
+            set_status(self.consistency, "warn", "One posture: capture another to check it.")
+        elif estimate.consistent:
+            set_status(
+                self.consistency,
+                "good",
+                f"The postures agree (χ² = {estimate.chi2:.1f} on {estimate.dof}, "
+                f"p = {estimate.p_value:.2f}).",
+            )
+        elif estimate.suspect is not None:
+            set_status(
+                self.consistency,
+                "bad",
+                f"Posture {estimate.suspect + 1} disagrees with the others — exclude or redo it.",
+            )
+        else:
+            set_status(
+                self.consistency,
+                "bad",
+                "The postures disagree; check that the tip stayed on the point.",
+            )
+        table = estimate.verification_table()
+        included = [q for q in point.postures if q.resection is not None and not q.excluded]
+        self.table_postures = list(point.postures)
+        self.table.setRowCount(len(point.postures) + 2)
+
+        def length(v, unit=units.length, d=digits):
+            return format_length(v, unit, d, with_unit=False)
+
+        for r, posture in enumerate(point.postures):
+            if posture in included:
+                row = table.rows[included.index(posture)]
+                cells = [
+                    posture.label,
+                    length(row.x),
+                    length(row.y),
+                    length(row.z),
+                    length(row.dx, "mm", 1),
+                    length(row.dy, "mm", 1),
+                    length(row.dz, "mm", 1),
+                    length(row.dl, "mm", 1),
+                    "⚠ disagrees" if row.flagged else "✔",
+                ]
+            else:
+                why = "excluded" if posture.excluded else "not solved"
+                cells = [posture.label, "", "", "", "", "", "", "", why]
+            for c, text in enumerate(cells):
+                self.table.setItem(r, c, QTableWidgetItem(text))
+        for r, row in enumerate((table.average, table.combined), start=len(point.postures)):
+            cells = [
+                row.label,
+                length(row.x),
+                length(row.y),
+                length(row.z),
+                length(row.dx, "mm", 1),
+                length(row.dy, "mm", 1),
+                length(row.dz, "mm", 1),
+                length(row.dl, "mm", 1),
+                "",
+            ]
+            for c, text in enumerate(cells):
+                item = QTableWidgetItem(text)
+                font = item.font()
+                font.setBold(True)
+                item.setFont(font)
+                self.table.setItem(r, c, item)
+        self._advise(point, estimate)
+
+    def _advise(self, point, estimate) -> None:
+        tx, array = self.session.transmitter, self.session.array
+        results = [
+            q.resection for q in point.postures if q.resection is not None and not q.excluded
+        ]
+        if tx is None or array is None or not results:
+            return
+
+        def work(ctx):
+            return advise_postures(tx.transmitter, array.array, results, target="point").summary()
+
+        self.session.runner.submit(
+            work, description="posture advice", on_done=self.advice.setText, on_error=lambda e: None
+        )
+
+    def step_state(self) -> StepState:
+        if self.session.probe_calibration is None:
+            return StepState("blocked", "needs the probe calibration")
+        state = self.session.state
+        solved = [p for p in state.points.values() if isinstance(p.estimate, PostureSet)]
+        if len(solved) >= MIN_POINTS_FOR_DOCKING:
+            return StepState("done", f"{len(solved)} points measured")
+        return StepState("todo", f"{len(solved)} of ≥ {MIN_POINTS_FOR_DOCKING} points measured")

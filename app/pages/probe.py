@@ -1,0 +1,331 @@
+"""Step 4 — Probe calibration: the tip rests in a nest; capture ≥ 4 postures; accept."""
+
+from __future__ import annotations
+
+import numpy as np
+from PySide6.QtWidgets import (
+    QGridLayout,
+    QGroupBox,
+    QHBoxLayout,
+    QHeaderView,
+    QLabel,
+    QMessageBox,
+    QPushButton,
+    QTableWidget,
+    QTableWidgetItem,
+    QVBoxLayout,
+)
+
+from app.capture_flow import CapturedPosture, PostureCaptureRunner
+from app.pages.base import Page
+from app.widgets.capture_panel import CapturePanel
+from app.widgets.plots import ARCSEC, ResidualBars
+from app.widgets.status import StepState, set_status
+from core.errors import FieldCalError
+from core.points import advise_postures
+from core.units import format_length, format_length_with_sigma
+
+MIN_POSTURES = 4
+
+
+class ProbePage(Page):
+    title = "Probe calibration"
+    instruction = (
+        "Put the probe tip in the calibration nest and keep it there. Capture at least four "
+        "postures, turning and tilting the array between them, then accept the calibration."
+    )
+
+    def __init__(self, session, capture: PostureCaptureRunner, station, parent=None):
+        super().__init__(parent)
+        self.session = session
+        self.capture = capture
+        self.station = station  # callable → (transmitter channel or None, why not)
+        self.advice_text = ""
+        self._capturing = False
+
+        top = QHBoxLayout()
+        self.body.addLayout(top, 3)
+        left = QVBoxLayout()
+        top.addLayout(left, 3)
+        self.panel = CapturePanel()
+        left.addWidget(self.panel)
+        self.residuals = ResidualBars("Last posture: angle residuals per receiver", "″")
+        self.residuals.setMinimumHeight(170)
+        left.addWidget(self.residuals, 1)
+
+        right = QVBoxLayout()
+        top.addLayout(right, 4)
+        self.table = QTableWidget(0, 6)
+        self.table.setHorizontalHeaderLabels(
+            ["Posture", "Receivers", "Fit (″ RMS)", "Tip miss (mm)", "Test", "Verdict"]
+        )
+        self.table.horizontalHeader().setSectionResizeMode(QHeaderView.ResizeMode.Stretch)
+        self.table.verticalHeader().setVisible(False)
+        self.table.setEditTriggers(QTableWidget.EditTrigger.NoEditTriggers)
+        self.table.setSelectionBehavior(QTableWidget.SelectionBehavior.SelectRows)
+        right.addWidget(self.table, 1)
+        buttons = QHBoxLayout()
+        self.remove_button = QPushButton("Redo selected posture")
+        self.restart_button = QPushButton("Start over")
+        self.restart_button.setObjectName("Danger")
+        buttons.addWidget(self.remove_button)
+        buttons.addWidget(self.restart_button)
+        buttons.addStretch(1)
+        right.addLayout(buttons)
+
+        result_box = QGroupBox("Calibration")
+        grid = QGridLayout(result_box)
+        self.offset_label = QLabel("—")
+        self.offset_label.setObjectName("BigNumber")
+        self.pivot_label = QLabel("—")
+        self.fit_label = QLabel("—")
+        self.fit_label.setWordWrap(True)
+        self.verdict = QLabel()
+        self.verdict.setWordWrap(True)
+        grid.addWidget(QLabel("Probe tip in the array frame (x, y, z)"), 0, 0)
+        grid.addWidget(self.offset_label, 1, 0, 1, 2)
+        grid.addWidget(QLabel("Nest point in the transmitter frame"), 2, 0)
+        grid.addWidget(self.pivot_label, 2, 1)
+        grid.addWidget(self.fit_label, 3, 0, 1, 2)
+        grid.addWidget(self.verdict, 4, 0, 1, 2)
+        self.accept_button = QPushButton("Accept calibration")
+        self.accept_button.setObjectName("Primary")
+        grid.addWidget(self.accept_button, 5, 0, 1, 2)
+        right.addWidget(result_box)
+
+        self.panel.capture_requested.connect(self._capture)
+        self.panel.cancel_requested.connect(self._cancel)
+        self.capture.progressed.connect(self._progress)
+        self.capture.finished.connect(self._captured)
+        self.capture.failed.connect(self._capture_failed)
+        self.remove_button.clicked.connect(self._remove)
+        self.restart_button.clicked.connect(self._restart)
+        self.accept_button.clicked.connect(self.session.accept_calibration)
+
+    # ------------------------------------------------------------------ capturing
+    def _capture(self, duration: float) -> None:
+        channel, why = self.station()
+        tx, array = self.session.transmitter, self.session.array
+        if channel is None or tx is None or array is None:
+            self.panel.show_outcome("bad", why or "Enter the instruments first.")
+            return
+        if self.session.probe_calibration is not None:
+            self.panel.show_outcome(
+                "warn", "The probe is calibrated. Start over to calibrate it again."
+            )
+            return
+        self._capturing = True
+        self.panel.set_capturing(True)
+        self.capture.start(
+            tx.transmitter, array.array, array.receiver_ids, channel, duration_s=duration
+        )
+
+    def _cancel(self) -> None:
+        self.capture.cancel()
+        self._capturing = False
+        self.panel.set_capturing(False)
+        self.panel.show_outcome("idle", "Capture cancelled; nothing was kept.")
+
+    def _progress(self, elapsed, duration, gates) -> None:
+        if self._capturing:
+            self.panel.show_progress(elapsed, duration, gates)
+
+    def _captured(self, captured: CapturedPosture) -> None:
+        if not self._capturing:
+            return
+        self._capturing = False
+        self.panel.set_capturing(False)
+        failed = [g.label for g in captured.gates if not g.passed]
+        if captured.resection is None:
+            self.panel.show_outcome(
+                "bad", f"Posture kept but not solved: {captured.problem}. Redo it."
+            )
+        elif failed:
+            self.panel.show_outcome(
+                "warn",
+                "Posture captured, but these checks failed: "
+                + ", ".join(failed)
+                + ". Consider redoing it.",
+            )
+        else:
+            self.panel.show_outcome("good", "Posture captured. Turn the array for the next one.")
+        if captured.resection is not None:
+            names = self.session.array.array.names
+            self.residuals.set_residuals(
+                names, captured.resection.residuals / ARCSEC, captured.resection.gross_errors
+            )
+        self.session.add_calibration_posture(captured)
+
+    def _capture_failed(self, error) -> None:
+        if self._capturing:
+            self._capturing = False
+            self.panel.set_capturing(False)
+            self.panel.show_outcome("bad", str(error))
+
+    def _remove(self) -> None:
+        array = self.session.array
+        rows = sorted({i.row() for i in self.table.selectedIndexes()})
+        if array is None or not rows:
+            return
+        posture = array.calibration_postures[rows[0]]
+        self.session.remove_calibration_posture(posture.id)
+
+    def _restart(self) -> None:
+        answer = QMessageBox.question(
+            self,
+            "Start the probe calibration over?",
+            "All calibration postures and the calibration itself are dropped "
+            "(Undo brings them back).",
+        )
+        if answer == QMessageBox.StandardButton.Yes:
+            self.session.restart_calibration()
+
+    # ------------------------------------------------------------------ showing
+    def refresh(self) -> None:
+        array = self.session.array
+        accepted = self.session.probe_calibration
+        draft = self.session.calibration_draft
+        calibration = accepted or draft
+        postures = array.calibration_postures if array else ()
+        self.table.setRowCount(len(postures))
+        for r, posture in enumerate(postures):
+            result = posture.resection
+            used = int(result.used.sum()) if result is not None else 0
+            fit = f"{result.rms_rad / ARCSEC:.2f}" if result is not None else "—"
+            miss = test = verdict = "—"
+            status = "idle"
+            if calibration is not None and r < calibration.posture_count:
+                miss = f"{calibration.residual_norms[r]:.2f}"
+                statistic = calibration.test_statistics[r]
+                test = f"χ² {statistic:.1f} / {calibration.critical_values[r]:.1f}"
+                if calibration.suspect == r:
+                    verdict, status = "⚠ redo", "warn"
+                else:
+                    verdict, status = "✔ accept", "good"
+            elif result is None:
+                verdict, status = "✖ not solved — redo", "bad"
+            cells = (
+                posture.label or f"{r + 1}",
+                f"{used} of {len(array.array)}",
+                fit,
+                miss,
+                test,
+                verdict,
+            )
+            for c, text in enumerate(cells):
+                item = QTableWidgetItem(text)
+                if c == 5:
+                    item.setToolTip(
+                        "This posture disagrees with the others; redo it."
+                        if status == "warn"
+                        else ""
+                    )
+                self.table.setItem(r, c, item)
+        self._show_calibration(calibration, accepted is not None, len(postures))
+        self.remove_button.setEnabled(bool(postures) and accepted is None)
+        self.restart_button.setEnabled(bool(postures) or accepted is not None)
+        self.panel.set_instruction(self._instruction(len(postures), accepted is not None))
+        if array is not None and not self._capturing and accepted is None:
+            self._advise()
+
+    def _instruction(self, count: int, accepted: bool) -> str:
+        if accepted:
+            return "✔ The probe is calibrated. Go on to Points."
+        if count == 0:
+            return (
+                "Posture 1: put the probe tip in the nest, hold the array still, and press Capture."
+            )
+        more = max(0, MIN_POSTURES - count)
+        head = f"Posture {count + 1}: keep the tip in the nest and turn or tilt the array."
+        if self.advice_text:
+            head += f" Advice: {self.advice_text}"
+        if more:
+            return head + f" ({more} more needed.)"
+        return head + " Or accept the calibration when the verdict is good."
+
+    def _advise(self) -> None:
+        array, tx = self.session.array, self.session.transmitter
+        results = [q.resection for q in array.calibration_postures if q.resection is not None]
+        if not results or tx is None:
+            self.advice_text = ""
+            return
+
+        def work(ctx):
+            advice = advise_postures(tx.transmitter, array.array, results, target="probe")
+            return advice.best.description if advice.best is not None else ""
+
+        def done(text):
+            self.advice_text = text
+            self.panel.set_instruction(
+                self._instruction(
+                    len(array.calibration_postures), self.session.probe_calibration is not None
+                )
+            )
+
+        self.session.runner.submit(
+            work, description="posture advice", on_done=done, on_error=lambda e: None
+        )
+
+    def _show_calibration(self, calibration, accepted: bool, count: int) -> None:
+        self.accept_button.setEnabled(
+            calibration is not None and not accepted and not self.session.read_only
+        )
+        if calibration is None:
+            self.offset_label.setText("—")
+            self.pivot_label.setText("—")
+            self.fit_label.setText(
+                f"{count} of at least {MIN_POSTURES} postures captured."
+                if count < MIN_POSTURES
+                else ""
+            )
+            set_status(self.verdict, "idle", "No calibration yet.")
+            return
+        p, s = calibration.offset, calibration.offset_std
+        self.offset_label.setText(
+            "   ".join(format_length_with_sigma(v, e, "mm", 2) for v, e in zip(p, s, strict=True))
+        )
+        q = calibration.pivot
+        self.pivot_label.setText(", ".join(format_length(v, "m", 4) for v in q))
+        self.fit_label.setText(
+            f"Posture residuals: RMS {calibration.rms_mm:.2f} mm over {calibration.posture_count} "
+            f"postures; fit test χ² = {calibration.chi2:.1f} on {calibration.dof} degrees of "
+            f"freedom (p = {calibration.p_value:.2f}); rotation spread about the weakest axis "
+            f"{calibration.rotation_spread_deg:.0f}°."
+        )
+        if accepted:
+            set_status(
+                self.verdict,
+                "good",
+                "Accepted. The array now has its probe at the origin (000 Table 2 frame).",
+            )
+        elif calibration.suspect is not None:
+            set_status(
+                self.verdict,
+                "warn",
+                f"Posture {calibration.suspect + 1} disagrees with the others: redo it.",
+            )
+        elif calibration.systematic or not calibration.consistent:
+            set_status(
+                self.verdict,
+                "warn",
+                "The postures disagree more than their uncertainties allow, and no single one "
+                "explains it: check that the tip stayed in the nest.",
+            )
+        else:
+            set_status(self.verdict, "good", "Good: the postures agree. Accept the calibration.")
+
+    def step_state(self) -> StepState:
+        array = self.session.array
+        if self.session.transmitter is None or array is None:
+            return StepState("blocked", "needs the instruments")
+        if self.session.probe_calibration is not None:
+            return StepState("done", "probe calibrated")
+        n = len(array.calibration_postures)
+        return StepState("todo", f"{n} of ≥ {MIN_POSTURES} postures captured")
+
+    def show_error(self, error: FieldCalError) -> None:
+        self.panel.show_outcome("bad", str(error))
+
+
+def _norm(v) -> float:
+    return float(np.linalg.norm(v))

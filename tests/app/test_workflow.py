@@ -1,0 +1,187 @@
+"""The whole guided workflow, driven as a crew would drive it, with the built-in simulator.
+
+New project → instruments → connect → probe calibration (4 postures) → four points with two
+postures each → import control points → dock → export → save → reopen read-only. What the
+user sees is asserted at every step, and what lands in the file at the end.
+"""
+
+import csv
+import pathlib
+
+import numpy as np
+import pytest
+from PySide6.QtCore import Qt
+
+from app.main_window import MainWindow
+from app.session import Session
+from core.project import ProjectReview
+from core.simulate import seed000_site_points
+
+RESOURCES = pathlib.Path(__file__).resolve().parents[2] / "resources"
+CAPTURE_S = 1.0
+POINTS = ("1", "5", "7", "10")  # Table 6 points: three dock, one checks
+
+
+@pytest.fixture
+def window(qtbot, tmp_path, monkeypatch):
+    monkeypatch.setenv("FIELDCAL_HOME", str(tmp_path / "home"))
+    session = Session(tmp_path / "home")
+    window = MainWindow(session)
+    qtbot.addWidget(window)
+    window.resize(1366, 768)
+    window.show()
+    yield window
+    # Closing asks about unsaved changes in a modal dialog; a test answers "discard".
+    monkeypatch.setattr(window, "_confirm_discard", lambda: True)
+    window.close()
+
+
+def wait_idle(qtbot, window, timeout=20000):
+    """Until file work and solving have finished."""
+    qtbot.waitUntil(lambda: window.session.io.pending == 0, timeout=timeout)
+    qtbot.waitUntil(lambda: not window.session.runner._live, timeout=timeout)
+    qtbot.waitUntil(lambda: window.session.io.pending == 0, timeout=timeout)
+
+
+def capture(qtbot, window, panel):
+    panel.duration.setValue(CAPTURE_S)
+    qtbot.waitUntil(lambda: panel.capture_button.isEnabled(), timeout=5000)
+    qtbot.mouseClick(panel.capture_button, Qt.MouseButton.LeftButton)
+    qtbot.waitUntil(lambda: not panel.cancel_button.isEnabled(), timeout=20000)
+    wait_idle(qtbot, window)
+
+
+@pytest.mark.slow
+def test_the_whole_workflow_with_the_simulator(window, qtbot, tmp_path, screenshot):
+    session = window.session
+    # 1. Project.
+    window.go_to(0)
+    qtbot.mouseClick(window.project_page.new_button, Qt.MouseButton.LeftButton)
+    page = window.project_page
+    page.fields["project_name"].setText("Hall 4 docking")
+    page.fields["site"].setText("Shipyard, hall 4")
+    page.fields["operator"].setText("A. Surveyor")
+    page.fields["operator"].editingFinished.emit()
+    wait_idle(qtbot, window)
+    assert session.state.metadata.project_name == "Hall 4 docking"
+    assert window.navigator.states[0].state == "done"
+    screenshot(window, "01-project")
+
+    # 2. Instruments, from the factory file and the array file.
+    window.go_to(1)
+    editors = window.instruments_page
+    assert editors.transmitter_editor.import_file(
+        str(RESOURCES / "instruments" / "seed000_transmitter.fctx.json")
+    )
+    assert editors.array_editor.import_file(str(RESOURCES / "instruments" / "seed000_array.csv"))
+    wait_idle(qtbot, window)
+    assert session.transmitter.source == "factory file"
+    assert session.array.receiver_ids == (0, 1, 2, 3, 4, 5)
+    assert window.navigator.states[1].state == "done"
+    screenshot(window, "02-instruments")
+
+    # 3. Receivers: the built-in simulator.
+    window.go_to(2)
+    qtbot.mouseClick(window.connection_page.simulator_button, Qt.MouseButton.LeftButton)
+    qtbot.waitUntil(lambda: window.connection_page.visible_receivers() == 6, timeout=15000)
+    assert window.simulator_dock.isVisible()
+    assert "Connected" in window.connection_page.banner.text()
+    qtbot.wait(1500)  # let the live traces fill
+    assert window.navigator.states[2].state == "done"
+    screenshot(window, "03-receivers")
+
+    # 4. Probe calibration: four postures in the nest.
+    window.go_to(3)
+    probe = window.probe_page
+    assert window.navigator.states[3].state == "todo"
+    for k in range(4):
+        window.simulator_panel.choose(0, k)
+        capture(qtbot, window, probe.panel)
+        assert len(session.array.calibration_postures) == k + 1
+        if k == 1:
+            screenshot(window, "04-probe-capturing")
+    qtbot.waitUntil(lambda: session.calibration_draft is not None, timeout=10000)
+    probe.refresh()
+    assert probe.accept_button.isEnabled()
+    assert (
+        "agree" in probe.verdict.text()
+        or "PASS" in probe.verdict.text()
+        or "Good" in probe.verdict.text()
+    )
+    # The tip comes out at the array origin (the simulated array is the calibrated one).
+    np.testing.assert_allclose(session.calibration_draft.offset, 0.0, atol=3.0)
+    screenshot(window, "05-probe-solved")
+    qtbot.mouseClick(probe.accept_button, Qt.MouseButton.LeftButton)
+    wait_idle(qtbot, window)
+    assert session.probe_calibration is not None
+    assert session.array.source == "calibrated"
+    assert window.navigator.states[3].state == "done"
+
+    # 5. Points: four of 000 Table 6's points, two postures each.
+    window.go_to(4)
+    points_page = window.points_page
+    ids, _, tx_points = seed000_site_points()
+    for name in POINTS:
+        points_page.name.setText(name)
+        qtbot.mouseClick(points_page.add_button, Qt.MouseButton.LeftButton)
+        wait_idle(qtbot, window)
+        index = ids.index(name) + 1  # the simulator panel's targets: nest, then the points
+        for k in (0, 2):
+            window.simulator_panel.choose(index, k)
+            capture(qtbot, window, points_page.panel)
+        wait_idle(qtbot, window)
+        point = next(p for p in session.state.points.values() if p.name == name)
+        assert len(point.postures) == 2
+        truth = tx_points[ids.index(name)]
+        # The measured point within 4σ of where it is.
+        error = point.estimate.point - truth
+        assert error @ np.linalg.solve(point.estimate.covariance, error) < 25.0
+    points_page.refresh()
+    assert "X" in points_page.estimate.text()
+    assert points_page.table.rowCount() == 2 + 2  # two postures, Average, Combined
+    assert window.navigator.states[4].state == "done"
+    screenshot(window, "06-points")
+
+    # 6. Docking to the total station's coordinates (000 Table 6, from its CSV).
+    window.go_to(5)
+    session.import_control_points(str(RESOURCES / "demo" / "control_points_000_table6.csv"))
+    wait_idle(qtbot, window)
+    dock = window.docking_page
+    dock.refresh()
+    assert set(dock.role_boxes) == set(POINTS)
+    dock.role_boxes["10"].setCurrentText("check")
+    qtbot.mouseClick(dock.compute_button, Qt.MouseButton.LeftButton)
+    wait_idle(qtbot, window)
+    qtbot.waitUntil(lambda: dock.residual_table.rowCount() == 4, timeout=10000)
+    estimate = session.state.dockings[dock.current_docking_id].estimate
+    assert abs(estimate.angles("position_vector")[2] - 0.889006) < 0.01  # Table 5's 51° about Z
+    assert estimate.check.ids == ("10",)
+    screenshot(window, "07-docking")
+    qtbot.mouseClick(dock.accept_button, Qt.MouseButton.LeftButton)
+    wait_idle(qtbot, window)
+    assert session.accepted_docking is not None
+    assert window.navigator.states[5].state == "done"
+
+    # 7. Report: the site coordinates as CSV.
+    window.go_to(6)
+    report = window.report_page
+    report.refresh()
+    assert report.table.rowCount() == 4
+    exported = tmp_path / "site.csv"
+    report.export(str(exported))
+    rows = list(csv.reader(exported.read_text().splitlines()))
+    assert rows[0][0].startswith("P")
+    assert {r[0] for r in rows[1:]} == set(POINTS)
+    screenshot(window, "08-report")
+
+    # Save, then reopen the file for review: everything is there.
+    path = tmp_path / "hall4.fcproj"
+    session.save(path)
+    wait_idle(qtbot, window)
+    assert path.exists()
+    assert not session.project.dirty
+    review = ProjectReview.open(path)
+    assert review.summary.points == len(POINTS)
+    summary = review.summary
+    assert summary.postures == 4 + 2 * len(POINTS)
+    assert any(entry.action == "accept probe calibration" for entry in review.log())
