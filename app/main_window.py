@@ -361,33 +361,37 @@ class MainWindow(QMainWindow):
             return
         from app.review import ReviewWindow
 
-        window = ReviewWindow(path, self.session.io, self.session.runner)
+        window = ReviewWindow(self.session.io)
         self.review_windows.append(window)
+        window.resize(1366, 768)
         window.show()
+        window.open(path)
 
     def open_network_tool(self) -> None:
-        from app.tools.network_tool import NetworkToolWindow
+        from app.tools.network_tool import NetworkCalibrationWindow
 
-        window = NetworkToolWindow(
-            self.session.runner, device=self.device, store=self._store_network
+        window = NetworkCalibrationWindow(
+            self.device,
+            self._store_network if self.session.project is not None else None,
+            units=self.session.units,
+            transmitter=self.session.transmitter_file(),
         )
         self.tool_windows.append(window)
+        window.resize(1366, 768)
         window.show()
 
     def open_planner(self) -> None:
         from app.tools.planner import PlannerWindow
 
-        window = PlannerWindow(self.session.runner, session=self.session)
+        window = PlannerWindow()
         self.tool_windows.append(window)
+        window.resize(1366, 768)
         window.show()
 
-    def _store_network(self, *args, **kwargs) -> None:
-        project = self.session.project
-        if project is None:
-            raise ValueError("no project")
-        self.session._edit(
-            "add network calibration", "project", lambda p: p.add_network(*args, **kwargs)
-        )
+    def _store_network(self, result) -> None:
+        """The network tool's result into the open project (the capture's averaged angles
+        are in the stored problem; its raw events are not kept)."""
+        self.session.add_network(result.problem, result.options, result.calibration, result.label)
 
     def save(self) -> bool:
         if self.session.project is None:

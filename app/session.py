@@ -30,6 +30,7 @@ from core.project import (
     ArrayRecord,
     DockingSettings,
     Metadata,
+    NetworkSettings,
     Project,
     ProjectDocument,
     ProjectState,
@@ -43,11 +44,11 @@ from core.project import (
     recover,
 )
 from core.project.model import Instrument
+from core.project.store import PROJECT_SUFFIX
 from core.units import DisplayUnits
 
 log = logging.getLogger(__name__)
 
-PROJECT_SUFFIX = ".fcproj"
 AUTOSAVE_INTERVAL_S = 30.0
 UNDO_DEPTH = 50
 
@@ -422,6 +423,13 @@ class Session(QObject):
 
         self._edit("set transmitter", "instruments", work)
 
+    def transmitter_file(self) -> TransmitterFile | None:
+        """The project's transmitter as the tools take it (None without one)."""
+        record = self.transmitter
+        if record is None:
+            return None
+        return TransmitterFile(record.transmitter, serial=record.serial, notes=record.notes)
+
     def set_channel(self, channel: int) -> None:
         existing = self.transmitter
         if existing is not None and existing.channel != channel:
@@ -543,6 +551,20 @@ class Session(QObject):
                 "calibration",
                 lambda p: p.clear_probe_calibration(array.id),
             )
+
+    # ================================================================== networks
+    def add_network(self, problem, options: dict, calibration, label: str) -> None:
+        """Keep a network calibration solved in the network tool."""
+        self._edit(
+            "store network calibration",
+            "project",
+            lambda p: p.add_network(
+                problem,
+                settings=NetworkSettings(dict(options)),
+                calibration=calibration,
+                label=label,
+            ),
+        )
 
     # ================================================================== points
     def add_point(self, name: str, on_done=None) -> None:

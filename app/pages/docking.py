@@ -154,7 +154,7 @@ class DockingPage(Page):
             report = control.points.report
             text = report.summary() if report is not None else f"{len(control.points)} points"
             self.import_summary.setText(f"{control.source_file}: {text}")
-            problems = [f"line {i.line}: {i.message}" for i in (report.issues if report else ())]
+            problems = [f"{i.severity}, {i}" for i in (report.issues if report else ())]
             self.issues.setText("\n".join(problems[:8]) + ("\n…" if len(problems) > 8 else ""))
             self.issues.setVisible(bool(problems))
         self._fill_matches(control, measured)
@@ -199,13 +199,11 @@ class DockingPage(Page):
                 self.match_table.setItem(r, 3, QTableWidgetItem("—"))
                 note = "only measured" if in_measured else "only in the total-station file"
             self.match_table.setItem(r, 4, QTableWidgetItem(note))
-        docking = sum(1 for b in self.role_boxes.values() if b.currentText() == "docking")
         self.compute_button.setEnabled(len(self.role_boxes) >= 3 and not self.session.read_only)
         if len(self.role_boxes) < 3:
             self.compute_button.setToolTip(
                 "At least three points must be both measured and in the file."
             )
-        del docking
 
     def _show_result(self, record) -> None:
         accepted = self.session.accepted_docking
@@ -270,8 +268,7 @@ class DockingPage(Page):
             status = "warn"
             message = (
                 f"Point {est.suspect} looks like a blunder — set it to check or off and "
-                "compute again. "
-                + message
+                "compute again. " + message
             )
         if len(est.check):
             rms = est.check.rms

@@ -307,8 +307,10 @@ class PointsPage(Page):
         def length(v, unit=units.length, d=digits):
             return format_length(v, unit, d, with_unit=False)
 
+        # The estimate may still be solving for a posture that just arrived.
+        current = len(table.rows) == len(included)
         for r, posture in enumerate(point.postures):
-            if posture in included:
+            if posture in included and current:
                 row = table.rows[included.index(posture)]
                 cells = [
                     posture.label,
@@ -322,7 +324,13 @@ class PointsPage(Page):
                     "⚠ disagrees" if row.flagged else "✔",
                 ]
             else:
-                why = "excluded" if posture.excluded else "not solved"
+                why = (
+                    "excluded"
+                    if posture.excluded
+                    else "solving…"
+                    if posture in included
+                    else "not solved"
+                )
                 cells = [posture.label, "", "", "", "", "", "", "", why]
             for c, text in enumerate(cells):
                 self.table.setItem(r, c, QTableWidgetItem(text))

@@ -620,9 +620,7 @@ class Project:
         ``calibration_array``."""
         with self._lock:
             record = self._get("arrays", array_id)
-            postures = tuple(self._posture_from(p) for p in postures)
-            for p in postures:
-                self._check_posture(p, array_id=array_id)
+            postures = self._joining_calibration(record, postures)
             changes = {
                 "probe_calibration": calibration,
                 "calibration_postures": postures,
@@ -647,9 +645,7 @@ class Project:
                     f"Array {array_id} already has an accepted probe calibration.",
                     "Start the probe calibration over to capture new postures.",
                 )
-            postures = tuple(self._posture_from(p) for p in postures)
-            for p in postures:
-                self._check_posture(p, array_id=array_id)
+            postures = self._joining_calibration(record, postures)
             record = replace(record, calibration_postures=postures)
             self._update("arrays", record, "keep calibration postures", f"{len(postures)} postures")
             return record
@@ -968,6 +964,16 @@ class Project:
             raise InputError(f"The posture names an unknown transmitter {transmitter_id}.")
         if array_id not in self._state.arrays:
             raise InputError(f"The posture names an unknown receiver array {array_id}.")
+
+    def _joining_calibration(self, record: ArrayRecord, postures) -> tuple[Posture, ...]:
+        """The postures of a probe calibration, checked: those the array already keeps stay
+        as they are, new ones must be new to the project and of this array."""
+        kept = {p.id: p for p in record.calibration_postures}
+        joined = tuple(kept.get(p.id) or self._posture_from(p) for p in postures)
+        for posture in joined:
+            if posture.id not in kept:
+                self._check_posture(posture, array_id=record.id)
+        return joined
 
     def _check_posture(self, posture: Posture, array_id: str | None = None) -> None:
         state = self._state

@@ -11,6 +11,7 @@ import pathlib
 import numpy as np
 import pytest
 from PySide6.QtCore import Qt
+from PySide6.QtWidgets import QMessageBox
 
 from app.main_window import MainWindow
 from app.session import Session
@@ -25,15 +26,24 @@ POINTS = ("1", "5", "7", "10")  # Table 6 points: three dock, one checks
 @pytest.fixture
 def window(qtbot, tmp_path, monkeypatch):
     monkeypatch.setenv("FIELDCAL_HOME", str(tmp_path / "home"))
+    # An error would open a modal box; the test collects them and asserts there are none.
+    errors = []
+    monkeypatch.setattr(
+        "app.main_window.show_error", lambda parent, error, *a, **k: errors.append(error)
+    )
     session = Session(tmp_path / "home")
     window = MainWindow(session)
     qtbot.addWidget(window)
     window.resize(1366, 768)
     window.show()
-    yield window
-    # Closing asks about unsaved changes in a modal dialog; a test answers "discard".
-    monkeypatch.setattr(window, "_confirm_discard", lambda: True)
-    window.close()
+    window.errors = errors
+    # Closing (pytest-qt closes the window before fixtures tear down) asks about unsaved
+    # changes in a modal box; the test answers "discard".
+    monkeypatch.setattr(
+        "app.main_window.QMessageBox.question",
+        lambda *a, **k: QMessageBox.StandardButton.Discard,
+    )
+    return window
 
 
 def wait_idle(qtbot, window, timeout=20000):
@@ -84,7 +94,7 @@ def test_the_whole_workflow_with_the_simulator(window, qtbot, tmp_path, screensh
     window.go_to(2)
     qtbot.mouseClick(window.connection_page.simulator_button, Qt.MouseButton.LeftButton)
     qtbot.waitUntil(lambda: window.connection_page.visible_receivers() == 6, timeout=15000)
-    assert window.simulator_dock.isVisible()
+    qtbot.waitUntil(window.simulator_dock.isVisible, timeout=5000)
     assert "Connected" in window.connection_page.banner.text()
     qtbot.wait(1500)  # let the live traces fill
     assert window.navigator.states[2].state == "done"
@@ -97,7 +107,8 @@ def test_the_whole_workflow_with_the_simulator(window, qtbot, tmp_path, screensh
     for k in range(4):
         window.simulator_panel.choose(0, k)
         capture(qtbot, window, probe.panel)
-        assert len(session.array.calibration_postures) == k + 1
+        assert not window.errors, window.errors
+        assert len(session.array.calibration_postures) == k + 1, probe.panel.outcome.text()
         if k == 1:
             screenshot(window, "04-probe-capturing")
     qtbot.waitUntil(lambda: session.calibration_draft is not None, timeout=10000)
@@ -113,6 +124,7 @@ def test_the_whole_workflow_with_the_simulator(window, qtbot, tmp_path, screensh
     screenshot(window, "05-probe-solved")
     qtbot.mouseClick(probe.accept_button, Qt.MouseButton.LeftButton)
     wait_idle(qtbot, window)
+    assert not window.errors, window.errors
     assert session.probe_calibration is not None
     assert session.array.source == "calibrated"
     assert window.navigator.states[3].state == "done"
@@ -133,9 +145,14 @@ def test_the_whole_workflow_with_the_simulator(window, qtbot, tmp_path, screensh
         point = next(p for p in session.state.points.values() if p.name == name)
         assert len(point.postures) == 2
         truth = tx_points[ids.index(name)]
-        # The measured point within 4σ of where it is.
+        # The measured point is where it is, within its uncertainty and that of the probe
+        # tip (a calibration error moves every point measured with the array alike).
         error = point.estimate.point - truth
-        assert error @ np.linalg.solve(point.estimate.covariance, error) < 25.0
+        rotation = np.mean([q.resection.rotation for q in point.postures], axis=0)
+        offset = session.probe_calibration.offset_covariance
+        covariance = point.estimate.covariance + rotation @ offset @ rotation.T
+        assert error @ np.linalg.solve(covariance, error) < 25.0
+        assert np.linalg.norm(error) < 0.5  # mm, at 9.7 m
     points_page.refresh()
     assert "X" in points_page.estimate.text()
     assert points_page.table.rowCount() == 2 + 2  # two postures, Average, Combined
@@ -175,13 +192,25 @@ def test_the_whole_workflow_with_the_simulator(window, qtbot, tmp_path, screensh
     screenshot(window, "08-report")
 
     # Save, then reopen the file for review: everything is there.
-    path = tmp_path / "hall4.fcproj"
+    path = tmp_path / "hall4.fieldcal"
     session.save(path)
     wait_idle(qtbot, window)
     assert path.exists()
     assert not session.project.dirty
     review = ProjectReview.open(path)
-    assert review.summary.points == len(POINTS)
     summary = review.summary
-    assert summary.postures == 4 + 2 * len(POINTS)
-    assert any(entry.action == "accept probe calibration" for entry in review.log())
+    assert not summary.problems
+    assert summary.metadata.project_name == "Hall 4 docking"
+    assert [p.name for p in summary.points] == list(POINTS)
+    assert all(p.posture_count == 2 and p.has_estimate for p in summary.points)
+    assert len(summary.postures) == 4 + 2 * len(POINTS)  # the nest's four, then the points'
+    assert summary.arrays[0].probe_calibration is not None
+    assert summary.arrays[0].source == "calibrated"
+    assert len(summary.dockings) == 1
+    assert summary.control_points
+    assert {"calibrate probe", "export site coordinates"} <= {e.action for e in summary.log}
+    # Re-solving a stored posture from its raw events gives the stored result.
+    first = summary.postures_of(summary.points[0].point_id)[0]
+    stored = session.state.points[summary.points[0].point_id].postures[0]
+    again = review.resolve_posture(first.posture_id)
+    np.testing.assert_allclose(again.resection.translation, stored.resection.translation, atol=1e-6)

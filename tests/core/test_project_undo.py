@@ -1,9 +1,12 @@
 """Undo restores an earlier state's records; the log and the id counters only move on."""
 
+from dataclasses import replace
+
 import pytest
 
 from core.capture.events import EventBlock, empty_events
 from core.errors import InputError
+from core.probe import ProbeCalibration
 from core.project import Metadata, Project
 from core.simulate import seed000_array, seed000_transmitter
 
@@ -49,6 +52,19 @@ def test_calibration_postures_are_kept_before_a_calibration_exists():
     record = project.set_calibration_postures(array.id, [posture])
     assert [p.id for p in record.calibration_postures] == [posture.id]
     assert project.state.log[-1].action == "keep calibration postures"
+    # Postures come one at a time: the kept ones stay, a new one joins them.
+    second = _posture(project, tx.id, array.id)
+    record = project.set_calibration_postures(array.id, [*record.calibration_postures, second])
+    assert [p.id for p in record.calibration_postures] == [posture.id, second.id]
+    # The same raw events cannot join twice.
+    with pytest.raises(InputError, match="already"):
+        project.set_calibration_postures(
+            array.id, [*record.calibration_postures, replace(second, id="posture-9999")]
+        )
+    # Accepting a calibration solved from the kept postures keeps those same postures.
+    calibration = ProbeCalibration.__new__(ProbeCalibration)  # the model keeps it as given
+    accepted = project.set_probe_calibration(array.id, calibration, record.calibration_postures)
+    assert [p.id for p in accepted.calibration_postures] == [posture.id, second.id]
     cleared = project.clear_probe_calibration(array.id)
     assert cleared.calibration_postures == ()
     assert cleared.array is array.array
