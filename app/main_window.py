@@ -8,15 +8,16 @@ from PySide6.QtWidgets import (
     QComboBox,
     QDockWidget,
     QFileDialog,
+    QFrame,
     QHBoxLayout,
     QLabel,
     QMainWindow,
     QMessageBox,
     QProgressBar,
     QPushButton,
+    QScrollArea,
     QSplitter,
     QStackedWidget,
-    QVBoxLayout,
     QWidget,
 )
 
@@ -37,6 +38,7 @@ from core.instrument_files import TransmitterFile
 from core.simulate import posture_on_point, seed000_nest_postures, seed000_site_points
 
 STEPS = ("Project", "Instruments", "Receivers", "Probe calibration", "Points", "Docking", "Report")
+MESSAGE_FADE_MS = 15_000
 FILE_FILTER = f"FieldCal project (*{PROJECT_SUFFIX});;All files (*)"
 
 
@@ -46,11 +48,11 @@ class SimulatorPanel(QWidget):
     def __init__(self, device: DeviceController, parent=None):
         super().__init__(parent)
         self.device = device
-        layout = QVBoxLayout(self)
-        layout.addWidget(
-            QLabel("The built-in simulator plays the crew: put the probe where the page asks.")
-        )
-        row = QHBoxLayout()
+        row = QHBoxLayout(self)
+        row.setContentsMargins(8, 4, 8, 4)
+        title = QLabel("Simulator — put the probe:")
+        title.setToolTip("The built-in simulator plays the crew: put the probe where asked.")
+        row.addWidget(title)
         self.target = QComboBox()
         self.target.addItem("Calibration nest", None)
         ids, _, tx_points = seed000_site_points()
@@ -63,7 +65,6 @@ class SimulatorPanel(QWidget):
         row.addWidget(self.target, 2)
         row.addWidget(self.posture, 2)
         row.addWidget(self.move_button, 1)
-        layout.addLayout(row)
         self.move_button.clicked.connect(self.move)
 
     def move(self) -> None:
@@ -111,22 +112,32 @@ class MainWindow(QMainWindow):
         ) = self.pages
         self.stack = QStackedWidget()
         for page in self.pages:
-            self.stack.addWidget(page)
+            # A page taller or wider than the screen scrolls instead of pushing the window
+            # off a 1366 × 768 laptop.
+            scroll = QScrollArea()
+            scroll.setWidgetResizable(True)
+            scroll.setFrameShape(QFrame.Shape.NoFrame)
+            scroll.setWidget(page)
+            self.stack.addWidget(scroll)
         self.navigator = StepNavigator(list(STEPS))
         splitter = QSplitter()
         splitter.addWidget(self.navigator)
         splitter.addWidget(self.stack)
         splitter.setStretchFactor(1, 1)
-        splitter.setSizes([270, 1096])
+        splitter.setSizes([230, 1136])
         self.setCentralWidget(splitter)
         self.navigator.step_selected.connect(self.go_to)
 
+        self._message_timer = QTimer(self)
+        self._message_timer.setSingleShot(True)
+        self._message_timer.timeout.connect(lambda: self.message_label.setText(""))
         self._build_status_bar()
         self._build_menus()
         self.simulator_dock = QDockWidget("Simulator", self)
         self.simulator_panel = SimulatorPanel(self.device)
         self.simulator_dock.setWidget(self.simulator_panel)
         self.simulator_dock.setFeatures(QDockWidget.DockWidgetFeature.NoDockWidgetFeatures)
+        self.simulator_dock.setTitleBarWidget(QWidget())  # the panel names itself
         self.addDockWidget(Qt.DockWidgetArea.BottomDockWidgetArea, self.simulator_dock)
         self.simulator_dock.hide()
 
@@ -241,6 +252,12 @@ class MainWindow(QMainWindow):
 
     def _message(self, status: str, text: str) -> None:
         set_status(self.message_label, status, text)
+        # Good news fades after a while so that it is not read as the state of now; a
+        # warning or a failure stays until the next message.
+        if status in ("good", "idle"):
+            self._message_timer.start(MESSAGE_FADE_MS)
+        else:
+            self._message_timer.stop()
 
     def _busy(self, busy: bool, text: str) -> None:
         self.busy_bar.setVisible(busy)

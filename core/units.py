@@ -124,9 +124,12 @@ def format_angle(
 def format_length_with_sigma(
     value_mm: float, sigma_mm: float, unit: LengthUnit = "mm", decimals: int | None = None
 ) -> str:
-    """``9558.6 ± 0.9 mm``."""
+    """``9558.6 ± 0.9 mm``; in metres the uncertainty stays in mm (``9.5586 m ± 0.02 mm``),
+    where a crew reads it and where it does not round to zero."""
     d = DEFAULT_LENGTH_DECIMALS[unit] if decimals is None else decimals
     value = _fixed(length_from_mm(value_mm, unit), d)
+    if unit == "m":
+        return f"{value} m ± {_fixed(sigma_mm, 2)} mm"
     sigma = _fixed(length_from_mm(sigma_mm, unit), d)
     return f"{value} ± {sigma} {LENGTH_SYMBOLS[unit]}"
 

@@ -227,7 +227,7 @@ class DockingPage(Page):
                 (
                     PARAMETER_LABELS[k],
                     format_length(values[k], "m", 4),
-                    format_length(stds[k], "mm", 1),
+                    format_length(stds[k], "mm", 2),
                 )
             )
         for k in range(3, 6):
@@ -253,8 +253,8 @@ class DockingPage(Page):
             cells = (
                 point_id,
                 table.use[r],
-                *(f"{v:.1f}" for v in d),
-                f"{np.linalg.norm(d):.1f}",
+                *(format_length(v, "mm", 2, with_unit=False) for v in d),
+                format_length(np.linalg.norm(d), "mm", 2, with_unit=False),
                 test,
             )
             for c, text in enumerate(cells):
@@ -273,7 +273,7 @@ class DockingPage(Page):
         if len(est.check):
             rms = est.check.rms
             worst = np.max(np.abs(est.check.lengths))
-            message += f" Check points: RMS ΔL {rms[3]:.1f} mm, max {worst:.1f} mm."
+            message += f" Check points: RMS ΔL {rms[3]:.2f} mm, max {worst:.2f} mm."
         if accepted is not None and accepted.id == record.id:
             message = "✔ Accepted. " + message
         set_status(self.verdict, status, message)

@@ -3,15 +3,13 @@
 from __future__ import annotations
 
 import numpy as np
-from PySide6.QtCore import Qt
 from PySide6.QtWidgets import (
+    QComboBox,
     QGroupBox,
     QHBoxLayout,
     QHeaderView,
     QLabel,
     QLineEdit,
-    QListWidget,
-    QListWidgetItem,
     QPushButton,
     QTableWidget,
     QTableWidgetItem,
@@ -42,39 +40,42 @@ class PointsPage(Page):
         self.station = station
         self.selected_id: str | None = None
         self._capturing = False
-        row = QHBoxLayout()
-        self.body.addLayout(row, 1)
-
-        left = QVBoxLayout()
-        row.addLayout(left, 2)
-        name_row = QHBoxLayout()
+        # The point: pick one measured today or name a new one — one row, so that the
+        # capture, the result and the Table 4 check share the rest of a laptop screen.
+        chooser = QHBoxLayout()
+        self.body.addLayout(chooser)
+        chooser.addWidget(QLabel("Point"))
+        self.points = QComboBox()
+        self.points.setMinimumContentsLength(24)
+        self.points.setPlaceholderText("no point yet")
+        chooser.addWidget(self.points, 2)
+        self.remove_point_button = QPushButton("Remove point")
+        self.remove_point_button.setObjectName("Danger")
+        chooser.addWidget(self.remove_point_button)
+        chooser.addSpacing(24)
         self.name = QLineEdit()
-        self.name.setPlaceholderText("point name, e.g. CP101")
+        self.name.setPlaceholderText("new point name, e.g. CP101")
+        chooser.addWidget(self.name, 1)
         self.add_button = QPushButton("New point")
-        name_row.addWidget(self.name, 1)
-        name_row.addWidget(self.add_button)
-        left.addLayout(name_row)
+        chooser.addWidget(self.add_button)
         self.name_message = QLabel()
         self.name_message.setObjectName("InlineError")
         self.name_message.setVisible(False)
-        left.addWidget(self.name_message)
-        self.points = QListWidget()
-        left.addWidget(self.points, 1)
-        self.remove_point_button = QPushButton("Remove point")
-        self.remove_point_button.setObjectName("Danger")
-        left.addWidget(self.remove_point_button)
+        self.body.addWidget(self.name_message)
 
-        middle = QVBoxLayout()
-        row.addLayout(middle, 3)
+        row = QHBoxLayout()
+        self.body.addLayout(row, 1)
+        left = QVBoxLayout()
+        row.addLayout(left, 1)
         self.panel = CapturePanel()
-        middle.addWidget(self.panel)
+        left.addWidget(self.panel)
         self.advice = QLabel()
         self.advice.setWordWrap(True)
-        middle.addWidget(self.advice)
-        middle.addStretch(1)
+        left.addWidget(self.advice)
+        left.addStretch(1)
 
         right = QVBoxLayout()
-        row.addLayout(right, 4)
+        row.addLayout(right, 1)
         estimate_box = QGroupBox("The point in the transmitter frame")
         estimate_layout = QVBoxLayout(estimate_box)
         self.estimate = QLabel("—")
@@ -85,19 +86,20 @@ class PointsPage(Page):
         estimate_layout.addWidget(self.estimate)
         estimate_layout.addWidget(self.consistency)
         right.addWidget(estimate_box)
-        table_box = QGroupBox("Self-verification (000 Table 4): deviations from the combined point")
+        table_box = QGroupBox("Self-verification (000 Table 4): deviations in mm")
         table_layout = QVBoxLayout(table_box)
         self.table = QTableWidget(0, 9)
         self.table.setHorizontalHeaderLabels(
             ["Posture", "X", "Y", "Z", "ΔX", "ΔY", "ΔZ", "ΔL", "Test"]
         )
-        self.table.horizontalHeader().setSectionResizeMode(QHeaderView.ResizeMode.Stretch)
+        # Columns as wide as their numbers; a narrow window scrolls the table, not the page.
+        self.table.horizontalHeader().setSectionResizeMode(QHeaderView.ResizeMode.ResizeToContents)
         self.table.verticalHeader().setVisible(False)
         self.table.setEditTriggers(QTableWidget.EditTrigger.NoEditTriggers)
         self.table.setSelectionBehavior(QTableWidget.SelectionBehavior.SelectRows)
         table_layout.addWidget(self.table)
         posture_buttons = QHBoxLayout()
-        self.exclude_button = QPushButton("Exclude / include posture")
+        self.exclude_button = QPushButton("Exclude / include")
         self.remove_posture_button = QPushButton("Remove posture")
         posture_buttons.addWidget(self.exclude_button)
         posture_buttons.addWidget(self.remove_posture_button)
@@ -106,7 +108,7 @@ class PointsPage(Page):
 
         self.add_button.clicked.connect(self._add_point)
         self.name.returnPressed.connect(self._add_point)
-        self.points.currentItemChanged.connect(self._select)
+        self.points.currentIndexChanged.connect(self._select)
         self.remove_point_button.clicked.connect(self._remove_point)
         self.exclude_button.clicked.connect(self._toggle_excluded)
         self.remove_posture_button.clicked.connect(self._remove_posture)
@@ -124,7 +126,7 @@ class PointsPage(Page):
             self._name_error("Type a name for the point.")
             return
         if state and any(p.name == name for p in state.points.values()):
-            self._name_error(f"There is already a point named {name}; pick it in the list.")
+            self._name_error(f"There is already a point named {name}; choose it under Point.")
             return
         self.name_message.setVisible(False)
         self.name.clear()
@@ -138,9 +140,9 @@ class PointsPage(Page):
         self.selected_id = point_id
         self.refresh()
 
-    def _select(self, current, _previous=None) -> None:
-        if current is not None:
-            self.selected_id = current.data(Qt.ItemDataRole.UserRole)
+    def _select(self, index: int) -> None:
+        if index >= 0:
+            self.selected_id = self.points.itemData(index)
             self._show_point()
 
     def _remove_point(self) -> None:
@@ -233,14 +235,11 @@ class PointsPage(Page):
             else:
                 sigma = float(np.sqrt(np.trace(estimate.covariance)))
                 mark = "✔" if estimate.consistent else "⚠"
-                text = f"{point.name} — {n} posture(s), ±{sigma:.1f} mm"
-            item = QListWidgetItem(f"{mark} {text}")
-            item.setData(Qt.ItemDataRole.UserRole, point.id)
-            self.points.addItem(item)
+                text = f"{point.name} — {n} posture(s), ±{sigma:.2f} mm"
+            self.points.addItem(f"{mark} {text}", point.id)
             if point.id == self.selected_id:
                 current_row = k
-        if current_row >= 0:
-            self.points.setCurrentRow(current_row)
+        self.points.setCurrentIndex(current_row)
         self.points.blockSignals(False)
         self._show_point()
 
@@ -317,11 +316,11 @@ class PointsPage(Page):
                     length(row.x),
                     length(row.y),
                     length(row.z),
-                    length(row.dx, "mm", 1),
-                    length(row.dy, "mm", 1),
-                    length(row.dz, "mm", 1),
-                    length(row.dl, "mm", 1),
-                    "⚠ disagrees" if row.flagged else "✔",
+                    length(row.dx, "mm", 2),
+                    length(row.dy, "mm", 2),
+                    length(row.dz, "mm", 2),
+                    length(row.dl, "mm", 2),
+                    "⚠ off" if row.flagged else "✔",
                 ]
             else:
                 why = (
@@ -340,10 +339,10 @@ class PointsPage(Page):
                 length(row.x),
                 length(row.y),
                 length(row.z),
-                length(row.dx, "mm", 1),
-                length(row.dy, "mm", 1),
-                length(row.dz, "mm", 1),
-                length(row.dl, "mm", 1),
+                length(row.dx, "mm", 2),
+                length(row.dy, "mm", 2),
+                length(row.dz, "mm", 2),
+                length(row.dl, "mm", 2),
                 "",
             ]
             for c, text in enumerate(cells):

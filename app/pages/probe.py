@@ -23,7 +23,7 @@ from app.widgets.plots import ARCSEC, ResidualBars
 from app.widgets.status import StepState, set_status
 from core.errors import FieldCalError
 from core.points import advise_postures
-from core.units import format_length, format_length_with_sigma
+from core.units import format_length
 
 MIN_POSTURES = 4
 
@@ -49,34 +49,20 @@ class ProbePage(Page):
         top.addLayout(left, 3)
         self.panel = CapturePanel()
         left.addWidget(self.panel)
+        self.advice = QLabel()
+        self.advice.setWordWrap(True)
+        left.addWidget(self.advice)
         self.residuals = ResidualBars("Last posture: angle residuals per receiver", "″")
-        self.residuals.setMinimumHeight(170)
+        self.residuals.setMinimumHeight(130)
         left.addWidget(self.residuals, 1)
 
         right = QVBoxLayout()
         top.addLayout(right, 4)
-        self.table = QTableWidget(0, 6)
-        self.table.setHorizontalHeaderLabels(
-            ["Posture", "Receivers", "Fit (″ RMS)", "Tip miss (mm)", "Test", "Verdict"]
-        )
-        self.table.horizontalHeader().setSectionResizeMode(QHeaderView.ResizeMode.Stretch)
-        self.table.verticalHeader().setVisible(False)
-        self.table.setEditTriggers(QTableWidget.EditTrigger.NoEditTriggers)
-        self.table.setSelectionBehavior(QTableWidget.SelectionBehavior.SelectRows)
-        right.addWidget(self.table, 1)
-        buttons = QHBoxLayout()
-        self.remove_button = QPushButton("Redo selected posture")
-        self.restart_button = QPushButton("Start over")
-        self.restart_button.setObjectName("Danger")
-        buttons.addWidget(self.remove_button)
-        buttons.addWidget(self.restart_button)
-        buttons.addStretch(1)
-        right.addLayout(buttons)
-
         result_box = QGroupBox("Calibration")
         grid = QGridLayout(result_box)
         self.offset_label = QLabel("—")
         self.offset_label.setObjectName("BigNumber")
+        self.offset_label.setWordWrap(True)
         self.pivot_label = QLabel("—")
         self.fit_label = QLabel("—")
         self.fit_label.setWordWrap(True)
@@ -92,6 +78,23 @@ class ProbePage(Page):
         self.accept_button.setObjectName("Primary")
         grid.addWidget(self.accept_button, 5, 0, 1, 2)
         right.addWidget(result_box)
+        self.table = QTableWidget(0, 6)
+        self.table.setHorizontalHeaderLabels(
+            ["Posture", "Receivers", "Fit (″ RMS)", "Tip miss (mm)", "Test", "Verdict"]
+        )
+        self.table.horizontalHeader().setSectionResizeMode(QHeaderView.ResizeMode.ResizeToContents)
+        self.table.verticalHeader().setVisible(False)
+        self.table.setEditTriggers(QTableWidget.EditTrigger.NoEditTriggers)
+        self.table.setSelectionBehavior(QTableWidget.SelectionBehavior.SelectRows)
+        right.addWidget(self.table, 1)
+        buttons = QHBoxLayout()
+        self.remove_button = QPushButton("Redo selected posture")
+        self.restart_button = QPushButton("Start over")
+        self.restart_button.setObjectName("Danger")
+        buttons.addWidget(self.remove_button)
+        buttons.addWidget(self.restart_button)
+        buttons.addStretch(1)
+        right.addLayout(buttons)
 
         self.panel.capture_requested.connect(self._capture)
         self.panel.cancel_requested.connect(self._cancel)
@@ -225,6 +228,8 @@ class ProbePage(Page):
         self.remove_button.setEnabled(bool(postures) and accepted is None)
         self.restart_button.setEnabled(bool(postures) or accepted is not None)
         self.panel.set_instruction(self._instruction(len(postures), accepted is not None))
+        if accepted is not None:
+            self.advice.setText("")
         if array is not None and not self._capturing and accepted is None:
             self._advise()
 
@@ -236,18 +241,17 @@ class ProbePage(Page):
                 "Posture 1: put the probe tip in the nest, hold the array still, and press Capture."
             )
         more = max(0, MIN_POSTURES - count)
-        head = f"Posture {count + 1}: keep the tip in the nest and turn or tilt the array."
-        if self.advice_text:
-            head += f" Advice: {self.advice_text}"
+        head = f"Posture {count + 1}: keep the tip in the nest; turn or tilt the array."
         if more:
             return head + f" ({more} more needed.)"
-        return head + " Or accept the calibration when the verdict is good."
+        return head + " Or accept the calibration."
 
     def _advise(self) -> None:
         array, tx = self.session.array, self.session.transmitter
         results = [q.resection for q in array.calibration_postures if q.resection is not None]
         if not results or tx is None:
             self.advice_text = ""
+            self.advice.setText("")
             return
 
         def work(ctx):
@@ -256,11 +260,7 @@ class ProbePage(Page):
 
         def done(text):
             self.advice_text = text
-            self.panel.set_instruction(
-                self._instruction(
-                    len(array.calibration_postures), self.session.probe_calibration is not None
-                )
-            )
+            self.advice.setText(f"Advice for the next posture: {text}" if text else "")
 
         self.session.runner.submit(
             work, description="posture advice", on_done=done, on_error=lambda e: None
@@ -282,7 +282,12 @@ class ProbePage(Page):
             return
         p, s = calibration.offset, calibration.offset_std
         self.offset_label.setText(
-            "   ".join(format_length_with_sigma(v, e, "mm", 2) for v, e in zip(p, s, strict=True))
+            "   ".join(
+                # Non-breaking spaces: a narrow window wraps between axes, not inside one.
+                f"{axis}\u00a0{format_length(v, 'mm', 2, with_unit=False)}\u00a0±\u00a0{e:.2f}"
+                for axis, v, e in zip("xyz", p, s, strict=True)
+            )
+            + " mm"
         )
         q = calibration.pivot
         self.pivot_label.setText(", ".join(format_length(v, "m", 4) for v in q))

@@ -20,14 +20,16 @@ from PySide6.QtWidgets import (
 from app.pages.base import Page
 from app.widgets.status import StepState, set_status
 from core.errors import FieldCalError
+from core.uncertainty.coverage import radial_quantile
 from core.units import format_length
 
 
 class ReportPage(Page):
     title = "Report"
     instruction = (
-        "The measured points in the site frame, with their uncertainty (1σ, and the 95 % "
-        "radius). Export them as CSV (point, N, E, Z in metres) for the office or stake-out."
+        "The measured points in the site frame, with their uncertainty (1σ per coordinate, and "
+        "the radius of the sphere that holds the point with 95 %, docking included). "
+        "Export them as CSV (point, N, E, Z in metres) for the office or stake-out."
     )
 
     def __init__(self, session, parent=None):
@@ -36,9 +38,19 @@ class ReportPage(Page):
         self.status = QLabel()
         self.status.setWordWrap(True)
         self.body.addWidget(self.status)
-        self.table = QTableWidget(0, 8)
+        self.table = QTableWidget(0, 9)
         self.table.setHorizontalHeaderLabels(
-            ["Point", "N (m)", "E (m)", "Z (m)", "σN (mm)", "σE (mm)", "σZ (mm)", "Postures"]
+            [
+                "Point",
+                "N (m)",
+                "E (m)",
+                "Z (m)",
+                "σN (mm)",
+                "σE (mm)",
+                "σZ (mm)",
+                "95 % (mm)",
+                "Postures",
+            ]
         )
         self.table.horizontalHeader().setSectionResizeMode(QHeaderView.ResizeMode.Stretch)
         self.table.verticalHeader().setVisible(False)
@@ -83,6 +95,7 @@ class ReportPage(Page):
         ids, coords, cov = result
         postures = {p.name: len(p.postures) for p in state.points.values()}
         self.table.setRowCount(len(ids))
+        radius = radial_quantile(cov)  # the sphere that holds the true point with 95 %
         for r, point_id in enumerate(ids):
             east, north, height = coords[r]
             std = np.sqrt(np.diag(cov[r]))
@@ -91,9 +104,10 @@ class ReportPage(Page):
                 format_length(north, "m", 4, with_unit=False),
                 format_length(east, "m", 4, with_unit=False),
                 format_length(height, "m", 4, with_unit=False),
-                f"{std[1]:.1f}",
-                f"{std[0]:.1f}",
-                f"{std[2]:.1f}",
+                f"{std[1]:.2f}",
+                f"{std[0]:.2f}",
+                f"{std[2]:.2f}",
+                f"{radius[r]:.2f}",
                 str(postures.get(point_id, "")),
             )
             for c, text in enumerate(cells):

@@ -156,6 +156,8 @@ class ResidualBars(QWidget):
         layout.setContentsMargins(0, 0, 0, 0)
         self.plot = _styled_plot(title)
         self.plot.setLabel("left", unit)
+        # Residuals of a tenth of a second would otherwise read "″ (x0.001)" with bars of 100.
+        self.plot.getAxis("left").enableAutoSIPrefix(False)
         layout.addWidget(self.plot)
         self.unit = unit
         self.items: list = []
@@ -203,6 +205,7 @@ class PlanView(QWidget):
 
     def __init__(self, title: str = "Residuals in plan", parent=None):
         super().__init__(parent)
+        self.title = title
         layout = QVBoxLayout(self)
         layout.setContentsMargins(0, 0, 0, 0)
         self.plot = _styled_plot(title)
@@ -223,8 +226,12 @@ class PlanView(QWidget):
             np.ptp(east_m) if len(east_m) else 1.0, np.ptp(north_m) if len(north_m) else 1.0, 1.0
         )
         biggest = np.nanmax(d) if len(d) and np.isfinite(d).any() and np.nanmax(d) > 0 else 1.0
-        # Largest vector drawn at 15 % of the plot extent; the legend states the scale.
-        self.scale = 0.15 * extent / biggest  # m per mm
+        # Largest vector drawn at about 15 % of the plot extent, at a round exaggeration
+        # (1, 2 or 5 × 10^k) that the title states.
+        raw = 0.15 * extent / biggest * 1000.0
+        power = 10.0 ** np.floor(np.log10(raw))
+        nice = max(m for m in (1.0, 2.0, 5.0, 10.0) if m * power <= raw) * power
+        self.scale = nice / 1000.0  # m per mm
         flagged = np.zeros(len(ids), bool) if flagged is None else np.asarray(flagged, bool)
         symbols = {"docking": "t", "check": "o", "off": "x"}
         for k, point_id in enumerate(ids):
@@ -250,14 +257,7 @@ class PlanView(QWidget):
             label = pg.TextItem(str(point_id), color=theme.text, anchor=(0, 1))
             label.setPos(east_m[k], north_m[k])
             self.plot.addItem(label)
-        note = pg.TextItem(
-            f"vectors ×{self.scale * 1000:,.0f}  (1 mm drawn as {self.scale * 1000:,.0f} mm)",
-            color=theme.muted,
-            anchor=(0, 0),
-        )
-        self.plot.addItem(note)
-        if len(east_m):
-            note.setPos(np.min(east_m), np.max(north_m) + 0.1 * extent)
+        self.plot.setTitle(f"{self.title}: residual vectors ×{nice:,.0f}")
 
 
 class HeatMap(QWidget):

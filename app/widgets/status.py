@@ -17,7 +17,7 @@ from PySide6.QtWidgets import (
 from app.theme import STATUS_SYMBOL, current_theme
 
 GATE_WORDS = {"good": "PASS", "warn": "CHECK", "bad": "FAIL", "idle": "—"}
-STEP_SYMBOLS = {"done": "✔", "todo": "○", "blocked": "⛔"}
+STEP_SYMBOLS = {"done": "✔", "todo": "○", "blocked": "✖"}
 
 
 def set_status(label: QLabel, status: str, text: str) -> None:
@@ -94,8 +94,11 @@ class StepNavigator(QListWidget):
         self.titles = titles
         self.setObjectName("StepNavigator")
         self.setSpacing(2)
-        self.setMinimumWidth(250)
+        self.setMinimumWidth(230)
         self.setMaximumWidth(300)
+        # Long reasons are elided (the tooltip has them whole), never scrolled sideways.
+        self.setHorizontalScrollBarPolicy(Qt.ScrollBarPolicy.ScrollBarAlwaysOff)
+        self.setTextElideMode(Qt.TextElideMode.ElideRight)
         self.setFocusPolicy(Qt.FocusPolicy.StrongFocus)
         for k, title in enumerate(titles):
             item = QListWidgetItem(f"{k + 1}. {title}")

@@ -26,6 +26,7 @@ def test_formats_say_their_unit():
     assert format_angle(math.pi / 4, "gon") == "50.00000 gon"
     assert format_angle(math.radians(1 / 3600), "arcsec") == "1.0″"
     assert format_length_with_sigma(9558.64, 0.93) == "9558.6 ± 0.9 mm"
+    assert format_length_with_sigma(9558.64, 0.0234, "m", 4) == "9.5586 m ± 0.02 mm"
     assert format_length(float("nan")) == "— mm"
 
 
