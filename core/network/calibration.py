@@ -17,6 +17,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal
 
@@ -261,6 +262,7 @@ def calibrate_network(
     swarm: SwarmSettings | None = None,
     search_box: dict | None = None,
     rng: np.random.Generator | int | None = 0,
+    progress: Callable[[float, str], None] | None = None,
 ) -> NetworkCalibration:
     """Calibrate a network: poses, selected internal parameters and receiver positions.
 
@@ -282,6 +284,12 @@ def calibrate_network(
         swarm, search_box: PSO settings and the half-widths of its box around the initial
             estimate (keys of :data:`DEFAULT_SEARCH_BOX`).
         rng: seed or Generator for the PSO.
+        progress: ``progress(fraction, message)`` is called as the work advances — after
+            the checks, at every residual evaluation of LM (the fraction of
+            ``max_evaluations`` used: LM usually stops well before), after every PSO
+            generation (the fraction of ``max_generations``) and at the end (1.0). It may
+            raise to abandon the calibration (a user's Cancel): the exception propagates and
+            nothing is returned. It does not change the result.
 
     Raises :class:`UnderdeterminedNetworkError` (a :class:`TooFewObservationsError` and a
     :class:`GeometryError`) when the set-up cannot determine the unknowns — or, unless
@@ -291,6 +299,8 @@ def calibrate_network(
         raise InputError(f"Unknown algorithm {algorithm!r}; use 'lm' or 'pso'.")
     if jacobian not in ("auto", "sparse", "dense"):
         raise InputError(f"Unknown jacobian {jacobian!r}; use 'auto', 'sparse' or 'dense'.")
+    report = progress if progress is not None else _no_progress
+    report(0.0, "checking the set-up")
     counted = assess(problem)
     if not counted.determined:
         raise UnderdeterminedNetworkError(counted)
@@ -307,11 +317,17 @@ def calibrate_network(
         raise UnderdeterminedNetworkError(determinacy)
     if determinacy.loose or determinacy.condition_number > 1e6:
         notes.append(determinacy.message)
+    report(_STARTED, "initial estimate made; adjusting")
 
     if algorithm == "lm":
         if jacobian == "auto":
             jacobian = "dense" if model.layout.size <= DENSE_UP_TO else "sparse"
         solver = NetworkModel(problem, state0, form)
+        residuals = (
+            solver.residuals
+            if progress is None
+            else _reporting(solver.residuals, report, max_evaluations)
+        )
         x0 = np.zeros(model.layout.size)
         options = dict(xtol=1e-12, ftol=1e-12, gtol=1e-12, max_nfev=max_evaluations, x_scale="jac")
         # LSMR solves each trust-region step only approximately; with its default
@@ -322,7 +338,7 @@ def calibrate_network(
         )
         if jacobian == "sparse":
             sol = optimize.least_squares(
-                solver.residuals,
+                residuals,
                 x0,
                 jac=solver.jacobian,
                 method="trf",
@@ -332,7 +348,7 @@ def calibrate_network(
             )
         else:
             sol = optimize.least_squares(
-                solver.residuals, x0, jac=solver.jacobian_dense, method="lm", **options
+                residuals, x0, jac=solver.jacobian_dense, method="lm", **options
             )
         if sol.status <= 0 or not np.all(np.isfinite(sol.x)):
             raise ConvergenceError(
@@ -347,13 +363,23 @@ def calibrate_network(
         paper = NetworkModel(problem, state0, "paper")
         half = _box(paper, search_box)
         generator = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+        settings = swarm or SwarmSettings()
+
+        def generation_done(generation: int, best: float) -> None:
+            report(
+                _STARTED + (_ADJUSTED - _STARTED) * generation / settings.max_generations,
+                f"PSO generation {generation} of at most {settings.max_generations}: "
+                f"max |e| {best:.3g} mm",
+            )
+
         result = particle_swarm(
             lambda X: np.max(np.abs(paper.paper_residuals_batch(X)), axis=1),
             -half,
             half,
             generator,
-            settings=swarm or SwarmSettings(),
+            settings=settings,
             start=np.zeros(paper.layout.size),
+            callback=None if progress is None else generation_done,
         )
         final_state = paper.state(result.x)[0]
         iterations, evaluations, cost = result.generations, result.evaluations, result.fitness
@@ -361,7 +387,8 @@ def calibrate_network(
         if np.any(np.abs(result.x) >= 0.999 * half):
             notes.append("The PSO solution touches its search box; widen search_box.")
         form, jacobian = "paper", "none"
-    return _finish(
+    report(_ADJUSTED, "covariance, residual tests and positioning check")
+    calibration = _finish(
         problem,
         final_state,
         determinacy,
@@ -375,6 +402,32 @@ def calibrate_network(
         cost=cost,
         notes=notes,
     )
+    report(1.0, "done")
+    return calibration
+
+
+# Shares of the progress bar: checks and initial estimate, then the adjustment, then the rest.
+_STARTED, _ADJUSTED = 0.05, 0.95
+
+
+def _no_progress(fraction: float, message: str) -> None:
+    pass
+
+
+def _reporting(residuals, report, max_evaluations: int):
+    """``residuals`` that report each evaluation as a share of the evaluation budget."""
+    count = 0
+
+    def evaluate(x):
+        nonlocal count
+        count += 1
+        report(
+            _STARTED + (_ADJUSTED - _STARTED) * min(1.0, count / max_evaluations),
+            f"adjustment: evaluation {count} (at most {max_evaluations})",
+        )
+        return residuals(x)
+
+    return evaluate
 
 
 def _finish(problem, state, determinacy, scale_by_variance_factor, **how) -> NetworkCalibration:

@@ -65,11 +65,13 @@ def particle_swarm(
     *,
     settings: SwarmSettings = SwarmSettings(),
     start: np.ndarray | None = None,
+    callback: Callable[[int, float], None] | None = None,
 ) -> SwarmResult:
     """Minimize ``fitness`` (particles, n) → (particles,) over the box [lower, upper].
 
     ``start``, if given, is one particle of the first generation (the initial estimate);
-    the others are uniform in the box.
+    the others are uniform in the box. ``callback(generation, best_fitness)``, if given, is
+    called after every generation; it may raise to stop the swarm (the exception propagates).
     """
     lower = np.asarray(lower, dtype=float)
     upper = np.asarray(upper, dtype=float)
@@ -114,6 +116,8 @@ def particle_swarm(
         if personal_f[i] < best_f:
             best_x, best_f = personal[i].copy(), float(personal_f[i])
         history.append(best_f)
+        if callback is not None:
+            callback(generation, best_f)
         if best_f <= settings.tolerance:
             stopped = "tolerance"
             break

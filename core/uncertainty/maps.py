@@ -10,6 +10,7 @@ fraction of a second (``bench/bench_uncertainty.py``).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -133,6 +134,34 @@ def _map(grid: MapGrid, prediction: PointPrediction, probability: float) -> Unce
     )
 
 
+#: Points per block when a map reports its progress (a few tenths of a second each).
+PROGRESS_BLOCK_POINTS = 2048
+
+
+def _predict_in_blocks(predict, points: np.ndarray, progress) -> PointPrediction:
+    """``predict(points)``, in blocks with ``progress(fraction, message)`` between them.
+    Every point's prediction depends on that point alone, so the blocks give exactly the
+    predictions of one call."""
+    if progress is None:
+        return predict(points)
+    n = len(points)
+    progress(0.0, f"0 of {n:,} points")
+    parts = []
+    for start in range(0, n, PROGRESS_BLOCK_POINTS):
+        parts.append(predict(points[start : start + PROGRESS_BLOCK_POINTS]))
+        done = min(n, start + PROGRESS_BLOCK_POINTS)
+        progress(done / n, f"{done:,} of {n:,} points")
+    first = parts[0]
+    return PointPrediction(
+        np.concatenate([p.points for p in parts]),
+        np.concatenate([p.covariance for p in parts]),
+        {k: np.concatenate([p.components[k] for p in parts]) for k in first.components},
+        np.concatenate([p.determined for p in parts]),
+        first.frame,
+        first.assumptions,
+    )
+
+
 def _check_grid(grid) -> MapGrid:
     if not isinstance(grid, MapGrid):
         raise InputError("A map needs a MapGrid (MapGrid.plane, .horizontal, .vertical, .box).")
@@ -146,15 +175,20 @@ def network_map(
     noise=None,
     station_covariances=None,
     probability: float = PROBABILITY,
+    progress: Callable[[float, str], None] | None = None,
 ) -> UncertaintyMap:
     """Map of the uncertainty of receivers intersected by a network (see
-    :func:`core.uncertainty.points.predict_network` for the arguments)."""
+    :func:`core.uncertainty.points.predict_network` for the arguments).
+
+    ``progress(fraction, message)``, if given, is called as blocks of points are done; it
+    may raise to abandon the map (the exception propagates). It does not change the map."""
     grid = _check_grid(grid)
-    prediction = predict_network(
-        stations,
+    prediction = _predict_in_blocks(
+        lambda points: predict_network(
+            stations, points, noise=noise, station_covariances=station_covariances
+        ),
         grid.points.reshape(-1, 3),
-        noise=noise,
-        station_covariances=station_covariances,
+        progress,
     )
     return _map(grid, prediction, probability)
 
@@ -169,17 +203,23 @@ def resection_map(
     array_sigma: float | None = None,
     array_covariance=None,
     probability: float = PROBABILITY,
+    progress: Callable[[float, str], None] | None = None,
 ) -> UncertaintyMap:
     """Map of the probe uncertainty of single-station resection with a receiver array (see
-    :func:`core.uncertainty.points.predict_resection` for the arguments)."""
+    :func:`core.uncertainty.points.predict_resection` for the arguments; ``progress`` as
+    for :func:`network_map`)."""
     grid = _check_grid(grid)
-    prediction = predict_resection(
-        station,
-        array,
+    prediction = _predict_in_blocks(
+        lambda points: predict_resection(
+            station,
+            array,
+            points,
+            postures=postures,
+            noise=noise,
+            array_sigma=array_sigma,
+            array_covariance=array_covariance,
+        ),
         grid.points.reshape(-1, 3),
-        postures=postures,
-        noise=noise,
-        array_sigma=array_sigma,
-        array_covariance=array_covariance,
+        progress,
     )
     return _map(grid, prediction, probability)

@@ -1,0 +1,262 @@
+"""Known distances of a calibration frame or of scale bars, read from delimited text.
+
+A line names two receivers and the distance between them, optionally its standard
+uncertainty::
+
+    # units: mm
+    from, to, distance, sigma
+    R1, R2, 400.00, 0.01
+    R1; R3; 300,00            (semicolons and decimal commas are read too)
+
+Delimiter (comma, semicolon, tab, bar or blanks) and decimal mark are detected; the unit
+comes from the caller, a header (``distance [m]``), or a comment (``# units: m``), else
+millimetres are assumed and the report says so — frames and bars are certified in mm.
+Known receiver coordinates are control points with X, Y, Z columns: read them with
+:func:`core.control_points.read_control_points` (``order="PXYZ"``).
+
+Nothing is dropped silently: every line that is not imported is in the report with its
+line number and the reason, in the style of :mod:`core.control_points`.
+"""
+
+from __future__ import annotations
+
+import os
+import pathlib
+import re
+from dataclasses import dataclass
+
+from core.control_point_csv import DELIMITERS, UNITS_MM, is_comment, parse_number, split_fields
+from core.control_points import ImportIssue, ImportReport, decode
+from core.errors import InputError
+from core.network.model import DistanceConstraint
+
+_MAX_FILE_BYTES = 10 * 1024 * 1024
+_UNIT_IN_HEADER = re.compile(r"[\[(]\s*(mm|cm|m|ft|usft)\s*[\])]", re.IGNORECASE)
+_UNIT_STATEMENT = re.compile(r"\bunits?\s*[:=]?\s*(mm|cm|m|ft|usft)\b", re.IGNORECASE)
+_DECIMAL_COMMA = re.compile(r"^[+-]?\d+,\d+$")
+
+
+@dataclass(frozen=True, eq=False)
+class DistanceImport:
+    """Distances read from a file, as constraints on the given receivers (0-based
+    indices), with the receivers' names per distance and the import report."""
+
+    distances: tuple[DistanceConstraint, ...]
+    pairs: tuple[tuple[str, str], ...]
+    report: ImportReport
+
+
+def _number_fields(fields: list[str], decimal: str) -> bool:
+    try:
+        parse_number(fields[2], decimal)
+    except (ValueError, IndexError):
+        return False
+    return True
+
+
+def _delimiter(lines: list[str]) -> str:
+    """The delimiter that gives the most lines of the form ``name name number``."""
+    scores = {}
+    for d in DELIMITERS:
+        scores[d] = sum(
+            3 <= len(f := split_fields(t, d)) <= 4 and _number_fields(f, ",") for t in lines
+        )
+    best = max(scores, key=scores.get)
+    return best if scores[best] > 0 else ","
+
+
+def _decimal(lines: list[str], delimiter: str) -> str:
+    if delimiter == ",":
+        return "."
+    commas = sum(
+        bool(_DECIMAL_COMMA.match(f.strip()))
+        for t in lines
+        for f in split_fields(t, delimiter)[2:4]
+    )
+    return "," if commas * 2 > len(lines) else "."
+
+
+def parse_known_distances(
+    content: bytes | str,
+    receiver_names,
+    *,
+    source: str = "",
+    unit: str | None = None,
+    default_sigma: float | None = None,
+) -> DistanceImport:
+    """Known distances between the named receivers from file content.
+
+    Args:
+        receiver_names: the receivers of the network, in problem order; names in the file
+            are matched exactly, then ignoring case and leading zeros where unambiguous.
+        unit: "mm", "m", "cm", "ft" or "usft"; default from the header or a comment, else mm.
+        default_sigma: σ (mm) for lines without one; default
+            :class:`~core.network.model.DistanceConstraint`'s.
+
+    Raises :class:`InputError` when not a single distance could be read (saying why);
+    otherwise every skipped line is in ``result.report``.
+    """
+    try:
+        text = decode(content) if isinstance(content, bytes) else str(content)
+    except InputError as error:
+        raise InputError(
+            f"{source or 'The file'}: {error.message}",
+            "Choose a text file of known distances (CSV or TXT: from, to, distance).",
+        ) from None
+    names = [str(n) for n in receiver_names]
+    lookup = _name_lookup(names)
+    raw = text.splitlines()
+    issues: list[ImportIssue] = []
+    content_lines, blank, comments = [], 0, 0
+    stated = None
+    for number, line in enumerate(raw, start=1):
+        if not line.strip():
+            blank += 1
+        elif is_comment(line):
+            comments += 1
+            found = _UNIT_STATEMENT.search(line)
+            stated = stated or (found.group(1).lower() if found else None)
+        elif re.search(r"[\x00-\x08\x0b-\x1f\x7f\ufffd]", line):
+            issues.append(ImportIssue(number, "unreadable characters (binary data?)", line[:120]))
+        else:
+            content_lines.append((number, line))
+    delimiter = _delimiter([t for _, t in content_lines[:200]])
+    decimal = _decimal([t for _, t in content_lines[:200]], delimiter)
+    assumed = []
+    header_unit = None
+    headers = 0
+    if content_lines and not _number_fields(split_fields(content_lines[0][1], delimiter), decimal):
+        number, line = content_lines.pop(0)
+        headers = 1
+        found = _UNIT_IN_HEADER.search(line)
+        header_unit = found.group(1).lower() if found else None
+        issues.append(ImportIssue(number, "header line (not data)", line[:120], "note"))
+    if unit is None:
+        unit = header_unit or stated
+        if unit is None:
+            unit = "mm"
+            assumed.append("unit not stated: millimetres assumed")
+    if unit not in UNITS_MM:
+        raise InputError(f"Unknown unit {unit!r}.", f"Use one of {', '.join(UNITS_MM)}.")
+    sigma_default = DistanceConstraint(0, 1, 1.0).sigma if default_sigma is None else default_sigma
+    if not (sigma_default > 0):
+        raise InputError("The default sigma of a distance must be positive (mm).")
+
+    distances, pairs, seen = [], [], {}
+    for number, line in content_lines:
+        try:
+            i, j, distance, sigma = _parse_line(line, delimiter, decimal, lookup, names)
+        except ValueError as error:
+            issues.append(ImportIssue(number, str(error), line[:120]))
+            continue
+        key = frozenset((i, j))
+        if key in seen:
+            issues.append(
+                ImportIssue(
+                    number,
+                    f"{names[i]}–{names[j]} is already given on line {seen[key]}",
+                    line[:120],
+                )
+            )
+            continue
+        seen[key] = number
+        scale = UNITS_MM[unit]
+        distances.append(
+            DistanceConstraint(
+                i, j, distance * scale, sigma_default if sigma is None else sigma * scale
+            )
+        )
+        pairs.append((names[i], names[j]))
+    report = ImportReport(
+        source=source,
+        format=f"text, {DELIMITERS[delimiter]}-separated",
+        lines=len(raw),
+        imported=len(distances),
+        issues=tuple(sorted(issues, key=lambda issue: issue.line)),
+        delimiter=delimiter,
+        decimal=decimal,
+        order="from, to, distance, sigma",
+        unit=unit,
+        assumed=tuple(assumed),
+        header_lines=headers,
+        comment_lines=comments,
+        blank_lines=blank,
+    )
+    if not distances:
+        listed = "; ".join(str(i) for i in report.issues if i.severity != "note")
+        raise InputError(
+            f"No known distance could be read from {source or 'the text'}: "
+            f"{listed[:400] or 'the file holds no data lines'}.",
+            "Each line needs two receiver names and a distance: “R1, R2, 400.00”.",
+        )
+    return DistanceImport(tuple(distances), tuple(pairs), report)
+
+
+def read_known_distances(path: str | os.PathLike, receiver_names, **options) -> DistanceImport:
+    """Read a file of known distances; see :func:`parse_known_distances`."""
+    p = pathlib.Path(path)
+    try:
+        if p.stat().st_size > _MAX_FILE_BYTES:
+            raise InputError(f"{p.name} is larger than 10 MB; that is no file of distances.")
+        data = p.read_bytes()
+    except OSError as error:
+        raise InputError(
+            f"Cannot read {p}: {error.strerror or error}.",
+            "Check the path and that the file is not open elsewhere.",
+        ) from None
+    return parse_known_distances(data, receiver_names, source=p.name, **options)
+
+
+def _name_lookup(names: list[str]) -> dict[str, int]:
+    """Exact names, then names without case and leading zeros where that is unambiguous."""
+    lookup = {n: k for k, n in enumerate(names)}
+    loose: dict[str, list[int]] = {}
+    for k, n in enumerate(names):
+        loose.setdefault(_loose(n), []).append(k)
+    for key, ks in loose.items():
+        if len(ks) == 1 and key not in lookup:
+            lookup[key] = ks[0]
+    return lookup
+
+
+def _loose(name: str) -> str:
+    return re.sub(r"(?<![0-9])0+(?=[0-9])", "", str(name).strip().upper())
+
+
+def _resolve(name: str, lookup: dict[str, int], names: list[str]) -> int:
+    name = name.strip().strip('"')
+    if not name:
+        raise ValueError("a receiver name is missing")
+    if name in lookup:
+        return lookup[name]
+    if _loose(name) in lookup:
+        return lookup[_loose(name)]
+    listed = ", ".join(names[:8]) + (" …" if len(names) > 8 else "")
+    raise ValueError(f"no receiver is called {name} (the receivers are {listed})")
+
+
+def _parse_line(line, delimiter, decimal, lookup, names):
+    fields = split_fields(line, delimiter)
+    if len(fields) < 3:
+        raise ValueError(f"{len(fields)} field(s) where 3 (from, to, distance) are needed")
+    if len(fields) > 4:
+        raise ValueError(f"{len(fields)} fields; expected from, to, distance and an optional σ")
+    i = _resolve(fields[0], lookup, names)
+    j = _resolve(fields[1], lookup, names)
+    if i == j:
+        raise ValueError(f"a distance from {names[i]} to itself")
+    try:
+        distance = parse_number(fields[2], decimal)
+    except ValueError as error:
+        raise ValueError(f"distance {error}") from None
+    if distance <= 0:
+        raise ValueError(f"the distance {fields[2]} is not positive")
+    sigma = None
+    if len(fields) == 4 and fields[3].strip():
+        try:
+            sigma = parse_number(fields[3], decimal)
+        except ValueError as error:
+            raise ValueError(f"sigma {error}") from None
+        if sigma <= 0:
+            raise ValueError(f"the sigma {fields[3]} is not positive")
+    return i, j, distance, sigma

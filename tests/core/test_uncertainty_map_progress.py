@@ -1,0 +1,68 @@
+"""Maps computed in blocks for a progress bar are the maps computed in one go."""
+
+import numpy as np
+import pytest
+
+from core.network import Station
+from core.network import scenarios as sc
+from core.simulate import seed000_array, seed000_transmitter
+from core.uncertainty import maps
+from core.uncertainty.maps import MapGrid, network_map, resection_map
+
+
+class Stop(Exception):
+    pass
+
+
+def assert_same_map(a, b):
+    for name in ("radius", "mean_error", "std", "covariance", "determined"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+    assert a.component_radius.keys() == b.component_radius.keys()
+    for key in a.component_radius:
+        np.testing.assert_array_equal(a.component_radius[key], b.component_radius[key])
+    assert a.assumptions == b.assumptions
+
+
+def test_blocked_resection_map_equals_one_call(monkeypatch):
+    monkeypatch.setattr(maps, "PROGRESS_BLOCK_POINTS", 97)  # blocks that do not divide
+    grid = MapGrid.horizontal(-1000.0, np.linspace(-9000, 9000, 23), np.linspace(-9000, 9000, 19))
+    station = Station(seed000_transmitter(), np.eye(3), np.zeros(3))
+    array = seed000_array(0.05)
+    reports = []
+    blocked = resection_map(
+        station, array, grid, postures=2, progress=lambda f, m: reports.append((f, m))
+    )
+    plain = resection_map(station, array, grid, postures=2)
+    assert_same_map(blocked, plain)
+    assert not blocked.determined.all()  # the grid reaches beyond the fans: NaNs survive
+    fractions = [f for f, _ in reports]
+    assert fractions[0] == 0.0
+    assert fractions[-1] == 1.0
+    assert len(fractions) == 1 + int(np.ceil(23 * 19 / 97))
+    assert reports[-1][1] == "437 of 437 points"
+
+
+def test_blocked_network_map_with_station_covariances_equals_one_call(monkeypatch):
+    monkeypatch.setattr(maps, "PROGRESS_BLOCK_POINTS", 50)
+    grid = MapGrid.box(np.linspace(0, 10000, 6), np.linspace(1000, 10000, 5), [-2000.0, 0, 2000])
+    stations = sc.table_i_stations()
+    cov = np.stack([np.diag([1e-10] * 3 + [0.01] * 3)] * 2)
+    blocked = network_map(stations, grid, station_covariances=cov, progress=lambda f, m: None)
+    plain = network_map(stations, grid, station_covariances=cov)
+    assert_same_map(blocked, plain)
+    assert blocked.radius.shape == (6, 5, 3)
+
+
+def test_a_raising_progress_abandons_the_map(monkeypatch):
+    monkeypatch.setattr(maps, "PROGRESS_BLOCK_POINTS", 10)
+    grid = MapGrid.vertical(10000.0, np.linspace(0, 10000, 10), np.linspace(-5000, 5000, 10))
+    calls = []
+
+    def stop_halfway(fraction, message):
+        calls.append(fraction)
+        if fraction >= 0.5:
+            raise Stop()
+
+    with pytest.raises(Stop):
+        network_map(sc.table_i_stations(), grid, progress=stop_halfway)
+    assert calls[-1] == pytest.approx(0.5)
