@@ -1,6 +1,8 @@
-"""Known distances of a calibration frame or of scale bars, read from delimited text.
+"""Known distances of a calibration frame or of scale bars: from its geometry or from text.
 
-A line names two receivers and the distance between them, optionally its standard
+A frame whose receivers were measured (a laser tracker, a CMM) gives every distance between
+them: :func:`distances_from_geometry`. A file of distances — certified scale bars, a frame's
+certificate — is read by :func:`read_known_distances`. A line names two receivers and the distance between them, optionally its standard
 uncertainty::
 
     # units: mm
@@ -24,6 +26,9 @@ import os
 import pathlib
 import re
 from dataclasses import dataclass
+from itertools import combinations
+
+import numpy as np
 
 from core.control_point_csv import DELIMITERS, UNITS_MM, is_comment, parse_number, split_fields
 from core.control_points import ImportIssue, ImportReport, decode
@@ -44,6 +49,34 @@ class DistanceImport:
     distances: tuple[DistanceConstraint, ...]
     pairs: tuple[tuple[str, str], ...]
     report: ImportReport
+
+
+def distances_from_geometry(points, sigma: float = 0.0) -> tuple[DistanceConstraint, ...]:
+    """Every distance between the receivers of a measured frame (M, 3) mm, as constraints.
+
+    ``sigma`` (mm) is the standard uncertainty of each coordinate of the measured points,
+    independent: a distance then has σ_d = √2 σ (its direction picks one coordinate
+    difference of two points). With ``sigma`` 0 the distances get the default σ of
+    :class:`~core.network.model.DistanceConstraint` (a certified frame)."""
+    P = np.asarray(points, dtype=float)
+    if P.ndim != 2 or P.shape[1] != 3 or len(P) < 2 or not np.all(np.isfinite(P)):
+        raise InputError(
+            f"A frame's geometry is a finite (M, 3) array of at least two receivers in mm; got "
+            f"shape {P.shape}."
+        )
+    if not (np.isfinite(sigma) and sigma >= 0):
+        raise InputError(f"The frame's coordinate σ must be ≥ 0 mm; got {sigma}.")
+    out = []
+    for i, j in combinations(range(len(P)), 2):
+        d = float(np.linalg.norm(P[i] - P[j]))
+        if d <= 0:
+            raise InputError(f"Receivers {i + 1} and {j + 1} of the frame share one position.")
+        out.append(
+            DistanceConstraint(i, j, d, np.sqrt(2.0) * sigma)
+            if sigma > 0
+            else DistanceConstraint(i, j, d)
+        )
+    return tuple(out)
 
 
 def _number_fields(fields: list[str], decimal: str) -> bool:

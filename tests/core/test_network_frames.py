@@ -8,7 +8,11 @@ from hypothesis import strategies as st
 from core.errors import InputError
 from core.network import network_problem
 from core.network import scenarios as sc
-from core.network.frame_files import parse_known_distances, read_known_distances
+from core.network.frames import (
+    distances_from_geometry,
+    parse_known_distances,
+    read_known_distances,
+)
 from core.network.model import DEFAULT_DISTANCE_SIGMA
 
 NAMES = ("R1", "R2", "R3", "R4", "R5", "R6")
@@ -33,6 +37,28 @@ def test_table_i_distances_round_trip_into_a_problem():
         receiver_names=NAMES,
     )
     assert len(problem.distances) == 15
+
+
+def test_distances_from_geometry_reproduce_table_i_and_their_sigma():
+    frame = sc.table_i_frame()
+    exact = distances_from_geometry(frame)
+    printed = sc.TABLE_I_DISTANCES
+    assert len(exact) == len(printed) == 15
+    for c in exact:
+        # Table I prints the distances to 0.01 mm.
+        assert c.distance == pytest.approx(printed[(c.first + 1, c.second + 1)], abs=0.005)
+        assert c.sigma == DEFAULT_DISTANCE_SIGMA
+    # σ_d = √2 σ: by Monte Carlo over the measured coordinates.
+    rng = np.random.default_rng(4)
+    sigma = 0.05
+    noisy = frame + sigma * rng.standard_normal((20000, *frame.shape))
+    d = np.linalg.norm(noisy[:, 0] - noisy[:, 5], axis=1)
+    (first,) = [c for c in distances_from_geometry(frame, sigma) if (c.first, c.second) == (0, 5)]
+    assert first.sigma == pytest.approx(np.std(d), rel=0.03)
+    with pytest.raises(InputError):
+        distances_from_geometry(frame[:1])
+    with pytest.raises(InputError, match="share one position"):
+        distances_from_geometry(np.vstack([frame, frame[:1]]))
 
 
 def test_semicolons_decimal_commas_metres_and_default_sigma():
