@@ -3,8 +3,6 @@ and the frame's scale and datum (known distances, known points), each validated 
 
 from __future__ import annotations
 
-from pathlib import Path
-
 from PySide6.QtCore import Qt, Signal
 from PySide6.QtGui import QColor
 from PySide6.QtWidgets import (
@@ -59,7 +57,7 @@ class TransmittersPanel(QWidget):
 
     changed = Signal()
 
-    COLUMNS = ("Transmitter", "Parameters", *INTERNAL_LABELS.values())
+    COLUMNS = ("Name", "Entered", *INTERNAL_LABELS.values())
 
     def __init__(self, angle_unit: str = "deg", parent=None):
         super().__init__(parent)
@@ -210,10 +208,10 @@ class TransmittersPanel(QWidget):
         info = self.files[row]
         item = self.table.item(row, 1)
         if info is None:
-            item.setText("✖ not entered")
+            item.setText("✖ no")
             item.setForeground(QColor(current_theme().bad))
             return
-        item.setText("✔ entered")
+        item.setText("✔ yes")
         item.setForeground(QColor(current_theme().good))
         item.setToolTip(" ".join(p for p in (info.model, info.serial) if p) or "entered by hand")
 
@@ -472,7 +470,8 @@ class DistancesTable(_RowsTable):
                 for c in result.distances
             ]
         )
-        self._report(result.report, Path(path).name)
+        problems = [str(i) for i in result.report.issues if i.severity != "note"]
+        self.summary.setText(result.summary() + (" " + "; ".join(problems[:3]) if problems else ""))
         return True
 
     def fill_from_frame(self) -> None:
@@ -491,10 +490,6 @@ class DistancesTable(_RowsTable):
                 for c in constraints
             ]
         )
-
-    def _report(self, report, name: str) -> None:
-        problems = [str(i) for i in report.issues if i.severity != "note"]
-        self.summary.setText(report.summary() + (" " + "; ".join(problems[:3]) if problems else ""))
 
 
 class KnownPointsTable(_RowsTable):

@@ -106,7 +106,7 @@ class NetworkResultView(QWidget):
         split = QSplitter(Qt.Orientation.Horizontal)
         self.bars = ResidualBars("Angle residuals, fan 1 and fan 2", "″")
         split.addWidget(self.bars)
-        self.residual_table = result_table(("Receiver", "θ1 (″)", "w", "θ2 (″)", "w"), True)
+        self.residual_table = result_table(("Receiver", "θ1 (″)", "w", "θ2 (″)", "w"))
         split.addWidget(self.residual_table)
         split.setSizes([520, 460])
         column.addWidget(split, 1)
@@ -212,7 +212,12 @@ class NetworkResultView(QWidget):
         self.numbers["redundancy"].setText(str(cal.redundancy))
         self.numbers["iterations"].setText(f"{cal.iterations} · {cal.evaluations}")
         rms = cal.check.rms
-        self.numbers["check_rms"].setText(self._length(rms, 3) if np.isfinite(rms) else "—")
+        if not np.isfinite(rms):
+            self.numbers["check_rms"].setText("—")
+        elif rms < 0.0005:
+            self.numbers["check_rms"].setText(f"< {self._length(0.001, 3)}")
+        else:
+            self.numbers["check_rms"].setText(self._length(rms, 3))
         self._show_parameters()
         self.residual_station.blockSignals(True)
         self.residual_station.clear()

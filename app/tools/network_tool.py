@@ -229,7 +229,7 @@ class NetworkCalibrationWindow(QMainWindow):
         capture_row.addWidget(self.capture_button, 1)
         capture_row.addWidget(self.capture_cancel)
         live_layout.addLayout(capture_row)
-        self.capture_table = result_table(("Transmitter", "Captured", "Receivers", "Events"), True)
+        self.capture_table = result_table(("Transmitter", "Captured", "Receivers"), True)
         self.capture_table.setMaximumHeight(170)
         live_layout.addWidget(self.capture_table)
         self.frame_button = QPushButton("Frame receivers and channels…")
@@ -340,6 +340,7 @@ class NetworkCalibrationWindow(QMainWindow):
         self.scheme_label.setWordWrap(True)
         layout.addWidget(self.scheme_label)
         form = QFormLayout()
+        form.setRowWrapPolicy(QFormLayout.RowWrapPolicy.WrapAllRows)
         self.algorithm = QComboBox()
         for text, _ in ALGORITHMS:
             self.algorithm.addItem(text)
@@ -351,6 +352,14 @@ class NetworkCalibrationWindow(QMainWindow):
             f"at most {SwarmSettings().max_generations} generations."
         )
         form.addRow("PSO seed", self.seed)
+        self.max_evaluations = QSpinBox()
+        self.max_evaluations.setRange(20, 100000)
+        self.max_evaluations.setValue(200)
+        self.max_evaluations.setToolTip(
+            "LM stops with a message when it needs more residual evaluations than this; a weak "
+            "set-up (internal parameters from a small frame) may need thousands."
+        )
+        form.addRow("LM evaluations at most", self.max_evaluations)
         self.solver_form = form
         layout.addLayout(form)
         self.allow_weak = QCheckBox("Solve a weak set-up too")
@@ -485,13 +494,11 @@ class NetworkCalibrationWindow(QMainWindow):
             [
                 [
                     f"T{r.transmitter_id}",
-                    f"{'✔' if r.complete else '…'} {r.elapsed_s:.1f} of {r.duration_s:.1f} s",
+                    f"{'✔' if r.complete else '…'} {r.elapsed_s:.1f} / {r.duration_s:.1f} s",
                     f"{r.receivers_usable} of {r.receivers_total}",
-                    f"{r.events:,}",
                 ]
                 for r in rows
             ],
-            numeric=(3,),
             status=["good" if r.receivers_usable == r.receivers_total else "warn" for r in rows],
         )
 
@@ -578,8 +585,9 @@ class NetworkCalibrationWindow(QMainWindow):
     # ------------------------------------------------------------------ checking
     def _algorithm_picked(self) -> None:
         pso = ALGORITHMS[self.algorithm.currentIndex()][1]["algorithm"] == "pso"
-        self.seed.setVisible(pso)
-        self.solver_form.labelForField(self.seed).setVisible(pso)
+        for widget, shown in ((self.seed, pso), (self.max_evaluations, not pso)):
+            widget.setVisible(shown)
+            self.solver_form.labelForField(widget).setVisible(shown)
 
     def _inputs_changed(self) -> None:
         self._check_generation += 1
@@ -708,6 +716,8 @@ class NetworkCalibrationWindow(QMainWindow):
         options["allow_weak"] = self.allow_weak.isChecked()
         if options["algorithm"] == "pso":
             options["rng"] = self.seed.value()
+        else:
+            options["max_evaluations"] = self.max_evaluations.value()
         return options
 
     def solve(self) -> None:

@@ -2,8 +2,8 @@
 
 A frame whose receivers were measured (a laser tracker, a CMM) gives every distance between
 them: :func:`distances_from_geometry`. A file of distances — certified scale bars, a frame's
-certificate — is read by :func:`read_known_distances`. A line names two receivers and the distance between them, optionally its standard
-uncertainty::
+certificate — is read by :func:`read_known_distances`. A line names two receivers and the
+distance between them, optionally its standard uncertainty::
 
     # units: mm
     from, to, distance, sigma
@@ -49,6 +49,15 @@ class DistanceImport:
     distances: tuple[DistanceConstraint, ...]
     pairs: tuple[tuple[str, str], ...]
     report: ImportReport
+
+    def summary(self) -> str:
+        """One sentence: what was imported, what was not, what was assumed."""
+        r = self.report
+        parts = [f"{r.imported} distance(s) imported from {r.source or 'the text'} ({r.format})"]
+        if r.errors:
+            parts.append(f"{len(r.errors)} line(s) not imported")
+        parts.extend(r.assumed)
+        return ", ".join(parts) + "."
 
 
 def distances_from_geometry(points, sigma: float = 0.0) -> tuple[DistanceConstraint, ...]:

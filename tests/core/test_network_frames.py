@@ -75,7 +75,7 @@ def test_unit_not_stated_is_mm_and_said_so():
     result = parse_known_distances("R1 R2 400\nR2 R3 500.5\n", NAMES)
     assert result.report.delimiter == " "
     assert result.distances[1].distance == 500.5
-    assert "millimetres assumed" in result.report.summary()
+    assert "millimetres assumed" in result.summary()
 
 
 def test_explicit_unit_overrides_the_header():
@@ -115,7 +115,10 @@ def test_every_bad_line_is_reported_and_the_good_ones_imported():
     assert "3 (from, to, distance)" in reasons[7]
     assert "sigma" in reasons[8]
     assert "optional σ" in reasons[9]
-    assert "8 line(s) not imported" in result.report.summary()
+    assert result.summary() == (
+        "2 distance(s) imported from bars.csv (text, comma-separated), 8 line(s) not imported, "
+        "unit not stated: millimetres assumed."
+    )
 
 
 @pytest.mark.parametrize(
