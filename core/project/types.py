@@ -1,0 +1,68 @@
+"""Every type a project file may hold, with its stored name and version.
+
+Adding a result type to the format is one line here plus a round-trip test. Bump a type's
+version when its fields change and give the upgrade from the old field dict; a field added
+*with a default* needs no upgrade (older files simply lack it).
+"""
+
+from __future__ import annotations
+
+from core import control_points, helmert, helmert_transform, network
+from core.array import ReceiverArray
+from core.capture import AveragedAngles
+from core.capture.events import EventBlock
+from core.network import determinacy, stations
+from core.network import model as network_model
+from core.points import PostureSet
+from core.probe import ProbeCalibration
+from core.project import model
+from core.project.codecs import register
+from core.project.rawevents import RawEvents  # noqa: F401 — registers itself (streamed)
+from core.resection import ResectionResult
+from core.transmitter import Transmitter
+
+# Foundation types (core/).
+register(Transmitter, "fieldcal.Transmitter", 1)
+register(ReceiverArray, "fieldcal.ReceiverArray", 1)
+register(ResectionResult, "fieldcal.ResectionResult", 1)
+register(EventBlock, "fieldcal.EventBlock", 1)
+
+# Measurement workflow (issue 3: core/capture/, core/probe.py, core/points.py).
+register(AveragedAngles, "fieldcal.AveragedAngles", 1)
+register(ProbeCalibration, "fieldcal.ProbeCalibration", 1)
+register(PostureSet, "fieldcal.PostureSet", 1)
+
+# Total-station docking (issue 4: core/control_points.py, core/helmert.py).
+register(control_points.ImportIssue, "fieldcal.ImportIssue", 1, table=True)
+register(control_points.ImportReport, "fieldcal.ImportReport", 1)
+register(control_points.ControlPointSet, "fieldcal.ControlPointSet", 1)
+register(helmert_transform.Helmert, "fieldcal.Helmert", 1)
+register(helmert.CheckTable, "fieldcal.CheckTable", 1)
+register(helmert.PointTable, "fieldcal.PointTable", 1)
+register(helmert.LeaveOneOut, "fieldcal.LeaveOneOut", 1)
+register(helmert.HelmertEstimate, "fieldcal.HelmertEstimate", 1)
+
+# Multi-transmitter networks (issue 5: core/network/).
+register(stations.Station, "fieldcal.Station", 1)
+register(network_model.DistanceConstraint, "fieldcal.DistanceConstraint", 1, table=True)
+register(network_model.KnownPoint, "fieldcal.KnownPoint", 1)
+register(network.NetworkProblem, "fieldcal.NetworkProblem", 1)
+register(determinacy.Determinacy, "fieldcal.Determinacy", 1)
+register(network.PositioningCheck, "fieldcal.PositioningCheck", 1)
+register(network.NetworkCalibration, "fieldcal.NetworkCalibration", 1)
+
+# The project's own records (core/project/model.py).
+register(model.Instrument, "fieldcal.Instrument", 1, table=True)
+register(model.Metadata, "fieldcal.Metadata", 1)
+register(model.ParameterUncertainty, "fieldcal.ParameterUncertainty", 1)
+register(model.TransmitterRecord, "fieldcal.TransmitterRecord", 1)
+register(model.SolveSettings, "fieldcal.SolveSettings", 1)
+register(model.Posture, "fieldcal.Posture", 1)
+register(model.ArrayRecord, "fieldcal.ArrayRecord", 1)
+register(model.MeasuredPoint, "fieldcal.MeasuredPoint", 1)
+register(model.ControlPointRecord, "fieldcal.ControlPointRecord", 1)
+register(model.DockingSettings, "fieldcal.DockingSettings", 1)
+register(model.DockingRecord, "fieldcal.DockingRecord", 1)
+register(model.NetworkSettings, "fieldcal.NetworkSettings", 1)
+register(model.NetworkRecord, "fieldcal.NetworkRecord", 1)
+register(model.LogEntry, "fieldcal.LogEntry", 1, table=True)
