@@ -379,3 +379,33 @@ def test_screenshots(window, qtbot, screenshot):
     solved(qtbot, w)
     w.result_view.tabs.setCurrentIndex(1)
     screenshot(w, "network-tool-residuals")
+
+
+def test_the_stored_result_goes_into_a_project_file_and_re_solves_the_same(
+    window, qtbot, tmp_path
+):
+    from core.project import NetworkSettings, Project, ProjectReview, write_project_file
+
+    w = window
+    w.load_table_i()
+    checked(qtbot, w)
+    w.solve()
+    solved(qtbot, w)
+    w.store()
+    (result,) = w.stored
+    project = Project.new()
+    record = project.add_network(
+        result.problem,
+        settings=NetworkSettings(result.options),
+        calibration=result.calibration,
+        label=result.label,
+    )
+    path = tmp_path / "network.fieldcal"
+    write_project_file(project.snapshot(), path)
+    review = ProjectReview.open(path)
+    (stored,) = review.summary.networks
+    assert stored.label == result.label
+    np.testing.assert_array_equal(stored.problem.angles, result.problem.angles)
+    again = review.resolve_network(record.id)
+    np.testing.assert_allclose(again.receivers, result.calibration.receivers, atol=1e-9)
+    np.testing.assert_allclose(again.covariance, result.calibration.covariance, rtol=1e-6)
