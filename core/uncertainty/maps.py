@@ -27,6 +27,41 @@ def _axis(values, name) -> np.ndarray:
     return a
 
 
+#: A map of more points than this is refused: it would take minutes and hundreds of MB.
+MAX_MAP_POINTS = 1_000_000
+
+
+def axis_values(start: float, stop: float, step: float, name: str = "x") -> np.ndarray:
+    """Grid values (mm) from ``start`` to ``stop`` in steps of about ``step`` (mm): evenly
+    spaced, both ends included, the step shortened so that it divides the span."""
+    values = [float(v) for v in (start, stop, step)]
+    if not all(np.isfinite(v) for v in values):
+        raise InputError(f"The {name} extent and step of the map must be finite lengths.")
+    start, stop, step = values
+    if step <= 0:
+        raise InputError(f"The grid step must be positive; got {step:g} mm.")
+    if stop < start:
+        raise InputError(
+            f"The {name} extent runs backwards ({start / 1000:g} m to {stop / 1000:g} m).",
+            "Give the smaller value first.",
+        )
+    count = int(np.ceil((stop - start) / step - 1e-9)) + 1
+    if count > MAX_MAP_POINTS:
+        raise InputError(f"{count:,} grid values along {name} are far too many; use a larger step.")
+    return np.linspace(start, stop, count) if count > 1 else np.array([start])
+
+
+def check_size(shape) -> int:
+    """The number of grid points, refused beyond :data:`MAX_MAP_POINTS` with what to do."""
+    n = int(np.prod(shape))
+    if n > MAX_MAP_POINTS:
+        raise InputError(
+            f"The map would have {n:,} points; at most {MAX_MAP_POINTS:,} can be computed.",
+            "Use a larger grid step or a smaller volume.",
+        )
+    return n
+
+
 @dataclass(frozen=True, eq=False)
 class MapGrid:
     """Points of a map: ``points`` (*shape, 3) in mm, ``axes`` one 1-D array per grid

@@ -381,9 +381,7 @@ def test_screenshots(window, qtbot, screenshot):
     screenshot(w, "network-tool-residuals")
 
 
-def test_the_stored_result_goes_into_a_project_file_and_re_solves_the_same(
-    window, qtbot, tmp_path
-):
+def test_the_stored_result_goes_into_a_project_file_and_re_solves_the_same(window, qtbot, tmp_path):
     from core.project import NetworkSettings, Project, ProjectReview, write_project_file
 
     w = window

@@ -1,13 +1,15 @@
-"""Maps computed in blocks for a progress bar are the maps computed in one go."""
+"""Map grids from extents and a step, and maps computed in blocks for a progress bar (the
+same maps as in one go)."""
 
 import numpy as np
 import pytest
 
+from core.errors import InputError
 from core.network import Station
 from core.network import scenarios as sc
 from core.simulate import seed000_array, seed000_transmitter
 from core.uncertainty import maps
-from core.uncertainty.maps import MapGrid, network_map, resection_map
+from core.uncertainty.maps import MapGrid, axis_values, check_size, network_map, resection_map
 
 
 class Stop(Exception):
@@ -66,3 +68,24 @@ def test_a_raising_progress_abandons_the_map(monkeypatch):
     with pytest.raises(Stop):
         network_map(sc.table_i_stations(), grid, progress=stop_halfway)
     assert calls[-1] == pytest.approx(0.5)
+
+
+def test_axis_values_include_both_ends_and_divide_the_span():
+    np.testing.assert_allclose(axis_values(0, 10000, 2500), [0, 2500, 5000, 7500, 10000])
+    # 10 m in steps of about 3 m: four intervals of 2.5 m (never a step longer than asked).
+    values = axis_values(0, 10000, 3000)
+    np.testing.assert_allclose(values, [0, 2500, 5000, 7500, 10000])
+    assert np.all(np.diff(values) <= 3000)
+    np.testing.assert_allclose(axis_values(-500, -500, 100), [-500])
+    assert len(axis_values(-12000, 12000, 250)) == 97
+    with pytest.raises(InputError, match="step must be positive"):
+        axis_values(0, 1, 0)
+    with pytest.raises(InputError, match="runs backwards"):
+        axis_values(5, 1, 1)
+    with pytest.raises(InputError, match="far too many"):
+        axis_values(0, 1e9, 1)
+    with pytest.raises(InputError, match="finite"):
+        axis_values(0, float("nan"), 1)
+    assert check_size((100, 100)) == 10000
+    with pytest.raises(InputError, match="larger grid step"):
+        check_size((1000, 1000, 2))
