@@ -61,6 +61,7 @@ class TaskPanel(QWidget):
         layout.addWidget(self.status, 3)
         layout.addWidget(self.cancel_button)
         self.handle: TaskHandle | None = None
+        self._token: object | None = None
         self.description = ""
         self._idle("")
 
@@ -88,16 +89,20 @@ class TaskPanel(QWidget):
         self.cancel_button.setVisible(True)
         self.cancel_button.setEnabled(True)
         set_status(self.status, "idle", f"{description}…")
-        handle = self.runner.submit(
-            lambda context: work(throttled(context)), description=description
+        # The slots are connected before the work starts (a quick task could otherwise
+        # finish before anyone listens); the token tells this task from a later one.
+        token = object()
+        self._token = token
+        self.handle = self.runner.submit(
+            lambda context: work(throttled(context)),
+            description=description,
+            on_done=lambda result: self._finished(token, result, on_done),
+            on_error=lambda error: self._failed(token, error, on_error),
+            on_progress=lambda f, m: self._progressed(token, f, m),
+            on_cancel=lambda: self._cancelled(token),
         )
-        self.handle = handle
-        handle.progressed.connect(lambda f, m, h=handle: self._progressed(h, f, m))
-        handle.finished.connect(lambda result, h=handle: self._finished(h, result, on_done))
-        handle.failed.connect(lambda error, h=handle: self._failed(h, error, on_error))
-        handle.cancelled.connect(lambda h=handle: self._cancelled(h))
         self.busy_changed.emit(True)
-        return handle
+        return self.handle
 
     def cancel(self) -> None:
         """Stop the running task (the worker stops at its next report) and drop its result."""
@@ -106,35 +111,36 @@ class TaskPanel(QWidget):
             return
         handle.cancel()
         self.handle = None
+        self._token = None
         self._idle(f"{self.description}: cancelled.", "warn")
         self.busy_changed.emit(False)
 
-    def _progressed(self, handle: TaskHandle, fraction: float, message: str) -> None:
-        if handle is not self.handle:
+    def _progressed(self, token, fraction: float, message: str) -> None:
+        if token is not self._token:
             return
         if self.bar.maximum() > 0:
             self.bar.setValue(round(fraction * 1000))
         set_status(self.status, "idle", f"{self.description}: {message}" if message else "")
 
-    def _finished(self, handle: TaskHandle, result, on_done) -> None:
-        if handle is not self.handle:
+    def _finished(self, token, result, on_done) -> None:
+        if token is not self._token:
             return
-        self.handle = None
+        self.handle = self._token = None
         self._idle(f"{self.description}: done.", "good")
         self.busy_changed.emit(False)
         on_done(result)
 
-    def _failed(self, handle: TaskHandle, error: BaseException, on_error) -> None:
-        if handle is not self.handle:
+    def _failed(self, token, error: BaseException, on_error) -> None:
+        if token is not self._token:
             return
-        self.handle = None
+        self.handle = self._token = None
         self._idle(f"{self.description}: stopped.", "bad")
         self.busy_changed.emit(False)
         on_error(error)
 
-    def _cancelled(self, handle: TaskHandle) -> None:
-        if handle is self.handle:  # cancelled from elsewhere (runner.cancel_all)
-            self.handle = None
+    def _cancelled(self, token) -> None:
+        if token is self._token:  # cancelled from elsewhere (runner.cancel_all)
+            self.handle = self._token = None
             self._idle(f"{self.description}: cancelled.", "warn")
             self.busy_changed.emit(False)
 
