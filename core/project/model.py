@@ -348,6 +348,7 @@ _NETWORK_OPTIONS = frozenset(inspect.signature(network.calibrate_network).parame
     "initial",
     "swarm",
     "search_box",
+    "progress",  # a GUI's progress bar, not a setting of the result
 }
 
 

@@ -4,8 +4,10 @@ Cancel button rest on these)."""
 import numpy as np
 import pytest
 
+from core.errors import InputError
 from core.network import SwarmSettings, calibrate_network, network_problem, particle_swarm
 from core.network import scenarios as sc
+from core.project import NetworkSettings
 
 
 class Stop(Exception):
@@ -98,3 +100,9 @@ def test_swarm_callback_sees_every_generation_and_can_stop_it():
             settings=SwarmSettings(particles=8, max_generations=40, tolerance=0.0),
             callback=stop_at_five,
         )
+
+
+def test_progress_is_no_stored_setting_of_a_network_calibration():
+    with pytest.raises(InputError, match="Unknown network-calibration option"):
+        NetworkSettings({"progress": print})
+    assert NetworkSettings({"max_evaluations": 300}).options["max_evaluations"] == 300
