@@ -542,6 +542,7 @@ class NetworkCalibrationWindow(QMainWindow):
 
     def set_observations(self, observations: NetworkObservations) -> None:
         """Show a new set of observations and start over with its transmitters and frame."""
+        previous = self.observations
         self.observations = observations
         self.data_label.setText(observations.description)
         self.transmitters.set_transmitters(
@@ -550,11 +551,21 @@ class NetworkCalibrationWindow(QMainWindow):
         self.constraints.set_receivers(
             observations.receiver_names, observations.frame, observations.frame_sigma
         )
-        self.constraints.distances.show_rows(list(observations.distances))
-        self.constraints.points.show_rows(list(observations.known_points))
-        has_points = bool(observations.known_points)
-        self.constraints.distances.use.setChecked(bool(observations.distances) or not has_points)
-        self.constraints.points.use.setChecked(has_points and not observations.distances)
+        # The same frame captured again keeps the distances and points the crew entered.
+        same_frame = (
+            previous is not None
+            and previous.receiver_names == observations.receiver_names
+            and not observations.distances
+            and not observations.known_points
+        )
+        if not same_frame:
+            self.constraints.distances.show_rows(list(observations.distances))
+            self.constraints.points.show_rows(list(observations.known_points))
+            has_points = bool(observations.known_points)
+            self.constraints.distances.use.setChecked(
+                bool(observations.distances) or not has_points
+            )
+            self.constraints.points.use.setChecked(has_points and not observations.distances)
         self.use_capture_sigma.setEnabled(observations.standard_errors is not None)
         self._show_angles()
         self.result_view.clear()

@@ -107,6 +107,7 @@ class _PointTable(QTableWidget):
             header.setSectionResizeMode(len(columns) - 1, QHeaderView.ResizeMode.ResizeToContents)
         self.verticalHeader().setVisible(False)
         self.setSelectionBehavior(QAbstractItemView.SelectionBehavior.SelectRows)
+        self.removed: list[list[tuple[int, list[str]]]] = []  # for undo
 
     def rows(self) -> list[list[str]]:
         return [
@@ -133,8 +134,28 @@ class _PointTable(QTableWidget):
             self.setItem(r, c, item)
 
     def remove_selected(self) -> None:
-        for r in sorted({i.row() for i in self.selectedIndexes()}, reverse=True):
+        rows = sorted({i.row() for i in self.selectedIndexes()}, reverse=True)
+        if not rows:
+            return
+        everything = self.rows()
+        self.removed.append([(r, everything[r]) for r in rows])
+        for r in rows:
             self.removeRow(r)
+
+    def undo_remove(self) -> bool:
+        """Put back the rows removed last, where they were."""
+        if not self.removed:
+            return False
+        for r, cells in sorted(self.removed.pop()):
+            self.insertRow(r)
+            for c, text in enumerate(cells):
+                item = QTableWidgetItem(text)
+                if c > 0:
+                    item.setTextAlignment(
+                        Qt.AlignmentFlag.AlignRight | Qt.AlignmentFlag.AlignVCenter
+                    )
+                self.setItem(r, c, item)
+        return True
 
     def points(self, with_heading: bool = False):
         """(names, (N, 3) mm, headings rad) — raises InputError naming the bad row."""
@@ -194,14 +215,16 @@ class SetupPanel(QWidget):
 
         layout.addWidget(QLabel("Stations (levelled; heading of the strobe from +X)"))
         self.stations = _PointTable(("Name", "X m", "Y m", "Z m", "Heading °"))
-        self.stations.setMinimumHeight(120)
-        self.stations.setMaximumHeight(170)
+        self.stations.setMinimumHeight(100)
+        self.stations.setMaximumHeight(140)
         layout.addWidget(self.stations)
         buttons = QHBoxLayout()
         self.add_station = QPushButton("Add station")
         self.remove_station = QPushButton("Remove")
-        buttons.addWidget(self.add_station)
-        buttons.addWidget(self.remove_station)
+        self.undo_station = QPushButton("Undo")
+        self.undo_station.setToolTip("Put back the stations removed last")
+        for b in (self.add_station, self.remove_station, self.undo_station):
+            buttons.addWidget(b)
         layout.addLayout(buttons)
 
         self.single_box = QWidget()
@@ -250,6 +273,9 @@ class SetupPanel(QWidget):
         self.array_button.clicked.connect(self._pick_array)
         self.add_station.clicked.connect(self._add_station)
         self.remove_station.clicked.connect(self._remove_station)
+        self.undo_station.clicked.connect(
+            lambda: self.stations.undo_remove() and self.changed.emit()
+        )
         self.stations.itemChanged.connect(lambda *_: self.changed.emit())
         for field in (self.array_sigma, self.station_rotation_sigma, self.station_position_sigma):
             field.value_changed.connect(lambda *_: self.changed.emit())
@@ -551,8 +577,9 @@ class TargetsPanel(QWidget):
         row = QHBoxLayout()
         self.add_target = QPushButton("Add")
         self.remove_target = QPushButton("Remove")
-        self.import_targets = QPushButton("Import file…")
-        for b in (self.add_target, self.remove_target, self.import_targets):
+        self.undo_target = QPushButton("Undo")
+        self.import_targets = QPushButton("Import…")
+        for b in (self.add_target, self.remove_target, self.undo_target, self.import_targets):
             row.addWidget(b)
         column.addLayout(row)
         self.targets_message = message_label()
@@ -569,14 +596,16 @@ class TargetsPanel(QWidget):
         row = QHBoxLayout()
         self.add_candidate = QPushButton("Add")
         self.remove_candidate = QPushButton("Remove")
-        row.addWidget(self.add_candidate)
-        row.addWidget(self.remove_candidate)
+        self.undo_candidate = QPushButton("Undo")
+        for b in (self.add_candidate, self.remove_candidate, self.undo_candidate):
+            row.addWidget(b)
         column.addLayout(row)
         layout.addWidget(candidates, 1)
         self.add_target.clicked.connect(
             lambda: self.targets.append([f"P{self.targets.rowCount() + 1}", "0", "0", "0"])
         )
         self.remove_target.clicked.connect(self.targets.remove_selected)
+        self.undo_target.clicked.connect(self.targets.undo_remove)
         self.import_targets.clicked.connect(self._import)
         self.add_candidate.clicked.connect(
             lambda: self.candidates.append(
@@ -584,6 +613,7 @@ class TargetsPanel(QWidget):
             )
         )
         self.remove_candidate.clicked.connect(self.candidates.remove_selected)
+        self.undo_candidate.clicked.connect(self.candidates.undo_remove)
         self.set_mode("single")
 
     def set_mode(self, mode: str) -> None:

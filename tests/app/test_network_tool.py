@@ -353,6 +353,11 @@ def test_live_capture_from_the_simulator_calibrates_three_transmitters(qtbot, sc
         assert result.problem.receiver_names == tuple(f"P{k}" for k in range(8))
         w.tabs.setCurrentIndex(1)
         screenshot(w, "network-tool-live-capture")
+        # Capturing the same frame again keeps the distances the crew entered.
+        w.capture()
+        qtbot.waitUntil(lambda: w.observations is not obs, timeout=20000)
+        assert w.constraints.distances.table.rowCount() == 28
+        checked(qtbot, w)
     finally:
         w.close()
         device.shutdown()

@@ -217,6 +217,24 @@ def test_bad_volumes_are_refused_before_computing(window, qtbot):
     assert not w.problem.isVisible()
 
 
+def test_a_bad_station_is_named_and_a_removed_one_comes_back(window, qtbot):
+    w = window
+    panel = w.setup_panel
+    panel.set_mode("network")
+    panel.stations.item(1, 1).setText("ten")
+    qtbot.waitUntil(lambda: w.problem.isVisible(), timeout=3000)
+    assert "Row 2 (T2)" in w.problem.text()
+    assert "“ten” is not a length" in w.problem.text()
+    assert not w.compute_button.isEnabled()
+    panel.stations.selectRow(1)
+    panel.remove_station.click()
+    qtbot.waitUntil(lambda: "at least two stations" in w.problem.text(), timeout=3000)
+    panel.undo_station.click()
+    assert panel.stations.rows()[1] == ["T2", "ten", "0", "0", "0"]
+    panel.stations.item(1, 1).setText("10")
+    qtbot.waitUntil(lambda: w.compute_button.isEnabled(), timeout=3000)
+
+
 def test_a_long_map_can_be_cancelled(window, qtbot):
     w = window
     w.volume_panel.set_volume("box", ((-12000, 12000), (-12000, 12000), (-2000, 2000)), 200.0)
