@@ -10,6 +10,7 @@ fraction of a second (``bench/bench_uncertainty.py``).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -24,6 +25,41 @@ def _axis(values, name) -> np.ndarray:
     if a.size == 0 or not np.all(np.isfinite(a)):
         raise InputError(f"The {name} axis of a map must be a non-empty list of finite mm.")
     return a
+
+
+#: A map of more points than this is refused: it would take minutes and hundreds of MB.
+MAX_MAP_POINTS = 1_000_000
+
+
+def axis_values(start: float, stop: float, step: float, name: str = "x") -> np.ndarray:
+    """Grid values (mm) from ``start`` to ``stop`` in steps of about ``step`` (mm): evenly
+    spaced, both ends included, the step shortened so that it divides the span."""
+    values = [float(v) for v in (start, stop, step)]
+    if not all(np.isfinite(v) for v in values):
+        raise InputError(f"The {name} extent and step of the map must be finite lengths.")
+    start, stop, step = values
+    if step <= 0:
+        raise InputError(f"The grid step must be positive; got {step:g} mm.")
+    if stop < start:
+        raise InputError(
+            f"The {name} extent runs backwards ({start / 1000:g} m to {stop / 1000:g} m).",
+            "Give the smaller value first.",
+        )
+    count = int(np.ceil((stop - start) / step - 1e-9)) + 1
+    if count > MAX_MAP_POINTS:
+        raise InputError(f"{count:,} grid values along {name} are far too many; use a larger step.")
+    return np.linspace(start, stop, count) if count > 1 else np.array([start])
+
+
+def check_size(shape) -> int:
+    """The number of grid points, refused beyond :data:`MAX_MAP_POINTS` with what to do."""
+    n = int(np.prod(shape))
+    if n > MAX_MAP_POINTS:
+        raise InputError(
+            f"The map would have {n:,} points; at most {MAX_MAP_POINTS:,} can be computed.",
+            "Use a larger grid step or a smaller volume.",
+        )
+    return n
 
 
 @dataclass(frozen=True, eq=False)
@@ -133,6 +169,34 @@ def _map(grid: MapGrid, prediction: PointPrediction, probability: float) -> Unce
     )
 
 
+#: Points per block when a map reports its progress (a few tenths of a second each).
+PROGRESS_BLOCK_POINTS = 2048
+
+
+def _predict_in_blocks(predict, points: np.ndarray, progress) -> PointPrediction:
+    """``predict(points)``, in blocks with ``progress(fraction, message)`` between them.
+    Every point's prediction depends on that point alone, so the blocks give exactly the
+    predictions of one call."""
+    if progress is None:
+        return predict(points)
+    n = len(points)
+    progress(0.0, f"0 of {n:,} points")
+    parts = []
+    for start in range(0, n, PROGRESS_BLOCK_POINTS):
+        parts.append(predict(points[start : start + PROGRESS_BLOCK_POINTS]))
+        done = min(n, start + PROGRESS_BLOCK_POINTS)
+        progress(done / n, f"{done:,} of {n:,} points")
+    first = parts[0]
+    return PointPrediction(
+        np.concatenate([p.points for p in parts]),
+        np.concatenate([p.covariance for p in parts]),
+        {k: np.concatenate([p.components[k] for p in parts]) for k in first.components},
+        np.concatenate([p.determined for p in parts]),
+        first.frame,
+        first.assumptions,
+    )
+
+
 def _check_grid(grid) -> MapGrid:
     if not isinstance(grid, MapGrid):
         raise InputError("A map needs a MapGrid (MapGrid.plane, .horizontal, .vertical, .box).")
@@ -146,15 +210,20 @@ def network_map(
     noise=None,
     station_covariances=None,
     probability: float = PROBABILITY,
+    progress: Callable[[float, str], None] | None = None,
 ) -> UncertaintyMap:
     """Map of the uncertainty of receivers intersected by a network (see
-    :func:`core.uncertainty.points.predict_network` for the arguments)."""
+    :func:`core.uncertainty.points.predict_network` for the arguments).
+
+    ``progress(fraction, message)``, if given, is called as blocks of points are done; it
+    may raise to abandon the map (the exception propagates). It does not change the map."""
     grid = _check_grid(grid)
-    prediction = predict_network(
-        stations,
+    prediction = _predict_in_blocks(
+        lambda points: predict_network(
+            stations, points, noise=noise, station_covariances=station_covariances
+        ),
         grid.points.reshape(-1, 3),
-        noise=noise,
-        station_covariances=station_covariances,
+        progress,
     )
     return _map(grid, prediction, probability)
 
@@ -169,17 +238,23 @@ def resection_map(
     array_sigma: float | None = None,
     array_covariance=None,
     probability: float = PROBABILITY,
+    progress: Callable[[float, str], None] | None = None,
 ) -> UncertaintyMap:
     """Map of the probe uncertainty of single-station resection with a receiver array (see
-    :func:`core.uncertainty.points.predict_resection` for the arguments)."""
+    :func:`core.uncertainty.points.predict_resection` for the arguments; ``progress`` as
+    for :func:`network_map`)."""
     grid = _check_grid(grid)
-    prediction = predict_resection(
-        station,
-        array,
+    prediction = _predict_in_blocks(
+        lambda points: predict_resection(
+            station,
+            array,
+            points,
+            postures=postures,
+            noise=noise,
+            array_sigma=array_sigma,
+            array_covariance=array_covariance,
+        ),
         grid.points.reshape(-1, 3),
-        postures=postures,
-        noise=noise,
-        array_sigma=array_sigma,
-        array_covariance=array_covariance,
+        progress,
     )
     return _map(grid, prediction, probability)
