@@ -11,12 +11,10 @@ import pathlib
 import numpy as np
 import pytest
 from PySide6.QtCore import Qt
-from PySide6.QtWidgets import QMessageBox
 
-from app.main_window import MainWindow
-from app.session import Session
 from core.project import ProjectReview
 from core.simulate import seed000_site_points
+from tests.app.main_window_fixtures import main_window, wait_idle  # noqa: F401 (a fixture)
 
 RESOURCES = pathlib.Path(__file__).resolve().parents[2] / "resources"
 CAPTURE_S = 1.0
@@ -24,33 +22,8 @@ POINTS = ("1", "5", "7", "10")  # Table 6 points: three dock, one checks
 
 
 @pytest.fixture
-def window(qtbot, tmp_path, monkeypatch):
-    monkeypatch.setenv("FIELDCAL_HOME", str(tmp_path / "home"))
-    # An error would open a modal box; the test collects them and asserts there are none.
-    errors = []
-    monkeypatch.setattr(
-        "app.main_window.show_error", lambda parent, error, *a, **k: errors.append(error)
-    )
-    session = Session(tmp_path / "home")
-    window = MainWindow(session)
-    qtbot.addWidget(window)
-    window.resize(1366, 768)
-    window.show()
-    window.errors = errors
-    # Closing (pytest-qt closes the window before fixtures tear down) asks about unsaved
-    # changes in a modal box; the test answers "discard".
-    monkeypatch.setattr(
-        "app.main_window.QMessageBox.question",
-        lambda *a, **k: QMessageBox.StandardButton.Discard,
-    )
-    return window
-
-
-def wait_idle(qtbot, window, timeout=20000):
-    """Until file work and solving have finished."""
-    qtbot.waitUntil(lambda: window.session.io.pending == 0, timeout=timeout)
-    qtbot.waitUntil(lambda: not window.session.runner._live, timeout=timeout)
-    qtbot.waitUntil(lambda: window.session.io.pending == 0, timeout=timeout)
+def window(main_window):  # noqa: F811 (the imported fixture, under the name the steps use)
+    return main_window
 
 
 def capture(qtbot, window, panel):

@@ -1,0 +1,65 @@
+"""The tools beside the workflow, opened from the main window: the network calibration
+window stores into the open project, the planner opens, review opens the saved file."""
+
+import pytest
+
+from app.review import ReviewWindow
+from app.tools.network_tool import NetworkCalibrationWindow
+from app.tools.planner import PlannerWindow
+from tests.app.main_window_fixtures import main_window, wait_idle  # noqa: F401 (a fixture)
+from tests.app.test_network_tool import checked, solved
+
+
+@pytest.fixture
+def window(main_window):  # noqa: F811
+    return main_window
+
+
+def test_the_network_tool_stores_its_calibration_in_the_open_project(window, qtbot, tmp_path):
+    window.session.new_project()
+    wait_idle(qtbot, window)
+    window.open_network_tool()
+    tool = window.tool_windows[-1]
+    qtbot.addWidget(tool)
+    assert isinstance(tool, NetworkCalibrationWindow)
+    assert tool.store_result is not None
+    tool.load_table_i()
+    checked(qtbot, tool)
+    tool.solve()
+    solved(qtbot, tool)
+    tool.store()
+    wait_idle(qtbot, window)
+    assert not window.errors, window.errors
+    (network,) = window.session.state.networks.values()
+    assert network.calibration is tool.calibration
+    assert "Stored in the project" in tool.stored_label.text()
+
+    # Saved, the project opens for review with the network in it.
+    path = tmp_path / "network.fieldcal"
+    window.session.save(path)
+    wait_idle(qtbot, window)
+    window.open_review(str(path))
+    review = window.review_windows[-1]
+    qtbot.addWidget(review)
+    assert isinstance(review, ReviewWindow)
+    qtbot.waitUntil(lambda: review.review is not None, timeout=10000)
+    assert len(review.review.summary.networks) == 1
+
+
+def test_without_a_project_the_network_tool_says_it_cannot_store(window, qtbot):
+    window.open_network_tool()
+    tool = window.tool_windows[-1]
+    qtbot.addWidget(tool)
+    assert tool.store_result is None
+    assert not tool.store_button.isEnabled()
+
+
+def test_the_planner_opens_from_the_tools_menu(window, qtbot):
+    action = next(
+        a for m in window.menuBar().actions() for a in m.menu().actions() if "planner" in a.text()
+    )
+    action.trigger()
+    planner = window.tool_windows[-1]
+    qtbot.addWidget(planner)
+    assert isinstance(planner, PlannerWindow)
+    assert planner.isVisible()
