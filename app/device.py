@@ -220,21 +220,7 @@ class DeviceController(QObject):
             if item is None:
                 continue
             if isinstance(item, EventBatch):
-                events = item.events
-                for sink in list(self._recorders):
-                    try:
-                        sink(events)
-                    except Exception:
-                        log.exception("raw-event recorder failed")
-                with self._capture_lock:
-                    capture = self._capture
-                    since = self._capture_since_ticks
-                if capture is not None:
-                    chosen = events if since is None else events[events["t0"] >= since]
-                    if len(chosen):
-                        capture.add(chosen)
-                with self._pending_lock:
-                    self._pending.append(events)
+                self.deliver(item.events)
             elif isinstance(item, LinkGap):
                 with self._capture_lock:
                     if self._capture is not None:
@@ -247,14 +233,34 @@ class DeviceController(QObject):
             elif isinstance(item, MessageReceived):
                 pass  # status heartbeats show up in the statistics
 
+    def deliver(self, events: np.ndarray) -> None:
+        """One batch of sweep events as the reader hands it over: to the recorders, to the
+        running capture (from its start on), and to the live traces. Called on the pump
+        thread (and by the GUI benchmark, which feeds an hour of events faster than a
+        device can)."""
+        for sink in list(self._recorders):
+            try:
+                sink(events)
+            except Exception:
+                log.exception("raw-event recorder failed")
+        with self._capture_lock:
+            capture = self._capture
+            since = self._capture_since_ticks
+        if capture is not None:
+            chosen = events if since is None else events[events["t0"] >= since]
+            if len(chosen):
+                capture.add(chosen)
+        with self._pending_lock:
+            self._pending.append(events)
+
     def _publish(self) -> None:
         """Timer on the GUI thread: hand the live traces and the statistics to the pages."""
-        if self.link is None:
-            return
         with self._pending_lock:
             pending, self._pending = self._pending, []
         if pending and self.tick_hz:
             self.live.emit(live_angles(np.concatenate(pending), self.tick_hz))
+        if self.link is None:
+            return
         stats = self.link.statistics()
         info = stats.device_info
         self.summary.emit(

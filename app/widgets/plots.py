@@ -100,9 +100,14 @@ class AngleTraceWidget(QWidget):
         for plot in self.plots:
             row = []
             for k, name in enumerate(self.names):
+                # A live trace is a thousand points redrawn ten times a second: a cosmetic
+                # one-pixel pen without antialiasing draws it in well under a millisecond,
+                # where a 2 px antialiased path takes ~25 ms per curve (bench/bench_gui.py).
                 curve = plot.plot(
-                    pen=pg.mkPen(series_color(k), width=2),
+                    pen=pg.mkPen(series_color(k), width=1),
                     name=name if plot is self.plots[0] else None,
+                    antialias=False,
+                    skipFiniteCheck=True,
                 )
                 curve.setDownsampling(auto=True, method="peak")
                 curve.setClipToView(True)

@@ -826,6 +826,12 @@ class PostureCapture:
             return self._version, self._buffer[: self._size], list(self._noted)
 
     @property
+    def count(self) -> int:
+        """How many events are buffered (without copying them)."""
+        with self._lock:
+            return self._size
+
+    @property
     def events(self) -> np.ndarray:
         """A copy of every event buffered, in order of arrival."""
         return self._snapshot()[1].copy()
