@@ -123,7 +123,7 @@ class PostureCaptureRunner(QObject):
         capture = self.capture
         if capture is None:
             return
-        count = len(capture.events)
+        count = capture.count  # not len(events): that copies every event, ten times a second
         now = time.monotonic()
         if count > self._last_count:
             self._last_count = count
@@ -158,7 +158,7 @@ class PostureCaptureRunner(QObject):
     def _solve(capture: PostureCapture, tx, array, options) -> CapturedPosture:
         averaged = capture.result()
         gates = tuple(capture.gates())
-        events = EventBlock(capture.events, capture.tick_hz, source="capture")
+        events = EventBlock(capture.events_view(), capture.tick_hz, source="capture")
         try:
             result = solve_capture(tx, array, averaged, **options)
             problem = None

@@ -208,7 +208,7 @@ def long_capture(window: MainWindow, device_hours: float) -> dict:
     posture = project.new_posture(
         transmitter_id=session.transmitter.id,
         array_id=array.id,
-        events=EventBlock(capture.events, tick_hz, source="benchmark"),
+        events=EventBlock(capture.events_view(), tick_hz, source="benchmark"),
     )
     event_count = capture.count
     del capture

@@ -825,6 +825,14 @@ class PostureCapture:
         with self._lock:
             return self._version, self._buffer[: self._size], list(self._noted)
 
+    def events_view(self) -> np.ndarray:
+        """The events buffered so far, read-only and without a copy (an hour's capture is
+        ~280 MB). Later ``add`` calls never change it: they write past its end or into a
+        new, larger buffer."""
+        view = self._snapshot()[1]
+        view.flags.writeable = False
+        return view
+
     @property
     def count(self) -> int:
         """How many events are buffered (without copying them)."""

@@ -38,6 +38,7 @@ from core.resection import DEFAULT_SIGMA, ResectionResult
 from core.transmitter import Transmitter
 from core.units import DisplayUnits
 
+SPOOL_RECORD_EVENTS = 65536
 PARAMETER_SOURCES = ("factory file", "entered", "calibrated")
 _AVERAGING_OPTIONS = frozenset(inspect.signature(average_sweeps).parameters) - {
     "events",
@@ -952,7 +953,10 @@ class Project:
         if self.spool is None:
             return RawEvents.from_block(events)
         writer = self.spool.begin(events.tick_hz, events.source, events.metadata)
-        writer.append(events.events)
+        # In records of SPOOL_RECORD_EVENTS: an hour's capture then costs a few MB of
+        # transient memory to spool, and saving reads it back a record at a time.
+        for start in range(0, len(events.events), SPOOL_RECORD_EVENTS):
+            writer.append(events.events[start : start + SPOOL_RECORD_EVENTS])
         return writer.finish()
 
     def _posture_from(self, posture: Posture) -> Posture:

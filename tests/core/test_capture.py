@@ -397,6 +397,14 @@ def test_capture_keeps_every_raw_event_and_accepts_event_blocks(scene):
     np.testing.assert_array_equal(again.result().angles, capture.result().angles)
     with pytest.raises(InputError, match="timed at"):
         capture.add(EventBlock(events, 50e6))
+    # The events without a copy: read-only, and untouched by what arrives later.
+    view = capture.events_view()
+    np.testing.assert_array_equal(view, capture.events)
+    assert not view.flags.writeable
+    before = view.copy()
+    capture.add(events)
+    np.testing.assert_array_equal(view, before)
+    assert capture.count == len(before) + len(events)
     capture.reset()
     assert len(capture.events) == 0
 

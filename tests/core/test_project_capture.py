@@ -19,7 +19,9 @@ from core.simulate import (
 from tests.core.project_fixtures import assert_same, build_project
 
 
-def test_a_live_capture_is_stored_and_re_solved_with_the_gaps_it_noted(tmp_path):
+def test_a_live_capture_is_stored_and_re_solved_with_the_gaps_it_noted(tmp_path, monkeypatch):
+    # Spooled in several records (as an hour's capture is), read back whole.
+    monkeypatch.setattr(model, "SPOOL_RECORD_EVENTS", 100)
     rng = np.random.default_rng(31)
     spool = EventSpool.create(tmp_path / "session.spool")
     project = model.Project.new(model.Metadata("Capture"), spool=spool)
@@ -52,6 +54,8 @@ def test_a_live_capture_is_stored_and_re_solved_with_the_gaps_it_noted(tmp_path)
         resection=solution.resection,
     )
     assert posture.events.location.path == str(spool.path)  # raw events left RAM
+    assert len(posture.events.location.segments) > 1
+    np.testing.assert_array_equal(posture.events.load().events, capture.events)
     path = tmp_path / "capture.fieldcal"
     store.create_project(path, project).close()
     review = ProjectReview.open(path)
