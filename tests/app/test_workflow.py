@@ -1,6 +1,6 @@
 """The whole guided workflow, driven as a crew would drive it, with the built-in simulator.
 
-New project → instruments → connect → probe calibration (4 postures) → four points with two
+New project → instruments → connect → probe calibration (4 postures) → four points with three
 postures each → import control points → dock → export → save → reopen read-only. What the
 user sees is asserted at every step, and what lands in the file at the end.
 """
@@ -111,12 +111,12 @@ def test_the_whole_workflow_with_the_simulator(window, qtbot, tmp_path, screensh
         qtbot.mouseClick(points_page.add_button, Qt.MouseButton.LeftButton)
         wait_idle(qtbot, window)
         index = ids.index(name) + 1  # the simulator panel's targets: nest, then the points
-        for k in (0, 2):
+        for k in (0, 1, 2):
             window.simulator_panel.choose(index, k)
             capture(qtbot, window, points_page.panel)
         wait_idle(qtbot, window)
         point = next(p for p in session.state.points.values() if p.name == name)
-        assert len(point.postures) == 2
+        assert len(point.postures) == 3
         truth = tx_points[ids.index(name)]
         # The measured point is where it is, within its uncertainty and that of the probe
         # tip (a calibration error moves every point measured with the array alike).
@@ -128,7 +128,7 @@ def test_the_whole_workflow_with_the_simulator(window, qtbot, tmp_path, screensh
         assert np.linalg.norm(error) < 0.5  # mm, at 9.7 m
     points_page.refresh()
     assert "X" in points_page.estimate.text()
-    assert points_page.table.rowCount() == 2 + 2  # two postures, Average, Combined
+    assert points_page.table.rowCount() == 3 + 2  # three postures, Average, Combined
     assert window.navigator.states[4].state == "done"
     screenshot(window, "06-points")
 
@@ -175,8 +175,8 @@ def test_the_whole_workflow_with_the_simulator(window, qtbot, tmp_path, screensh
     assert not summary.problems
     assert summary.metadata.project_name == "Hall 4 docking"
     assert [p.name for p in summary.points] == list(POINTS)
-    assert all(p.posture_count == 2 and p.has_estimate for p in summary.points)
-    assert len(summary.postures) == 4 + 2 * len(POINTS)  # the nest's four, then the points'
+    assert all(p.posture_count == 3 and p.has_estimate for p in summary.points)
+    assert len(summary.postures) == 4 + 3 * len(POINTS)  # the nest's four, then the points'
     assert summary.arrays[0].probe_calibration is not None
     assert summary.arrays[0].source == "calibrated"
     assert len(summary.dockings) == 1
