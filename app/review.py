@@ -568,7 +568,7 @@ class DockingPage(_Page):
         )
         left.addWidget(self.points, 1)
         row.addLayout(left, 3)
-        self.plan = PlanView("Residuals in plan (site frame)")
+        self.plan = PlanView("Residuals in plan")
         row.addWidget(self.plan, 2)
         self.tabs.addTab(stored, "Stored docking")
         again = QWidget()

@@ -111,7 +111,7 @@ class DockingPage(Page):
         self.accept_button = QPushButton("Accept this transform")
         self.accept_button.setObjectName("Primary")
         tables.addWidget(self.accept_button)
-        self.plan = PlanView("Residuals in plan (E, N)")
+        self.plan = PlanView("Residuals in plan")
         result_layout.addWidget(self.plan, 2)
         self.tabs.addTab(result_tab, "2. Transform and residuals")
 

@@ -262,7 +262,7 @@ class PlanView(QWidget):
             label = pg.TextItem(str(point_id), color=theme.text, anchor=(0, 1))
             label.setPos(east_m[k], north_m[k])
             self.plot.addItem(label)
-        self.plot.setTitle(f"{self.title}: residual vectors ×{nice:,.0f}")
+        self.plot.setTitle(f"{self.title}, vectors ×{nice:,.0f}")
 
 
 class HeatMap(QWidget):

@@ -119,9 +119,14 @@ def build_project(
     return project
 
 
+HALL_SEED = 5
+
+
 def add_network(project: model.Project, rng: np.random.Generator) -> model.NetworkRecord:
     """A small simulated hall (3 transmitters, 6 scale bars) calibrated by least squares."""
-    hall = hall_network(rng, transmitters=3, bars=6)
+    # The hall's layout from its own seed: some random layouts leave a transmitter seeing
+    # too few receivers (a determinacy error, rightly), which is not what this fixture tests.
+    hall = hall_network(np.random.default_rng(HALL_SEED), transmitters=3, bars=6)
     problem = network_problem(
         [s.transmitter for s in hall.stations],
         hall.angles(rng, sigma=SIGMA),

@@ -420,7 +420,12 @@ def test_consumer_too_slow_drops_counted_events_and_reports_the_interval():
         link.start_streaming()
         time.sleep(0.6)  # nobody reads: the queue fills after 100 events
         link.stop_streaming()
-        time.sleep(0.05)
+        # Blocks already on the wire are still dropped after the stop: wait until the count
+        # settles (on a loaded machine that takes longer than a fixed pause).
+        dropped, deadline = -1, time.monotonic() + 5
+        while link.statistics().events_dropped != dropped and time.monotonic() < deadline:
+            dropped = link.statistics().events_dropped
+            time.sleep(0.2)
         items = link.drain()
         stats = link.statistics()
         first = [i for i in items if isinstance(i, EventBatch)]
