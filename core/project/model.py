@@ -38,6 +38,7 @@ from core.resection import DEFAULT_SIGMA, ResectionResult
 from core.transmitter import Transmitter
 from core.units import DisplayUnits
 
+SPOOL_RECORD_EVENTS = 65536
 PARAMETER_SOURCES = ("factory file", "entered", "calibrated")
 _AVERAGING_OPTIONS = frozenset(inspect.signature(average_sweeps).parameters) - {
     "events",
@@ -545,6 +546,22 @@ class Project:
         # Same content, same revision: relocating is not a change the user made.
         self._state = replace(state, arrays=arrays, points=points)
 
+    def restore(self, earlier: ProjectState, undone: str) -> None:
+        """Undo: make the records of an ``earlier`` state of this project current again.
+
+        The log is append-only, so it keeps every entry and gains one saying what was
+        undone; record ids are never reused, so the id counters only move forward.
+        """
+        with self._lock:
+            state = self._state
+            if earlier.project_id != state.project_id:
+                raise InputError("Only a state of the same project can be restored.")
+            counters = dict(earlier.next_ids)
+            for key, value in state.next_ids.items():
+                counters[key] = max(value, counters.get(key, 0))
+            restored = replace(earlier, log=state.log, next_ids=counters, revision=state.revision)
+            self._commit(restored, "undo", "", undone)
+
     # ------------------------------------------------------------ metadata
     def set_metadata(self, **changes) -> Metadata:
         with self._lock:
@@ -605,9 +622,7 @@ class Project:
         ``calibration_array``."""
         with self._lock:
             record = self._get("arrays", array_id)
-            postures = tuple(self._posture_from(p) for p in postures)
-            for p in postures:
-                self._check_posture(p, array_id=array_id)
+            postures = self._joining_calibration(record, postures)
             changes = {
                 "probe_calibration": calibration,
                 "calibration_postures": postures,
@@ -619,6 +634,41 @@ class Project:
                 )
             record = replace(record, **changes)
             self._update("arrays", record, "calibrate probe", f"{len(postures)} postures")
+            return record
+
+    def set_calibration_postures(self, array_id: str, postures) -> ArrayRecord:
+        """Keep the probe-calibration postures captured so far, before there is a calibration
+        to accept, so that none is lost if the session ends. The array must not hold an
+        accepted calibration (start over with :meth:`clear_probe_calibration`)."""
+        with self._lock:
+            record = self._get("arrays", array_id)
+            if record.probe_calibration is not None:
+                raise InputError(
+                    f"Array {array_id} already has an accepted probe calibration.",
+                    "Start the probe calibration over to capture new postures.",
+                )
+            postures = self._joining_calibration(record, postures)
+            record = replace(record, calibration_postures=postures)
+            self._update("arrays", record, "keep calibration postures", f"{len(postures)} postures")
+            return record
+
+    def clear_probe_calibration(self, array_id: str) -> ArrayRecord:
+        """Start the probe calibration over: drop the calibration and its postures and go
+        back to the geometry the postures were solved with."""
+        with self._lock:
+            record = self._get("arrays", array_id)
+            geometry = record.calibration_array or record.array
+            source = "entered" if record.source == "calibrated" else record.source
+            record = replace(
+                record,
+                array=geometry,
+                source=source,
+                probe_calibration=None,
+                calibration_postures=(),
+                calibration_array=None,
+                calibration_options={},
+            )
+            self._update("arrays", record, "start probe calibration over")
             return record
 
     def replace_probe_calibration(
@@ -903,7 +953,10 @@ class Project:
         if self.spool is None:
             return RawEvents.from_block(events)
         writer = self.spool.begin(events.tick_hz, events.source, events.metadata)
-        writer.append(events.events)
+        # In records of SPOOL_RECORD_EVENTS: an hour's capture then costs a few MB of
+        # transient memory to spool, and saving reads it back a record at a time.
+        for start in range(0, len(events.events), SPOOL_RECORD_EVENTS):
+            writer.append(events.events[start : start + SPOOL_RECORD_EVENTS])
         return writer.finish()
 
     def _posture_from(self, posture: Posture) -> Posture:
@@ -916,6 +969,16 @@ class Project:
             raise InputError(f"The posture names an unknown transmitter {transmitter_id}.")
         if array_id not in self._state.arrays:
             raise InputError(f"The posture names an unknown receiver array {array_id}.")
+
+    def _joining_calibration(self, record: ArrayRecord, postures) -> tuple[Posture, ...]:
+        """The postures of a probe calibration, checked: those the array already keeps stay
+        as they are, new ones must be new to the project and of this array."""
+        kept = {p.id: p for p in record.calibration_postures}
+        joined = tuple(kept.get(p.id) or self._posture_from(p) for p in postures)
+        for posture in joined:
+            if posture.id not in kept:
+                self._check_posture(posture, array_id=record.id)
+        return joined
 
     def _check_posture(self, posture: Posture, array_id: str | None = None) -> None:
         state = self._state
