@@ -15,18 +15,25 @@ from scipy.spatial.transform import Rotation
 
 from core.errors import GeometryError
 
+# The generators [e_x]×, [e_y]×, [e_z]× of so(3), flattened to rows of a (3, 9) matrix.
+_GENERATORS = np.array(
+    [
+        [0.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 1.0, 0.0],
+        [0.0, 0.0, 1.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0],
+        [0.0, -1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+    ]
+)
+_IDENTITY = np.eye(3)
+
 
 def skew(v: np.ndarray) -> np.ndarray:
-    """Cross-product matrices ``[v]×`` of vectors ``v`` (..., 3) → (..., 3, 3)."""
+    """Cross-product matrices ``[v]×`` of vectors ``v`` (..., 3) → (..., 3, 3).
+
+    ``[v]× = Σ_k v_k [e_k]×`` is linear in v: one matrix product with the generators, which
+    on the solvers' small arrays costs a fraction of filling in six entries one by one.
+    """
     v = np.asarray(v, dtype=float)
-    out = np.zeros((*v.shape[:-1], 3, 3))
-    out[..., 0, 1] = -v[..., 2]
-    out[..., 0, 2] = v[..., 1]
-    out[..., 1, 0] = v[..., 2]
-    out[..., 1, 2] = -v[..., 0]
-    out[..., 2, 0] = -v[..., 1]
-    out[..., 2, 1] = v[..., 0]
-    return out
+    return (v @ _GENERATORS).reshape(*v.shape[:-1], 3, 3)
 
 
 def left_jacobian(rotvec: np.ndarray) -> np.ndarray:
@@ -89,15 +96,7 @@ def rodrigues_with_jacobian(rotvec: np.ndarray) -> tuple[np.ndarray, np.ndarray]
         sin_a = math.sin(angle) / angle
         cos_a = (1.0 - math.cos(angle)) / theta2
         jac_b = (angle - math.sin(angle)) / (theta2 * angle)
-    R = K * sin_a + K2 * cos_a
-    J = K * cos_a + K2 * jac_b
-    R[0, 0] += 1.0
-    R[1, 1] += 1.0
-    R[2, 2] += 1.0
-    J[0, 0] += 1.0
-    J[1, 1] += 1.0
-    J[2, 2] += 1.0
-    return R, J
+    return _IDENTITY + sin_a * K + cos_a * K2, _IDENTITY + cos_a * K + jac_b * K2
 
 
 def inverse_left_jacobian(rotvec: np.ndarray) -> np.ndarray:

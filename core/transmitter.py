@@ -165,8 +165,11 @@ class Transmitter:
         d.flags.writeable = False
         object.__setattr__(self, "normals", n)
         object.__setattr__(self, "offsets", d)
-        # Per-plane coefficient rows, (2,) each, kept apart for the hot path (_roots).
+        # Per-plane constants of the hot path (normals_at, _sweep), (2,) each: the normals'
+        # components, and the squared length h² and azimuth of their horizontal parts.
         object.__setattr__(self, "_abc", tuple(np.ascontiguousarray(n[:, i]) for i in range(3)))
+        object.__setattr__(self, "_horizontal2", n[:, 0] ** 2 + n[:, 1] ** 2)
+        object.__setattr__(self, "_azimuth", np.arctan2(n[:, 1], n[:, 0]))
 
     # ------------------------------------------------------------------ constructors
     @classmethod
@@ -335,25 +338,29 @@ class Transmitter:
         out[..., 2] = c
         return out
 
-    def _roots(self, points: np.ndarray):
-        """Emitting-side roots θ (N, 2), g = (ẑ × n_j(θ))·P (N, 2) and a reachability mask.
+    def _sweep(self, points: np.ndarray):
+        """Where each plane sweeps each point: ``(theta, g, reachable, C, r2)``.
 
-        f = ρ cos(θ − φ) + C with ρ cos φ = A, ρ sin φ = sB; the roots are θ = φ ± ψ,
-        ψ = acos(−C/ρ), and s·f'(θ) > 0 — the emitting side — holds at θ = φ − sψ.
+        Shapes (N, 2) but r2 (N, 1): θ is the emitting-side root, g = (ẑ × n_j(θ))·P the
+        lever, C = cZ + d, and r2 = r² with r = |P_h| the distance of P from the axis.
+
+        The horizontal part of n_j(θ) has length h = √(a² + b²) and azimuth α_j + sθ (α_j
+        that of (a, b)), so f_j(θ) = h r cos(α_j + sθ − α_P) + C with α_P the azimuth of P:
+        the plane reaches P when its normal is ψ = acos(−C / (h r)) to either side of α_P.
+        The fan emits where (ẑ × n_j(θ))·P = h r sin(α_P − α_j − sθ) > 0, which is the root
+        θ = s (α_P − α_j − ψ), with g = h r sin ψ = √(h²r² − C²) and ψ = atan2(g, −C). There
+        is no real root when h²r² < C²: P is beyond the fan's elevation limit.
         """
-        s = self.rotation_sign
-        a, b, c = self._abc
         X = points[:, 0:1]
         Y = points[:, 1:2]
-        A = a * X + b * Y
-        B = a * Y - b * X
-        rho = np.hypot(A, B)
-        cos_psi = (c * points[:, 2:3] + self.offsets) / -np.maximum(rho, 1e-300)
-        reachable = np.abs(cos_psi) <= 1.0
-        reachable &= rho > 0
-        psi = np.arccos(np.minimum(np.maximum(cos_psi, -1.0), 1.0))
-        theta = np.arctan2(B, A) - psi if s > 0 else np.arctan2(-B, A) + psi
-        return np.mod(theta, TWO_PI), rho * np.sin(psi), reachable
+        r2 = X * X + Y * Y
+        C = points[:, 2:3] * self._abc[2] + self.offsets
+        g2 = self._horizontal2 * r2 - C * C
+        reachable = (g2 >= 0.0) & (r2 > 0.0)
+        g = np.sqrt(np.maximum(g2, 0.0))
+        turn = np.arctan2(Y, X) - np.arctan2(g, -C) - self._azimuth
+        theta = np.mod(turn if self.rotation_sign > 0 else -turn, TWO_PI)
+        return theta, g, reachable, C, r2
 
     def predict_angles(
         self,
@@ -374,7 +381,7 @@ class Transmitter:
         flat = P.reshape(-1, 3)
         if not np.all(np.isfinite(flat)):
             raise InputError("Point coordinates contain NaN or infinity.")
-        theta, _, reachable = self._roots(flat)
+        theta, _, reachable, _, _ = self._sweep(flat)
         reachable &= self._within_spec(flat)[:, None]
         if not np.all(reachable):
             if unreachable == "raise":
@@ -412,12 +419,21 @@ class Transmitter:
         of every solver.
         """
         P = np.asarray(points_tx, dtype=float).reshape(-1, 3)
-        theta, g, reachable = self._roots(P)
+        theta, g, reachable, C, r2 = self._sweep(P)
         if not reachable.all():
             theta = np.where(reachable, theta, np.nan)
             g = np.where(reachable, g, np.nan)
+        # n_j(θ) from P itself, without cos θ and sin θ: its horizontal part has the component
+        # −C/r along P_h (the plane contains P) and −g/r along ẑ × P_h (see _sweep).
+        X = P[:, 0:1]
+        Y = P[:, 1:2]
         k = -self.rotation_sign / g
-        return theta, self.normals_at(theta) * k[..., None]
+        k_r2 = k / r2
+        out = np.empty((len(P), 2, 3))
+        out[..., 0] = (g * Y - C * X) * k_r2
+        out[..., 1] = (g * X + C * Y) * -k_r2
+        out[..., 2] = self._abc[2] * k
+        return theta, out
 
     def plane_residuals(self, points_tx, angles) -> np.ndarray:
         """Signed point-to-plane distances (mm) of points from the planes at the given angles.
@@ -472,7 +488,7 @@ class Transmitter:
         Unreachable points give NaN rows.
         """
         P = np.asarray(points_tx, dtype=float).reshape(-1, 3)
-        theta, g, reachable = self._roots(P)
+        theta, g, reachable, _, _ = self._sweep(P)
         if not reachable.all():
             theta = np.where(reachable, theta, np.nan)
             g = np.where(reachable, g, np.nan)

@@ -32,6 +32,17 @@ def test_rodrigues_matches_scipy_and_its_jacobians_agree(v):
         np.testing.assert_allclose(inverse_left_jacobian(v) @ J, np.eye(3), atol=1e-10)
 
 
+@settings(max_examples=50, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.sampled_from([(3,), (7, 3), (4, 5, 3)]))
+def test_skew_is_the_cross_product(seed, shape):
+    rng = np.random.default_rng(seed)
+    v, w = rng.normal(size=shape), rng.normal(size=shape)
+    K = skew(v)
+    assert K.shape == (*shape[:-1], 3, 3)
+    np.testing.assert_allclose((K @ w[..., None])[..., 0], np.cross(v, w), atol=1e-14)
+    np.testing.assert_array_equal(np.swapaxes(K, -1, -2), -K)
+
+
 def test_left_jacobian_is_the_derivative_of_exp():
     """exp([v + ε]×) ≈ exp([J_l(v) ε]×) exp([v]×)."""
     rng = np.random.default_rng(0)

@@ -287,6 +287,47 @@ def test_angle_jacobian_matches_finite_differences():
         np.testing.assert_allclose(J[:, :, i], numeric, rtol=1e-6, atol=1e-12)
 
 
+def roots_by_arccos(tx, P):
+    """Reference for the forward model: the emitting root φ − sψ of A cos θ + sB sin θ + C = 0
+    with φ = atan2(sB, A) and ψ = acos(−C/ρ), as docs/conventions.md writes it."""
+    s = tx.rotation_sign
+    out = np.empty((len(P), 2))
+    for j, ((a, b, c), d) in enumerate(zip(tx.normals, tx.offsets, strict=True)):
+        A = a * P[:, 0] + b * P[:, 1]
+        B = a * P[:, 1] - b * P[:, 0]
+        C = c * P[:, 2] + d
+        out[:, j] = np.arctan2(s * B, A) - s * np.arccos(-C / np.hypot(A, B))
+    return np.mod(out, 2 * np.pi)
+
+
+@settings(max_examples=100, deadline=None)
+@given(
+    phi1=st.floats(-70, 70).filter(lambda v: abs(v) > 5),
+    phi2=st.floats(-70, 70).filter(lambda v: abs(v) > 5),
+    theta_off=st.floats(-179, 179),
+    delta_z=st.floats(-5, 5),
+    sign=st.sampled_from([1, -1]),
+    seed=st.integers(0, 2**32 - 1),
+)
+def test_forward_model_and_its_jacobian_agree_with_the_textbook_root(
+    phi1, phi2, theta_off, delta_z, sign, seed
+):
+    assume(abs(phi1 - phi2) > 2 or abs(theta_off) > 2)
+    tx = Transmitter.from_inclinations(
+        phi1 * DEG, phi2 * DEG, theta_off * DEG, delta_z, rotation_sign=sign
+    )
+    P = random_points(np.random.default_rng(seed), 50, tx, max_elevation_deg=4.0)
+    theta, J = tx.angle_jacobian(P)
+    np.testing.assert_allclose(wrap_angle(theta - roots_by_arccos(tx, P)), 0.0, atol=1e-10)
+    np.testing.assert_array_equal(tx.predict_angles(P), theta)
+    # ∂θ/∂P = −s n_j(θ) / g with g = (ẑ × n_j(θ))·P, from the normals rotated by θ.
+    for j in range(2):
+        n = tx.normal_at(j, theta[:, j])
+        g = np.einsum("ni,ni->n", np.cross([0.0, 0.0, 1.0], n), P)
+        assert np.all(g > 0)
+        np.testing.assert_allclose(J[:, j], -sign * n / g[:, None], rtol=1e-9, atol=1e-15)
+
+
 def test_unreachable_points_raise_a_clear_error():
     tx = seed000_transmitter()  # fan 1 reaches ±25.6°
     above = np.array([[1000.0, 0.0, 1000.0]])  # 45° up
