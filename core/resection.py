@@ -22,7 +22,7 @@ perturbation in the tx frame (rad) and the translation part in mm.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, NamedTuple
 
 import numpy as np
 from scipy import optimize
@@ -32,7 +32,6 @@ from core.array import COPLANAR_RATIO, ReceiverArray
 from core.errors import ConvergenceError, GeometryError, InputError, TooFewObservationsError
 from core.rotations import (
     fit_similarity,
-    inverse_left_jacobian,
     project_to_rotation,
     rodrigues,
     rodrigues_with_jacobian,
@@ -47,6 +46,9 @@ DEFAULT_SIGMA = 1e-5
 # A residual that cannot be evaluated (a trial pose puts a receiver beyond the fans) is given
 # this many sigmas so that the optimizer rejects the step instead of failing.
 _UNREACHABLE_PENALTY = 1e6
+
+# [e_x]×, [e_y]×, [e_z]×: a left perturbation ε moves R by Σ_k ε_k [e_k]× R.
+_SO3_GENERATORS = skew(np.eye(3))
 
 
 @dataclass(frozen=True, eq=False)
@@ -135,53 +137,116 @@ def _validate(tx: Transmitter, array: ReceiverArray, angles, sigma):
             f"Angles must have shape ({len(array)}, 2) — one (θ1, θ2) row per receiver of the "
             f"array; got {theta.shape}."
         )
-    observed = np.isfinite(theta)
     if np.isinf(theta).any():
         raise InputError("Scan angles contain infinity.", "Check the capture for corrupt events.")
+    observed = ~np.isnan(theta)
     sig = np.empty(theta.shape)
     sig[...] = sigma
-    sig_observed = sig[observed]
-    if not (np.isfinite(sig_observed).all() and (sig_observed > 0).all()):
+    # NaN fails both comparisons; the sigma of an angle nobody observed is never used.
+    if not ((sig > 0.0) & (sig < np.inf) | ~observed).all():
         raise InputError("Angle sigmas must be positive and finite.")
     full = observed.all(axis=1)
-    if full.sum() < 3:
+    n_full = int(np.count_nonzero(full))
+    if n_full < 3:
         raise TooFewObservationsError(
-            f"Only {int(full.sum())} receiver(s) saw both fans; resection needs at least 3.",
+            f"Only {n_full} receiver(s) saw both fans; resection needs at least 3.",
             "Turn the array so that more receivers face the transmitter, then capture again.",
         )
     return theta, sig, observed, full
 
 
+# ---------------------------------------------------------------------------- measured planes
+class _MeasuredPlanes:
+    """The plane of every observed scan angle, as the measurement fixes it (000 eqs 9–10).
+
+    Row m belongs to the (receiver, plane) pair ``rows[m]`` of the flattened (N, 2) angles.
+    A receiver's distances from its planes, e = n_j(θ)·(R x + T) + d_j, are linear in the
+    twelve numbers p = (r1…r9, t1…t3): e = G p + d with G = [a x, b x, c x, n] (000 eq 14
+    before its split into U and V). 000's linear estimate, its refinement on SO(3) and 000's
+    penalty formulation all work on G.
+    """
+
+    def __init__(self, tx: Transmitter, x: np.ndarray, theta: np.ndarray, observed: np.ndarray):
+        self.rows = np.flatnonzero(observed)
+        self.receivers = self.rows // 2
+        self.normals = tx.normals_at(theta).reshape(-1, 3)[self.rows]
+        self.offsets = tx.offsets[self.rows % 2]
+        self.positions = x[self.receivers]
+        n_x = self.normals[:, :, None] * self.positions[:, None, :]  # n_i x_j ↔ r_ij
+        self.design = np.hstack([n_x.reshape(-1, 9), self.normals])
+
+    def distances(self, R: np.ndarray, T: np.ndarray) -> np.ndarray:
+        """Point-to-plane distances e (M,) in mm of the receivers at the pose (R, T)."""
+        return self.design @ np.concatenate([R.ravel(), T]) + self.offsets
+
+
 # ---------------------------------------------------------------------------- initial estimates
-def _linear_initial(tx: Transmitter, x: np.ndarray, theta: np.ndarray):
-    """000 eqs 14–20 for receivers with both angles (x: (M, 3), theta: (M, 2)).
+# Columns of G that make up 000's U (r1..r6, t1..t3); r7..r9 form V (eq 14).
+_LINEAR_U = np.r_[0:6, 9:12]
+
+
+def _linear_initial(planes: _MeasuredPlanes, full_rows: np.ndarray):
+    """000 eqs 14–20 on the planes of receivers with both angles (``full_rows`` of G).
 
     Returns ``(R, T)``, or None when the eigenvalue problem of eq 18 does not single out a
     solution (the smallest eigenvalue of Q is not well separated from the next).
     """
-    n = tx.normals_at(theta).reshape(-1, 3)
-    xs = np.repeat(x, 2, axis=0)
-    a, b, c = n[:, 0:1], n[:, 1:2], n[:, 2:3]
-    U = np.hstack([a * xs, b * xs, n])  # columns: r1..r6 then t1, t2, t3 (eq 14)
-    V = c * xs  # columns: r7, r8, r9
+    G = planes.design[full_rows]
+    U = G[:, _LINEAR_U]
+    V = G[:, 6:9]
     # 000 sets D = 0 for the initial value (d1 = 0 and d2 is an assembly error of ~0.1 mm).
     try:
         proj = np.linalg.solve(U.T @ U, U.T @ V)
     except np.linalg.LinAlgError:
         return None
-    Q = V.T @ V - V.T @ U @ proj  # eq 19
+    Q = V.T @ (V - U @ proj)  # eq 19: VᵀV − VᵀU (UᵀU)⁻¹ UᵀV
     evals, evecs = np.linalg.eigh(Q)
     if not np.all(np.isfinite(evals)) or evals[1] <= 0 or evals[0] / evals[1] > 0.1:
         return None
     J3 = evecs[:, 0]  # eq 18: eigenvector of the smallest eigenvalue
-    J9 = -proj @ J3  # eq 20
-    R_raw = np.vstack([J9[0:3], J9[3:6], J3])
+    J9 = -proj @ J3  # eq 20: r1..r6 and t1..t3
+    R_raw = np.concatenate([J9[:6], J3]).reshape(3, 3)
+    T = J9[6:]
     if np.linalg.det(R_raw) < 0:  # the eigenvector's sign: the mirrored pose has det < 0
-        R_raw = -R_raw
-    R = project_to_rotation(R_raw)
-    # With R fixed, T follows linearly from n_kj·(R x_k + T) + d_j = 0.
-    rhs = -(np.sum(n * (xs @ R.T), axis=1) + np.tile(tx.offsets, len(x)))
-    T = np.linalg.solve(n.T @ n, n.T @ rhs)
+        R_raw, T = -R_raw, -T
+    return project_to_rotation(R_raw), T
+
+
+def _fit_planes_on_so3(planes: _MeasuredPlanes, sigma: np.ndarray, R, T, steps: int = 2):
+    """Improve an initial pose against the measured planes, R on SO(3) (Gauss–Newton).
+
+    To first order an angle residual is θ_measured − θ_predicted ≈ −s e / g, e the
+    receiver's distance from the plane at the measured angle and g = (ẑ × n)·P its lever
+    (docs/conventions.md), so e / (σ g) is the residual of the maximum-likelihood refinement
+    without its trigonometry: the planes stay fixed, and e is linear in T and, with
+    R = exp([ε]×) R, in ε. Two such steps bring 000's linear estimate (whose rotation is
+    only the nearest one to an unconstrained 3 × 3 matrix) to a few hundredths of σ of the
+    maximum-likelihood pose, so that Levenberg–Marquardt confirms it in one step instead of
+    reaching it in three. ``sigma`` (M,) holds the planes' angle sigmas. A step that does
+    not lower the weighted distances is not taken.
+    """
+    P = planes.positions @ R.T + T
+    n = planes.normals
+    lever = n[:, 0] * P[:, 1] - n[:, 1] * P[:, 0]
+    weights = 1.0 / (sigma * np.abs(lever))
+    G = planes.design * weights[:, None]
+    d = planes.offsets * weights
+    e = G @ np.concatenate([R.ravel(), T]) + d
+    cost = e @ e
+    for _ in range(steps):
+        # ∂vec(R)/∂ε: the columns are vec([e_k]× R) (generators of so(3) times R).
+        A = np.hstack([G[:, :9] @ (_SO3_GENERATORS @ R).reshape(3, 9).T, G[:, 9:]])
+        try:
+            step = np.linalg.solve(A.T @ A, -(A.T @ e))
+        except np.linalg.LinAlgError:
+            break
+        R_try = rodrigues(step[:3]) @ R
+        T_try = T + step[3:]
+        e_try = G @ np.concatenate([R_try.ravel(), T_try]) + d
+        cost_try = e_try @ e_try
+        if not cost_try < cost:
+            break
+        R, T, e, cost = R_try, T_try, e_try, cost_try
     return R, T
 
 
@@ -279,6 +344,16 @@ def _p3p_initial(tx: Transmitter, x: np.ndarray, theta: np.ndarray, sigma: np.nd
 
 
 # ---------------------------------------------------------------------------- SO(3) refinement
+class _Evaluation(NamedTuple):
+    """The angle model at one parameter vector; rows are the observed angles (M of them)."""
+
+    residuals: np.ndarray  # (M,) (θ_measured − θ_predicted) / σ
+    jacobian: np.ndarray  # (M, 6) with respect to (ε, T), ε a left perturbation of rotation
+    jacobian_delta: np.ndarray  # (M, 6) with respect to the parameters (δ, T)
+    rotation: np.ndarray  # (3, 3) R = exp([δ]×) R0
+    unreachable: np.ndarray  # (M,) True where the pose puts the receiver beyond the fan
+
+
 class _AngleModel:
     """Weighted angle residuals and their Jacobian for R = exp([δ]×) R0, params (δ, T).
 
@@ -290,51 +365,58 @@ class _AngleModel:
         self.tx = tx
         self.x = x
         self.theta = theta
-        self.inv_sigma = 1.0 / sigma[observed]
-        self.observed = observed
+        self.inv_sigma = np.zeros(theta.shape)
+        self.inv_sigma[observed] = 1.0 / sigma[observed]
+        self.rows = np.flatnonzero(observed)
         self.R0 = R0
         self._cache_key = None
         self._cache = None
 
-    def evaluate(self, p):
-        """Returns (weighted residuals (M,), Jacobian (M, 6), predicted angles (N, 2))."""
+    def evaluate(self, p) -> _Evaluation:
         key = p.tobytes()
         if key == self._cache_key:
             return self._cache
-        delta = p[:3]
-        R, J_l = rodrigues_with_jacobian(delta)
-        Rx = self.x @ (R @ self.R0).T
-        predicted, dtheta_dP = self.tx.angle_jacobian(Rx + p[3:])
-        r = wrap_angle(self.theta - predicted)[self.observed] * self.inv_sigma
-        # dP/dδ = −[R x]× J_l(δ) and dP/dT = I; the residual is −θ/σ.
-        dtheta_ddelta = (dtheta_dP @ skew(-Rx)) @ J_l
-        J = np.concatenate([dtheta_ddelta, dtheta_dP], axis=2)[self.observed]
-        J *= -self.inv_sigma[:, None]
-        bad = ~np.isfinite(r)
-        if bad.any():
-            r[bad] = _UNREACHABLE_PENALTY
-            J[bad] = 0.0
+        R_delta, J_l = rodrigues_with_jacobian(p[:3])
+        R = R_delta @ self.R0
+        r, J, unusable = linearize_poses(self.tx, self.x, self.theta, self.inv_sigma, R, p[3:])
+        r = r.ravel()[self.rows]
+        J = J.reshape(-1, 6)[self.rows]
+        unreachable = unusable.ravel()[self.rows]
+        if unreachable.any():
+            r[unreachable] = _UNREACHABLE_PENALTY
+        # The optimizer moves δ, and dε = J_l(δ) dδ.
+        J_delta = np.hstack([J[:, :3] @ J_l, J[:, 3:]])
         self._cache_key = key
-        self._cache = (r, J, predicted)
+        self._cache = _Evaluation(r, J, J_delta, R, unreachable)
         return self._cache
 
     def residuals(self, p):
-        return self.evaluate(p)[0]
+        return self.evaluate(p).residuals
 
     def jacobian(self, p):
-        return self.evaluate(p)[1]
+        return self.evaluate(p).jacobian_delta
+
+    def residuals_alone(self, p):
+        """The residuals without any Jacobian: what a finite-difference solver would call."""
+        R = rodrigues(p[:3]) @ self.R0
+        predicted, _ = self.tx.angle_jacobian(self.x @ R.T + p[3:])
+        r = (wrap_angle(self.theta - predicted) * self.inv_sigma).ravel()[self.rows]
+        r[~np.isfinite(r)] = _UNREACHABLE_PENALTY
+        return r
 
 
 def _refine_so3(tx, x, theta, sigma, observed, R0, T0, *, analytic=True, max_evaluations=200):
     """Levenberg–Marquardt on (δ, T) from the initial pose (R0, T0).
 
-    Returns ``(R, T, iterations, r, J, predicted)``: the pose, and the final weighted
-    residuals, Jacobian with respect to a left perturbation at R, and predicted angles.
+    Returns ``(R, T, iterations, evaluation)``: the pose, the number of Jacobian evaluations,
+    and the model at the solution (its Jacobian is the one with respect to a left
+    perturbation at R). ``analytic=False`` lets ``least_squares`` difference the residuals
+    instead, for comparison.
     """
     model = _AngleModel(tx, x, theta, sigma, observed, R0)
     p0 = np.concatenate([np.zeros(3), T0])
     sol = optimize.least_squares(
-        model.residuals,
+        model.residuals if analytic else model.residuals_alone,
         p0,
         jac=model.jacobian if analytic else "2-point",
         method="lm",
@@ -351,39 +433,23 @@ def _refine_so3(tx, x, theta, sigma, observed, R0, T0, *, analytic=True, max_eva
             f"The resection did not converge ({sol.message}).",
             "Capture the posture again; if it keeps failing, check the transmitter parameters.",
         )
-    delta = sol.x[:3]
-    R = rodrigues(delta) @ R0
-    T = sol.x[3:].copy()
-    if analytic:
-        r, J_delta, predicted = model.evaluate(sol.x)
-        # Columns with respect to δ become columns with respect to a left perturbation ε of
-        # R via dε = J_l(δ) dδ.
-        J = J_delta.copy()
-        J[:, :3] = J_delta[:, :3] @ inverse_left_jacobian(delta)
-    else:
-        r, J, predicted = _AngleModel(tx, x, theta, sigma, observed, R).evaluate(
-            np.concatenate([np.zeros(3), T])
-        )
+    # least_squares evaluated the Jacobian at its solution last, so this comes from the cache.
+    solution = model.evaluate(sol.x)
     iterations = sol.njev if sol.njev is not None else sol.nfev
-    return R, T, int(iterations), r, J, predicted
+    return solution.rotation, sol.x[3:].copy(), int(iterations), solution
 
 
 # ---------------------------------------------------------------------------- 000's formulation
-def _refine_paper(tx, x, theta, observed, R0, T0, penalty, max_evaluations=200):
+def _refine_paper(planes: _MeasuredPlanes, R0, T0, penalty, max_evaluations=200):
     """000 eq 13: min Σ e² + μ Σ f_m² over (r1..r9, t1..t3), e from eq 10, f from eq 12."""
-    n_theta = tx.normals_at(np.nan_to_num(theta))
-    n_obs = n_theta[observed]  # (M, 3)
-    x_obs = np.broadcast_to(x[:, None, :], (*observed.shape, 3))[observed]
-    d_obs = np.broadcast_to(tx.offsets, observed.shape)[observed]
+    G = planes.design
     sqrt_mu = np.sqrt(penalty)
-    # e = Σ_i n_i (R x + T)_i + d is linear in p: e = G p + d.
-    G = np.hstack([n_obs[:, 0:1] * x_obs, n_obs[:, 1:2] * x_obs, n_obs[:, 2:3] * x_obs, n_obs])
     pairs = [(0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2)]
 
     def fun(p):
         Rm = p[:9].reshape(3, 3)
         f = [Rm[i] @ Rm[k] - (1.0 if i == k else 0.0) for i, k in pairs]
-        return np.concatenate([G @ p + d_obs, sqrt_mu * np.array(f)])
+        return np.concatenate([G @ p + planes.offsets, sqrt_mu * np.array(f)])
 
     def jac(p):
         Rm = p[:9].reshape(3, 3)
@@ -402,18 +468,19 @@ def _refine_paper(tx, x, theta, observed, R0, T0, penalty, max_evaluations=200):
     p = sol.x
     A = jac(p)
     iterations = sol.njev if sol.njev is not None else sol.nfev
-    return p[:9].reshape(3, 3), p[9:].copy(), A, G, int(iterations)
+    return p[:9].reshape(3, 3), p[9:].copy(), A, int(iterations)
 
 
-def _paper_covariance(tx, x, theta, sigma, observed, R, T, A, G):
+def _paper_covariance(tx, x, sigma, planes: _MeasuredPlanes, R, T, A):
     """Sandwich covariance of the unweighted penalty estimator, mapped to (ε, T).
 
     Only the distance rows carry noise: σ_e = σ_θ g (g = |∂e/∂θ|, see Transmitter).
+    Returns the covariance, the distances e and their sigmas σ_e (M,).
     """
-    P = x @ R.T + T
-    _, dtheta = tx.angle_jacobian(P)
+    _, dtheta = tx.angle_jacobian(x @ R.T + T)
     g = 1.0 / np.linalg.norm(dtheta, axis=2)  # |∂θ/∂P| = 1/g since |n| = 1
-    sigma_e = (sigma * g)[observed]
+    sigma_e = (sigma * g).ravel()[planes.rows]
+    G = planes.design
     AtA_inv = np.linalg.pinv(A.T @ A)
     meat = G.T @ (G * sigma_e[:, None] ** 2)
     cov12 = AtA_inv @ meat @ AtA_inv
@@ -426,24 +493,33 @@ def _paper_covariance(tx, x, theta, sigma, observed, R, T, A, G):
         W = 0.5 * (dR @ Rt - R @ dR.T)
         L[0:3, k] = [W[2, 1], W[0, 2], W[1, 0]]
     L[3:, 9:] = np.eye(3)
-    distances = (
-        G @ np.concatenate([R.ravel(), T]) + np.broadcast_to(tx.offsets, observed.shape)[observed]
-    )
-    return L @ cov12 @ L.T, distances, sigma_e
+    return L @ cov12 @ L.T, planes.distances(R, T), sigma_e
 
 
-def _inverse_normal_matrix(J: np.ndarray) -> np.ndarray:
-    """(JᵀJ)⁻¹ for a weighted Jacobian, or a GeometryError when the pose is undetermined."""
+# Below this ratio of its extreme singular values the equilibrated Jacobian counts as
+# singular: the rank tolerance numpy's matrix_rank uses for a (12, 6) matrix.
+_SINGULAR_RATIO = 12 * np.finfo(float).eps
+
+
+def _inverse_normal_matrix(J: np.ndarray) -> tuple[np.ndarray | None, float]:
+    """``((JᵀJ)⁻¹, condition number)`` of a weighted Jacobian, from one SVD.
+
+    The condition number is that of J with its columns scaled to unit length, so that it
+    does not depend on the units of rotation and translation. The SVD of that J gives
+    (JᵀJ)⁻¹ without forming JᵀJ, whose condition is the square of it. The inverse is None
+    when J is singular: the observations do not determine the pose.
+    """
+    column_norms = np.sqrt(np.einsum("ij,ij->j", J, J))
+    if not np.all(column_norms > 0):
+        return None, float("inf")
     try:
-        inverse = np.linalg.inv(J.T @ J)
+        _, s, Vt = np.linalg.svd(J / column_norms, full_matrices=False)
     except np.linalg.LinAlgError:
-        inverse = None
-    if inverse is None or not np.all(np.isfinite(inverse)):
-        raise GeometryError(
-            "The observations do not determine the array's pose (singular normal matrix).",
-            "Capture with more receivers visible, or turn the array.",
-        )
-    return inverse
+        return None, float("inf")
+    if not s[-1] > _SINGULAR_RATIO * s[0]:
+        return None, float("inf")
+    W = Vt.T / (s * column_norms[:, None])  # (JᵀJ)⁻¹ = W Wᵀ
+    return W @ W.T, float(s[0] / s[-1])
 
 
 # ---------------------------------------------------------------------------- public API
@@ -525,9 +601,10 @@ def _resect_once(
             "The receivers that saw both fans lie on one line, so the pose is undetermined.",
             "Turn the array so that receivers off that line are visible.",
         )
-    spread_enough = full.sum() >= 6 and coplanar >= COPLANAR_RATIO
+    planes = _MeasuredPlanes(tx, x, theta, observed)
+    spread_enough = np.count_nonzero(full) >= 6 and coplanar >= COPLANAR_RATIO
     if options.initial in ("auto", "linear") and spread_enough:
-        linear = _linear_initial(tx, x[full], theta[full])
+        linear = _linear_initial(planes, full[planes.receivers])
         if linear is not None:
             R0, T0 = linear
             initial_method = "linear"
@@ -544,25 +621,35 @@ def _resect_once(
                 "Only 3 receivers saw both fans: the pose is exactly determined and may be one "
                 "of several mirror-like solutions. Capture with more receivers visible."
             )
+    sigma_rows = sig.ravel()[planes.rows]
+    R0, T0 = _fit_planes_on_so3(planes, sigma_rows, R0, T0)
 
-    n_obs = int(observed.sum())
+    n_obs = len(planes.rows)
     n_params = 6
     if options.method == "so3":
-        R, T, iterations, r, J, predicted = _refine_so3(
+        R, T, iterations, solution = _refine_so3(
             tx, x, theta, sig, observed, R0, T0, max_evaluations=options.max_evaluations
         )
-        cov_apriori = _inverse_normal_matrix(J)
+        r, J = solution.residuals, solution.jacobian
+        cov_apriori, condition_number = _inverse_normal_matrix(J)
+        if cov_apriori is None:
+            raise GeometryError(
+                "The observations do not determine the array's pose (singular normal matrix).",
+                "Capture with more receivers visible, or turn the array.",
+            )
         chi2 = float(r @ r)
+        distances = planes.distances(R, T)
     else:
-        R, T, A, G, iterations = _refine_paper(
-            tx, x, theta, observed, R0, T0, options.penalty, options.max_evaluations
+        R, T, A, iterations = _refine_paper(
+            planes, R0, T0, options.penalty, options.max_evaluations
         )
-        cov_apriori, distances, sigma_e = _paper_covariance(tx, x, theta, sig, observed, R, T, A, G)
-        r, J, predicted = _AngleModel(tx, x, theta, sig, observed, project_to_rotation(R)).evaluate(
-            np.concatenate([np.zeros(3), T])
-        )
+        cov_apriori, distances, sigma_e = _paper_covariance(tx, x, sig, planes, R, T, A)
+        model = _AngleModel(tx, x, theta, sig, observed, project_to_rotation(R))
+        solution = model.evaluate(np.concatenate([np.zeros(3), T]))
+        r, J = solution.residuals, solution.jacobian
+        _, condition_number = _inverse_normal_matrix(J)
         chi2 = float(np.sum((distances / sigma_e) ** 2))
-    if np.isnan(predicted[observed]).any():
+    if solution.unreachable.any():
         raise ConvergenceError(
             "The solved pose puts a receiver where the fans cannot reach it; the solution is "
             "not trustworthy.",
@@ -575,9 +662,9 @@ def _resect_once(
     covariance = cov_apriori * scale
 
     residuals = np.full(theta.shape, np.nan)
-    residuals[observed] = r * sig[observed]
+    residuals.ravel()[planes.rows] = r * sigma_rows
     residuals_mm = np.full(theta.shape, np.nan)
-    residuals_mm[observed] = tx.plane_residuals(x @ R.T + T, np.nan_to_num(theta))[observed]
+    residuals_mm.ravel()[planes.rows] = distances
 
     # Baarda's w-test with the a-priori sigma: w = v / (σ √q_vv), Q_vv = I − J N⁻¹ Jᵀ.
     # Observations without redundancy (q_vv ≈ 0) cannot be tested and get w = 0.
@@ -586,17 +673,15 @@ def _resect_once(
     w = np.zeros(n_obs)
     w[testable] = r[testable] / np.sqrt(q_vv[testable])
     normalized = np.full(theta.shape, np.nan)
-    normalized[observed] = w
+    normalized.ravel()[planes.rows] = w
     critical = critical_value(options.alpha)
     # Data snooping names one suspect at a time: a gross error raises the w of observations
     # that share the pose with it, so only the largest |w| above the critical value counts.
     gross = np.zeros(len(x), dtype=bool)
-    if n_obs and np.max(np.abs(w)) > critical:
-        gross[np.argwhere(observed)[np.argmax(np.abs(w)), 0]] = True
+    worst = int(np.argmax(np.abs(w)))
+    if abs(w[worst]) > critical:
+        gross[planes.receivers[worst]] = True
 
-    column_scale = 1.0 / np.linalg.norm(J, axis=0)
-    eig = np.linalg.eigvalsh((J.T @ J) * np.outer(column_scale, column_scale))
-    condition_number = float(np.sqrt(eig[-1] / eig[0])) if eig[0] > 0 else float("inf")
     return ResectionResult(
         rotation=R,
         translation=T,
@@ -646,21 +731,39 @@ class BatchResectionResult:
         return self.translations
 
 
-def _batch_model(tx, x, theta, inv_sigma, R, T):
-    """Weighted residuals (E, N, 2) and Jacobian (E, N, 2, 6) at left perturbation 0."""
-    E, N = theta.shape[:2]
-    Rx = np.einsum("eij,nj->eni", R, x)
-    predicted, dtheta = tx.angle_jacobian((Rx + T[:, None, :]).reshape(-1, 3))
-    predicted = predicted.reshape(E, N, 2)
-    dtheta = dtheta.reshape(E, N, 2, 3)
-    r = wrap_angle(theta - predicted) * inv_sigma
-    J = np.empty((E, N, 2, 6))
+def linearize_poses(tx: Transmitter, positions, angles, inv_sigma, rotations, translations):
+    """Weighted angle residuals and their Jacobian at one pose ``tx_from_array`` or many.
+
+    Args:
+        tx: the transmitter.
+        positions: (N, 3) receiver positions in the array frame, mm.
+        angles: (..., N, 2) measured scan angles in rad, NaN where not seen.
+        inv_sigma: 1/σ of each angle in 1/rad, broadcastable to (..., N, 2).
+        rotations: (..., 3, 3) and translations: (..., 3): the poses (R, T), with the same
+            leading shape as ``angles``.
+
+    Returns ``(residuals, jacobian, unusable)``: the residuals (θ_measured − θ_predicted)/σ
+    (..., N, 2), wrapped to ±π/σ; their derivatives (..., N, 2, 6) with respect to (ε, T),
+    ε a left perturbation of R in the tx frame (rad) and T in mm, the order of every pose
+    covariance (docs/conventions.md); and a mask (..., N, 2) of angles that cannot be used,
+    because they were not seen or the pose puts the receiver beyond the fan. Residuals and
+    Jacobian rows are 0 there. ``JᵀJ`` at the true pose is the Fisher information of the pose.
+    """
+    Rx = positions @ np.swapaxes(rotations, -1, -2)
+    shape = Rx.shape[:-1]
+    predicted, dtheta = tx.angle_jacobian((Rx + translations[..., None, :]).reshape(-1, 3))
+    predicted = predicted.reshape(*shape, 2)
+    dtheta = dtheta.reshape(*shape, 2, 3)
+    r = wrap_angle(angles - predicted) * inv_sigma
+    J = np.empty((*shape, 2, 6))
+    # dP = ε × Rx + dT, so ∂θ/∂ε = Rx × ∂θ/∂P = (∂θ/∂P) [−Rx]×; the residual is −θ/σ.
     J[..., :3] = dtheta @ skew(-Rx)
     J[..., 3:] = dtheta
     J *= -inv_sigma[..., None]
     unusable = ~np.isfinite(r)
-    r[unusable] = 0.0
-    J[unusable] = 0.0
+    if unusable.any():
+        r[unusable] = 0.0
+        J[unusable] = 0.0
     return r, J, unusable
 
 
@@ -702,7 +805,7 @@ def resect_batch(
     T = np.broadcast_to(initial[1], (E, 3)).copy()
     x = array.positions
 
-    r, J, unusable = _batch_model(tx, x, theta, inv_sigma, R, T)
+    r, J, unusable = linearize_poses(tx, x, theta, inv_sigma, R, T)
     cost = np.sum(r**2, axis=(1, 2))
     lam = np.full(E, 1e-3)
     active = np.ones(E, dtype=bool)
@@ -722,7 +825,9 @@ def resect_batch(
             step = -(np.linalg.pinv(damped) @ g[..., None])[..., 0]
         R_try = _rodrigues_batch(step[:, :3]) @ R[idx]
         T_try = T[idx] + step[:, 3:]
-        r_try, J_try, unusable_try = _batch_model(tx, x, theta[idx], inv_sigma[idx], R_try, T_try)
+        r_try, J_try, unusable_try = linearize_poses(
+            tx, x, theta[idx], inv_sigma[idx], R_try, T_try
+        )
         cost_try = np.sum(r_try**2, axis=(1, 2))
         # An observation that the trial pose cannot predict makes the step unacceptable.
         newly_unusable = (unusable_try & ~unusable[idx]).any(axis=(1, 2))

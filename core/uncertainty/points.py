@@ -42,7 +42,7 @@ from core.array import ReceiverArray
 from core.errors import InputError
 from core.network import Station, intersect, predict_covariance
 from core.network.stations import as_stations
-from core.resection import DEFAULT_SIGMA, _batch_model, resect_batch
+from core.resection import DEFAULT_SIGMA, linearize_poses, resect_batch
 from core.rotations import skew
 from core.transmitter import Transmitter, rot_z
 from core.uncertainty.coverage import PROBABILITY, coordinate_expanded, radial_quantile
@@ -307,7 +307,7 @@ def _resection_block(tx, array, probes_tx, rotations, sigma, Sigma_x):
     receivers = np.einsum("eij,kj->eki", R, x) + T[:, None, :]
     theta = tx.predict_angles(receivers.reshape(-1, 3), unreachable="nan").reshape(E, K, 2)
     inv_sigma = np.full((E, K, 2), 1.0 / sigma)
-    _, J, unusable = _batch_model(tx, x, theta, inv_sigma, R, T)
+    _, J, unusable = linearize_poses(tx, x, theta, inv_sigma, R, T)
     unusable |= ~np.isfinite(J).all(axis=-1)  # a receiver exactly at a fan's limit
     J[unusable] = 0.0
     both = (~unusable).all(axis=2).sum(axis=1) >= 3

@@ -5,7 +5,17 @@ import pytest
 
 from core.array import ReceiverArray
 from core.errors import ConvergenceError, GeometryError, InputError, TooFewObservationsError
-from core.resection import _AngleModel, resect, resect_batch
+from core.resection import (
+    _AngleModel,
+    _fit_planes_on_so3,
+    _inverse_normal_matrix,
+    _linear_initial,
+    _MeasuredPlanes,
+    linearize_poses,
+    resect,
+    resect_batch,
+)
+from core.rotations import rodrigues, rotvec_from_matrix
 from core.simulate import (
     Pose,
     perturb_rotation,
@@ -35,6 +45,10 @@ def random_pose_in_front(rng, distance=9700.0):
     base = np.array([[np.cos(az), -np.sin(az), 0], [np.sin(az), np.cos(az), 0], [0, 0, 1]])
     flip = np.diag([1.0, -1.0, -1.0])
     return Pose(perturb_rotation(base @ flip, rng.uniform(0, 0.5), rng), T)
+
+
+def rotation_vector(R):
+    return rotvec_from_matrix(R)
 
 
 def rotation_angle(R):
@@ -96,11 +110,15 @@ def test_receivers_missing_one_fan_still_contribute(scene):
 def cramer_rao_probe(tx, array, pose, sigma):
     """Probe block of the CRB from the Jacobian of the angles at the true pose."""
     angles = tx.predict_angles(pose.apply(array.positions))
-    observed = np.isfinite(angles)
-    model = _AngleModel(
-        tx, array.positions, angles, np.full(angles.shape, sigma), observed, pose.rotation
+    _, J, _ = linearize_poses(
+        tx,
+        array.positions,
+        angles,
+        np.full(angles.shape, 1 / sigma),
+        pose.rotation,
+        pose.translation,
     )
-    _, J, _ = model.evaluate(np.concatenate([np.zeros(3), pose.translation]))
+    J = J.reshape(-1, 6)
     return np.linalg.inv(J.T @ J)[3:, 3:]
 
 
@@ -199,6 +217,95 @@ def test_diagnostics_are_reported(scene):
     )
 
 
+# ---------------------------------------------------------------- the solver's parts
+def test_linearized_poses_match_finite_differences_and_mark_unusable_angles(scene):
+    tx, array, poses = scene
+    rng = np.random.default_rng(21)
+    x = array.positions
+    angles = simulate_angles(tx, array, poses[1], rng, sigma=SIGMA)
+    angles[2, 1] = np.nan
+    inv_sigma = np.full(angles.shape, 1 / SIGMA)
+    R, T = poses[1].rotation, poses[1].translation
+    r, J, unusable = linearize_poses(tx, x, angles, inv_sigma, R, T)
+    assert unusable.tolist() == [[False, False]] * 2 + [[False, True]] + [[False, False]] * 3
+    assert r[2, 1] == 0.0
+    assert np.all(J[2, 1] == 0.0)
+    # Left perturbations of R and shifts of T, by central differences.
+    h = 1e-7
+    for k in range(6):
+        step = np.zeros(6)
+        step[k] = h
+        plus = linearize_poses(tx, x, angles, inv_sigma, rodrigues(step[:3]) @ R, T + step[3:])[0]
+        minus = linearize_poses(tx, x, angles, inv_sigma, rodrigues(-step[:3]) @ R, T - step[3:])
+        numeric = (plus - minus[0]) / (2 * h)
+        np.testing.assert_allclose(J[..., k], numeric, rtol=1e-5, atol=1e-3)
+    # Many poses at once give the same as one at a time.
+    Rs = np.stack([p.rotation for p in poses])
+    Ts = np.stack([p.translation for p in poses])
+    batch = linearize_poses(tx, x, np.stack([angles] * 4), inv_sigma, Rs, Ts)
+    for e, pose in enumerate(poses):
+        single = linearize_poses(tx, x, angles, inv_sigma, pose.rotation, pose.translation)
+        for got, want in zip(batch, single, strict=True):
+            np.testing.assert_array_equal(got[e], want)
+
+
+def test_covariance_and_condition_number_from_the_svd_agree_with_the_normal_matrix():
+    rng = np.random.default_rng(22)
+    J = rng.normal(size=(12, 6)) * [1e4, 2e4, 5e3, 1.0, 3.0, 0.5]  # rad and mm columns
+    inverse, condition = _inverse_normal_matrix(J)
+    np.testing.assert_allclose(inverse, np.linalg.inv(J.T @ J), rtol=1e-10)
+    scale = 1 / np.linalg.norm(J, axis=0)
+    eig = np.linalg.eigvalsh((J.T @ J) * np.outer(scale, scale))
+    assert condition == pytest.approx(np.sqrt(eig[-1] / eig[0]), rel=1e-8)
+    J[:, 4] = 2 * J[:, 1]  # a translation the data cannot tell from a rotation
+    assert _inverse_normal_matrix(J) == (None, float("inf"))
+    J[:, 4] = 0.0
+    assert _inverse_normal_matrix(J) == (None, float("inf"))
+
+
+def test_start_fitted_to_the_measured_planes_is_close_to_maximum_likelihood(scene):
+    tx, array, poses = scene
+    rng = np.random.default_rng(23)
+    x = array.positions
+    sig = np.full((len(array), 2), SIGMA)
+    for pose in poses:
+        angles = simulate_angles(tx, array, pose, rng, sigma=SIGMA)
+        observed = np.isfinite(angles)
+        planes = _MeasuredPlanes(tx, x, angles, observed)
+        R0, T0 = _linear_initial(planes, np.ones(len(planes.rows), dtype=bool))
+        R1, T1 = _fit_planes_on_so3(planes, sig.ravel(), R0, T0)
+        result = resect(tx, array, angles, sigma=SIGMA)
+        std = np.sqrt(np.diag(result.covariance_apriori))
+        before = np.concatenate([rotation_vector(R0 @ result.rotation.T), T0 - result.probe])
+        after = np.concatenate([rotation_vector(R1 @ result.rotation.T), T1 - result.probe])
+        # 000's estimate is off by about σ; on the planes it comes to a few hundredths of σ,
+        # and Levenberg–Marquardt only confirms it with one step.
+        assert np.abs(before / std).max() > 0.3
+        assert np.abs(after / std).max() < 0.05
+        assert result.iterations == 1
+    # A start that fits the planes worse is never returned.
+    R_bad, T_bad = R1, T1 + np.array([0.0, 0.0, 5000.0])
+    R2, T2 = _fit_planes_on_so3(planes, sig.ravel(), R_bad, T_bad)
+    assert np.sum(planes.distances(R2, T2) ** 2) <= np.sum(planes.distances(R_bad, T_bad) ** 2)
+
+
+def test_residuals_for_finite_differences_are_the_model_residuals(scene):
+    tx, array, poses = scene
+    rng = np.random.default_rng(24)
+    angles = simulate_angles(tx, array, poses[0], rng, sigma=SIGMA)
+    angles[3, 0] = np.nan
+    observed = np.isfinite(angles)
+    model = _AngleModel(
+        tx, array.positions, angles, np.full(angles.shape, SIGMA), observed, poses[0].rotation
+    )
+    for p in [np.concatenate([1e-3 * rng.normal(size=3), poses[0].translation]) for _ in range(5)]:
+        np.testing.assert_array_equal(model.residuals_alone(p), model.evaluate(p).residuals)
+    # A pose that puts receivers beyond the fans gets the same penalty in both.
+    far_up = np.concatenate([np.zeros(3), poses[0].translation + np.array([0.0, 0.0, 2e4])])
+    assert model.evaluate(far_up).unreachable.any()
+    np.testing.assert_array_equal(model.residuals_alone(far_up), model.evaluate(far_up).residuals)
+
+
 # ---------------------------------------------------------------- batch
 def test_batch_matches_single_solves_and_reports_scatter(scene):
     tx, array, poses = scene
@@ -264,9 +371,12 @@ def test_bad_angle_input(scene):
 def test_non_convergence_raises(scene):
     tx, array, poses = scene
     rng = np.random.default_rng(2)
-    angles = simulate_angles(tx, array, poses[0], rng, sigma=SIGMA)
+    # Noise of 1 mrad per angle leaves the initial estimate far enough from the optimum that
+    # Levenberg–Marquardt needs several steps, so two evaluations cannot be enough.
+    angles = simulate_angles(tx, array, poses[0], rng, sigma=1e-3)
+    assert resect(tx, array, angles, sigma=1e-3).iterations > 2
     with pytest.raises(ConvergenceError, match="did not converge"):
-        resect(tx, array, angles, max_evaluations=1)
+        resect(tx, array, angles, sigma=1e-3, max_evaluations=2)
 
 
 def test_inconsistent_angles_never_give_a_silent_answer():
