@@ -25,11 +25,11 @@ BATCH = 10_000
 
 def crb_probe_rms(tx, array, pose):
     angles = tx.predict_angles(pose.apply(array.positions))
-    obs = np.isfinite(angles)
-    model = rs._AngleModel(
-        tx, array.positions, angles, np.full(angles.shape, SIGMA), obs, pose.rotation
+    inv_sigma = np.full(angles.shape, 1 / SIGMA)
+    _, J, _ = rs.linearize_poses(
+        tx, array.positions, angles, inv_sigma, pose.rotation, pose.translation
     )
-    _, J, _ = model.evaluate(np.concatenate([np.zeros(3), pose.translation]))
+    J = J.reshape(-1, 6)
     return float(np.sqrt(np.trace(np.linalg.inv(J.T @ J)[3:, 3:])))
 
 
@@ -46,7 +46,18 @@ def main() -> None:
     sig = np.full((len(array), 2), SIGMA)
     x = array.positions
 
-    samples = {k: [] for k in ("so3", "paper", "init", "refine", "refine_fd", "total_fd")}
+    def start(angles, obs):
+        """The start resect uses: 000's linear estimate, then fitted to the measured planes."""
+        planes = rs._MeasuredPlanes(tx, x, angles, obs)
+        R0, T0 = rs._linear_initial(planes, obs.all(axis=1)[planes.receivers])
+        return planes, R0, T0
+
+    def fitted(planes, R0, T0):
+        return rs._fit_planes_on_so3(planes, sig.ravel()[planes.rows], R0, T0)
+
+    names = ("so3", "paper", "init", "fit", "refine", "refine_fd", "total_fd")
+    names += ("refine_linear", "refine_linear_fd")
+    samples = {k: [] for k in names}
     for _ in range(CALLS):
         angles = simulate_angles(tx, array, pose, rng, sigma=SIGMA)
         obs = np.isfinite(angles)
@@ -54,9 +65,12 @@ def main() -> None:
         samples["paper"].append(
             timed(lambda a=angles: rs.resect(tx, array, a, sigma=SIGMA, method="paper"))
         )
-        init_us = timed(lambda a=angles: rs._linear_initial(tx, x, a))
-        R0, T0 = rs._linear_initial(tx, x, angles)
+        init_us = timed(lambda a=angles, o=obs: start(a, o))
+        planes, R_lin, T_lin = start(angles, obs)
+        fit_us = timed(lambda p=planes, R=R_lin, T=T_lin: fitted(p, R, T))
+        R0, T0 = fitted(planes, R_lin, T_lin)
         samples["init"].append(init_us)
+        samples["fit"].append(fit_us)
         samples["refine"].append(
             timed(lambda a=angles, o=obs, R=R0, T=T0: rs._refine_so3(tx, x, a, sig, o, R, T))
         )
@@ -66,7 +80,18 @@ def main() -> None:
             )
         )
         samples["refine_fd"].append(fd)
-        samples["total_fd"].append(init_us + fd)
+        samples["total_fd"].append(init_us + fit_us + fd)
+        # From 000's linear estimate alone (the start on main), which takes LM several steps.
+        samples["refine_linear"].append(
+            timed(lambda a=angles, o=obs, R=R_lin, T=T_lin: rs._refine_so3(tx, x, a, sig, o, R, T))
+        )
+        samples["refine_linear_fd"].append(
+            timed(
+                lambda a=angles, o=obs, R=R_lin, T=T_lin: rs._refine_so3(
+                    tx, x, a, sig, o, R, T, analytic=False
+                )
+            )
+        )
 
     def stats(name):
         v = np.array(samples[name])
@@ -93,9 +118,12 @@ def main() -> None:
         ("resect, SO(3) angle-domain (incl. linear initial estimate)", *stats("so3")),
         ("resect, 000 penalty formulation (incl. initial estimate)", *stats("paper")),
         ("  linear initial estimate (000 eqs 14–20)", *stats("init")),
+        ("  start fitted to the measured planes (2 Gauss–Newton steps)", *stats("fit")),
         ("  refinement, analytic Jacobian", *stats("refine")),
         ("  refinement, finite-difference Jacobian, same start", *stats("refine_fd")),
         ("  initial estimate + finite-difference refinement", *stats("total_fd")),
+        ("  refinement from the linear estimate, analytic", *stats("refine_linear")),
+        ("  refinement from the linear estimate, finite-difference", *stats("refine_linear_fd")),
     ]
     print(f"Resection benchmark — 6 receivers (000 Table 2) at 9.7 m, σ = {SIGMA:g} rad")
     print(f"{platform.processor() or platform.machine()}, Python {platform.python_version()}")
@@ -105,8 +133,10 @@ def main() -> None:
         print(f"{name:62s} {med:10.0f} {p95:10.0f}")
     speedup_refine = stats("refine_fd")[0] / stats("refine")[0]
     speedup_total = stats("total_fd")[0] / stats("so3")[0]
+    speedup_linear = stats("refine_linear_fd")[0] / stats("refine_linear")[0]
     print()
     print(f"finite-difference / analytic refinement (median):          {speedup_refine:5.1f}×")
+    print(f"the same from the linear estimate (median):                {speedup_linear:5.1f}×")
     print(f"init + FD refinement / full resect with statistics (median): {speedup_total:5.1f}×")
     print()
     print(f"{'accuracy over ' + str(TRIALS) + ' trials':40s} {'probe RMS mm':>12s} {'/ CRB':>8s}")
@@ -123,6 +153,7 @@ def main() -> None:
         "latency_us": {name: {"median": med, "p95": p95} for name, med, p95 in rows},
         "speedup_refine": speedup_refine,
         "speedup_total": speedup_total,
+        "speedup_refine_from_linear": speedup_linear,
         "crb_probe_rms_mm": bound,
         "probe_rms_mm": rms,
         "batch": {"epochs": BATCH, "seconds": batch_s},
