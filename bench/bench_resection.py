@@ -13,6 +13,7 @@ import platform
 import time
 
 import numpy as np
+from scipy import optimize
 
 from core import resection as rs
 from core.simulate import seed000_array, seed000_postures, seed000_transmitter, simulate_angles
@@ -31,6 +32,23 @@ def crb_probe_rms(tx, array, pose):
     )
     J = J.reshape(-1, 6)
     return float(np.sqrt(np.trace(np.linalg.inv(J.T @ J)[3:, 3:])))
+
+
+def scipy_lm_analytic(tx, x, angles, sig, obs, R0, T0):
+    """The analytic refinement through scipy's least_squares (what main did), for comparing
+    the Jacobians alone against the finite-difference path, which also goes through scipy."""
+    model = rs._AngleModel(tx, x, angles, sig, obs, R0)
+    tol = rs._TOLERANCE
+    sol = optimize.least_squares(
+        model.residuals,
+        np.concatenate([np.zeros(3), T0]),
+        jac=model.jacobian,
+        method="lm",
+        xtol=tol,
+        ftol=tol,
+        gtol=tol,
+    )
+    return model.evaluate(sol.x)
 
 
 def timed(fn):
@@ -55,7 +73,7 @@ def main() -> None:
     def fitted(planes, R0, T0):
         return rs._fit_planes_on_so3(planes, sig.ravel()[planes.rows], R0, T0)
 
-    names = ("so3", "paper", "init", "fit", "refine", "refine_fd", "total_fd")
+    names = ("so3", "paper", "init", "fit", "refine", "refine_scipy", "refine_fd", "total_fd")
     names += ("refine_linear", "refine_linear_fd")
     samples = {k: [] for k in names}
     for _ in range(CALLS):
@@ -78,6 +96,9 @@ def main() -> None:
             lambda a=angles, o=obs, R=R0, T=T0: rs._refine_so3(
                 tx, x, a, sig, o, R, T, analytic=False
             )
+        )
+        samples["refine_scipy"].append(
+            timed(lambda a=angles, o=obs, R=R0, T=T0: scipy_lm_analytic(tx, x, a, sig, o, R, T))
         )
         samples["refine_fd"].append(fd)
         samples["total_fd"].append(init_us + fit_us + fd)
@@ -117,10 +138,11 @@ def main() -> None:
     rows = [
         ("resect, SO(3) angle-domain (incl. linear initial estimate)", *stats("so3")),
         ("resect, 000 penalty formulation (incl. initial estimate)", *stats("paper")),
-        ("  linear initial estimate (000 eqs 14–20)", *stats("init")),
+        ("  linear initial estimate (000 eqs 14–20, incl. building G)", *stats("init")),
         ("  start fitted to the measured planes (2 Gauss–Newton steps)", *stats("fit")),
-        ("  refinement, analytic Jacobian", *stats("refine")),
-        ("  refinement, finite-difference Jacobian, same start", *stats("refine_fd")),
+        ("  refinement, analytic Jacobian (own LM loop)", *stats("refine")),
+        ("  refinement, analytic Jacobian through scipy's LM, same start", *stats("refine_scipy")),
+        ("  refinement, finite-difference Jacobian (scipy's LM), same start", *stats("refine_fd")),
         ("  initial estimate + finite-difference refinement", *stats("total_fd")),
         ("  refinement from the linear estimate, analytic", *stats("refine_linear")),
         ("  refinement from the linear estimate, finite-difference", *stats("refine_linear_fd")),
@@ -128,14 +150,16 @@ def main() -> None:
     print(f"Resection benchmark — 6 receivers (000 Table 2) at 9.7 m, σ = {SIGMA:g} rad")
     print(f"{platform.processor() or platform.machine()}, Python {platform.python_version()}")
     print()
-    print(f"{'operation':62s} {'median µs':>10s} {'p95 µs':>10s}")
+    print(f"{'operation':66s} {'median µs':>10s} {'p95 µs':>10s}")
     for name, med, p95 in rows:
-        print(f"{name:62s} {med:10.0f} {p95:10.0f}")
+        print(f"{name:66s} {med:10.0f} {p95:10.0f}")
     speedup_refine = stats("refine_fd")[0] / stats("refine")[0]
     speedup_total = stats("total_fd")[0] / stats("so3")[0]
     speedup_linear = stats("refine_linear_fd")[0] / stats("refine_linear")[0]
+    speedup_jacobian = stats("refine_fd")[0] / stats("refine_scipy")[0]
     print()
     print(f"finite-difference / analytic refinement (median):          {speedup_refine:5.1f}×")
+    print(f"the same, both through scipy's LM (Jacobian alone):        {speedup_jacobian:5.1f}×")
     print(f"the same from the linear estimate (median):                {speedup_linear:5.1f}×")
     print(f"init + FD refinement / full resect with statistics (median): {speedup_total:5.1f}×")
     print()
@@ -154,6 +178,7 @@ def main() -> None:
         "speedup_refine": speedup_refine,
         "speedup_total": speedup_total,
         "speedup_refine_from_linear": speedup_linear,
+        "speedup_refine_jacobian_alone": speedup_jacobian,
         "crb_probe_rms_mm": bound,
         "probe_rms_mm": rms,
         "batch": {"epochs": BATCH, "seconds": batch_s},
