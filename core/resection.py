@@ -405,82 +405,6 @@ class _AngleModel:
         return r
 
 
-# Relative tolerances of the refinement. LM stops after the step that falls below them; that
-# step already squared the error (zero-residual data end at rounding level, 1e-10 mm) and with
-# noise the remaining change is < 1e-5 mm — a thousandth of any realistic σ.
-_TOLERANCE = 1e-6
-
-
-def _levenberg_marquardt(model: _AngleModel, p: np.ndarray, max_evaluations: int):
-    """Levenberg–Marquardt with Marquardt's scaling on the model's analytic Jacobian.
-
-    The six-parameter problem is small enough that scipy's wrapper around MINPACK costs more
-    than the arithmetic; this loop keeps MINPACK's stopping rules (relative reduction of the
-    cost, relative step in the Jacobian-scaled parameters, and the angle between residuals
-    and Jacobian columns, each at ``_TOLERANCE``) and its counts. Returns the solution and
-    the number of Jacobian evaluations; raises ConvergenceError after ``max_evaluations``
-    residual evaluations without convergence.
-    """
-    evaluation = model.evaluate(p)
-    evaluations, jacobians = 1, 1
-    r = evaluation.residuals
-    cost = r @ r
-    lam = 1e-6
-    while np.isfinite(cost):
-        J = evaluation.jacobian_delta
-        N = J.T @ J
-        g = J.T @ r
-        scale = np.sqrt(np.diag(N))
-        # gtol: the residuals are (nearly) orthogonal to every column of J.
-        if cost == 0.0 or np.max(np.abs(g) / np.maximum(scale, 1e-300)) <= _TOLERANCE * np.sqrt(
-            cost
-        ):
-            return p, jacobians
-        diag = np.maximum(scale * scale, 1e-12 * np.max(scale * scale))
-        while True:
-            if evaluations >= max_evaluations:
-                raise ConvergenceError(
-                    "The resection did not converge (the number of function evaluations "
-                    f"exceeded {max_evaluations}).",
-                    "Capture the posture again; if it keeps failing, check the transmitter "
-                    "parameters.",
-                )
-            try:
-                step = np.linalg.solve(N + lam * np.diag(diag), -g)
-            except np.linalg.LinAlgError:
-                step = None
-            if step is not None and np.all(np.isfinite(step)):
-                p_try = p + step
-                trial = model.evaluate(p_try)
-                evaluations += 1
-                r_try = trial.residuals
-                cost_try = r_try @ r_try
-                if cost_try < cost:
-                    break
-                # xtol: even the steps that cannot lower the cost are negligible — at rounding
-                # level, as with noise-free data.
-                if np.linalg.norm(scale * step) <= _TOLERANCE * np.linalg.norm(scale * p):
-                    return p, jacobians
-            lam *= 10.0
-            if lam > 1e16:
-                raise ConvergenceError(
-                    "The resection did not converge (no step lowers the residuals).",
-                    "Capture the posture again; if it keeps failing, check the transmitter "
-                    "parameters.",
-                )
-        reduction = cost - cost_try
-        small_step = np.linalg.norm(scale * step) <= _TOLERANCE * np.linalg.norm(scale * p)
-        p, evaluation, r, cost = p_try, trial, r_try, cost_try
-        lam = max(lam / 10.0, 1e-12)
-        if reduction <= _TOLERANCE * (cost + reduction) or small_step:
-            return p, jacobians
-        jacobians += 1
-    raise ConvergenceError(
-        "The resection did not converge (the residuals are not finite).",
-        "Capture the posture again; if it keeps failing, check the transmitter parameters.",
-    )
-
-
 def _refine_so3(tx, x, theta, sigma, observed, R0, T0, *, analytic=True, max_evaluations=200):
     """Levenberg–Marquardt on (δ, T) from the initial pose (R0, T0).
 
@@ -491,18 +415,17 @@ def _refine_so3(tx, x, theta, sigma, observed, R0, T0, *, analytic=True, max_eva
     """
     model = _AngleModel(tx, x, theta, sigma, observed, R0)
     p0 = np.concatenate([np.zeros(3), T0])
-    if analytic:
-        p, iterations = _levenberg_marquardt(model, p0, max_evaluations)
-        solution = model.evaluate(p)
-        return solution.rotation, p[3:].copy(), iterations, solution
     sol = optimize.least_squares(
-        model.residuals_alone,
+        model.residuals if analytic else model.residuals_alone,
         p0,
-        jac="2-point",
+        jac=model.jacobian if analytic else "2-point",
         method="lm",
-        xtol=_TOLERANCE,
-        ftol=_TOLERANCE,
-        gtol=_TOLERANCE,
+        # Relative tolerances. LM stops after the step that falls below them; that step
+        # already squared the error (zero-residual data end at rounding level, 1e-10 mm) and
+        # with noise the remaining change is < 1e-5 mm — a thousandth of any realistic σ.
+        xtol=1e-6,
+        ftol=1e-6,
+        gtol=1e-6,
         max_nfev=max_evaluations,
     )
     if sol.status <= 0 or not np.all(np.isfinite(sol.x)):
@@ -510,6 +433,7 @@ def _refine_so3(tx, x, theta, sigma, observed, R0, T0, *, analytic=True, max_eva
             f"The resection did not converge ({sol.message}).",
             "Capture the posture again; if it keeps failing, check the transmitter parameters.",
         )
+    # least_squares evaluated the Jacobian at its solution last, so this comes from the cache.
     solution = model.evaluate(sol.x)
     iterations = sol.njev if sol.njev is not None else sol.nfev
     return solution.rotation, sol.x[3:].copy(), int(iterations), solution
