@@ -13,7 +13,6 @@ import platform
 import time
 
 import numpy as np
-from scipy import optimize
 
 from core import resection as rs
 from core.simulate import seed000_array, seed000_postures, seed000_transmitter, simulate_angles
@@ -32,23 +31,6 @@ def crb_probe_rms(tx, array, pose):
     )
     J = J.reshape(-1, 6)
     return float(np.sqrt(np.trace(np.linalg.inv(J.T @ J)[3:, 3:])))
-
-
-def scipy_lm_analytic(tx, x, angles, sig, obs, R0, T0):
-    """The analytic refinement through scipy's least_squares (what main did), for comparing
-    the Jacobians alone against the finite-difference path, which also goes through scipy."""
-    model = rs._AngleModel(tx, x, angles, sig, obs, R0)
-    tol = rs._TOLERANCE
-    sol = optimize.least_squares(
-        model.residuals,
-        np.concatenate([np.zeros(3), T0]),
-        jac=model.jacobian,
-        method="lm",
-        xtol=tol,
-        ftol=tol,
-        gtol=tol,
-    )
-    return model.evaluate(sol.x)
 
 
 def timed(fn):
@@ -73,7 +55,7 @@ def main() -> None:
     def fitted(planes, R0, T0):
         return rs._fit_planes_on_so3(planes, sig.ravel()[planes.rows], R0, T0)
 
-    names = ("so3", "paper", "init", "fit", "refine", "refine_scipy", "refine_fd", "total_fd")
+    names = ("so3", "paper", "init", "fit", "refine", "refine_fd", "total_fd")
     names += ("refine_linear", "refine_linear_fd")
     samples = {k: [] for k in names}
     for _ in range(CALLS):
@@ -96,9 +78,6 @@ def main() -> None:
             lambda a=angles, o=obs, R=R0, T=T0: rs._refine_so3(
                 tx, x, a, sig, o, R, T, analytic=False
             )
-        )
-        samples["refine_scipy"].append(
-            timed(lambda a=angles, o=obs, R=R0, T=T0: scipy_lm_analytic(tx, x, a, sig, o, R, T))
         )
         samples["refine_fd"].append(fd)
         samples["total_fd"].append(init_us + fit_us + fd)
@@ -140,8 +119,7 @@ def main() -> None:
         ("resect, 000 penalty formulation (incl. initial estimate)", *stats("paper")),
         ("  linear initial estimate (000 eqs 14–20, incl. building G)", *stats("init")),
         ("  start fitted to the measured planes (2 Gauss–Newton steps)", *stats("fit")),
-        ("  refinement, analytic Jacobian (own LM loop)", *stats("refine")),
-        ("  refinement, analytic Jacobian through scipy's LM, same start", *stats("refine_scipy")),
+        ("  refinement, analytic Jacobian (scipy's LM)", *stats("refine")),
         ("  refinement, finite-difference Jacobian (scipy's LM), same start", *stats("refine_fd")),
         ("  initial estimate + finite-difference refinement", *stats("total_fd")),
         ("  refinement from the linear estimate, analytic", *stats("refine_linear")),
@@ -156,10 +134,8 @@ def main() -> None:
     speedup_refine = stats("refine_fd")[0] / stats("refine")[0]
     speedup_total = stats("total_fd")[0] / stats("so3")[0]
     speedup_linear = stats("refine_linear_fd")[0] / stats("refine_linear")[0]
-    speedup_jacobian = stats("refine_fd")[0] / stats("refine_scipy")[0]
     print()
     print(f"finite-difference / analytic refinement (median):          {speedup_refine:5.1f}×")
-    print(f"the same, both through scipy's LM (Jacobian alone):        {speedup_jacobian:5.1f}×")
     print(f"the same from the linear estimate (median):                {speedup_linear:5.1f}×")
     print(f"init + FD refinement / full resect with statistics (median): {speedup_total:5.1f}×")
     print()
@@ -178,7 +154,6 @@ def main() -> None:
         "speedup_refine": speedup_refine,
         "speedup_total": speedup_total,
         "speedup_refine_from_linear": speedup_linear,
-        "speedup_refine_jacobian_alone": speedup_jacobian,
         "crb_probe_rms_mm": bound,
         "probe_rms_mm": rms,
         "batch": {"epochs": BATCH, "seconds": batch_s},
