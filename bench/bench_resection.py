@@ -56,7 +56,7 @@ def main() -> None:
         return rs._fit_planes_on_so3(planes, sig.ravel()[planes.rows], R0, T0)
 
     names = ("so3", "paper", "init", "fit", "refine", "refine_fd", "total_fd")
-    names += ("refine_linear", "refine_linear_fd")
+    names += ("refine_linear", "refine_linear_fd", "total_linear_fd")
     samples = {k: [] for k in names}
     for _ in range(CALLS):
         angles = simulate_angles(tx, array, pose, rng, sigma=SIGMA)
@@ -85,6 +85,7 @@ def main() -> None:
         samples["refine_linear"].append(
             timed(lambda a=angles, o=obs, R=R_lin, T=T_lin: rs._refine_so3(tx, x, a, sig, o, R, T))
         )
+        samples["total_linear_fd"].append(init_us)  # completed with the FD time below
         samples["refine_linear_fd"].append(
             timed(
                 lambda a=angles, o=obs, R=R_lin, T=T_lin: rs._refine_so3(
@@ -92,6 +93,10 @@ def main() -> None:
                 )
             )
         )
+
+    samples["total_linear_fd"] = [
+        a + b for a, b in zip(samples["total_linear_fd"], samples["refine_linear_fd"], strict=True)
+    ]
 
     def stats(name):
         v = np.array(samples[name])
@@ -124,6 +129,7 @@ def main() -> None:
         ("  initial estimate + finite-difference refinement", *stats("total_fd")),
         ("  refinement from the linear estimate, analytic", *stats("refine_linear")),
         ("  refinement from the linear estimate, finite-difference", *stats("refine_linear_fd")),
+        ("  linear estimate + finite-difference refinement", *stats("total_linear_fd")),
     ]
     print(f"Resection benchmark — 6 receivers (000 Table 2) at 9.7 m, σ = {SIGMA:g} rad")
     print(f"{platform.processor() or platform.machine()}, Python {platform.python_version()}")
@@ -134,10 +140,15 @@ def main() -> None:
     speedup_refine = stats("refine_fd")[0] / stats("refine")[0]
     speedup_total = stats("total_fd")[0] / stats("so3")[0]
     speedup_linear = stats("refine_linear_fd")[0] / stats("refine_linear")[0]
+    # least_squares with finite differences from 000's linear estimate (the start main used
+    # and the issue names), against the whole of resect (which adds the plane fit).
+    speedup_total_linear = stats("total_linear_fd")[0] / stats("so3")[0]
     print()
     print(f"finite-difference / analytic refinement (median):          {speedup_refine:5.1f}×")
     print(f"the same from the linear estimate (median):                {speedup_linear:5.1f}×")
     print(f"init + FD refinement / full resect with statistics (median): {speedup_total:5.1f}×")
+    ratio = speedup_total_linear
+    print(f"linear estimate + FD / full resect with statistics (median): {ratio:5.1f}×")
     print()
     print(f"{'accuracy over ' + str(TRIALS) + ' trials':40s} {'probe RMS mm':>12s} {'/ CRB':>8s}")
     print(f"{'Cramér–Rao bound':40s} {bound:12.4f} {1.0:8.3f}")
@@ -154,6 +165,7 @@ def main() -> None:
         "speedup_refine": speedup_refine,
         "speedup_total": speedup_total,
         "speedup_refine_from_linear": speedup_linear,
+        "speedup_total_from_linear": speedup_total_linear,
         "crb_probe_rms_mm": bound,
         "probe_rms_mm": rms,
         "batch": {"epochs": BATCH, "seconds": batch_s},
