@@ -44,3 +44,50 @@ class Page(QWidget):
 
     def step_state(self) -> StepState:
         return StepState("todo", "")
+
+
+class CapturePage(Page):
+    """A page that captures postures through the shared capture runner and its panel
+    (``self.panel``, a :class:`app.widgets.capture_panel.CapturePanel`, made by the
+    subclass). The runner serves every such page; each acts only on the captures it
+    started. Subclasses implement ``_capture(duration)`` and ``_captured(captured)``."""
+
+    def __init__(self, capture, parent=None):
+        super().__init__(parent)
+        self.capture = capture
+        self._capturing = False
+
+    def _connect_capture(self) -> None:
+        self.panel.capture_requested.connect(self._capture)
+        self.panel.cancel_requested.connect(self._cancel)
+        self.capture.progressed.connect(self._progress)
+        self.capture.finished.connect(self._captured)
+        self.capture.failed.connect(self._failed)
+
+    def _start_capture(self, tx, array, channel, duration: float) -> None:
+        self._capturing = True
+        self.panel.set_capturing(True)
+        self.capture.start(
+            tx.transmitter, array.array, array.receiver_ids, channel, duration_s=duration
+        )
+
+    def _end_capture(self) -> bool:
+        """Whether the capture that ended was this page's (and the panel is reset)."""
+        if not self._capturing:
+            return False
+        self._capturing = False
+        self.panel.set_capturing(False)
+        return True
+
+    def _cancel(self) -> None:
+        self.capture.cancel()
+        self._end_capture()
+        self.panel.show_outcome("idle", "Capture cancelled; nothing was kept.")
+
+    def _progress(self, elapsed, duration, gates) -> None:
+        if self._capturing:
+            self.panel.show_progress(elapsed, duration, gates)
+
+    def _failed(self, error) -> None:
+        if self._end_capture():
+            self.panel.show_outcome("bad", str(error))

@@ -17,7 +17,7 @@ from PySide6.QtWidgets import (
 )
 
 from app.capture_flow import CapturedPosture, PostureCaptureRunner
-from app.pages.base import Page
+from app.pages.base import CapturePage
 from app.widgets.capture_panel import CapturePanel
 from app.widgets.status import StepState, set_status
 from core.points import PostureSet, advise_postures
@@ -26,7 +26,7 @@ from core.units import format_length, format_length_with_sigma
 MIN_POINTS_FOR_DOCKING = 3
 
 
-class PointsPage(Page):
+class PointsPage(CapturePage):
     title = "Point measurement"
     instruction = (
         "Name the point, put the probe tip on it and capture. Capture two or more postures "
@@ -34,12 +34,10 @@ class PointsPage(Page):
     )
 
     def __init__(self, session, capture: PostureCaptureRunner, station, parent=None):
-        super().__init__(parent)
+        super().__init__(capture, parent)
         self.session = session
-        self.capture = capture
         self.station = station
         self.selected_id: str | None = None
-        self._capturing = False
         # The point: pick one measured today or name a new one — one row, so that the
         # capture, the result and the Table 4 check share the rest of a laptop screen.
         chooser = QHBoxLayout()
@@ -112,11 +110,7 @@ class PointsPage(Page):
         self.remove_point_button.clicked.connect(self._remove_point)
         self.exclude_button.clicked.connect(self._toggle_excluded)
         self.remove_posture_button.clicked.connect(self._remove_posture)
-        self.panel.capture_requested.connect(self._capture)
-        self.panel.cancel_requested.connect(self._cancel)
-        self.capture.progressed.connect(self._progress)
-        self.capture.finished.connect(self._captured)
-        self.capture.failed.connect(self._failed)
+        self._connect_capture()
 
     # ------------------------------------------------------------------ points
     def _add_point(self) -> None:
@@ -177,33 +171,17 @@ class PointsPage(Page):
         tx, array = self.session.transmitter, self.session.array
         point = self._point()
         if point is None:
-            self.panel.show_outcome("warn", "Name the point first (or pick one in the list).")
+            self.panel.show_outcome("warn", "Name the point first (or choose one under Point).")
             return
         if channel is None or tx is None or array is None:
             self.panel.show_outcome("bad", why or "Enter the instruments first.")
             return
-        self._capturing = True
         self._capturing_point = point.id
-        self.panel.set_capturing(True)
-        self.capture.start(
-            tx.transmitter, array.array, array.receiver_ids, channel, duration_s=duration
-        )
-
-    def _cancel(self) -> None:
-        self.capture.cancel()
-        self._capturing = False
-        self.panel.set_capturing(False)
-        self.panel.show_outcome("idle", "Capture cancelled; nothing was kept.")
-
-    def _progress(self, elapsed, duration, gates) -> None:
-        if self._capturing:
-            self.panel.show_progress(elapsed, duration, gates)
+        self._start_capture(tx, array, channel, duration)
 
     def _captured(self, captured: CapturedPosture) -> None:
-        if not self._capturing:
+        if not self._end_capture():
             return
-        self._capturing = False
-        self.panel.set_capturing(False)
         failed = [g.label for g in captured.gates if not g.passed]
         if captured.resection is None:
             self.panel.show_outcome("bad", f"Posture kept but not solved: {captured.problem}")
@@ -214,12 +192,6 @@ class PointsPage(Page):
         else:
             self.panel.show_outcome("good", "Posture captured.")
         self.session.add_point_posture(self._capturing_point, captured)
-
-    def _failed(self, error) -> None:
-        if self._capturing:
-            self._capturing = False
-            self.panel.set_capturing(False)
-            self.panel.show_outcome("bad", str(error))
 
     # ------------------------------------------------------------------ showing
     def refresh(self) -> None:
@@ -303,25 +275,23 @@ class PointsPage(Page):
         self.table_postures = list(point.postures)
         self.table.setRowCount(len(point.postures) + 2)
 
-        def length(v, unit=units.length, d=digits):
-            return format_length(v, unit, d, with_unit=False)
+        def table_cells(label, row, test):
+            """A Table 4 row: coordinates in the display unit, deviations in mm."""
+            coordinates = (
+                format_length(v, units.length, digits, with_unit=False)
+                for v in (row.x, row.y, row.z)
+            )
+            deviations = (
+                format_length(v, "mm", 2, with_unit=False) for v in (row.dx, row.dy, row.dz, row.dl)
+            )
+            return [label, *coordinates, *deviations, test]
 
         # The estimate may still be solving for a posture that just arrived.
         current = len(table.rows) == len(included)
         for r, posture in enumerate(point.postures):
             if posture in included and current:
                 row = table.rows[included.index(posture)]
-                cells = [
-                    posture.label,
-                    length(row.x),
-                    length(row.y),
-                    length(row.z),
-                    length(row.dx, "mm", 2),
-                    length(row.dy, "mm", 2),
-                    length(row.dz, "mm", 2),
-                    length(row.dl, "mm", 2),
-                    "⚠ off" if row.flagged else "✔",
-                ]
+                cells = table_cells(posture.label, row, "⚠ off" if row.flagged else "✔")
             else:
                 why = (
                     "excluded"
@@ -334,17 +304,7 @@ class PointsPage(Page):
             for c, text in enumerate(cells):
                 self.table.setItem(r, c, QTableWidgetItem(text))
         for r, row in enumerate((table.average, table.combined), start=len(point.postures)):
-            cells = [
-                row.label,
-                length(row.x),
-                length(row.y),
-                length(row.z),
-                length(row.dx, "mm", 2),
-                length(row.dy, "mm", 2),
-                length(row.dz, "mm", 2),
-                length(row.dl, "mm", 2),
-                "",
-            ]
+            cells = table_cells(row.label, row, "")
             for c, text in enumerate(cells):
                 item = QTableWidgetItem(text)
                 font = item.font()

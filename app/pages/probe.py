@@ -17,7 +17,7 @@ from PySide6.QtWidgets import (
 )
 
 from app.capture_flow import CapturedPosture, PostureCaptureRunner
-from app.pages.base import Page
+from app.pages.base import CapturePage
 from app.widgets.capture_panel import CapturePanel
 from app.widgets.plots import ARCSEC, ResidualBars
 from app.widgets.status import StepState, set_status
@@ -28,7 +28,7 @@ from core.units import format_length
 MIN_POSTURES = 4
 
 
-class ProbePage(Page):
+class ProbePage(CapturePage):
     title = "Probe calibration"
     instruction = (
         "Put the probe tip in the calibration nest and keep it there. Capture at least four "
@@ -36,12 +36,10 @@ class ProbePage(Page):
     )
 
     def __init__(self, session, capture: PostureCaptureRunner, station, parent=None):
-        super().__init__(parent)
+        super().__init__(capture, parent)
         self.session = session
-        self.capture = capture
         self.station = station  # callable → (transmitter channel or None, why not)
         self.advice_text = ""
-        self._capturing = False
 
         top = QHBoxLayout()
         self.body.addLayout(top, 3)
@@ -96,11 +94,7 @@ class ProbePage(Page):
         buttons.addStretch(1)
         right.addLayout(buttons)
 
-        self.panel.capture_requested.connect(self._capture)
-        self.panel.cancel_requested.connect(self._cancel)
-        self.capture.progressed.connect(self._progress)
-        self.capture.finished.connect(self._captured)
-        self.capture.failed.connect(self._capture_failed)
+        self._connect_capture()
         self.remove_button.clicked.connect(self._remove)
         self.restart_button.clicked.connect(self._restart)
         self.accept_button.clicked.connect(self.session.accept_calibration)
@@ -117,27 +111,11 @@ class ProbePage(Page):
                 "warn", "The probe is calibrated. Start over to calibrate it again."
             )
             return
-        self._capturing = True
-        self.panel.set_capturing(True)
-        self.capture.start(
-            tx.transmitter, array.array, array.receiver_ids, channel, duration_s=duration
-        )
-
-    def _cancel(self) -> None:
-        self.capture.cancel()
-        self._capturing = False
-        self.panel.set_capturing(False)
-        self.panel.show_outcome("idle", "Capture cancelled; nothing was kept.")
-
-    def _progress(self, elapsed, duration, gates) -> None:
-        if self._capturing:
-            self.panel.show_progress(elapsed, duration, gates)
+        self._start_capture(tx, array, channel, duration)
 
     def _captured(self, captured: CapturedPosture) -> None:
-        if not self._capturing:
+        if not self._end_capture():
             return
-        self._capturing = False
-        self.panel.set_capturing(False)
         failed = [g.label for g in captured.gates if not g.passed]
         if captured.resection is None:
             self.panel.show_outcome(
@@ -158,12 +136,6 @@ class ProbePage(Page):
                 names, captured.resection.residuals / ARCSEC, captured.resection.gross_errors
             )
         self.session.add_calibration_posture(captured)
-
-    def _capture_failed(self, error) -> None:
-        if self._capturing:
-            self._capturing = False
-            self.panel.set_capturing(False)
-            self.panel.show_outcome("bad", str(error))
 
     def _remove(self) -> None:
         array = self.session.array
