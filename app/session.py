@@ -24,7 +24,7 @@ from core.array import ReceiverArray
 from core.control_points import ControlPointSet, write_csv
 from core.errors import FieldCalError, InputError
 from core.instrument_files import TransmitterFile
-from core.points import PostureSet, combine_postures
+from core.points import PostureSet
 from core.probe import ProbeCalibration, calibrate_probe
 from core.project import (
     ArrayRecord,
@@ -44,6 +44,7 @@ from core.project import (
     recover,
 )
 from core.project.model import Instrument
+from core.project.solve import solve_point
 from core.project.store import PROJECT_SUFFIX
 from core.units import DisplayUnits
 
@@ -609,21 +610,20 @@ class Session(QObject):
         )
 
     def solve_point(self, point_id: str) -> None:
-        state, tx, array = self.state, self.transmitter, self.array
+        """Combine the point's included postures as a review re-solves them
+        (:func:`core.project.solve.solve_point`), on a worker."""
+        state = self.state
         point = state.points.get(point_id)
         if point is None:
             return
-        results = [
-            q.resection for q in point.postures if q.resection is not None and not q.excluded
-        ]
-        if not results:
+        if not point.included:
             self._edit(
                 "clear point estimate", "points", lambda p: p.set_point_estimate(point_id, None)
             )
             return
 
         def work(ctx):
-            return combine_postures(results, tx=tx.transmitter, array=array.array)
+            return solve_point(state, point_id)
 
         self.runner.submit(
             work,

@@ -351,6 +351,7 @@ def combine_postures(
     tx: Transmitter | None = None,
     array: ReceiverArray | None = None,
     position_sigma: float | None = None,
+    tip_covariance=None,
     labels: Sequence[str] | None = None,
     true_point=None,
     alpha: float = DEFAULT_ALPHA,
@@ -368,6 +369,11 @@ def combine_postures(
             same Jacobians ``resect`` uses — and since it is one error shared by all postures,
             into their correlation too. Without them only the postures' own (timing)
             covariances count.
+        tip_covariance: (3, 3) mm², with resection results: the uncertainty of the probe tip
+            in the array frame (:attr:`core.probe.ProbeCalibration.offset_covariance`) when
+            the array was re-expressed about a calibrated tip. Its error is one offset δ
+            shared by every posture, seen as R_i δ, so it spreads postures turned against
+            each other and is correlated between them.
         labels: posture names (default "1", "2", ...).
         true_point: a known true value (3,), for deviations in the verification table.
         alpha: significance level of the spread test and of the local posture tests.
@@ -403,9 +409,17 @@ def combine_postures(
             if sigma_x > 0:
                 gains = np.vstack([posture_array_gain(tx, array, p)[3:] for p in postures])
                 C = C + sigma_x**2 * gains @ gains.T
+        if tip_covariance is not None:
+            tip = np.asarray(tip_covariance, dtype=float)
+            if tip.shape != (3, 3) or not np.all(np.isfinite(tip)):
+                raise InputError("tip_covariance must be a finite (3, 3) covariance in mm².")
+            turns = np.vstack([p.rotation for p in postures])  # (3M, 3): R_i stacked
+            C = C + turns @ tip @ turns.T
     else:
-        if tx is not None or array is not None:
-            raise InputError("The array error can only be modelled for resection results.")
+        if tx is not None or array is not None or tip_covariance is not None:
+            raise InputError(
+                "The array's and the tip's errors can only be modelled for resection results."
+            )
         points = np.asarray(postures, dtype=float)
         if covariances is None:
             raise InputError("Probe points need their covariances, (M, 3, 3) or (3M, 3M).")

@@ -685,8 +685,25 @@ class Project:
                 record,
                 "re-solve probe calibration",
                 _options_text(changes.get("calibration_options", {})),
+                points=self._points_resolved_for(array_id, record),
             )
             return record
+
+    def _points_resolved_for(self, array_id: str, record: ArrayRecord) -> dict:
+        """The points, those measured with ``array_id`` combined again: a point's estimate
+        carries the tip's uncertainty (:func:`core.project.solve.solve_point`), so a new
+        calibration changes it and the stored estimate must follow."""
+        from core.project.solve import solve_point
+
+        state = replace(self._state, arrays={**self._state.arrays, array_id: record})
+        points = dict(state.points)
+        for point in state.points.values():
+            if point.estimate is None or not any(q.array_id == array_id for q in point.included):
+                continue
+            estimate = solve_point(state, point.id)
+            points[point.id] = replace(point, estimate=estimate)
+            state = replace(state, points=points)
+        return points
 
     # ------------------------------------------------------------ points and postures
     def add_point(self, name: str, description: str = "") -> MeasuredPoint:

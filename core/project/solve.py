@@ -113,14 +113,19 @@ def solve_point(state: model.ProjectState, point_id: str, options=None) -> Postu
         raise InputError(f"Point {point.name} has no solved, included posture to combine.")
     options = dict(point.estimate_options if options is None else options)
     same = {(p.transmitter_id, p.array_id) for p in postures}
-    tx = array = None
+    tx = array = tip = None
     if len(same) == 1:  # one set-up: its array's calibration error can be modelled
         tx_id, array_id = same.pop()
-        tx, array = state.transmitters[tx_id].transmitter, state.arrays[array_id].array
+        record = state.arrays[array_id]
+        tx, array = state.transmitters[tx_id].transmitter, record.array
+        if record.source == "calibrated" and record.probe_calibration is not None:
+            # The array was re-expressed about the calibrated tip: its error moves the tip.
+            tip = record.probe_calibration.offset_covariance
     return combine_postures(
         [p.resection for p in postures],
         tx=tx,
         array=array,
+        tip_covariance=tip,
         labels=[p.label or p.id for p in postures],
         **options,
     )

@@ -118,13 +118,10 @@ def test_the_whole_workflow_with_the_simulator(window, qtbot, tmp_path, screensh
         point = next(p for p in session.state.points.values() if p.name == name)
         assert len(point.postures) == 3
         truth = tx_points[ids.index(name)]
-        # The measured point is where it is, within its uncertainty and that of the probe
-        # tip (a calibration error moves every point measured with the array alike).
+        # The measured point is where it is, within its uncertainty — which includes the
+        # probe tip's (a calibration error moves every point measured with the array).
         error = point.estimate.point - truth
-        rotation = np.mean([q.resection.rotation for q in point.postures], axis=0)
-        offset = session.probe_calibration.offset_covariance
-        covariance = point.estimate.covariance + rotation @ offset @ rotation.T
-        assert error @ np.linalg.solve(covariance, error) < 25.0
+        assert error @ np.linalg.solve(point.estimate.covariance, error) < 25.0
         assert np.linalg.norm(error) < 0.5  # mm, at 9.7 m
     points_page.refresh()
     assert "X" in points_page.estimate.text()

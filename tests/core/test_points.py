@@ -373,6 +373,43 @@ def test_modelling_the_array_error_makes_spread_and_uncertainty_honest():
     assert np.mean(np.sum(np.square(err), 1)) < np.mean(np.sum(np.square(err_plain), 1))
 
 
+def test_modelling_the_probe_tip_error_makes_the_spread_test_honest():
+    """After a probe calibration the array is re-expressed about the solved tip; its error δ
+    (one per calibration) puts posture i's point off by R_i δ. Modelled, the spread test
+    rejects at its level and the covariance covers the error; ignored, the turned postures
+    look as if they disagreed."""
+    tx, array = seed000_transmitter(), seed000_array()
+    nest, poses = seed000_nest_postures()
+    rng = np.random.default_rng(12)
+    tip = np.diag([0.05, 0.05, 0.08]) ** 2  # mm², a typical calibrated tip
+    chi2, nees, rejected, rejected_plain = [], [], 0, 0
+    for _ in range(300):
+        delta = rng.multivariate_normal(np.zeros(3), tip)
+        # The array used to solve has its origin δ away from the true tip.
+        shifted = ReceiverArray(array.positions + delta)
+        results = [
+            resect(tx, array, simulate_angles(tx, shifted, p, rng, sigma=SIGMA), sigma=SIGMA)
+            for p in poses
+        ]
+        modelled = combine_postures(results, tip_covariance=tip)
+        plain = combine_postures(results)
+        chi2.append(modelled.chi2)
+        e = modelled.point - nest
+        nees.append(e @ np.linalg.solve(modelled.covariance, e))
+        rejected += not modelled.consistent
+        rejected_plain += not plain.consistent
+    assert stats.kstest(chi2, stats.chi2(9).cdf).pvalue > 0.001
+    assert np.mean(nees) == pytest.approx(3.0, abs=0.45)
+    assert rejected < 12  # α = 1 %: about 3 of 300
+    assert rejected_plain > 15  # five times too often
+    with pytest.raises(InputError, match="tip_covariance"):
+        combine_postures(results, tip_covariance=np.eye(2))
+    with pytest.raises(InputError, match="resection results"):
+        combine_postures(
+            np.zeros((2, 3)), covariances=np.broadcast_to(np.eye(3), (2, 3, 3)), tip_covariance=tip
+        )
+
+
 def test_array_model_needs_both_parts_and_resection_results():
     tx, array = seed000_transmitter(), seed000_array(position_sigma=0.1)
     _, poses = seed000_nest_postures()
