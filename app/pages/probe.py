@@ -13,6 +13,7 @@ from PySide6.QtWidgets import (
     QPushButton,
     QTableWidget,
     QTableWidgetItem,
+    QTabWidget,
     QVBoxLayout,
 )
 
@@ -50,9 +51,6 @@ class ProbePage(CapturePage):
         self.advice = QLabel()
         self.advice.setWordWrap(True)
         left.addWidget(self.advice)
-        self.residuals = ResidualBars("Last posture: angle residuals per receiver", "″")
-        self.residuals.setMinimumHeight(130)
-        left.addWidget(self.residuals, 1)
 
         right = QVBoxLayout()
         top.addLayout(right, 4)
@@ -84,15 +82,22 @@ class ProbePage(CapturePage):
         self.table.verticalHeader().setVisible(False)
         self.table.setEditTriggers(QTableWidget.EditTrigger.NoEditTriggers)
         self.table.setSelectionBehavior(QTableWidget.SelectionBehavior.SelectRows)
-        right.addWidget(self.table, 1)
+        # The postures' table and the last posture's residuals share the space under the
+        # result; a capture shows its residuals, picking a posture shows the table.
+        self.views = QTabWidget()
+        self.views.addTab(self.table, "Postures")
+        self.residuals = ResidualBars("Last posture: angle residuals per receiver", "″")
+        self.views.addTab(self.residuals, "Residuals of the last posture")
+        right.addWidget(self.views, 1)
+        # Beside the capture they undo: redo a posture (picked in the table) or start over.
         buttons = QHBoxLayout()
         self.remove_button = QPushButton("Redo selected posture")
         self.restart_button = QPushButton("Start over")
         self.restart_button.setObjectName("Danger")
         buttons.addWidget(self.remove_button)
         buttons.addWidget(self.restart_button)
-        buttons.addStretch(1)
-        right.addLayout(buttons)
+        left.addLayout(buttons)
+        left.addStretch(1)
 
         self._connect_capture()
         self.remove_button.clicked.connect(self._remove)
@@ -132,6 +137,7 @@ class ProbePage(CapturePage):
             self.panel.show_outcome("good", "Posture captured. Turn the array for the next one.")
         if captured.resection is not None:
             names = self.session.array.array.names
+            self.views.setCurrentWidget(self.residuals)
             self.residuals.set_residuals(
                 names, captured.resection.residuals / ARCSEC, captured.resection.gross_errors
             )
@@ -141,6 +147,8 @@ class ProbePage(CapturePage):
         array = self.session.array
         rows = sorted({i.row() for i in self.table.selectedIndexes()})
         if array is None or not rows:
+            self.views.setCurrentWidget(self.table)
+            self.panel.show_outcome("warn", "Pick the posture to redo in the Postures table.")
             return
         posture = array.calibration_postures[rows[0]]
         self.session.remove_calibration_posture(posture.id)

@@ -95,6 +95,10 @@ class CapturePanel(QWidget):
         self.cancel_button.setEnabled(capturing)
         if capturing:
             self.progress.setValue(0)
+            # The last posture's outcome would read as this one's.
+            set_status(
+                self.outcome, "idle", "Capturing — keep the array still until the bar is full."
+            )
             self.progress.setFormat("waiting for data…")
 
     def set_ready(self, ready: bool, why: str = "") -> None:

@@ -26,10 +26,14 @@ def window(main_window):  # noqa: F811 (the imported fixture, under the name the
     return main_window
 
 
-def capture(qtbot, window, panel):
+def capture(qtbot, window, panel, while_capturing=None):
     panel.duration.setValue(CAPTURE_S)
     qtbot.waitUntil(lambda: panel.capture_button.isEnabled(), timeout=5000)
     qtbot.mouseClick(panel.capture_button, Qt.MouseButton.LeftButton)
+    if while_capturing is not None:
+        qtbot.waitUntil(lambda: panel.progress.value() > 300, timeout=10000)
+        assert "to go" in panel.progress.format()  # the countdown
+        while_capturing()
     qtbot.waitUntil(lambda: not panel.cancel_button.isEnabled(), timeout=20000)
     wait_idle(qtbot, window)
 
@@ -79,11 +83,10 @@ def test_the_whole_workflow_with_the_simulator(window, qtbot, tmp_path, screensh
     assert window.navigator.states[3].state == "todo"
     for k in range(4):
         window.simulator_panel.choose(0, k)
-        capture(qtbot, window, probe.panel)
+        during = (lambda: screenshot(window, "04-probe-capturing")) if k == 2 else None
+        capture(qtbot, window, probe.panel, while_capturing=during)
         assert not window.errors, window.errors
         assert len(session.array.calibration_postures) == k + 1, probe.panel.outcome.text()
-        if k == 1:
-            screenshot(window, "04-probe-capturing")
     qtbot.waitUntil(lambda: session.calibration_draft is not None, timeout=10000)
     probe.refresh()
     assert probe.accept_button.isEnabled()
@@ -94,6 +97,8 @@ def test_the_whole_workflow_with_the_simulator(window, qtbot, tmp_path, screensh
     )
     # The tip comes out at the array origin (the simulated array is the calibrated one).
     np.testing.assert_allclose(session.calibration_draft.offset, 0.0, atol=3.0)
+    assert probe.views.currentWidget() is probe.residuals  # the last capture's residuals
+    probe.views.setCurrentWidget(probe.table)  # the crew looks at the postures' verdicts
     screenshot(window, "05-probe-solved")
     qtbot.mouseClick(probe.accept_button, Qt.MouseButton.LeftButton)
     wait_idle(qtbot, window)
