@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 from PySide6.QtWidgets import (
     QCheckBox,
@@ -61,9 +63,12 @@ class DockingPage(Page):
         match_layout.addLayout(left, 3)
         self.match_table = QTableWidget(0, 5)
         self.match_table.setHorizontalHeaderLabels(
-            ["Point", "Measured", "Total station", "Use as", "Note"]
+            ["Point", "Measured", "Total station: N, E, Z (m) · line", "Use as", "Note"]
         )
-        self.match_table.horizontalHeader().setSectionResizeMode(QHeaderView.ResizeMode.Stretch)
+        self.match_table.horizontalHeader().setSectionResizeMode(
+            QHeaderView.ResizeMode.ResizeToContents
+        )
+        self.match_table.horizontalHeader().setStretchLastSection(True)
         self.match_table.verticalHeader().setVisible(False)
         left.addWidget(self.match_table, 1)
         self.issues = QLabel()
@@ -76,13 +81,17 @@ class DockingPage(Page):
         self.fixed_scale = QRadioButton("Scale fixed to 1 (6 parameters, rigid)")
         self.free_scale.setChecked(True)
         self.robust = QCheckBox("Robust (IGG weights) — for a suspected blunder")
+        self.robust.setText("Robust (IGG weights),\nfor a suspected blunder")
         grid.addWidget(self.free_scale, 0, 0)
         grid.addWidget(self.fixed_scale, 1, 0)
         grid.addWidget(self.robust, 2, 0)
         self.compute_button = QPushButton("Compute transform")
         self.compute_button.setObjectName("Primary")
-        grid.addWidget(self.compute_button, 0, 1, 3, 1)
-        match_layout.addWidget(options, 2)
+        grid.addWidget(self.compute_button, 3, 0)
+        grid.setRowStretch(4, 1)
+        # The options in one column: the table of points beside them gets the width.
+        options.setMaximumWidth(380)
+        match_layout.addWidget(options, 1)
         self.tabs.addTab(match_tab, "1. Points and roles")
 
         # --- results
@@ -177,17 +186,17 @@ class DockingPage(Page):
             common = list(m.ids)
         else:
             common = []
-        rows = common + sorted((measured_ids | control_ids) - set(common))
+        rest = (measured_ids | control_ids) - set(common)
+        rows = common + sorted(rest, key=_natural_key)  # 2 before 11, as a crew reads them
         self.match_table.setRowCount(len(rows))
         self.role_boxes = {}
         for r, point_id in enumerate(rows):
             in_measured = point_id in measured_ids
-            in_control = point_id in control_ids or point_id in common
             self.match_table.setItem(r, 0, QTableWidgetItem(point_id))
             self.match_table.setItem(
                 r, 1, QTableWidgetItem("✔" if in_measured or point_id in common else "—")
             )
-            self.match_table.setItem(r, 2, QTableWidgetItem("✔" if in_control else "—"))
+            self.match_table.setItem(r, 2, QTableWidgetItem(_file_entry(control, point_id)))
             if point_id in common:
                 box = QComboBox()
                 box.addItems(ROLES)
@@ -197,7 +206,7 @@ class DockingPage(Page):
                 note = ""
             else:
                 self.match_table.setItem(r, 3, QTableWidgetItem("—"))
-                note = "only measured" if in_measured else "only in the total-station file"
+                note = "measured only" if in_measured else "in the file only"
             self.match_table.setItem(r, 4, QTableWidgetItem(note))
         self.compute_button.setEnabled(len(self.role_boxes) >= 3 and not self.session.read_only)
         if len(self.role_boxes) < 3:
@@ -298,3 +307,22 @@ class DockingPage(Page):
         if self.session.accepted_docking is not None:
             return StepState("done", "transform accepted")
         return StepState("todo", "compute and accept the transform")
+
+
+def _file_entry(control, point_id: str) -> str:
+    """What the total-station file says of a point, as a preview: its coordinates and line."""
+    if control is None or point_id not in control.points:
+        return "—"
+    points = control.points
+    east, north, height = points.point(point_id)
+    k = points.index(point_id)
+    line = f" · line {points.lines[k]}" if k < len(points.lines) and points.lines[k] else ""
+    values = (north, east, height)
+    return ", ".join(format_length(v, "m", 4, with_unit=False) for v in values) + line
+
+
+def _natural_key(point_id: str):
+    return [
+        (0, int(part), "") if part.isdigit() else (1, 0, part)
+        for part in re.split(r"(\d+)", point_id)
+    ]

@@ -141,7 +141,11 @@ def test_the_whole_workflow_with_the_simulator(window, qtbot, tmp_path, screensh
     dock = window.docking_page
     dock.refresh()
     assert set(dock.role_boxes) == set(POINTS)
+    # The file's coordinates are previewed beside each point (000 Table 6, point 1's N).
+    rows = {dock.match_table.item(r, 0).text(): r for r in range(dock.match_table.rowCount())}
+    assert dock.match_table.item(rows["1"], 2).text().startswith("103.5")
     dock.role_boxes["10"].setCurrentText("check")
+    screenshot(window, "07-docking-points")
     qtbot.mouseClick(dock.compute_button, Qt.MouseButton.LeftButton)
     wait_idle(qtbot, window)
     qtbot.waitUntil(lambda: dock.residual_table.rowCount() == 4, timeout=10000)
