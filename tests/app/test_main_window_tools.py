@@ -63,3 +63,24 @@ def test_the_planner_opens_from_the_tools_menu(window, qtbot):
     qtbot.addWidget(planner)
     assert isinstance(planner, PlannerWindow)
     assert planner.isVisible()
+
+
+def test_a_removed_point_comes_back_with_undo(window, qtbot):
+    session = window.session
+    session.new_project()
+    wait_idle(qtbot, window)
+    session.add_point("CP101")
+    wait_idle(qtbot, window)
+    (point,) = session.state.points.values()
+    session.remove_point(point.id)
+    wait_idle(qtbot, window)
+    assert not session.state.points
+    assert window.undo_action.isEnabled()
+    window.undo_action.trigger()
+    wait_idle(qtbot, window)
+    assert [p.name for p in session.state.points.values()] == ["CP101"]
+    assert "Undone: remove point" in window.message_label.text()
+    # The log keeps both: the removal and its undoing.
+    actions = [e.action for e in session.state.log]
+    assert "remove point" in actions
+    assert actions[-1].startswith("undo")
