@@ -183,6 +183,20 @@ class Session(QObject):
             on_cancel=lambda: self.busy.emit(False, ""),
         )
 
+    def _file_work(self, description: str, work, on_done, on_error=None) -> None:
+        """A long file operation on the I/O thread, announced as busy until it ends."""
+        self.busy.emit(True, description)
+
+        def done(result):
+            self.busy.emit(False, "")
+            on_done(result)
+
+        def fail(error):
+            self.busy.emit(False, "")
+            (on_error or self.failed.emit)(error)
+
+        self.io.submit(work, on_done=done, on_error=fail)
+
     # ================================================================== lifecycle
     def _start_recovery(self, project_path=None, name: str = "") -> RecoverySession:
         if self.recovery is not None:
@@ -207,7 +221,6 @@ class Session(QObject):
         path = pathlib.Path(path)
         self.close_project()
         recovery = None if read_only else self._start_recovery(path, path.stem)
-        self.busy.emit(True, f"Opening {path.name}…")
 
         def work():
             return open_project(
@@ -215,7 +228,6 @@ class Session(QObject):
             )
 
         def done(document: ProjectDocument):
-            self.busy.emit(False, "")
             self.document = document
             self.project = document.project
             self.read_only_reason = document.read_only_reason or ""
@@ -227,13 +239,12 @@ class Session(QObject):
                 on_done(document)
 
         def fail(error):
-            self.busy.emit(False, "")
             if recovery is not None:
                 recovery.close(discard=True)
                 self.recovery = None
             self.failed.emit(error)
 
-        self.io.submit(work, on_done=done, on_error=fail)
+        self._file_work(f"Opening {path.name}…", work, done, fail)
 
     def save(self, path=None, *, on_done=None) -> None:
         """Save (or save as ``path``): safely, on the I/O thread, from a snapshot."""
@@ -252,7 +263,6 @@ class Session(QObject):
             if path.suffix != PROJECT_SUFFIX:
                 path = path.with_suffix(PROJECT_SUFFIX)
         snapshot = project.snapshot()
-        self.busy.emit(True, "Saving…")
 
         def work():
             if self.document is None:
@@ -265,7 +275,6 @@ class Session(QObject):
 
         def done(result):
             document, saved = result
-            self.busy.emit(False, "")
             self.document = document
             if self.recovery is not None:
                 self.recovery.set_project(saved, project.state.metadata.project_name)
@@ -275,11 +284,7 @@ class Session(QObject):
             if on_done:
                 on_done(saved)
 
-        def fail(error):
-            self.busy.emit(False, "")
-            self.failed.emit(error)
-
-        self.io.submit(work, on_done=done, on_error=fail)
+        self._file_work("Saving…", work, done)
 
     def _autosave(self) -> None:
         if self.project is None or self.recovery is None or self.read_only:
@@ -337,10 +342,8 @@ class Session(QObject):
 
     def recover(self, candidate) -> None:
         self.close_project()
-        self.busy.emit(True, "Recovering…")
 
         def done(recovered):
-            self.busy.emit(False, "")
             recovery = self._start_recovery(name=recovered.project.state.metadata.project_name)
             self.project = recovered.project
             self.project.spool = recovery.spool
@@ -349,11 +352,7 @@ class Session(QObject):
             self.changed.emit("project")
             self.message.emit("good", "Recovered the unsaved work. Save it now.")
 
-        def fail(error):
-            self.busy.emit(False, "")
-            self.failed.emit(error)
-
-        self.io.submit(lambda: recover(candidate), on_done=done, on_error=fail)
+        self._file_work("Recovering…", lambda: recover(candidate), done)
 
     def discard_recovery(self, candidate) -> None:
         self.io.submit(lambda: discard(candidate), on_error=self.failed.emit)
@@ -555,7 +554,9 @@ class Session(QObject):
 
     # ================================================================== networks
     def add_network(self, problem, options: dict, calibration, label: str) -> None:
-        """Keep a network calibration solved in the network tool."""
+        """Keep a network calibration solved in the network tool. Raises at once when there
+        is nothing to keep it in (no project, or read-only), so the tool can say so."""
+        self._require_project()
         self._edit(
             "store network calibration",
             "project",

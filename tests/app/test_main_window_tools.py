@@ -1,11 +1,14 @@
 """The tools beside the workflow, opened from the main window: the network calibration
 window stores into the open project, the planner opens, review opens the saved file."""
 
+from types import SimpleNamespace
+
 import pytest
 
 from app.review import ReviewWindow
 from app.tools.network_tool import NetworkCalibrationWindow
 from app.tools.planner import PlannerWindow
+from core.errors import InputError
 from tests.app.main_window_fixtures import main_window, wait_idle  # noqa: F401 (a fixture)
 from tests.app.test_network_tool import checked, solved
 
@@ -84,3 +87,15 @@ def test_a_removed_point_comes_back_with_undo(window, qtbot):
     actions = [e.action for e in session.state.log]
     assert "remove point" in actions
     assert actions[-1].startswith("undo")
+
+
+def test_storing_a_network_after_the_project_closed_is_refused_at_once(window, qtbot):
+    window.session.new_project()
+    wait_idle(qtbot, window)
+    window.open_network_tool()
+    tool = window.tool_windows[-1]
+    qtbot.addWidget(tool)
+    window.session.close_project()
+    # The tool's store callback raises, so the tool can say "Not stored" instead of "Stored".
+    with pytest.raises(InputError, match="No project is open"):
+        tool.store_result(SimpleNamespace(problem=None, options={}, calibration=None, label="x"))
