@@ -49,14 +49,14 @@ def main() -> None:
     def start(angles, obs):
         """The start resect uses: 000's linear estimate, then fitted to the measured planes."""
         planes = rs._MeasuredPlanes(tx, x, angles, obs)
-        R0, T0 = rs._linear_initial(planes, obs.all(axis=1)[planes.receivers])
+        R0, T0 = rs._linear_initial(planes)
         return planes, R0, T0
 
     def fitted(planes, R0, T0):
         return rs._fit_planes_on_so3(planes, sig.ravel()[planes.rows], R0, T0)
 
     names = ("so3", "paper", "init", "fit", "refine", "refine_fd", "total_fd")
-    names += ("refine_linear", "refine_linear_fd", "total_linear_fd")
+    names += ("refine_linear", "refine_linear_fd", "total_linear_fd", "fit_and_refine")
     samples = {k: [] for k in names}
     for _ in range(CALLS):
         angles = simulate_angles(tx, array, pose, rng, sigma=SIGMA)
@@ -71,25 +71,27 @@ def main() -> None:
         R0, T0 = fitted(planes, R_lin, T_lin)
         samples["init"].append(init_us)
         samples["fit"].append(fit_us)
-        samples["refine"].append(
-            timed(lambda a=angles, o=obs, R=R0, T=T0: rs._refine_so3(tx, x, a, sig, o, R, T))
+        refine_us = timed(
+            lambda a=angles, p=planes, R=R0, T=T0: rs._refine_so3(tx, p, a, sig, R, T)
         )
+        samples["refine"].append(refine_us)
+        samples["fit_and_refine"].append(fit_us + refine_us)
         fd = timed(
-            lambda a=angles, o=obs, R=R0, T=T0: rs._refine_so3(
-                tx, x, a, sig, o, R, T, analytic=False
+            lambda a=angles, p=planes, R=R0, T=T0: rs._refine_so3(
+                tx, p, a, sig, R, T, analytic=False
             )
         )
         samples["refine_fd"].append(fd)
         samples["total_fd"].append(init_us + fit_us + fd)
         # From 000's linear estimate alone (the start on main), which takes LM several steps.
         samples["refine_linear"].append(
-            timed(lambda a=angles, o=obs, R=R_lin, T=T_lin: rs._refine_so3(tx, x, a, sig, o, R, T))
+            timed(lambda a=angles, p=planes, R=R_lin, T=T_lin: rs._refine_so3(tx, p, a, sig, R, T))
         )
         samples["total_linear_fd"].append(init_us)  # completed with the FD time below
         samples["refine_linear_fd"].append(
             timed(
-                lambda a=angles, o=obs, R=R_lin, T=T_lin: rs._refine_so3(
-                    tx, x, a, sig, o, R, T, analytic=False
+                lambda a=angles, p=planes, R=R_lin, T=T_lin: rs._refine_so3(
+                    tx, p, a, sig, R, T, analytic=False
                 )
             )
         )
@@ -137,18 +139,32 @@ def main() -> None:
     print(f"{'operation':66s} {'median µs':>10s} {'p95 µs':>10s}")
     for name, med, p95 in rows:
         print(f"{name:66s} {med:10.0f} {p95:10.0f}")
+    # From 000's linear initial estimate (the issue's "same initial estimate"): resect's
+    # refinement (plane fit, then least_squares with the analytic Jacobian) against
+    # least_squares with finite differences.
+    speedup_pipeline = stats("refine_linear_fd")[0] / stats("fit_and_refine")[0]
+    speedup_linear = stats("refine_linear_fd")[0] / stats("refine_linear")[0]
+    # The Jacobian alone: both least_squares runs from the fitted start, where LM needs one
+    # step and its fixed cost (~0.15 ms here) is a larger share.
     speedup_refine = stats("refine_fd")[0] / stats("refine")[0]
     speedup_total = stats("total_fd")[0] / stats("so3")[0]
-    speedup_linear = stats("refine_linear_fd")[0] / stats("refine_linear")[0]
-    # least_squares with finite differences from 000's linear estimate (the start main used
-    # and the issue names), against the whole of resect (which adds the plane fit).
+    # Finite differences from the linear estimate against the whole of resect, which also
+    # validates the input and computes covariance, condition and w-tests.
     speedup_total_linear = stats("total_linear_fd")[0] / stats("so3")[0]
     print()
-    print(f"finite-difference / analytic refinement (median):          {speedup_refine:5.1f}×")
-    print(f"the same from the linear estimate (median):                {speedup_linear:5.1f}×")
-    print(f"init + FD refinement / full resect with statistics (median): {speedup_total:5.1f}×")
-    ratio = speedup_total_linear
-    print(f"linear estimate + FD / full resect with statistics (median): {ratio:5.1f}×")
+    print("speed-ups, medians, from 000's linear initial estimate:")
+    for label, value in (
+        ("  FD least_squares / plane fit + analytic least_squares", speedup_pipeline),
+        ("  FD least_squares / analytic least_squares", speedup_linear),
+        ("  linear estimate + FD / the whole of resect", speedup_total_linear),
+    ):
+        print(f"{label:62s} {value:5.1f}×")
+    print("from the fitted start:")
+    for label, value in (
+        ("  FD least_squares / analytic least_squares", speedup_refine),
+        ("  start + FD / the whole of resect", speedup_total),
+    ):
+        print(f"{label:62s} {value:5.1f}×")
     print()
     print(f"{'accuracy over ' + str(TRIALS) + ' trials':40s} {'probe RMS mm':>12s} {'/ CRB':>8s}")
     print(f"{'Cramér–Rao bound':40s} {bound:12.4f} {1.0:8.3f}")
@@ -162,6 +178,7 @@ def main() -> None:
 
     out = {
         "latency_us": {name: {"median": med, "p95": p95} for name, med, p95 in rows},
+        "speedup_from_linear_pipeline": speedup_pipeline,
         "speedup_refine": speedup_refine,
         "speedup_total": speedup_total,
         "speedup_refine_from_linear": speedup_linear,

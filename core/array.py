@@ -125,7 +125,7 @@ class ReceiverArray:
 
     def geometry_ratios(self, mask=None) -> tuple[float, float]:
         """:func:`geometry_ratios` of all receivers (cached) or of those in ``mask``."""
-        if mask is None or np.all(mask):
+        if mask is None or np.count_nonzero(mask) == len(mask):
             return self._ratios
         return geometry_ratios(self.positions[mask])
 

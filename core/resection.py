@@ -21,23 +21,26 @@ perturbation in the tx frame (rad) and the translation part in mm.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Literal, NamedTuple
 
 import numpy as np
 from scipy import optimize
+from scipy.linalg import lapack
 
 from core.adjustment import critical_value
 from core.array import COPLANAR_RATIO, ReceiverArray
 from core.errors import ConvergenceError, GeometryError, InputError, TooFewObservationsError
 from core.rotations import (
+    det3,
     fit_similarity,
     project_to_rotation,
     rodrigues,
     rodrigues_with_jacobian,
     skew,
 )
-from core.transmitter import Transmitter, wrap_angle
+from core.transmitter import TWO_PI, Transmitter, wrap_angle
 
 #: Default a-priori standard deviation of one scan angle: 1e-5 rad ≈ 2″, what a 2 s average
 #: of a good transmitter gives (003 §6).
@@ -49,6 +52,7 @@ _UNREACHABLE_PENALTY = 1e6
 
 # [e_x]×, [e_y]×, [e_z]×: a left perturbation ε moves R by Σ_k ε_k [e_k]× R.
 _SO3_GENERATORS = skew(np.eye(3))
+_IDENTITY = np.eye(3)
 
 
 @dataclass(frozen=True, eq=False)
@@ -137,15 +141,20 @@ def _validate(tx: Transmitter, array: ReceiverArray, angles, sigma):
             f"Angles must have shape ({len(array)}, 2) — one (θ1, θ2) row per receiver of the "
             f"array; got {theta.shape}."
         )
-    if np.isinf(theta).any():
+    if np.count_nonzero(np.isinf(theta)):
         raise InputError("Scan angles contain infinity.", "Check the capture for corrupt events.")
     observed = ~np.isnan(theta)
-    sig = np.empty(theta.shape)
-    sig[...] = sigma
-    # NaN fails both comparisons; the sigma of an angle nobody observed is never used.
-    if not ((sig > 0.0) & (sig < np.inf) | ~observed).all():
-        raise InputError("Angle sigmas must be positive and finite.")
-    full = observed.all(axis=1)
+    if np.ndim(sigma) == 0:
+        if not 0.0 < float(sigma) < np.inf:
+            raise InputError("Angle sigmas must be positive and finite.")
+        sig = np.full(theta.shape, float(sigma))
+    else:
+        sig = np.empty(theta.shape)
+        sig[...] = sigma
+        # NaN fails both comparisons; the sigma of an angle nobody observed is never used.
+        if not ((sig > 0.0) & (sig < np.inf) | ~observed).all():
+            raise InputError("Angle sigmas must be positive and finite.")
+    full = observed[:, 0] & observed[:, 1]
     n_full = int(np.count_nonzero(full))
     if n_full < 3:
         raise TooFewObservationsError(
@@ -169,11 +178,14 @@ class _MeasuredPlanes:
     def __init__(self, tx: Transmitter, x: np.ndarray, theta: np.ndarray, observed: np.ndarray):
         self.rows = np.flatnonzero(observed)
         self.receivers = self.rows // 2
+        self.plane = self.rows % 2
         self.normals = tx.normals_at(theta).reshape(-1, 3)[self.rows]
-        self.offsets = tx.offsets[self.rows % 2]
+        self.offsets = tx.offsets[self.plane]
         self.positions = x[self.receivers]
+        self.design = np.empty((len(self.rows), 12))
         n_x = self.normals[:, :, None] * self.positions[:, None, :]  # n_i x_j ↔ r_ij
-        self.design = np.hstack([n_x.reshape(-1, 9), self.normals])
+        self.design[:, :9] = n_x.reshape(-1, 9)
+        self.design[:, 9:] = self.normals
 
     def distances(self, R: np.ndarray, T: np.ndarray) -> np.ndarray:
         """Point-to-plane distances e (M,) in mm of the receivers at the pose (R, T)."""
@@ -181,33 +193,45 @@ class _MeasuredPlanes:
 
 
 # ---------------------------------------------------------------------------- initial estimates
-# Columns of G that make up 000's U (r1..r6, t1..t3); r7..r9 form V (eq 14).
-_LINEAR_U = np.r_[0:6, 9:12]
+# G's columns reordered as 000's U (r1..r6, t1..t3) followed by V (r7..r9), eq 14.
+_LINEAR_ORDER = np.r_[0:6, 9:12, 6:9]
+_LINEAR_BLOCKS = np.ix_(_LINEAR_ORDER, _LINEAR_ORDER)
 
 
-def _linear_initial(planes: _MeasuredPlanes, full_rows: np.ndarray):
-    """000 eqs 14–20 on the planes of receivers with both angles (``full_rows`` of G).
+def _solve_positive_definite(N: np.ndarray, b: np.ndarray) -> np.ndarray | None:
+    """x of N x = b for a symmetric positive-definite N (normal equations), by Cholesky;
+    None when N is not positive definite (the system does not determine x). LAPACK is called
+    directly: at 6 × 6, numpy's wrapper costs five times the factorization."""
+    _, solution, info = lapack.dposv(N, b)
+    return solution if info == 0 else None
+
+
+def _linear_initial(planes: _MeasuredPlanes, full_rows: np.ndarray | None = None):
+    """000 eqs 14–20 on the planes of receivers with both angles (``full_rows`` of G; None
+    when every observed receiver saw both fans).
 
     Returns ``(R, T)``, or None when the eigenvalue problem of eq 18 does not single out a
     solution (the smallest eigenvalue of Q is not well separated from the next).
     """
-    G = planes.design[full_rows]
-    U = G[:, _LINEAR_U]
-    V = G[:, 6:9]
-    # 000 sets D = 0 for the initial value (d1 = 0 and d2 is an assembly error of ~0.1 mm).
-    try:
-        proj = np.linalg.solve(U.T @ U, U.T @ V)
-    except np.linalg.LinAlgError:
+    G = planes.design if full_rows is None else planes.design[full_rows]
+    # UᵀU, UᵀV and VᵀV are blocks of one normal matrix. 000 sets D = 0 for the initial
+    # value (d1 = 0 and d2 is an assembly error of ~0.1 mm).
+    N = (G.T @ G)[_LINEAR_BLOCKS]
+    proj = _solve_positive_definite(N[:9, :9], N[:9, 9:])
+    if proj is None:
         return None
-    Q = V.T @ (V - U @ proj)  # eq 19: VᵀV − VᵀU (UᵀU)⁻¹ UᵀV
-    evals, evecs = np.linalg.eigh(Q)
-    if not np.all(np.isfinite(evals)) or evals[1] <= 0 or evals[0] / evals[1] > 0.1:
+    Q = N[9:, 9:] - N[9:, :9] @ proj  # eq 19: VᵀV − VᵀU (UᵀU)⁻¹ UᵀV
+    evals, evecs, info = lapack.dsyev(Q)
+    if info != 0:
+        return None
+    smallest, next_smallest = float(evals[0]), float(evals[1])
+    if not (math.isfinite(smallest) and next_smallest > 0 and smallest <= 0.1 * next_smallest):
         return None
     J3 = evecs[:, 0]  # eq 18: eigenvector of the smallest eigenvalue
     J9 = -proj @ J3  # eq 20: r1..r6 and t1..t3
     R_raw = np.concatenate([J9[:6], J3]).reshape(3, 3)
     T = J9[6:]
-    if np.linalg.det(R_raw) < 0:  # the eigenvector's sign: the mirrored pose has det < 0
+    if det3(R_raw) < 0:  # the eigenvector's sign: the mirrored pose has det < 0
         R_raw, T = -R_raw, -T
     return project_to_rotation(R_raw), T
 
@@ -230,19 +254,21 @@ def _fit_planes_on_so3(planes: _MeasuredPlanes, sigma: np.ndarray, R, T, steps: 
     lever = n[:, 0] * P[:, 1] - n[:, 1] * P[:, 0]
     weights = 1.0 / (sigma * np.abs(lever))
     G = planes.design * weights[:, None]
+    G_rotation, G_translation = G[:, :9], G[:, 9:]
     d = planes.offsets * weights
-    e = G @ np.concatenate([R.ravel(), T]) + d
+    e = G_rotation @ R.ravel() + G_translation @ T + d
     cost = e @ e
+    A = np.empty((len(e), 6))
+    A[:, 3:] = G_translation
     for _ in range(steps):
         # ∂vec(R)/∂ε: the columns are vec([e_k]× R) (generators of so(3) times R).
-        A = np.hstack([G[:, :9] @ (_SO3_GENERATORS @ R).reshape(3, 9).T, G[:, 9:]])
-        try:
-            step = np.linalg.solve(A.T @ A, -(A.T @ e))
-        except np.linalg.LinAlgError:
+        A[:, :3] = G_rotation @ (_SO3_GENERATORS @ R).reshape(3, 9).T
+        step = _solve_positive_definite(A.T @ A, A.T @ e)
+        if step is None:
             break
-        R_try = rodrigues(step[:3]) @ R
-        T_try = T + step[3:]
-        e_try = G @ np.concatenate([R_try.ravel(), T_try]) + d
+        R_try = rodrigues(-step[:3]) @ R
+        T_try = T - step[3:]
+        e_try = G_rotation @ R_try.ravel() + G_translation @ T_try + d
         cost_try = e_try @ e_try
         if not cost_try < cost:
             break
@@ -357,17 +383,19 @@ class _Evaluation(NamedTuple):
 class _AngleModel:
     """Weighted angle residuals and their Jacobian for R = exp([δ]×) R0, params (δ, T).
 
-    ``least_squares`` asks for the residuals and then the Jacobian at the same point; both
-    come from one evaluation, cached on the parameter vector.
+    Only the observed angles are kept, as the rows of ``planes`` (the measured planes of the
+    same angles). ``least_squares`` asks for the residuals and then the Jacobian at the same
+    point; both come from one evaluation, cached on the parameter vector.
     """
 
-    def __init__(self, tx, x, theta, sigma, observed, R0):
-        self.tx = tx
-        self.x = x
-        self.theta = theta
-        self.inv_sigma = np.zeros(theta.shape)
-        self.inv_sigma[observed] = 1.0 / sigma[observed]
-        self.rows = np.flatnonzero(observed)
+    def __init__(self, tx, planes: _MeasuredPlanes, theta, sigma, R0):
+        self.rows = planes.rows
+        self.x = planes.positions
+        self.inv_sigma = 1.0 / sigma.ravel()[self.rows]
+        # wrap(θ − θ̂) = π − mod(π − θ + θ̂, 2π): the first part per solve, once.
+        self._pi_minus_theta = np.pi - theta.ravel()[self.rows]
+        # The residual is −θ̂/σ, so its gradient is ∂θ̂/∂P times −1/σ.
+        self.fans = tx.fan_rows(planes.plane, gradient_weights=-self.inv_sigma)
         self.R0 = R0
         self._cache_key = None
         self._cache = None
@@ -378,14 +406,20 @@ class _AngleModel:
             return self._cache
         R_delta, J_l = rodrigues_with_jacobian(p[:3])
         R = R_delta @ self.R0
-        r, J, unusable = linearize_poses(self.tx, self.x, self.theta, self.inv_sigma, R, p[3:])
-        r = r.ravel()[self.rows]
-        J = J.reshape(-1, 6)[self.rows]
-        unreachable = unusable.ravel()[self.rows]
-        if unreachable.any():
+        Rx = self.x @ R.T
+        predicted, J_T, reachable = self.fans.angles_with_gradient(Rx + p[3:], reduce=False)
+        r = self._weighted_residuals(predicted)
+        # dP = ε × Rx + dT, so ∂r/∂ε = Rx × ∂r/∂P.
+        J_eps = Rx.take(_CROSS_A, axis=1) * J_T.take(_CROSS_B, axis=1)
+        J_eps -= Rx.take(_CROSS_B, axis=1) * J_T.take(_CROSS_A, axis=1)
+        unreachable = ~reachable
+        if np.count_nonzero(unreachable):
             r[unreachable] = _UNREACHABLE_PENALTY
+            J_T[unreachable] = 0.0
+            J_eps[unreachable] = 0.0
+        J = np.concatenate([J_eps, J_T], axis=1)
         # The optimizer moves δ, and dε = J_l(δ) dδ.
-        J_delta = np.hstack([J[:, :3] @ J_l, J[:, 3:]])
+        J_delta = np.concatenate([J_eps @ J_l, J_T], axis=1)
         self._cache_key = key
         self._cache = _Evaluation(r, J, J_delta, R, unreachable)
         return self._cache
@@ -399,13 +433,23 @@ class _AngleModel:
     def residuals_alone(self, p):
         """The residuals without any Jacobian: what a finite-difference solver would call."""
         R = rodrigues(p[:3]) @ self.R0
-        predicted, _ = self.tx.angle_jacobian(self.x @ R.T + p[3:])
-        r = (wrap_angle(self.theta - predicted) * self.inv_sigma).ravel()[self.rows]
-        r[~np.isfinite(r)] = _UNREACHABLE_PENALTY
+        predicted, _, reachable = self.fans.angles_with_gradient(
+            self.x @ R.T + p[3:], reduce=False
+        )
+        r = self._weighted_residuals(predicted)
+        r[~reachable] = _UNREACHABLE_PENALTY
         return r
 
+    def _weighted_residuals(self, predicted):
+        return (np.pi - np.mod(self._pi_minus_theta + predicted, TWO_PI)) * self.inv_sigma
 
-def _refine_so3(tx, x, theta, sigma, observed, R0, T0, *, analytic=True, max_evaluations=200):
+
+# Component indices of a × b = a[A] * b[B] − a[B] * b[A], row by row.
+_CROSS_A = np.array([1, 2, 0])
+_CROSS_B = np.array([2, 0, 1])
+
+
+def _refine_so3(tx, planes, theta, sigma, R0, T0, *, analytic=True, max_evaluations=200):
     """Levenberg–Marquardt on (δ, T) from the initial pose (R0, T0).
 
     Returns ``(R, T, iterations, evaluation)``: the pose, the number of Jacobian evaluations,
@@ -413,7 +457,7 @@ def _refine_so3(tx, x, theta, sigma, observed, R0, T0, *, analytic=True, max_eva
     perturbation at R). ``analytic=False`` lets ``least_squares`` difference the residuals
     instead, for comparison.
     """
-    model = _AngleModel(tx, x, theta, sigma, observed, R0)
+    model = _AngleModel(tx, planes, theta, sigma, R0)
     p0 = np.concatenate([np.zeros(3), T0])
     sol = optimize.least_squares(
         model.residuals if analytic else model.residuals_alone,
@@ -428,7 +472,7 @@ def _refine_so3(tx, x, theta, sigma, observed, R0, T0, *, analytic=True, max_eva
         gtol=1e-6,
         max_nfev=max_evaluations,
     )
-    if sol.status <= 0 or not np.all(np.isfinite(sol.x)):
+    if sol.status <= 0 or np.count_nonzero(np.isfinite(sol.x)) < len(sol.x):
         raise ConvergenceError(
             f"The resection did not converge ({sol.message}).",
             "Capture the posture again; if it keeps failing, check the transmitter parameters.",
@@ -504,22 +548,30 @@ _SINGULAR_RATIO = 12 * np.finfo(float).eps
 def _inverse_normal_matrix(J: np.ndarray) -> tuple[np.ndarray | None, float]:
     """``((JᵀJ)⁻¹, condition number)`` of a weighted Jacobian, from one SVD.
 
+    See :func:`_normal_matrix_svd`; the inverse is None when J is singular: the observations
+    do not determine the pose.
+    """
+    inverse, condition, _ = _normal_matrix_svd(J)
+    return inverse, condition
+
+
+def _normal_matrix_svd(J: np.ndarray) -> tuple[np.ndarray | None, float, np.ndarray | None]:
+    """``((JᵀJ)⁻¹, condition number, leverages)`` of a weighted Jacobian J (M, n).
+
     The condition number is that of J with its columns scaled to unit length, so that it
-    does not depend on the units of rotation and translation. The SVD of that J gives
-    (JᵀJ)⁻¹ without forming JᵀJ, whose condition is the square of it. The inverse is None
-    when J is singular: the observations do not determine the pose.
+    does not depend on the units of rotation and translation. The SVD of that J = U S Vᵀ C
+    gives (JᵀJ)⁻¹ = W Wᵀ, W = C⁻¹ V S⁻¹, without forming JᵀJ, whose condition is the square
+    of it; and since J W = U, the leverages diag(J (JᵀJ)⁻¹ Jᵀ) (M,) are the squared row
+    lengths of U. All three are None / inf when J is singular.
     """
     column_norms = np.sqrt(np.einsum("ij,ij->j", J, J))
-    if not np.all(column_norms > 0):
-        return None, float("inf")
-    try:
-        _, s, Vt = np.linalg.svd(J / column_norms, full_matrices=False)
-    except np.linalg.LinAlgError:
-        return None, float("inf")
-    if not s[-1] > _SINGULAR_RATIO * s[0]:
-        return None, float("inf")
-    W = Vt.T / (s * column_norms[:, None])  # (JᵀJ)⁻¹ = W Wᵀ
-    return W @ W.T, float(s[0] / s[-1])
+    if np.count_nonzero(column_norms > 0) < len(column_norms):
+        return None, float("inf"), None
+    U, s, Vt, info = lapack.dgesdd(J / column_norms, full_matrices=0)
+    if info != 0 or not s[-1] > _SINGULAR_RATIO * s[0]:
+        return None, float("inf"), None
+    W = Vt.T / (s * column_norms[:, None])
+    return W @ W.T, float(s[0] / s[-1]), np.einsum("ij,ij->i", U, U)
 
 
 # ---------------------------------------------------------------------------- public API
@@ -602,9 +654,11 @@ def _resect_once(
             "Turn the array so that receivers off that line are visible.",
         )
     planes = _MeasuredPlanes(tx, x, theta, observed)
-    spread_enough = np.count_nonzero(full) >= 6 and coplanar >= COPLANAR_RATIO
+    n_full = np.count_nonzero(full)
+    spread_enough = n_full >= 6 and coplanar >= COPLANAR_RATIO
     if options.initial in ("auto", "linear") and spread_enough:
-        linear = _linear_initial(planes, full[planes.receivers])
+        every_row_full = 2 * n_full == len(planes.rows)
+        linear = _linear_initial(planes, None if every_row_full else full[planes.receivers])
         if linear is not None:
             R0, T0 = linear
             initial_method = "linear"
@@ -628,10 +682,10 @@ def _resect_once(
     n_params = 6
     if options.method == "so3":
         R, T, iterations, solution = _refine_so3(
-            tx, x, theta, sig, observed, R0, T0, max_evaluations=options.max_evaluations
+            tx, planes, theta, sig, R0, T0, max_evaluations=options.max_evaluations
         )
         r, J = solution.residuals, solution.jacobian
-        cov_apriori, condition_number = _inverse_normal_matrix(J)
+        cov_apriori, condition_number, leverages = _normal_matrix_svd(J)
         if cov_apriori is None:
             raise GeometryError(
                 "The observations do not determine the array's pose (singular normal matrix).",
@@ -644,12 +698,13 @@ def _resect_once(
             planes, R0, T0, options.penalty, options.max_evaluations
         )
         cov_apriori, distances, sigma_e = _paper_covariance(tx, x, sig, planes, R, T, A)
-        model = _AngleModel(tx, x, theta, sig, observed, project_to_rotation(R))
+        model = _AngleModel(tx, planes, theta, sig, project_to_rotation(R))
         solution = model.evaluate(np.concatenate([np.zeros(3), T]))
         r, J = solution.residuals, solution.jacobian
-        _, condition_number = _inverse_normal_matrix(J)
+        _, condition_number, _ = _normal_matrix_svd(J)
+        leverages = np.einsum("ij,ij->i", J @ cov_apriori, J)
         chi2 = float(np.sum((distances / sigma_e) ** 2))
-    if solution.unreachable.any():
+    if np.count_nonzero(solution.unreachable):
         raise ConvergenceError(
             "The solved pose puts a receiver where the fans cannot reach it; the solution is "
             "not trustworthy.",
@@ -668,7 +723,7 @@ def _resect_once(
 
     # Baarda's w-test with the a-priori sigma: w = v / (σ √q_vv), Q_vv = I − J N⁻¹ Jᵀ.
     # Observations without redundancy (q_vv ≈ 0) cannot be tested and get w = 0.
-    q_vv = 1.0 - np.sum((J @ cov_apriori) * J, axis=1)
+    q_vv = 1.0 - leverages
     testable = q_vv > 1e-6
     w = np.zeros(n_obs)
     w[testable] = r[testable] / np.sqrt(q_vv[testable])
@@ -691,7 +746,7 @@ def _resect_once(
         residuals_mm=residuals_mm,
         normalized_residuals=normalized,
         gross_errors=gross,
-        used=observed.any(axis=1),
+        used=observed[:, 0] | observed[:, 1],
         sigma=sig,
         variance_factor=variance_factor,
         redundancy=redundancy,
@@ -699,7 +754,7 @@ def _resect_once(
         condition_number=condition_number,
         method=options.method,
         initial_method=initial_method,
-        orthonormality_error=float(np.linalg.norm(R.T @ R - np.eye(3))),
+        orthonormality_error=float(np.sqrt(np.square(R.T @ R - _IDENTITY).sum())),
         critical_value=critical,
         notes=tuple(notes),
     )

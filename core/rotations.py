@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from scipy.linalg import lapack
 from scipy.spatial.transform import Rotation
 
 from core.errors import GeometryError
@@ -56,25 +57,49 @@ def left_jacobian(rotvec: np.ndarray) -> np.ndarray:
 
 
 def project_to_rotation(M: np.ndarray) -> np.ndarray:
-    """Nearest proper rotation (Frobenius norm) to matrices ``M`` (..., 3, 3), via the SVD."""
-    U, _, Vt = np.linalg.svd(np.asarray(M, dtype=float))
+    """Nearest proper rotation (Frobenius norm) to matrices ``M`` (..., 3, 3), via the SVD.
+
+    Where the nearest orthogonal matrix is a reflection, the weakest axis is flipped.
+    """
+    M = np.asarray(M, dtype=float)
+    if M.ndim == 2:  # the solvers' case: LAPACK directly, without numpy's wrapper
+        U, _, Vt, info = lapack.dgesdd(M)
+        if info != 0:
+            raise np.linalg.LinAlgError("SVD did not converge")
+        R = U @ Vt
+        if det3(R) < 0:
+            U[:, 2] *= -1.0
+            R = U @ Vt
+        return R
+    U, _, Vt = np.linalg.svd(M)
     R = U @ Vt
     flip = np.linalg.det(R) < 0
-    if np.any(flip):  # the nearest orthogonal matrix is a reflection: flip the weakest axis
+    if np.any(flip):
         U = U.copy()
         U[..., :, 2] *= np.where(flip, -1.0, 1.0)[..., None]
         R = U @ Vt
     return R
 
 
+def det3(M: np.ndarray) -> float:
+    """Determinant of one 3 × 3 matrix, written out (a fraction of ``np.linalg.det``'s cost
+    in the solvers' inner loops)."""
+    (a, b, c), (d, e, f), (g, h, i) = M.tolist()
+    return a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
+
+
 def rodrigues(rotvec: np.ndarray) -> np.ndarray:
-    """Rotation matrix of one rotation vector (3,), written out: the solvers call it in their
-    inner loop, where :class:`Rotation`'s per-call overhead would dominate."""
-    angle = float(np.sqrt(rotvec @ rotvec))
-    K = skew(rotvec)
-    if angle < 1e-8:
-        return np.eye(3) + K + 0.5 * K @ K
-    return np.eye(3) + (np.sin(angle) / angle) * K + ((1.0 - np.cos(angle)) / angle**2) * K @ K
+    """Rotation matrix of one rotation vector (3,), written out with scalar ``math``: the
+    solvers call it in their inner loop, where :class:`Rotation`'s per-call overhead would
+    dominate."""
+    x, y, z = float(rotvec[0]), float(rotvec[1]), float(rotvec[2])
+    theta2 = x * x + y * y + z * z
+    K = _skew3(x, y, z)
+    K2 = K @ K
+    if theta2 < 1e-16:
+        return _IDENTITY + K + 0.5 * K2
+    angle = math.sqrt(theta2)
+    return _IDENTITY + (math.sin(angle) / angle) * K + ((1.0 - math.cos(angle)) / theta2) * K2
 
 
 def _skew3(x: float, y: float, z: float) -> np.ndarray:

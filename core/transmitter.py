@@ -435,6 +435,11 @@ class Transmitter:
         out[..., 2] = self._abc[2] * k
         return theta, out
 
+    def fan_rows(self, plane, gradient_weights=None) -> FanRows:
+        """The fans for a fixed list of rows, one plane each (``plane`` (M,) of 0 and 1): the
+        model of one solve's observed angles, with the per-plane constants gathered once."""
+        return FanRows(self, np.asarray(plane, dtype=np.intp), gradient_weights)
+
     def plane_residuals(self, points_tx, angles) -> np.ndarray:
         """Signed point-to-plane distances (mm) of points from the planes at the given angles.
 
@@ -555,3 +560,61 @@ class Transmitter:
             f"Transmitter(normals={n}, offsets={self.offsets.tolist()}, "
             f"rotation_sign={self.rotation_sign}{', name=' + repr(self.name) if self.name else ''})"
         )
+
+
+class FanRows:
+    """Scan angles and their gradients for rows that each pair one point with one plane.
+
+    The same model as :meth:`Transmitter.angle_jacobian`, on flat (M,) rows instead of
+    (N, 2) pairs: a solver that keeps only the observed angles evaluates it several times
+    per solve, and at a dozen rows the cost is the number of numpy calls, not the data.
+    ``gradient_weights`` (M,) scale each row's gradient (e.g. −1/σ for weighted residuals).
+    """
+
+    def __init__(self, tx: Transmitter, plane: np.ndarray, gradient_weights=None):
+        self.plane = plane
+        self._sign = tx.rotation_sign
+        self._c = tx._abc[2][plane]
+        self._d = tx.offsets[plane]
+        self._h2 = tx._horizontal2[plane]
+        self._azimuth = tx._azimuth[plane]
+        weights = 1.0 if gradient_weights is None else np.asarray(gradient_weights, dtype=float)
+        self._gradient_scale = -self._sign * weights
+
+    def angles_with_gradient(self, points: np.ndarray, *, reduce: bool = True):
+        """``(theta, gradient, reachable)`` for points (M, 3), row m swept by its plane.
+
+        theta (M,) in [0, 2π) — or, with ``reduce=False``, the same angle up to a whole
+        number of turns, for a caller that wraps differences anyway; gradient (M, 3) is
+        ∂θ/∂P times the row's weight. Both are NaN where the point is beyond the fan's
+        elevation limit, at it, or on the axis (``reachable`` False).
+        """
+        X, Y, Z = points[:, 0], points[:, 1], points[:, 2]
+        r2 = X * X + Y * Y
+        C = self._c * Z + self._d
+        g2 = self._h2 * r2 - C * C
+        # g² > 0 implies r² > 0; at the fan's limit (g = 0) the gradient is infinite.
+        reachable = g2 > 0.0
+        if np.count_nonzero(reachable) == len(reachable):
+            return (*self._angles(X, Y, C, r2, np.sqrt(g2), reduce), reachable)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            g = np.sqrt(np.where(reachable, g2, np.nan))
+            theta, gradient = self._angles(X, Y, C, r2, g, reduce)
+        return theta, gradient, reachable
+
+    def _angles(self, X, Y, C, r2, g, reduce):
+        # θ = s (α_P − atan2(g, −C) − α_j), see Transmitter._sweep.
+        if self._sign > 0:
+            theta = np.arctan2(Y, X) - np.arctan2(g, -C) - self._azimuth
+        else:
+            theta = np.arctan2(g, -C) + self._azimuth - np.arctan2(Y, X)
+        if reduce:
+            theta = np.mod(theta, TWO_PI)
+        # See angle_jacobian: ∂θ/∂P = −s n(θ)/g with n(θ) written from P itself.
+        k = self._gradient_scale / g
+        k_r2 = k / r2
+        gradient = np.empty((len(g), 3))
+        gradient[:, 0] = (g * Y - C * X) * k_r2
+        gradient[:, 1] = (C * Y + g * X) * -k_r2
+        gradient[:, 2] = self._c * k
+        return theta, gradient

@@ -295,9 +295,8 @@ def test_residuals_for_finite_differences_are_the_model_residuals(scene):
     angles = simulate_angles(tx, array, poses[0], rng, sigma=SIGMA)
     angles[3, 0] = np.nan
     observed = np.isfinite(angles)
-    model = _AngleModel(
-        tx, array.positions, angles, np.full(angles.shape, SIGMA), observed, poses[0].rotation
-    )
+    planes = _MeasuredPlanes(tx, array.positions, angles, observed)
+    model = _AngleModel(tx, planes, angles, np.full(angles.shape, SIGMA), poses[0].rotation)
     for p in [np.concatenate([1e-3 * rng.normal(size=3), poses[0].translation]) for _ in range(5)]:
         np.testing.assert_array_equal(model.residuals_alone(p), model.evaluate(p).residuals)
     # A pose that puts receivers beyond the fans gets the same penalty in both.

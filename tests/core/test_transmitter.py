@@ -328,6 +328,40 @@ def test_forward_model_and_its_jacobian_agree_with_the_textbook_root(
         np.testing.assert_allclose(J[:, j], -sign * n / g[:, None], rtol=1e-9, atol=1e-15)
 
 
+@settings(max_examples=50, deadline=None)
+@given(
+    phi1=st.floats(-70, 70).filter(lambda v: abs(v) > 5),
+    phi2=st.floats(-70, 70).filter(lambda v: abs(v) > 5),
+    theta_off=st.floats(-179, 179),
+    sign=st.sampled_from([1, -1]),
+    seed=st.integers(0, 2**32 - 1),
+)
+def test_fan_rows_are_the_angle_model_row_by_row(phi1, phi2, theta_off, sign, seed):
+    assume(abs(phi1 - phi2) > 2 or abs(theta_off) > 2)
+    tx = Transmitter.from_inclinations(
+        phi1 * DEG, phi2 * DEG, theta_off * DEG, 0.3, rotation_sign=sign
+    )
+    rng = np.random.default_rng(seed)
+    P = random_points(rng, 20, tx, max_elevation_deg=4.0)
+    P[3] = [0.0, 0.0, 5000.0]  # on the axis: no fan sweeps it
+    theta, J = tx.angle_jacobian(P)
+    point = rng.integers(0, len(P), 30)
+    point[0] = 3
+    plane = rng.integers(0, 2, 30)
+    weights = rng.uniform(-2.0, 2.0, 30)
+    fans = tx.fan_rows(plane, gradient_weights=weights)
+    rows_theta, rows_gradient, reachable = fans.angles_with_gradient(P[point])
+    np.testing.assert_array_equal(reachable, np.isfinite(theta[point, plane]))
+    assert not reachable[0]
+    np.testing.assert_allclose(rows_theta, theta[point, plane], rtol=1e-13, atol=1e-13)
+    np.testing.assert_allclose(
+        rows_gradient, weights[:, None] * J[point, plane], rtol=1e-12, atol=1e-18
+    )
+    # Unreduced angles differ from the reduced ones by whole turns only.
+    turns, _, _ = fans.angles_with_gradient(P[point], reduce=False)
+    np.testing.assert_allclose(wrap_angle(turns - rows_theta)[reachable], 0.0, atol=1e-12)
+
+
 def test_unreachable_points_raise_a_clear_error():
     tx = seed000_transmitter()  # fan 1 reaches ±25.6°
     above = np.array([[1000.0, 0.0, 1000.0]])  # 45° up
