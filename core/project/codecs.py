@@ -263,28 +263,9 @@ class Writer:
     file: h5py.File
     registry: Registry = REGISTRY
     options: WriteOptions = field(default_factory=WriteOptions)
-    #: Raw-event blocks written, {block_id: dataset path}; filled by the raw-events writer.
-    blocks: dict = field(default_factory=dict)
-    #: "embed": raw events become datasets of this file (a project); "reference": events
-    #: already on disk elsewhere are referred to (an autosave, next to its spool).
-    events_mode: str = "embed"
-    #: CRC-32 of each event block streamed (not copied) into this file, for verification.
-    checksums: dict = field(default_factory=dict)
-    #: Files that raw events are copied from, opened once per save.
-    sources: dict = field(default_factory=dict)
-
-    def open_source(self, path: str) -> h5py.File:
-        source = self.sources.get(path)
-        if source is None:
-            # locking=False: we never write these files in place (see core.project.store).
-            source = h5py.File(path, "r", locking=False)
-            self.sources[path] = source
-        return source
-
-    def close_sources(self) -> None:
-        for source in self.sources.values():
-            source.close()
-        self.sources.clear()
+    #: Where raw-event blocks go: a :class:`core.project.rawevents.BlockWriter`, set by the
+    #: save (the codec itself knows nothing of raw events).
+    raw_events: object = None
 
     def group(self, parent: h5py.Group, name: str) -> h5py.Group:
         # No creation-order tracking: order lives in the tags (dict keys, tuple positions),

@@ -26,8 +26,16 @@ import numpy as np
 from core.capture.events import SWEEP_EVENT_DTYPE, EventBlock
 from core.errors import InputError
 from core.project import spool as spool_file
-from core.project.codecs import H5_READ_ERRORS, DecodeError, Reader, Writer, is_scalar, register
-from core.project.errors import CorruptProjectError, ProjectFileError
+from core.project.chunks import ChunkFilters, ParallelEncoder
+from core.project.codecs import (
+    H5_READ_ERRORS,
+    DecodeError,
+    Reader,
+    Writer,
+    is_scalar,
+    register,
+)
+from core.project.errors import CorruptProjectError, Problem, ProjectFileError
 
 EVENTS_GROUP = "events"
 TYPE_NAME = "fieldcal.RawEvents"
@@ -169,6 +177,216 @@ def _file_chunks(loc: InFile, size: int | None, count: int) -> Iterator[np.ndarr
 
 
 # ---------------------------------------------------------------------------- storage
+@dataclass(frozen=True)
+class WrittenChunk:
+    """A chunk this save wrote itself, and the checksums that verify it."""
+
+    offset: int  # its first row
+    crc: int  # CRC-32 of the stored (filtered) bytes; 0 when HDF5 filtered it
+    source_crc: int  # CRC-32 of its rows as they came from memory or the spool
+
+
+class BlockWriter:
+    """The raw-event blocks of one save: ``/events/<block id>`` datasets and their links.
+
+    :meth:`begin` creates the dataset of every block that is new to the file (from memory
+    or the spool) and starts encoding its chunks in worker threads (:mod:`core.project.
+    chunks`) while the records are written; :meth:`finish` then writes the encoded chunks.
+    Blocks already in a project file are copied with ``H5Ocopy`` (their compressed chunks
+    and checksums move as they are). In an autosave (``mode="reference"``) blocks already on
+    disk are referred to instead. :meth:`verify` checks the blocks in the file read back.
+    """
+
+    def __init__(self, writer: Writer, mode: str = "embed"):
+        if mode not in ("embed", "reference"):
+            raise ValueError(f"unknown raw-events mode {mode!r}")
+        self.writer = writer
+        self.file = writer.file
+        self.mode = mode
+        #: Blocks in the file: block id → dataset path, or None for a reference.
+        self.blocks: dict[str, str | None] = {}
+        #: Blocks written from memory or the spool: block id → their chunks.
+        self.written: dict[str, list[WrittenChunk]] = {}
+        self._encoded: set[str] = set()  # written by write_direct_chunk, not by HDF5
+        self._pending: list[tuple[RawEvents, h5py.h5d.DatasetID, ChunkFilters | None]] = []
+        self._sources: dict[str, h5py.File] = {}
+        self._encoder: ParallelEncoder | None = None
+
+    # ------------------------------------------------------------ writing
+    def begin(self, blocks) -> None:
+        """Make the datasets of ``blocks`` (those not referred to) and start encoding."""
+        jobs = []
+        for raw in blocks:
+            if raw.block_id in self.blocks or self._refers(raw):
+                continue
+            filters = self._embed(raw)
+            if filters is not None:
+                rows = filters.chunk_bytes // SWEEP_EVENT_DTYPE.itemsize
+                jobs.append((raw.block_id, filters, _pieces(raw, rows)))
+        if jobs:
+            self._encoder = ParallelEncoder()
+            self._encoder.feed(jobs)
+
+    def link(self, parent: h5py.Group, name: str, raw: RawEvents) -> None:
+        """``parent[name]``: a hard link to the block's dataset, or a reference to it."""
+        if self._refers(raw):
+            self._write_reference(parent, name, raw)
+            return
+        if raw.block_id not in self.blocks:
+            self._embed(raw)
+        parent[name] = self.file[self.blocks[raw.block_id]]
+
+    def finish(self) -> None:
+        """Write every new block's chunks (waiting for their encoding as needed)."""
+        for raw, dsid, filters in self._pending:
+            chunks = []
+            if filters is None:  # a pipeline HDF5 must run itself (lzf)
+                rows = dsid.get_create_plist().get_chunk()[0] if raw.count else 1
+                for start, piece in _numbered(_pieces(raw, rows), rows):
+                    self.writer.write_rows(dsid, start, piece.view(SWEEP_EVENT_DTYPE))
+                    chunks.append(WrittenChunk(start, 0, zlib.crc32(piece)))
+            else:
+                rows = filters.chunk_bytes // SWEEP_EVENT_DTYPE.itemsize
+                for index, chunk in enumerate(self._encoder.chunks(raw.block_id)):
+                    dsid.write_direct_chunk((index * rows,), chunk.data)
+                    chunks.append(WrittenChunk(index * rows, chunk.crc, chunk.source_crc))
+                self._encoded.add(raw.block_id)
+            self.written[raw.block_id] = chunks
+        self._pending.clear()
+
+    def close(self) -> None:
+        """Stop the encoding threads and close the files blocks were copied from."""
+        if self._encoder is not None:
+            self._encoder.close()
+            self._encoder = None
+        for source in self._sources.values():
+            source.close()
+        self._sources.clear()
+
+    def _refers(self, raw: RawEvents) -> bool:
+        return self.mode == "reference" and not isinstance(raw.location, InMemory)
+
+    def _embed(self, raw: RawEvents) -> ChunkFilters | None:
+        group = self.file.require_group(EVENTS_GROUP)
+        loc = raw.location
+        filters = None
+        if isinstance(loc, InFile) and raw.count:
+            source = self._source(loc.path)
+            # H5Ocopy moves the compressed chunks as they are: no decompression, no
+            # re-encoding, and their Fletcher-32 checksums travel with them.
+            source.copy(source[loc.dataset], group, raw.block_id)
+            dataset = group[raw.block_id]
+            if dataset.shape != (raw.count,):
+                raise ProjectFileError(
+                    loc.path, f"Block {raw.block_id} in {loc.path} has {dataset.shape} events."
+                )
+        else:
+            rows = self.writer.options.event_chunk
+            dsid = self.writer.chunked_dataset(
+                group, raw.block_id, SWEEP_EVENT_DTYPE, raw.count, rows
+            )
+            dataset = h5py.Dataset(dsid)
+            if raw.count:
+                filters = ChunkFilters.of(dsid)
+            self._pending.append((raw, dsid, filters))
+        _event_tag(self.writer, dataset, raw)
+        self.blocks[raw.block_id] = dataset.name
+        return filters
+
+    def _source(self, path: str) -> h5py.File:
+        source = self._sources.get(path)
+        if source is None:
+            # locking=False: we never write these files in place (see core.project.store).
+            source = h5py.File(path, "r", locking=False)
+            self._sources[path] = source
+        return source
+
+    def _write_reference(self, parent, name: str, raw: RawEvents) -> None:
+        group = self.writer.group(parent, name)
+        loc = raw.location
+        if isinstance(loc, InSpool):
+            group.create_dataset("segments", data=np.asarray(loc.segments, dtype=np.int64))
+            where = {"location_kind": "spool", "location_path": loc.path}
+        else:
+            where = {
+                "location_kind": "file",
+                "location_path": loc.path,
+                "location_dataset": loc.dataset,
+            }
+        _event_tag(self.writer, group, raw, count=raw.count, **where)
+        self.blocks.setdefault(raw.block_id, None)
+
+    # ------------------------------------------------------------ verifying
+    def verify(self, file: h5py.File, counts: Mapping[str, int], level: str) -> list[Problem]:
+        """Check the blocks in ``file`` (this save's file, reopened from the disk).
+
+        Every block: its event count. ``level`` "new" and "full": every chunk this save
+        encoded is read back as stored and compared with the CRC-32 of what was written —
+        the bytes were checked to decompress to the events before they were written, so
+        equal bytes are equal events —, and a block that HDF5 filtered itself is decoded
+        and compared with the events it came from. "full" also decodes every block through
+        HDF5's filters (checking every Fletcher-32), copied blocks included.
+        """
+        problems = []
+        for block_id, where in self.blocks.items():
+            if where is None:
+                continue
+            dataset = file[where]
+            if dataset.shape != (counts[block_id],):
+                problems.append(
+                    Problem(where, f"holds {dataset.shape} events, not {counts[block_id]}")
+                )
+                continue
+            chunks = self.written.get(block_id)
+            if chunks is None:
+                if level == "full":
+                    problems += _decode_problems(dataset, None)
+                continue
+            encoded = block_id in self._encoded
+            if encoded and level in ("new", "full"):
+                for chunk in chunks:
+                    mask, stored = dataset.id.read_direct_chunk((chunk.offset,))
+                    if mask != 0 or zlib.crc32(stored) != chunk.crc:
+                        problems.append(Problem(where, "raw events read back differ"))
+                        break
+            if level == "full" or (level == "new" and not encoded):
+                problems += _decode_problems(dataset, chunks)
+        return problems
+
+
+def _decode_problems(dataset: h5py.Dataset, chunks: list[WrittenChunk] | None) -> list[Problem]:
+    """Read a block through HDF5's filters (which check each chunk's Fletcher-32) and, when
+    the rows it came from are known, compare them."""
+    count = dataset.shape[0]
+    step = dataset.chunks[0] if dataset.chunks else max(count, 1)
+    for index, start in enumerate(range(0, count, step)):
+        rows = dataset[start : start + step]
+        if chunks is not None and zlib.crc32(rows) != chunks[index].source_crc:
+            return [Problem(dataset.name, "raw events read back differ")]
+    return []
+
+
+def _pieces(raw: RawEvents, rows: int) -> Iterator[np.ndarray]:
+    """The block's events as one chunk's rows at a time (bytes), checked against its count."""
+    seen = 0
+    for piece in raw.chunks(rows):
+        if seen % rows or seen + len(piece) > raw.count:
+            raise ProjectFileError(
+                raw._path(), f"Block {raw.block_id} holds more events than counted."
+            )
+        seen += len(piece)
+        yield np.ascontiguousarray(piece, dtype=SWEEP_EVENT_DTYPE).view(np.uint8)
+    if seen != raw.count:
+        raise ProjectFileError(
+            raw._path(), f"Block {raw.block_id} holds {seen} events, not {raw.count}."
+        )
+
+
+def _numbered(pieces: Iterator[np.ndarray], rows: int) -> Iterator[tuple[int, np.ndarray]]:
+    for index, piece in enumerate(pieces):
+        yield index * rows, piece
+
+
 def _event_tag(writer: Writer, target, raw: RawEvents, **extra) -> None:
     fields = {
         "block_id": raw.block_id,
@@ -182,70 +400,10 @@ def _event_tag(writer: Writer, target, raw: RawEvents, **extra) -> None:
 
 def write_raw_events(writer: Writer, parent: h5py.Group, name: str, raw: RawEvents) -> None:
     """Embed the block as ``/events/<id>`` and link it from ``parent[name]`` — or, in an
-    autosave (``events_mode="reference"``), refer to where it already is on disk."""
-    if writer.events_mode == "reference" and not isinstance(raw.location, InMemory):
-        _write_reference(writer, parent, name, raw)
-        return
-    dataset_path = writer.blocks.get(raw.block_id)
-    if dataset_path is None:
-        dataset = _embed(writer, raw)
-        writer.blocks[raw.block_id] = dataset.name
-    else:
-        dataset = writer.file[dataset_path]
-    parent[name] = dataset  # a hard link: the posture's own "events"
-
-
-def _embed(writer: Writer, raw: RawEvents) -> h5py.Dataset:
-    group = writer.file.require_group(EVENTS_GROUP)
-    loc = raw.location
-    if isinstance(loc, InFile) and raw.count:
-        source = writer.open_source(loc.path)
-        # H5Ocopy moves the compressed chunks as they are: no decompression, no re-encoding,
-        # and their Fletcher-32 checksums travel with them.
-        source.copy(source[loc.dataset], group, raw.block_id)
-        dataset = group[raw.block_id]
-        if dataset.shape != (raw.count,):
-            raise ProjectFileError(
-                loc.path, f"Block {raw.block_id} in {loc.path} has {dataset.shape} events."
-            )
-    else:
-        rows = writer.options.event_chunk
-        dsid = writer.chunked_dataset(group, raw.block_id, SWEEP_EVENT_DTYPE, raw.count, rows)
-        dataset = h5py.Dataset(dsid)
-        start = 0
-        for piece in raw.chunks(rows):
-            if start + len(piece) > raw.count:
-                raise ProjectFileError(
-                    None, f"Block {raw.block_id} holds more events than counted."
-                )
-            writer.write_rows(dsid, start, piece)
-            writer.checksums[raw.block_id] = zlib.crc32(
-                piece.tobytes(), writer.checksums.get(raw.block_id, 0)
-            )
-            start += len(piece)
-        writer.checksums.setdefault(raw.block_id, 0)
-        if start != raw.count:
-            raise ProjectFileError(
-                raw._path(), f"Block {raw.block_id} holds {start} events, not {raw.count}."
-            )
-    _event_tag(writer, dataset, raw)
-    return dataset
-
-
-def _write_reference(writer: Writer, parent, name: str, raw: RawEvents) -> None:
-    group = writer.group(parent, name)
-    loc = raw.location
-    if isinstance(loc, InSpool):
-        group.create_dataset("segments", data=np.asarray(loc.segments, dtype=np.int64))
-        where = {"location_kind": "spool", "location_path": loc.path}
-    else:
-        where = {
-            "location_kind": "file",
-            "location_path": loc.path,
-            "location_dataset": loc.dataset,
-        }
-    _event_tag(writer, group, raw, count=raw.count, **where)
-    writer.blocks.setdefault(raw.block_id, None)
+    autosave, refer to where it already is on disk (see :class:`BlockWriter`)."""
+    if not isinstance(writer.raw_events, BlockWriter):
+        raise TypeError("raw events are written by a project save (core.project.store)")
+    writer.raw_events.link(parent, name, raw)
 
 
 _EVENTS_TYPE = h5py.h5t.py_create(SWEEP_EVENT_DTYPE)

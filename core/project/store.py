@@ -28,13 +28,13 @@ import socket
 import sys
 import time
 import uuid
-import zlib
 from dataclasses import dataclass
 from pathlib import Path
 
 import h5py
 
 from core.project import model, schema
+from core.project.chunks import ChunkEncodingError
 from core.project.codecs import H5_READ_ERRORS, Reader, WriteOptions, Writer
 from core.project.errors import (
     CorruptProjectError,
@@ -47,7 +47,7 @@ from core.project.errors import (
     ReadOnlyProjectError,
 )
 from core.project.lock import ProjectLock, pid_alive
-from core.project.rawevents import EVENTS_GROUP, InFile
+from core.project.rawevents import EVENTS_GROUP, BlockWriter, InFile
 
 PROJECT_SUFFIX = ".fieldcal"
 BACKUP_SUFFIX = ".bak"
@@ -131,16 +131,20 @@ def write_project_file(
     remove_stale_temporaries(path)
     started = time.perf_counter()
     temp = temporary_name(path)
-    writer = None
     try:
         with h5py.File(temp, "x", libver=schema.LIBVER, locking=False) as f:
-            writer = Writer(f, options=options or WriteOptions(), events_mode=events_mode)
+            writer = Writer(f, options=options or WriteOptions())
+            events = writer.raw_events = BlockWriter(writer, events_mode)
             try:
+                # The new raw events are encoded in worker threads while the records are
+                # written, then their chunks go in.
+                events.begin(state.raw_event_blocks().values())
                 schema.write_state(writer, state, role, model.utc_now())
+                events.finish()
             finally:
-                writer.close_sources()
+                events.close()
         _fsync_path(temp)
-        _verify(temp, state, writer, verify, role)
+        _verify(temp, state, events, verify)
         kept = None
         if backup is not None and path.exists():
             _keep_backup(path, Path(backup))
@@ -152,11 +156,19 @@ def write_project_file(
             temp.unlink()
         if isinstance(error, OSError):
             raise _save_error(path, error) from error
+        if isinstance(error, ChunkEncodingError):
+            raise ProjectSaveError(
+                path,
+                f"{path.name} could not be saved: compressed raw events did not check out "
+                "before writing (a fault of the computer's memory). The file on disk is "
+                "unchanged.",
+                "Save again; if it happens again, restart the computer.",
+            ) from error
         raise
     return SaveReport(
         path,
         state.revision,
-        frozenset(b for b, where in writer.blocks.items() if where is not None),
+        frozenset(b for b, where in events.blocks.items() if where is not None),
         kept,
         path.stat().st_size,
         state.event_count,
@@ -165,7 +177,7 @@ def write_project_file(
     )
 
 
-def _verify(temp: Path, state: model.ProjectState, writer, level: str, role: str) -> None:
+def _verify(temp: Path, state: model.ProjectState, events: BlockWriter, level: str) -> None:
     try:
         with h5py.File(temp, "r", locking=False) as f:
             header = schema.read_header(f, temp)
@@ -174,25 +186,8 @@ def _verify(temp: Path, state: model.ProjectState, writer, level: str, role: str
             problems = [p for p in reader.problems if p.severity == "error"]
             if _fingerprint(loaded) != _fingerprint(state):
                 problems.append(Problem("/", "the records read back differ from those written"))
-            blocks = state.raw_event_blocks()
-            for block_id, where in writer.blocks.items():
-                if where is None:
-                    continue
-                dataset = f[where]
-                raw = blocks[block_id]
-                if dataset.shape != (raw.count,):
-                    problems.append(
-                        Problem(where, f"holds {dataset.shape} events, not {raw.count}")
-                    )
-                    continue
-                streamed = block_id in writer.checksums
-                if level == "full" or (level == "new" and streamed):
-                    crc = 0
-                    step = writer.options.event_chunk
-                    for start in range(0, raw.count, step):
-                        crc = zlib.crc32(dataset[start : start + step].tobytes(), crc)
-                    if streamed and crc != writer.checksums[block_id]:
-                        problems.append(Problem(where, "raw events read back differ"))
+            counts = {block_id: raw.count for block_id, raw in state.raw_event_blocks().items()}
+            problems += events.verify(f, counts, level)
     except (*H5_READ_ERRORS, ProjectFileError) as error:
         problems = [Problem(str(temp.name), f"cannot be read back ({error})")]
     if problems:

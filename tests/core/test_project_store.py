@@ -12,7 +12,8 @@ import h5py
 import numpy as np
 import pytest
 
-from core.project import model, schema, store
+from core.project import chunks, model, schema, store
+from core.project.codecs import WriteOptions
 from core.project.errors import (
     CorruptProjectError,
     NewerSchemaError,
@@ -28,6 +29,7 @@ from tests.core.project_fixtures import (
     assert_same_state,
     build_project,
     edit_tag,
+    raw_block,
     tag_of,
     text,
 )
@@ -487,3 +489,93 @@ def test_a_project_on_a_read_only_medium_opens_read_only_with_a_word_why(saved, 
     assert any("Save As" in n for n in document.notices)
     with pytest.raises(ReadOnlyProjectError):
         document.save()
+
+
+# ---------------------------------------------------------------------------- raw events
+def _spooled_project(tmp_path, seed=9):
+    spool = EventSpool.create(tmp_path / f"s{seed}.spool")
+    return build_project(np.random.default_rng(seed), points=1, postures=2, spool=spool), spool
+
+
+def test_new_events_are_checked_as_stored_before_the_file_is_replaced(saved, monkeypatch):
+    """A chunk that reads back other than it was written (a failing disk, as the file
+    system gives it back) stops the save: verify="new" compares the stored bytes."""
+    path, _ = saved
+    document = store.open_project(path)
+    document.project.add_posture(
+        next(iter(document.project.state.points)),
+        transmitter_id=next(iter(document.project.state.transmitters)),
+        array_id=next(iter(document.project.state.arrays)),
+        events=raw_block(np.random.default_rng(3), revolutions=400),
+    )
+    before = path.read_bytes()
+    real = chunks.ChunkFilters.encode
+
+    def written_wrong(self, rows):
+        good = real(self, rows)
+        damaged = bytearray(good.data)
+        damaged[len(damaged) // 2] ^= 0x01
+        return chunks.EncodedChunk(bytes(damaged), good.crc, good.source_crc)
+
+    monkeypatch.setattr(chunks.ChunkFilters, "encode", written_wrong)
+    with pytest.raises(ProjectSaveError, match="raw events read back differ"):
+        document.save()
+    assert path.read_bytes() == before
+    assert [p.name for p in path.parent.iterdir() if p.suffix == ".tmp"] == []
+    document.close()
+
+
+def test_full_verification_also_decodes_new_events_through_hdf5(tmp_path, monkeypatch):
+    project, spool = _spooled_project(tmp_path)
+    real = chunks.ChunkFilters.encode
+
+    def misreported(self, rows):  # stored bytes fine, but not those of these rows
+        good = real(self, rows)
+        return chunks.EncodedChunk(good.data, good.crc, good.source_crc ^ 1)
+
+    monkeypatch.setattr(chunks.ChunkFilters, "encode", misreported)
+    store.write_project_file(project.snapshot(), tmp_path / "new.fieldcal", verify="new")
+    with pytest.raises(ProjectSaveError, match="raw events read back differ"):
+        store.write_project_file(project.snapshot(), tmp_path / "full.fieldcal", verify="full")
+    assert not (tmp_path / "full.fieldcal").exists()
+    spool.close()
+
+
+def test_a_compression_fault_in_memory_fails_the_save_cleanly(saved, monkeypatch):
+    path, _ = saved
+    project, spool = _spooled_project(path.parent)
+    monkeypatch.setattr(chunks.zlib, "decompress", lambda data: b"not the data")
+    target = path.parent / "other.fieldcal"
+    with pytest.raises(ProjectSaveError, match="did not check out") as info:
+        store.write_project_file(project.snapshot(), target)
+    assert "unchanged" in info.value.message
+    assert not target.exists()
+    assert [p.name for p in path.parent.iterdir() if p.suffix == ".tmp"] == []
+    spool.close()
+
+
+@pytest.mark.parametrize(
+    "options",
+    [
+        WriteOptions(compression="lzf"),  # filtered by HDF5 itself: no Python lzf
+        WriteOptions(compression=None, shuffle=False),
+        WriteOptions(compression_level=6, event_chunk=1000),
+    ],
+    ids=["lzf", "uncompressed", "gzip-6, small chunks"],
+)
+@pytest.mark.parametrize("verify", ["new", "full"])
+def test_every_storage_choice_saves_and_reads_back_exactly(tmp_path, options, verify):
+    project, spool = _spooled_project(tmp_path)
+    before = {b: r.load().events.tobytes() for b, r in project.state.raw_event_blocks().items()}
+    path = tmp_path / "p.fieldcal"
+    document = store.create_project(path, project, options=options, verify=verify)
+    spool.close()
+    loaded = store.read_project_file(path, deep=True)
+    assert loaded.problems == ()
+    for block_id, raw in loaded.state.raw_event_blocks().items():
+        assert raw.load().events.tobytes() == before[block_id]
+    with h5py.File(path, "r", locking=False) as f:
+        dataset = f[f"events/{next(iter(before))}"]
+        assert dataset.fletcher32
+        assert dataset.compression == options.compression
+    document.close()
