@@ -211,8 +211,22 @@ def fixed_utf8(text: str) -> np.ndarray:
 
 
 def write_text_attribute(obj, name: str, text: str) -> None:
+    """A fixed-length UTF-8 string attribute of ``obj`` (replacing one of that name): what
+    ``obj.attrs.create`` writes, through the low-level calls (a save writes hundreds of
+    these; h5py's general path costs half as much again)."""
     value = fixed_utf8(text)
-    obj.attrs.create(name, value, dtype=value.dtype)
+    oid = obj.id
+    key = name.encode()
+    if h5py.h5a.exists(oid, key):
+        h5py.h5a.delete(oid, key)
+    tid = h5py.h5t.py_create(value.dtype, logical=True)
+    attr = h5py.h5a.create(oid, key, tid, h5py.h5s.create_simple(()))
+    try:
+        attr.write(value)
+    except BaseException:
+        attr.close()
+        h5py.h5a.delete(oid, key)
+        raise
 
 
 # Fixed-length HDF5 strings are padded with NUL characters, so text that contains one (a
@@ -256,6 +270,29 @@ class WriteOptions:
     event_chunk: int = 32768  # rows per chunk of an events dataset
 
 
+#: HDF5 datatypes of the numeric dtypes, made once (``py_create`` costs as much as writing
+#: a small attribute); transient types, shared by every file, used on the saving thread.
+_NUMERIC_TYPES: dict[np.dtype, h5py.h5t.TypeID] = {}
+_GROUP_PLIST: list = []
+
+
+def _numeric_type(dtype: np.dtype) -> h5py.h5t.TypeID:
+    tid = _NUMERIC_TYPES.get(dtype)
+    if tid is None:
+        tid = _NUMERIC_TYPES[dtype] = h5py.h5t.py_create(dtype, logical=True)
+    return tid
+
+
+def _group_plist():
+    """The group-creation property list of every group: no creation-order tracking, and up
+    to 64 attributes in the object header (made once: a property list is a template)."""
+    if not _GROUP_PLIST:
+        gcpl = h5py.h5p.create(h5py.h5p.GROUP_CREATE)
+        gcpl.set_attr_phase_change(64, 48)
+        _GROUP_PLIST.append(gcpl)
+    return _GROUP_PLIST[0]
+
+
 @dataclass
 class Writer:
     """Writes values into an open, writable h5py file."""
@@ -271,9 +308,7 @@ class Writer:
         # No creation-order tracking: order lives in the tags (dict keys, tuple positions),
         # and untracked groups are three times cheaper to make. Up to 64 attributes stay in
         # the object header (HDF5's default moves more than 8 to a slower dense store).
-        gcpl = h5py.h5p.create(h5py.h5p.GROUP_CREATE)
-        gcpl.set_attr_phase_change(64, 48)
-        return h5py.Group(h5py.h5g.create(parent.id, name.encode(), gcpl=gcpl))
+        return h5py.Group(h5py.h5g.create(parent.id, name.encode(), gcpl=_group_plist()))
 
     def tag(self, obj, tag: dict) -> None:
         text = json.dumps(tag, ensure_ascii=False, separators=(",", ":"), allow_nan=True)
@@ -334,9 +369,8 @@ class Writer:
 
     def _array_attribute(self, group: h5py.Group, name: str, item: np.ndarray) -> None:
         arr = np.ascontiguousarray(item)
-        tid = h5py.h5t.py_create(arr.dtype, logical=True)
         space = h5py.h5s.create_simple(arr.shape)
-        h5py.h5a.create(group.id, name.encode(), tid, space).write(arr)
+        h5py.h5a.create(group.id, name.encode(), _numeric_type(arr.dtype), space).write(arr)
 
     def write_array(self, parent: h5py.Group, name: str, value: np.ndarray, *, rows=None):
         arr = np.asarray(value)
