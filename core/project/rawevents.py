@@ -286,7 +286,10 @@ class BlockWriter:
                 group, raw.block_id, SWEEP_EVENT_DTYPE, raw.count, rows
             )
             dataset = h5py.Dataset(dsid)
-            if raw.count:
+            # Only blocks in memory or the spool go to the encoding threads: their rows are
+            # read without h5py. Every HDF5 call of a save stays on the saving thread (an
+            # empty block in a file gets here, and is written by ``finish``).
+            if raw.count and not isinstance(loc, InFile):
                 filters = ChunkFilters.of(dsid)
             self._pending.append((raw, dsid, filters))
         _event_tag(self.writer, dataset, raw)
