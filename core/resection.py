@@ -389,11 +389,11 @@ class _AngleModel:
     """
 
     def __init__(self, tx, planes: _MeasuredPlanes, theta, sigma, R0):
-        self.rows = planes.rows
+        rows = planes.rows
         self.x = planes.positions
-        self.inv_sigma = 1.0 / sigma.ravel()[self.rows]
+        self.inv_sigma = 1.0 / sigma.ravel()[rows]
         # wrap(θ − θ̂) = π − mod(π − θ + θ̂, 2π): the first part per solve, once.
-        self._pi_minus_theta = np.pi - theta.ravel()[self.rows]
+        self._pi_minus_theta = np.pi - theta.ravel()[rows]
         # The residual is −θ̂/σ, so its gradient is ∂θ̂/∂P times −1/σ.
         self.fans = tx.fan_rows(planes.plane, gradient_weights=-self.inv_sigma)
         self.R0 = R0

@@ -572,7 +572,6 @@ class FanRows:
     """
 
     def __init__(self, tx: Transmitter, plane: np.ndarray, gradient_weights=None):
-        self.plane = plane
         self._sign = tx.rotation_sign
         self._c = tx._abc[2][plane]
         self._d = tx.offsets[plane]
