@@ -449,6 +449,11 @@ _CROSS_A = np.array([1, 2, 0])
 _CROSS_B = np.array([2, 0, 1])
 
 
+# least_squares' default bounds, already as arrays of the six parameters (it would build them
+# on every call).
+_UNBOUNDED = (np.full(6, -np.inf), np.full(6, np.inf))
+
+
 def _refine_so3(tx, planes, theta, sigma, R0, T0, *, analytic=True, max_evaluations=200):
     """Levenberg–Marquardt on (δ, T) from the initial pose (R0, T0).
 
@@ -471,6 +476,7 @@ def _refine_so3(tx, planes, theta, sigma, R0, T0, *, analytic=True, max_evaluati
         ftol=1e-6,
         gtol=1e-6,
         max_nfev=max_evaluations,
+        bounds=_UNBOUNDED,
     )
     if sol.status <= 0 or np.count_nonzero(np.isfinite(sol.x)) < len(sol.x):
         raise ConvergenceError(
