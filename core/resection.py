@@ -433,9 +433,7 @@ class _AngleModel:
     def residuals_alone(self, p):
         """The residuals without any Jacobian: what a finite-difference solver would call."""
         R = rodrigues(p[:3]) @ self.R0
-        predicted, _, reachable = self.fans.angles_with_gradient(
-            self.x @ R.T + p[3:], reduce=False
-        )
+        predicted, reachable = self.fans.angles(self.x @ R.T + p[3:], reduce=False)
         r = self._weighted_residuals(predicted)
         r[~reachable] = _UNREACHABLE_PENALTY
         return r

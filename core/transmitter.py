@@ -588,6 +588,25 @@ class FanRows:
         ∂θ/∂P times the row's weight. Both are NaN where the point is beyond the fan's
         elevation limit, at it, or on the axis (``reachable`` False).
         """
+        X, Y, C, r2, g, reachable = self._sweep(points)
+        theta = self._theta(X, Y, C, g, reduce)
+        # See angle_jacobian: ∂θ/∂P = −s n(θ)/g with n(θ) written from P itself. Unreachable
+        # rows have g = NaN (never 0), so they give NaN without a warning.
+        k = self._gradient_scale / g
+        k_r2 = k / r2
+        gradient = np.empty((len(g), 3))
+        gradient[:, 0] = (g * Y - C * X) * k_r2
+        gradient[:, 1] = (C * Y + g * X) * -k_r2
+        gradient[:, 2] = self._c * k
+        return theta, gradient, reachable
+
+    def angles(self, points: np.ndarray, *, reduce: bool = True):
+        """``(theta, reachable)`` as :meth:`angles_with_gradient` gives them, without the
+        gradient (what a finite-difference solver evaluates)."""
+        X, Y, C, _, g, reachable = self._sweep(points)
+        return self._theta(X, Y, C, g, reduce), reachable
+
+    def _sweep(self, points):
         X, Y, Z = points[:, 0], points[:, 1], points[:, 2]
         r2 = X * X + Y * Y
         C = self._c * Z + self._d
@@ -595,25 +614,15 @@ class FanRows:
         # g² > 0 implies r² > 0; at the fan's limit (g = 0) the gradient is infinite.
         reachable = g2 > 0.0
         if np.count_nonzero(reachable) == len(reachable):
-            return (*self._angles(X, Y, C, r2, np.sqrt(g2), reduce), reachable)
-        with np.errstate(invalid="ignore", divide="ignore"):
+            g = np.sqrt(g2)
+        else:
             g = np.sqrt(np.where(reachable, g2, np.nan))
-            theta, gradient = self._angles(X, Y, C, r2, g, reduce)
-        return theta, gradient, reachable
+        return X, Y, C, r2, g, reachable
 
-    def _angles(self, X, Y, C, r2, g, reduce):
+    def _theta(self, X, Y, C, g, reduce):
         # θ = s (α_P − atan2(g, −C) − α_j), see Transmitter._sweep.
         if self._sign > 0:
             theta = np.arctan2(Y, X) - np.arctan2(g, -C) - self._azimuth
         else:
             theta = np.arctan2(g, -C) + self._azimuth - np.arctan2(Y, X)
-        if reduce:
-            theta = np.mod(theta, TWO_PI)
-        # See angle_jacobian: ∂θ/∂P = −s n(θ)/g with n(θ) written from P itself.
-        k = self._gradient_scale / g
-        k_r2 = k / r2
-        gradient = np.empty((len(g), 3))
-        gradient[:, 0] = (g * Y - C * X) * k_r2
-        gradient[:, 1] = (C * Y + g * X) * -k_r2
-        gradient[:, 2] = self._c * k
-        return theta, gradient
+        return np.mod(theta, TWO_PI) if reduce else theta

@@ -360,6 +360,10 @@ def test_fan_rows_are_the_angle_model_row_by_row(phi1, phi2, theta_off, sign, se
     # Unreduced angles differ from the reduced ones by whole turns only.
     turns, _, _ = fans.angles_with_gradient(P[point], reduce=False)
     np.testing.assert_allclose(wrap_angle(turns - rows_theta)[reachable], 0.0, atol=1e-12)
+    # Without the gradient: the same angles.
+    alone, alone_reachable = fans.angles(P[point], reduce=False)
+    np.testing.assert_array_equal(alone, turns)
+    np.testing.assert_array_equal(alone_reachable, reachable)
 
 
 def test_unreachable_points_raise_a_clear_error():
