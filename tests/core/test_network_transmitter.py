@@ -43,6 +43,10 @@ def test_angle_derivatives_match_finite_differences(phi1, phi2, theta_off, delta
     q = np.array([phi1 * DEG, phi2 * DEG, theta_off * DEG, delta_z])
     tx = Transmitter.from_inclinations(*q, rotation_sign=sign)
     points = random_points(np.random.default_rng(seed), tx)
+    # At a fan's elevation limit θ(q) has a square-root singularity, where central
+    # differences lose their accuracy (a point 0.01° from it: 2e-7 relative at h = 1e-7).
+    elevation = np.arctan2(points[:, 2], np.hypot(points[:, 0], points[:, 1]))
+    assume(np.all(np.abs(np.abs(elevation)[:, None] - tx.elevation_limits()) > 0.5 * DEG))
     theta, jac = tx.inclination_jacobian(points)
     assume(np.all(np.isfinite(theta)))
     np.testing.assert_allclose(theta, tx.predict_angles(points), atol=1e-14)
