@@ -549,16 +549,6 @@ def _paper_covariance(tx, x, sigma, planes: _MeasuredPlanes, R, T, A):
 _SINGULAR_RATIO = 12 * np.finfo(float).eps
 
 
-def _inverse_normal_matrix(J: np.ndarray) -> tuple[np.ndarray | None, float]:
-    """``((JᵀJ)⁻¹, condition number)`` of a weighted Jacobian, from one SVD.
-
-    See :func:`_normal_matrix_svd`; the inverse is None when J is singular: the observations
-    do not determine the pose.
-    """
-    inverse, condition, _ = _normal_matrix_svd(J)
-    return inverse, condition
-
-
 def _normal_matrix_svd(J: np.ndarray) -> tuple[np.ndarray | None, float, np.ndarray | None]:
     """``((JᵀJ)⁻¹, condition number, leverages)`` of a weighted Jacobian J (M, n).
 

@@ -613,10 +613,7 @@ class FanRows:
         g2 = self._h2 * r2 - C * C
         # g² > 0 implies r² > 0; at the fan's limit (g = 0) the gradient is infinite.
         reachable = g2 > 0.0
-        if np.count_nonzero(reachable) == len(reachable):
-            g = np.sqrt(g2)
-        else:
-            g = np.sqrt(np.where(reachable, g2, np.nan))
+        g = np.sqrt(np.where(reachable, g2, np.nan))
         return X, Y, C, r2, g, reachable
 
     def _theta(self, X, Y, C, g, reduce):

@@ -242,9 +242,9 @@ class BlockWriter:
             chunks = []
             if filters is None:  # a pipeline HDF5 must run itself (lzf)
                 rows = dsid.get_create_plist().get_chunk()[0] if raw.count else 1
-                for start, piece in _numbered(_pieces(raw, rows), rows):
-                    self.writer.write_rows(dsid, start, piece.view(SWEEP_EVENT_DTYPE))
-                    chunks.append(WrittenChunk(start, 0, zlib.crc32(piece)))
+                for index, piece in enumerate(_pieces(raw, rows)):
+                    self.writer.write_rows(dsid, index * rows, piece.view(SWEEP_EVENT_DTYPE))
+                    chunks.append(WrittenChunk(index * rows, 0, zlib.crc32(piece)))
             else:
                 rows = filters.chunk_bytes // SWEEP_EVENT_DTYPE.itemsize
                 for index, chunk in enumerate(self._encoder.chunks(raw.block_id)):
@@ -383,11 +383,6 @@ def _pieces(raw: RawEvents, rows: int) -> Iterator[np.ndarray]:
         raise ProjectFileError(
             raw._path(), f"Block {raw.block_id} holds {seen} events, not {raw.count}."
         )
-
-
-def _numbered(pieces: Iterator[np.ndarray], rows: int) -> Iterator[tuple[int, np.ndarray]]:
-    for index, piece in enumerate(pieces):
-        yield index * rows, piece
 
 
 def _event_tag(writer: Writer, target, raw: RawEvents, **extra) -> None:

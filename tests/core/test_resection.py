@@ -8,9 +8,9 @@ from core.errors import ConvergenceError, GeometryError, InputError, TooFewObser
 from core.resection import (
     _AngleModel,
     _fit_planes_on_so3,
-    _inverse_normal_matrix,
     _linear_initial,
     _MeasuredPlanes,
+    _normal_matrix_svd,
     linearize_poses,
     resect,
     resect_batch,
@@ -249,18 +249,21 @@ def test_linearized_poses_match_finite_differences_and_mark_unusable_angles(scen
             np.testing.assert_array_equal(got[e], want)
 
 
-def test_covariance_and_condition_number_from_the_svd_agree_with_the_normal_matrix():
+def test_covariance_condition_and_leverages_from_the_svd_agree_with_the_normal_matrix():
     rng = np.random.default_rng(22)
     J = rng.normal(size=(12, 6)) * [1e4, 2e4, 5e3, 1.0, 3.0, 0.5]  # rad and mm columns
-    inverse, condition = _inverse_normal_matrix(J)
+    inverse, condition, leverages = _normal_matrix_svd(J)
     np.testing.assert_allclose(inverse, np.linalg.inv(J.T @ J), rtol=1e-10)
     scale = 1 / np.linalg.norm(J, axis=0)
     eig = np.linalg.eigvalsh((J.T @ J) * np.outer(scale, scale))
     assert condition == pytest.approx(np.sqrt(eig[-1] / eig[0]), rel=1e-8)
+    # diag(J (JᵀJ)⁻¹ Jᵀ): the hat matrix's diagonal, which sums to the number of unknowns.
+    np.testing.assert_allclose(leverages, np.diag(J @ np.linalg.inv(J.T @ J) @ J.T), rtol=1e-9)
+    assert leverages.sum() == pytest.approx(6.0, rel=1e-12)
     J[:, 4] = 2 * J[:, 1]  # a translation the data cannot tell from a rotation
-    assert _inverse_normal_matrix(J) == (None, float("inf"))
+    assert _normal_matrix_svd(J) == (None, float("inf"), None)
     J[:, 4] = 0.0
-    assert _inverse_normal_matrix(J) == (None, float("inf"))
+    assert _normal_matrix_svd(J) == (None, float("inf"), None)
 
 
 def test_start_fitted_to_the_measured_planes_is_close_to_maximum_likelihood(scene):
