@@ -49,6 +49,8 @@ from core.errors import FieldCalError
 from core.project.errors import Problem
 
 TAG_ATTR = "fieldcal"
+#: The attribute holding an object's packed arrays (one compound value; see ``_Pack``).
+PACK_ATTR = "fieldcal.arrays"
 _SCALAR_TYPES = (bool, int, float, str)
 # h5py raises these for damaged or unexpected HDF5 content (a failed checksum opens as KeyError).
 H5_READ_ERRORS = (OSError, KeyError, RuntimeError, ValueError, TypeError, IndexError)
@@ -58,6 +60,44 @@ _INLINE_MAX_ITEMS = 256
 
 class DecodeError(Exception):
     """Internal: a node could not be decoded; its problems are already recorded."""
+
+
+# An object's packed arrays and the inline descriptions of its nested values stay small
+# enough for its object header (an attribute message holds up to 64 KiB), which HDF5
+# checksums: larger attributes would move to HDF5's dense attribute store, which it does not.
+_PACK_BUDGET = 32 * 1024  # bytes of array data in one pack
+_INLINE_TEXT_BUDGET = 16 * 1024  # characters of inline descriptions in one tag
+_PACKED = object()  # marks a value placed in the pack
+
+
+class _Pack:
+    """The small arrays of one HDF5 object and of the records described inside it, stored
+    together as one attribute: writing or reading an attribute costs about the same whatever
+    its size, and a posture holds twenty arrays in three records."""
+
+    __slots__ = ("arrays", "keys", "nbytes", "text")
+
+    def __init__(self) -> None:
+        self.keys: list[str] = []
+        self.arrays: list[np.ndarray] = []
+        self.nbytes = 0
+        self.text = 0
+
+    def add(self, key: str, array: np.ndarray) -> bool:
+        if self.nbytes + array.nbytes > _PACK_BUDGET:
+            return False
+        self.keys.append(key)
+        self.arrays.append(array)
+        self.nbytes += array.nbytes
+        return True
+
+    def mark(self) -> tuple[int, int, int]:
+        return len(self.keys), self.nbytes, self.text
+
+    def rollback(self, mark: tuple[int, int, int]) -> None:
+        count, self.nbytes, self.text = mark
+        del self.keys[count:]
+        del self.arrays[count:]
 
 
 # ---------------------------------------------------------------------------- registry
@@ -270,17 +310,29 @@ class WriteOptions:
     event_chunk: int = 32768  # rows per chunk of an events dataset
 
 
-#: HDF5 datatypes of the numeric dtypes, made once (``py_create`` costs as much as writing
-#: a small attribute); transient types, shared by every file, used on the saving thread.
-_NUMERIC_TYPES: dict[np.dtype, h5py.h5t.TypeID] = {}
+#: HDF5 datatypes of numeric and packed-array dtypes, made once (``py_create`` costs as much
+#: as writing a small attribute, ten times that for a compound type); transient types, shared
+#: by every file. A project has a handful of record layouts; the bound only guards against a
+#: pathological one.
+_MEMORY_TYPES: dict[np.dtype, h5py.h5t.TypeID] = {}
+_MEMORY_TYPES_MAX = 512
 _GROUP_PLIST: list = []
+_SCALAR_SPACE: list = []
 
 
-def _numeric_type(dtype: np.dtype) -> h5py.h5t.TypeID:
-    tid = _NUMERIC_TYPES.get(dtype)
+def _memory_type(dtype: np.dtype) -> h5py.h5t.TypeID:
+    tid = _MEMORY_TYPES.get(dtype)
     if tid is None:
-        tid = _NUMERIC_TYPES[dtype] = h5py.h5t.py_create(dtype, logical=True)
+        if len(_MEMORY_TYPES) >= _MEMORY_TYPES_MAX:
+            _MEMORY_TYPES.clear()
+        tid = _MEMORY_TYPES[dtype] = h5py.h5t.py_create(dtype, logical=True)
     return tid
+
+
+def _scalar_space():
+    if not _SCALAR_SPACE:
+        _SCALAR_SPACE.append(h5py.h5s.create(h5py.h5s.SCALAR))
+    return _SCALAR_SPACE[0]
 
 
 def _group_plist():
@@ -336,25 +388,122 @@ class Writer:
             else:
                 self.write_fields(self.group(parent, name), value, spec)
 
-    def write_fields(self, group: h5py.Group, value, spec: TypeSpec | None = None, extra=None):
-        """Write a dataclass's fields into ``group``: scalars in its tag, the rest as children."""
+    def write_fields(self, group: h5py.Group, value, spec: TypeSpec | None = None) -> None:
+        """Write a dataclass into ``group``: its scalars and the descriptions of the records
+        and containers it holds in its tag, their small arrays in its one packed-array
+        attribute, and only what cannot be described there (large arrays, raw events,
+        tables) as children."""
         spec = spec or self.registry.by_class(type(value))
         if spec is None:
             raise TypeError(f"{type(value).__name__} is not a registered project type")
-        scalars, arrays = {}, []
+        pack = _Pack()
+        tag = self._record(value, spec, pack, "", group)
+        if pack.keys:
+            self._write_pack(group, pack)
+        self.tag(group, tag)
+
+    def _record(self, value, spec: TypeSpec, pack: _Pack, prefix: str, group) -> dict | None:
+        """The description of a record. With ``group`` (the record's own HDF5 group), what
+        does not fit the description is written into it; without (a record described inside
+        another's), None if anything would need an object of its own."""
+        scalars, packed, inline, separate = {}, [], {}, []
         for name in spec.fields:
             item = getattr(value, name)
             if is_scalar(item):
                 scalars[name] = _jsonable(item)
-            elif self._fits_attribute(item):
+                continue
+            placed = self._nested(item, pack, prefix + name, measure=group is not None)
+            if placed is _PACKED:
+                packed.append(name)
+            elif placed is not None:
+                inline[name] = placed
+            elif group is None:
+                return None
+            elif self._fits_attribute(item):  # the pack is full: an attribute of its own
                 self._array_attribute(group, name, item)
-                arrays.append(name)
+                separate.append(name)
             else:
                 self.write(group, name, item)
         tag = {"type": spec.name, "version": spec.version, "fields": scalars}
-        if arrays:
-            tag["arrays"] = arrays
-        self.tag(group, {**tag, **(extra or {})})
+        if packed:
+            tag["packed"] = packed
+        if inline:
+            tag["inline"] = inline
+        if separate:
+            tag["arrays"] = separate
+        return tag
+
+    def _nested(self, item, pack: _Pack, key: str, *, measure: bool = False):
+        """Place a non-scalar value in the description being built: ``_PACKED`` (a small
+        array, now in the pack under ``key``), a description (a record or container
+        described inline), or None (it needs an HDF5 object of its own; the pack is left as
+        it was). ``measure``: count the description's text against the tag's budget."""
+        if self._fits_attribute(item):
+            return _PACKED if pack.add(key, item) else None
+        mark = pack.mark()
+        described = self._describe(item, pack, key + "/")
+        if described is not None and measure:
+            pack.text += len(json.dumps(described, ensure_ascii=False, allow_nan=True))
+            if pack.text > _INLINE_TEXT_BUDGET:
+                described = None
+        if described is None:
+            pack.rollback(mark)
+        return described
+
+    def _describe(self, item, pack: _Pack, prefix: str) -> dict | None:
+        """A record or a container as an inline description, or None if it (or anything in
+        it) needs an HDF5 object of its own."""
+        if isinstance(item, (tuple, list)):
+            if self._table_spec(item) is not None:
+                return None
+            if isinstance(item, tuple) and len(item) > _INLINE_MAX_ITEMS:
+                return None
+            keys = [str(i) for i in range(len(item))]
+            values = list(item)
+            kind = "tuple" if isinstance(item, tuple) else "list"
+            head = {"container": kind, "length": len(item)}
+        elif isinstance(item, Mapping):
+            keys = list(item)
+            if not all(isinstance(k, str) for k in keys):
+                return None  # the child's own writer gives the error
+            values = [item[k] for k in keys]
+            head = {"container": "dict", "keys": keys}
+        else:
+            spec = self.registry.by_class(type(item))
+            if spec is None or spec.write is not None:
+                return None
+            return self._record(item, spec, pack, prefix, None)
+        items, packed, inline = {}, [], {}
+        for key, value in zip(keys, values, strict=True):
+            if is_scalar(value):
+                items[key] = _jsonable(value)
+                continue
+            placed = self._nested(value, pack, prefix + escape_key(key))
+            if placed is None:
+                return None
+            if placed is _PACKED:
+                packed.append(key)
+            else:
+                inline[key] = placed
+        tag = {**head, "items": items}
+        if packed:
+            tag["packed"] = packed
+        if inline:
+            tag["inline"] = inline
+        return tag
+
+    def _write_pack(self, group: h5py.Group, pack: _Pack) -> None:
+        """The pack as one attribute of a compound type with one array member per value,
+        named by its path below the object (``resection/covariance``)."""
+        dtype = np.dtype(
+            {"names": pack.keys, "formats": [(a.dtype, a.shape) for a in pack.arrays]}
+        )
+        value = np.empty((), dtype)
+        for key, arr in zip(pack.keys, pack.arrays, strict=True):
+            value[key] = arr
+        tid = _memory_type(dtype)
+        attr = h5py.h5a.create(group.id, PACK_ATTR.encode(), tid, _scalar_space())
+        attr.write(value, mtype=tid)
 
     def _fits_attribute(self, item) -> bool:
         """Small arrays of a record are attributes of its group: checksummed in its object
@@ -370,7 +519,7 @@ class Writer:
     def _array_attribute(self, group: h5py.Group, name: str, item: np.ndarray) -> None:
         arr = np.ascontiguousarray(item)
         space = h5py.h5s.create_simple(arr.shape)
-        h5py.h5a.create(group.id, name.encode(), _numeric_type(arr.dtype), space).write(arr)
+        h5py.h5a.create(group.id, name.encode(), _memory_type(arr.dtype), space).write(arr)
 
     def write_array(self, parent: h5py.Group, name: str, value: np.ndarray, *, rows=None):
         arr = np.asarray(value)
@@ -621,6 +770,9 @@ class Reader:
 
     def _child(self, pid, ppath: str, name: str):
         location = _join(ppath, name)
+        if pid is None:  # inside an inline description: there is no object to hold it
+            self.problem(location, "is missing")
+            raise DecodeError
         try:
             if name.encode() not in pid:
                 self.problem(location, "is missing")
@@ -642,14 +794,26 @@ class Reader:
         container = tag.get("container")
         if container == "table":
             return self._table(oid, location, tag)
+        pack = _PackedArrays(self, oid, location)
         if container is not None:
-            return self._container(oid, location, tag, container)
+            return self._container(oid, location, tag, container, pack, "")
         if "type" in tag:
-            return self._typed(oid, location, tag)
+            return self._typed(oid, location, tag, pack, "")
         self.problem(location, "has a description of unknown kind")
         raise DecodeError
 
-    def _typed(self, oid, location: str, tag: dict):
+    def _inline(self, tag, location: str, pack: _PackedArrays, prefix: str):
+        """A record or container described inside its parent's tag."""
+        if isinstance(tag, dict):
+            container = tag.get("container")
+            if container in ("tuple", "list", "dict"):
+                return self._container(None, location, tag, container, pack, prefix)
+            if container is None and "type" in tag:
+                return self._typed(None, location, tag, pack, prefix)
+        self.problem(location, "has a damaged description")
+        raise DecodeError
+
+    def _typed(self, oid, location: str, tag: dict, pack: _PackedArrays, prefix: str):
         type_name = str(tag.get("type"))
         spec = self.registry.by_name(type_name)
         if spec is None:
@@ -661,33 +825,44 @@ class Reader:
             self.problem(location, "has a description without fields")
             raise DecodeError
         if spec.read is not None:
+            if oid is None:
+                self.problem(location, f"has a damaged description ({spec.name} described inline)")
+                raise DecodeError
             try:
                 return spec.read(self, oid, location, version, _from_json(scalars))
             except DecodeError:
                 raise
             except H5_READ_ERRORS as error:
                 raise self._fail(location, error) from None
-        arrays = tag.get("arrays", [])
-        if not isinstance(arrays, list):
+        arrays, packed, inline = _nested_parts(tag)
+        if arrays is None:
             self.problem(location, "has a damaged description")
             raise DecodeError
-        return self._fields(oid, location, spec, version, scalars, frozenset(arrays))
-
-    def _fields(self, oid, location: str, spec: TypeSpec, version: int, scalars: dict, arrays=()):
         values = {}
         failed = False
         for name in spec.fields:
             if name in scalars:
                 values[name] = _from_json(scalars[name])
                 continue
-            if name in arrays:
+            if name in packed or name in inline:
+                try:
+                    if name in packed:
+                        values[name] = pack.get(prefix + name, _join(location, name))
+                    else:
+                        values[name] = self._inline(
+                            inline[name], _join(location, name), pack, f"{prefix}{name}/"
+                        )
+                except DecodeError:
+                    failed = True
+                continue
+            if name in arrays and oid is not None:
                 try:
                     values[name] = self._array_attribute(oid, _join(location, name), name)
                 except DecodeError:
                     failed = True
                 continue
             try:
-                present = name.encode() in oid
+                present = oid is not None and name.encode() in oid
             except H5_READ_ERRORS as error:
                 raise self._fail(location, error) from None
             if not present:
@@ -765,7 +940,7 @@ class Reader:
         out.flags.writeable = False
         return out
 
-    def _container(self, oid, location: str, tag: dict, container: str):
+    def _container(self, oid, location, tag, container, pack: _PackedArrays, prefix: str):
         if container == "value":
             return _from_json(tag.get("value"))
         if container == "tuple_of":
@@ -775,41 +950,54 @@ class Reader:
             if not isinstance(length, int) or not isinstance(items, dict):
                 self.problem(location, f"is a {container} with a damaged description")
                 raise DecodeError
-            out, failed = [], False
-            for i in range(length):
-                key = str(i)
-                if key in items:
-                    out.append(_from_json(items[key]))
-                    continue
-                try:
-                    out.append(self._child(oid, location, key))
-                except DecodeError:
-                    failed = True
+            values, failed = self._items(
+                oid, location, tag, items, [str(i) for i in range(length)], pack, prefix
+            )
             if failed:
                 raise DecodeError
+            out = list(values.values())
             return tuple(out) if container == "tuple" else out
         if container == "dict":
-            return self._mapping(oid, location, tag)
+            return self._mapping(oid, location, tag, pack, prefix)
         self.problem(location, f"has an unknown container kind {container!r}")
         raise DecodeError
 
-    def _mapping(self, oid, location: str, tag: dict, *, salvage: bool = False) -> dict:
+    def _mapping(self, oid, location, tag, pack=None, prefix="", *, salvage=False) -> dict:
         keys, items = tag.get("keys"), tag.get("items")
         if not isinstance(keys, list) or not isinstance(items, dict):
             self.problem(location, "is a dict with a damaged description")
             raise DecodeError
-        out, failed = {}, False
-        for key in keys:
-            if key in items:
-                out[key] = _from_json(items[key])
-                continue
-            try:
-                out[key] = self._child(oid, location, escape_key(str(key)))
-            except DecodeError:
-                failed = True
+        if pack is None:
+            pack = _PackedArrays(self, oid, location)
+        out, failed = self._items(oid, location, tag, items, keys, pack, prefix)
         if failed and not salvage:
             raise DecodeError
         return out
+
+    def _items(self, oid, location, tag, items, keys, pack, prefix) -> tuple[dict, bool]:
+        """A container's items by key: scalars from its tag, packed arrays, inline
+        descriptions and children; with whether any failed (those are left out)."""
+        _, packed, inline = _nested_parts(tag)
+        if packed is None:
+            self.problem(location, "has a damaged description")
+            raise DecodeError
+        out, failed = {}, False
+        for key in keys:
+            key = str(key)
+            try:
+                if key in items:
+                    out[key] = _from_json(items[key])
+                elif key in packed:
+                    out[key] = pack.get(prefix + escape_key(key), _join(location, key))
+                elif key in inline:
+                    out[key] = self._inline(
+                        inline[key], _join(location, key), pack, f"{prefix}{escape_key(key)}/"
+                    )
+                else:
+                    out[key] = self._child(oid, location, escape_key(key))
+            except DecodeError:
+                failed = True
+        return out, failed
 
     def _column(self, oid, location: str, kind: str) -> tuple:
         data = self._dataset(oid, location, text=kind == "str")
@@ -866,6 +1054,89 @@ class Reader:
             self.construct(f"{location}[{i}]", spec, {n: c[i] for n, c in columns.items()}, version)
             for i in range(length)
         )
+
+
+def _nested_parts(tag: dict):
+    """A description's separately stored arrays, packed values and inline descriptions, by
+    name (``(None, None, None)`` if damaged)."""
+    arrays, packed, inline = tag.get("arrays", []), tag.get("packed", []), tag.get("inline", {})
+    if not (isinstance(arrays, list) and isinstance(packed, list) and isinstance(inline, dict)):
+        return None, None, None
+    return frozenset(map(str, arrays)), frozenset(map(str, packed)), inline
+
+
+#: Packed-array layouts seen in files: (size, member count) → [(HDF5 type, numpy dtype)].
+#: Translating a compound HDF5 type to numpy costs as much as reading ten attributes; the
+#: same few layouts repeat in every posture, and comparing types (H5Tequal) is cheap.
+_PACK_LAYOUTS: dict[tuple[int, int], list] = {}
+
+
+def _pack_layout(tid) -> tuple[np.dtype, object] | None:
+    """The numpy dtype and memory type to read a packed-array attribute of file type
+    ``tid``, or None if it is not one (a compound of numeric and boolean arrays)."""
+    if tid.get_class() != h5py.h5t.COMPOUND:
+        return None
+    key = (tid.get_size(), tid.get_nmembers())
+    known = _PACK_LAYOUTS.setdefault(key, [])
+    for memory_type, dtype in known:
+        if tid == memory_type:
+            return dtype, memory_type
+    dtype = tid.dtype
+    for name in dtype.names:
+        member = dtype.fields[name][0]
+        if member.subdtype is None or member.base.kind not in "biuf":
+            return None
+    if len(known) >= 64:
+        known.clear()
+    memory_type = h5py.h5t.py_create(dtype, logical=True)
+    known.append((memory_type, dtype))
+    return dtype, memory_type
+
+
+class _PackedArrays:
+    """An object's packed-array attribute, read on first use and then shared by every value
+    described in its tag."""
+
+    __slots__ = ("_failed", "_location", "_names", "_oid", "_reader", "_value")
+
+    def __init__(self, reader: Reader, oid, location: str) -> None:
+        self._reader, self._oid, self._location = reader, oid, location
+        self._value = None
+        self._names: frozenset[str] = frozenset()
+        self._failed = False
+
+    def get(self, key: str, location: str) -> np.ndarray:
+        if self._value is None:
+            self._load()
+        if key not in self._names:
+            self._reader.problem(location, "is missing")
+            raise DecodeError
+        out = self._value[key]
+        out.flags.writeable = False
+        return out
+
+    def _load(self) -> None:
+        if self._failed:
+            raise DecodeError
+        self._failed = True  # until it has been read
+        where = _join(self._location, PACK_ATTR)
+        try:
+            if self._oid is None or not h5py.h5a.exists(self._oid, PACK_ATTR.encode()):
+                self._reader.problem(where, "is missing")
+                raise DecodeError
+            attr = h5py.h5a.open(self._oid, PACK_ATTR.encode())
+            layout = _pack_layout(attr.get_type())
+            if layout is None or attr.get_space().shape != ():
+                self._reader.problem(where, "holds data of an unexpected type")
+                raise DecodeError
+            dtype, memory_type = layout
+            value = np.empty((), dtype)
+            attr.read(value, mtype=memory_type)
+        except DecodeError:
+            raise
+        except H5_READ_ERRORS as error:
+            raise self._reader._fail(where, error) from None
+        self._value, self._names, self._failed = value, frozenset(dtype.names), False
 
 
 def _h5_message(error: Exception) -> str:

@@ -42,8 +42,18 @@ from core.project.errors import (
 from core.project.rawevents import EVENTS_GROUP, InFile
 
 FORMAT_NAME = "FieldCal project"
-SCHEMA_VERSION = 1
-READABLE_BY_SCHEMA = 1
+#: Schema history:
+#:
+#: 1. The first layout: every record and container a group of its own, every array of a
+#:    record an attribute of its own.
+#: 2. A record's nested records and containers are described in its own tag and all their
+#:    small arrays packed into one attribute (``codecs.PACK_ATTR``): a posture is one group
+#:    instead of five, with two attributes instead of twenty-six, which makes saving and
+#:    opening a project two to three times faster. A schema-2 reader still reads every form
+#:    of schema 1 (a record too large for its header still stores that way), so migrating
+#:    a schema-1 file is a copy; schema-1 readers cannot read schema 2.
+SCHEMA_VERSION = 2
+READABLE_BY_SCHEMA = 2
 #: File roles: a project the user saved, or an autosave in a recovery folder (whose raw
 #: events may stay in the spool next to it).
 ROLES = ("project", "autosave")
@@ -479,9 +489,7 @@ def _catalog_key(catalog):
 #: ``MIGRATIONS[v](source, target)`` turns a file of schema ``v`` (open read-only) into the
 #: layout of schema ``v + 1`` in the empty in-memory file ``target``; it starts with
 #: :func:`copy_for_migration`, so raw events are never copied (``target`` links to them in
-#: the original) and migrating an hour of capture costs neither time nor memory. Schema 1 is
-#: the first: there is nothing to migrate yet, and the machinery is tested with a made-up
-#: schema 2 (tests/core/test_project_versions.py).
+#: the original) and migrating an hour of capture costs neither time nor memory.
 MIGRATIONS: dict[int, Callable[[h5py.File, h5py.File], None]] = {}
 
 
@@ -520,6 +528,15 @@ def copy_for_migration(source: h5py.File, target: h5py.File) -> None:
                 src.copy(item, dst, name)
 
     copy(source, target)
+
+
+def _migrate_1_to_2(source: h5py.File, target: h5py.File) -> None:
+    """Schema 2 reads schema 1's records as they are (it only writes them more compactly):
+    the copy is the migration, and the next save writes the new form."""
+    copy_for_migration(source, target)
+
+
+MIGRATIONS[1] = _migrate_1_to_2
 
 
 def _tag_text(obj) -> str:

@@ -17,7 +17,7 @@ from core.network import network_problem
 from core.network.scenarios import hall_network
 from core.probe import calibrate_probe
 from core.project import model
-from core.project.codecs import TAG_ATTR, write_text_attribute
+from core.project.codecs import PACK_ATTR, TAG_ATTR, write_text_attribute
 from core.project.rawevents import RawEvents
 from core.project.solve import solve_point, solve_posture
 from core.simulate import (
@@ -254,6 +254,14 @@ def edit_tag(node, change) -> None:
     tag = tag_of(node)
     change(tag)
     write_text_attribute(node, TAG_ATTR, json.dumps(tag))
+
+
+def edit_pack(node, key: str, value) -> None:
+    """Rewrite one of an object's packed arrays (``"resection/translation"``), as damage would."""
+    pack = node.attrs[PACK_ATTR].copy()
+    pack[key] = value
+    del node.attrs[PACK_ATTR]
+    node.attrs.create(PACK_ATTR, pack)
 
 
 def text(value) -> str:

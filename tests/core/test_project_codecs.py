@@ -17,7 +17,9 @@ from core.capture.events import SWEEP_EVENT_DTYPE, EventBlock
 from core.errors import InputError
 from core.project import model
 from core.project.codecs import (
+    PACK_ATTR,
     REGISTRY,
+    TAG_ATTR,
     DecodeError,
     Reader,
     Registry,
@@ -29,7 +31,7 @@ from core.project.schema import LIBVER
 from core.resection import resect
 from core.simulate import seed000_array, seed000_postures, seed000_transmitter, simulate_angles
 from core.transmitter import Transmitter
-from tests.core.project_fixtures import assert_same, edit_tag, tag_of
+from tests.core.project_fixtures import assert_same, edit_pack, edit_tag, tag_of
 
 
 @dataclass(frozen=True, eq=False)
@@ -41,6 +43,13 @@ class Box:
 class Pair:
     left: object
     right: object = None
+
+
+@dataclass(frozen=True, eq=False)
+class Triple:
+    a: object
+    b: object
+    c: object
 
 
 @dataclass(frozen=True)
@@ -131,26 +140,86 @@ def test_scalar_kinds_are_kept_exactly():
     assert roundtrip(Box([])).value == []
 
 
-def test_large_arrays_are_compressed_and_checksummed_small_ones_in_the_header():
+def test_large_arrays_are_compressed_and_checksummed_small_ones_packed_in_the_header():
     big = np.tile(np.arange(1000.0), 100)  # 800 kB, very compressible
     small = np.eye(3)
+    flags = np.array([True, False])
     with h5py.File("mem.h5", "w", driver="core", backing_store=False, libver=LIBVER) as f:
         Writer(f, registry()).write(f, "x", Pair(big, small))
-        Writer(f, registry()).write(f, "y", Box([small]))
+        Writer(f, registry()).write(f, "y", Box([small, Pair(1.5, flags)]))
+        Writer(f, registry()).write(f, "z", [small])
         assert tag_of(f["x"]) == {
             "type": "test.Pair",
             "version": 1,
             "fields": {},
-            "arrays": ["right"],
+            "packed": ["right"],
         }
         dset_big = f["x/left"]
         assert dset_big.compression == "gzip"
         assert dset_big.fletcher32
         assert dset_big.shuffle
         assert dset_big.id.get_storage_size() < big.nbytes / 10
-        np.testing.assert_array_equal(f["x"].attrs["right"], small)  # a plain HDF5 attribute
-        in_list = f["y/value/0"]  # outside a record: a compact dataset
+        # The pack is a plain HDF5 compound attribute, one member per array, named by path.
+        np.testing.assert_array_equal(f["x"].attrs[PACK_ATTR]["right"], small)
+        # A record's lists and records are described in its tag, their arrays in its pack:
+        # one group with two attributes.
+        assert list(f["y"]) == []
+        assert sorted(f["y"].attrs) == sorted([TAG_ATTR, PACK_ATTR])
+        assert tag_of(f["y"])["inline"] == {
+            "value": {
+                "container": "list",
+                "length": 2,
+                "items": {},
+                "packed": ["0"],
+                "inline": {
+                    "1": {
+                        "type": "test.Pair",
+                        "version": 1,
+                        "fields": {"left": 1.5},
+                        "packed": ["right"],
+                    }
+                },
+            }
+        }
+        pack = f["y"].attrs[PACK_ATTR]
+        assert pack.dtype.names == ("value/0", "value/1/right")
+        np.testing.assert_array_equal(pack["value/1/right"], flags)
+        in_list = f["z/0"]  # outside a record: a compact dataset
         assert in_list.id.get_create_plist().get_layout() == h5py.h5d.COMPACT
+        reader = Reader(f, registry())
+        out = reader.read_member(f, "y")
+        np.testing.assert_array_equal(out.value[0], small)
+        assert out.value[1].left == 1.5
+        assert out.value[1].right.dtype == np.bool_
+        np.testing.assert_array_equal(out.value[1].right, flags)
+
+
+def test_a_full_pack_spills_into_attributes_and_children():
+    """Past the object header's budget, a record's own arrays become attributes of their
+    own and the values it holds objects of their own: no attribute grows beyond what the
+    checksummed header holds (HDF5 would move it to its dense store, which has no checksum),
+    and everything reads back."""
+    block = np.arange(2000.0)  # 16 000 bytes: two fill the pack's 32 KiB
+    reg = registry()
+    reg.register(Triple, "test.Triple")
+    value = Box((block, block + 1, block + 2, Pair(block + 3, 1), {"k/1": Pair(2, block + 4)}))
+    with h5py.File("mem.h5", "w", driver="core", backing_store=False, libver=LIBVER) as f:
+        Writer(f, reg).write(f, "x", value)
+        Writer(f, reg).write(f, "t", Triple(block, block + 1, block + 2))
+        assert "inline" not in tag_of(f["x"])
+        assert tag_of(f["x/value"])["container"] == "tuple"
+        assert sorted(f["x/value"]) == ["0", "1", "2", "3", "4"]
+        assert tag_of(f["x/value/4/k%2F1"])["packed"] == ["right"]
+        assert tag_of(f["t"])["packed"] == ["a", "b"]
+        assert tag_of(f["t"])["arrays"] == ["c"]
+        assert sorted(f["t"].attrs) == sorted([TAG_ATTR, PACK_ATTR, "c"])
+        for obj in (f["x"], f["t"], f["x/value/3"]):
+            for name in obj.attrs:
+                assert obj.attrs.get_id(name).get_storage_size() < 64 * 1024
+        reader = Reader(f, reg)
+        assert_same(reader.read_member(f, "x"), value)
+        assert_same(reader.read_member(f, "t"), Triple(block, block + 1, block + 2))
+        assert reader.problems == []
 
 
 def test_arrays_come_back_read_only():
@@ -273,8 +342,13 @@ def test_all_problems_of_a_record_are_reported_at_once(tmp_path):
     path = tmp_path / "x.h5"
     with h5py.File(path, "w", libver=LIBVER) as f:
         Writer(f, reg).write(f, "x", Pair(Box(1.0), Box((1, 2))))
-        edit_tag(f["x/left"], lambda t: t["fields"].pop("value"))  # a missing field
-        edit_tag(f["x/right"], lambda t: t.update(type="test.Nope"))  # an unknown type
+        assert list(f["x"]) == []  # both records are described in x's tag
+
+        def damage(tag):
+            tag["inline"]["left"]["fields"].pop("value")  # a missing field
+            tag["inline"]["right"].update(type="test.Nope")  # an unknown type
+
+        edit_tag(f["x"], damage)
     with h5py.File(path, "r") as f:
         reader = Reader(f, reg)
         with pytest.raises(DecodeError):
@@ -289,7 +363,7 @@ def test_invalid_values_are_reported_by_the_record_s_own_validation(tmp_path):
     tx = seed000_transmitter()
     with h5py.File(path, "w", libver=LIBVER) as f:
         Writer(f).write(f, "tx", tx)
-        f["tx"].attrs["normals"] = np.zeros((2, 3))
+        edit_pack(f["tx"], "normals", np.zeros((2, 3)))
     with h5py.File(path, "r") as f:
         reader = Reader(f)
         with pytest.raises(DecodeError):

@@ -7,9 +7,10 @@ import numpy as np
 import pytest
 
 from core.project import codecs, model, store
+from core.project.codecs import PACK_ATTR
 from core.project.errors import ProjectFileError
 from core.project.review import ProjectReview
-from tests.core.project_fixtures import assert_same, build_project
+from tests.core.project_fixtures import assert_same, build_project, edit_pack
 
 
 @pytest.fixture
@@ -188,9 +189,9 @@ def test_a_result_that_no_longer_matches_its_raw_events_is_reported(saved):
     path, state = saved
     point = next(iter(state.points.values()))
     with h5py.File(path, "r+", locking=False) as f:
-        resection = f[f"points/{point.id}/postures/0/resection"]
-        translation = resection.attrs["translation"]
-        resection.attrs["translation"] = translation + np.array([0.5, 0.0, 0.0])
+        posture = f[f"points/{point.id}/postures/0"]
+        translation = posture.attrs[PACK_ATTR]["resection/translation"]
+        edit_pack(posture, "resection/translation", translation + np.array([0.5, 0.0, 0.0]))
     differences = ProjectReview.open(path).check_reproducible()
     # The tampered posture, and the point estimate combined from the stored postures.
     assert differences[0] == f"posture {point.postures[0].id}: translation differs"

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from core.project import chunks, model, schema, store
-from core.project.codecs import WriteOptions
+from core.project.codecs import PACK_ATTR, WriteOptions
 from core.project.errors import (
     CorruptProjectError,
     NewerSchemaError,
@@ -83,10 +83,15 @@ def test_the_file_follows_the_documented_layout(saved):
         assert f["catalog/postures/posture_id"].shape == (6 + 4,)  # 4 calibration postures
         tx = f[f"transmitters/{next(iter(state.transmitters))}"]
         assert tag_of(tx)["fields"]["source"] == "factory file"
-        resection = tag_of(f[f"points/{point.id}/postures/0/resection"])
+        # A posture is one group: its results are described in its tag, their arrays packed
+        # in one attribute; only the raw events are an object of their own.
+        posture = f[f"points/{point.id}/postures/0"]
+        assert list(posture) == ["events"]
+        resection = tag_of(posture)["inline"]["resection"]
         assert resection["type"] == "fieldcal.ResectionResult"
         assert resection["fields"]["method"] == "so3"
-        assert tx["uncertainty"].attrs["covariance"].shape == (4, 4)
+        assert posture.attrs[PACK_ATTR]["resection/covariance"].shape == (6, 6)
+        assert tx.attrs[PACK_ATTR]["uncertainty/covariance"].shape == (4, 4)
 
 
 def test_saving_again_keeps_the_previous_version_as_backup(saved):
@@ -238,10 +243,11 @@ def test_damage_in_several_places_is_reported_all_at_once(saved):
     points = list(state.points.values())
     with h5py.File(path, "r+", locking=False) as f:
         # 1: a field of one posture's resection is gone
-        del f[f"points/{points[0].id}/postures/1/resection"].attrs["covariance"]
+        posture = f[f"points/{points[0].id}/postures/1"]
+        edit_tag(posture, lambda t: t["inline"]["resection"]["packed"].remove("covariance"))
         # 2: an impossible value in the transmitter (validated by Transmitter itself)
-        tx = f[f"transmitters/{next(iter(state.transmitters))}/transmitter"]
-        edit_tag(tx, lambda t: t["fields"].update(rotation_sign=3))
+        tx = f[f"transmitters/{next(iter(state.transmitters))}"]
+        edit_tag(tx, lambda t: t["inline"]["transmitter"]["fields"].update(rotation_sign=3))
         # 3: a posture naming an array that does not exist
         posture = f[f"points/{points[2].id}/postures/0"]
         edit_tag(posture, lambda t: t["fields"].update(array_id="array-0099"))
