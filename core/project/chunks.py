@@ -13,7 +13,10 @@ The filters, as HDF5 applies them when writing (``H5Zshuffle.c``, ``H5Zdeflate.c
 
 * **shuffle** (element size: the datatype's size): byte 0 of every element, then byte 1 of
   every element, …;
-* **deflate**: zlib's ``compress2`` at the dataset's level — a zlib stream;
+* **deflate**: a zlib stream (RFC 1950) of the chunk at the dataset's level; any deflate
+  encoder may write it, for HDF5 only inflates it. Levels 1–3 are ISA-L's deflate (the
+  ``isal`` package: about four times zlib's speed at level 1, for 10–15 % more bytes), higher
+  levels zlib's own;
 * **Fletcher-32** (``H5_checksum_fletcher32``) of the bytes so far, appended as four
   little-endian bytes.
 
@@ -33,6 +36,8 @@ from dataclasses import dataclass
 
 import h5py
 import numpy as np
+from isal import isal_zlib
+from zlib_ng import zlib_ng
 
 FLETCHER_BYTES = 4
 _MOD = 65535
@@ -74,6 +79,19 @@ def shuffle(data, element_size: int) -> bytes:
     if len(octets) % element_size:
         raise ValueError(f"{len(octets)} bytes are not whole elements of {element_size}")
     return np.ascontiguousarray(octets.reshape(-1, element_size).T).tobytes()
+
+
+def deflate(data, level: int) -> bytes:
+    """A zlib stream of ``data`` at ``level`` (1–9; 0 stores it uncompressed, as zlib does)."""
+    if 1 <= level <= isal_zlib.ISAL_BEST_COMPRESSION:
+        return isal_zlib.compress(data, level)
+    return zlib.compress(data, level)
+
+
+def inflate(data) -> bytes:
+    """What a zlib stream holds, decoded by zlib-ng: another implementation than the one
+    that encoded it, and of zlib's family, which every HDF5 reader uses to decode."""
+    return zlib_ng.decompress(data)
 
 
 class ChunkEncodingError(RuntimeError):
@@ -134,12 +152,36 @@ class ChunkFilters:
             octets = padded
         data = shuffle(octets, self.shuffle_size) if self.shuffle_size > 1 else octets.tobytes()
         if self.deflate_level is not None:
-            packed = zlib.compress(data, self.deflate_level)
-            if zlib.decompress(packed) != data:
+            packed = deflate(data, self.deflate_level)
+            if inflate(packed) != data:
                 raise ChunkEncodingError("a compressed chunk did not decompress to its data")
             data = packed
         stored = data + fletcher32(data).to_bytes(FLETCHER_BYTES, "little")
         return EncodedChunk(stored, zlib.crc32(stored), source_crc)
+
+
+    def decode(self, stored) -> np.ndarray | None:
+        """One stored chunk back to its rows' bytes (the whole chunk, padding included), or
+        None when it does not decode here: a Fletcher-32 that does not match, a damaged
+        stream, a wrong size. The caller then reads it through HDF5's own filters, which
+        also know the byte-swapped checksums of HDF5 1.6 files and give the error."""
+        view = memoryview(stored)
+        if view.nbytes < FLETCHER_BYTES:
+            return None
+        body = view[:-FLETCHER_BYTES]
+        if fletcher32(body) != int.from_bytes(view[-FLETCHER_BYTES:], "little"):
+            return None
+        if self.deflate_level is not None:
+            try:
+                body = inflate(body)
+            except zlib_ng.error:
+                return None
+        octets = np.frombuffer(body, dtype=np.uint8)
+        if len(octets) != self.chunk_bytes:
+            return None
+        if self.shuffle_size > 1:
+            octets = np.ascontiguousarray(octets.reshape(self.shuffle_size, -1).T).reshape(-1)
+        return octets
 
 
 def worker_count() -> int:

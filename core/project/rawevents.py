@@ -127,7 +127,10 @@ class RawEvents:
             events = self.location.events
         else:
             parts = list(self.chunks(None))
-            events = np.concatenate(parts) if parts else np.zeros(0, SWEEP_EVENT_DTYPE)
+            if len(parts) == 1:  # a block in a file comes whole: no copy
+                events = parts[0]
+            else:
+                events = np.concatenate(parts) if parts else np.zeros(0, SWEEP_EVENT_DTYPE)
         if len(events) != self.count:
             raise CorruptProjectError(
                 self._path(),
@@ -164,6 +167,10 @@ def _file_chunks(loc: InFile, size: int | None, count: int) -> Iterator[np.ndarr
     try:
         with h5py.File(loc.path, "r", locking=False) as f:
             dataset = f[loc.dataset]
+            whole = _decoded_here(dataset.id) if size is None else None
+            if whole is not None:
+                yield whole
+                return
             n = dataset.shape[0]
             step = size or max(n, 1)
             for start in range(0, n, step):
@@ -174,6 +181,40 @@ def _file_chunks(loc: InFile, size: int | None, count: int) -> Iterator[np.ndarr
             f"The raw events {loc.dataset} in {Path(loc.path).name} cannot be read: {error}.",
             "The file is damaged there; open its backup.",
         ) from None
+
+
+def _decoded_here(dsid: h5py.h5d.DatasetID) -> np.ndarray | None:
+    """A whole block read as stored and decoded by :mod:`core.project.chunks` — zlib-ng's
+    inflate is twice as fast as the zlib HDF5 uses —, or None where that does not apply (a
+    pipeline or datatype of another kind, a chunk that does not decode here: HDF5 then reads
+    it and reports what is wrong)."""
+    filters = ChunkFilters.of(dsid)
+    if filters is None or dsid.get_type() != _event_type():
+        return None
+    count = dsid.shape[0]
+    rows = filters.chunk_bytes // SWEEP_EVENT_DTYPE.itemsize
+    out = np.empty(count, SWEEP_EVENT_DTYPE)
+    octets = out.view(np.uint8)
+    width = SWEEP_EVENT_DTYPE.itemsize
+    for start in range(0, count, rows):
+        if dsid.get_chunk_info_by_coord((start,)).byte_offset is None:
+            return None  # never written: HDF5 gives its fill value
+        mask, stored = dsid.read_direct_chunk((start,))
+        decoded = filters.decode(stored) if mask == 0 else None
+        if decoded is None:
+            return None
+        end = min(start + rows, count)
+        octets[start * width : end * width] = decoded[: (end - start) * width]
+    return out
+
+
+_EVENT_TYPE: list = []  # the HDF5 type of SWEEP_EVENT_DTYPE, made once
+
+
+def _event_type():
+    if not _EVENT_TYPE:
+        _EVENT_TYPE.append(h5py.h5t.py_create(SWEEP_EVENT_DTYPE, logical=True))
+    return _EVENT_TYPE[0]
 
 
 # ---------------------------------------------------------------------------- storage
@@ -234,7 +275,11 @@ class BlockWriter:
             return
         if raw.block_id not in self.blocks:
             self._embed(raw)
-        parent[name] = self.file[self.blocks[raw.block_id]]
+        # The low-level call: h5py's ``parent[name] = dataset`` opens the dataset by path
+        # first, which costs more than the link (a save makes one per posture).
+        parent.id.links.create_hard(
+            name.encode(), self.file.id, self.blocks[raw.block_id].encode()
+        )
 
     def finish(self) -> None:
         """Write every new block's chunks (waiting for their encoding as needed)."""

@@ -30,6 +30,8 @@ from core.project.codecs import (
     DecodeError,
     Reader,
     Writer,
+    decode_text,
+    encode_text,
     register,
     write_text_attribute,
 )
@@ -307,8 +309,8 @@ def write_state(writer: Writer, state: model.ProjectState, role: str, modified_u
 def write_metadata(writer: Writer, metadata: model.Metadata) -> None:
     """Site metadata as plain root attributes (any HDF5 tool shows them); the instruments as
     the table ``/instruments``."""
-    for name in METADATA_TEXT:
-        write_text_attribute(writer.file, name, getattr(metadata, name))
+    for name in METADATA_TEXT:  # escaped: a NUL (pasted into the notes) must come back
+        write_text_attribute(writer.file, name, encode_text(getattr(metadata, name)))
     writer.write(writer.file, "instruments", metadata.instruments)
 
 
@@ -318,7 +320,7 @@ def read_metadata(reader: Reader) -> model.Metadata | None:
     try:
         for name in METADATA_TEXT:
             if name in file.attrs:
-                values[name] = _text(file.attrs[name])
+                values[name] = decode_text(_text(file.attrs[name]))
             else:
                 reader.problem(f"/@{name}", "is missing", "warning")
         if reader.has_member(file, "instruments"):

@@ -19,11 +19,13 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from isal import isal_zlib
 
 from core.capture.events import SWEEP_EVENT_DTYPE
 from core.project import chunks
-from core.project.chunks import ChunkEncodingError, ChunkFilters, ParallelEncoder
+from core.project.chunks import ChunkEncodingError, ChunkFilters, ParallelEncoder, shuffle
 from core.project.codecs import WriteOptions, Writer
+from core.project.rawevents import _decoded_here
 
 
 def memory_file() -> h5py.File:
@@ -166,7 +168,43 @@ def test_chunks_encoded_here_read_back_through_hdf5_s_filters(options, count):
             assert encoded.source_crc == zlib.crc32(piece.tobytes())
             dsid.write_direct_chunk((start,), encoded.data)
         back = f["e"][...]
+        decoded_here = _decoded_here(dsid)
     assert back.tobytes() == rows.tobytes()
+    assert decoded_here.tobytes() == rows.tobytes()
+
+
+@pytest.mark.parametrize("compression", [None, "gzip"])
+@pytest.mark.parametrize("count", [1, 1000, 2500])
+def test_chunks_hdf5_filtered_decode_here_as_hdf5_reads_them(compression, count):
+    rows = events(np.random.default_rng(count), count)
+    with memory_file() as f:
+        writer = Writer(f, options=WriteOptions(compression=compression, event_chunk=1000))
+        dsid = writer.chunked_dataset(f, "e", SWEEP_EVENT_DTYPE, count, 1000)
+        writer.write_rows(dsid, 0, rows)  # filtered by HDF5 itself
+        f.flush()  # out of HDF5's chunk cache, into the file
+        assert _decoded_here(dsid).tobytes() == f["e"][...].tobytes() == rows.tobytes()
+
+
+def test_a_block_with_a_chunk_never_written_is_left_to_hdf5():
+    with memory_file() as f:
+        dsid = Writer(f).chunked_dataset(f, "e", SWEEP_EVENT_DTYPE, 10, 1000)
+        assert _decoded_here(dsid) is None
+        assert f["e"][...].tobytes() == bytes(10 * 49)  # HDF5's fill value
+
+
+def test_a_chunk_that_does_not_decode_here_is_left_to_hdf5():
+    rows = events(np.random.default_rng(4), 1000)
+    filters = ChunkFilters(1000 * 49, 49, 1)
+    stored = bytearray(filters.encode(rows.view(np.uint8)).data)
+    assert filters.decode(bytes(stored)).tobytes() == rows.tobytes()
+    for damage in (10, len(stored) - 2):  # in the stream, in the checksum
+        broken = bytearray(stored)
+        broken[damage] ^= 0x40
+        assert filters.decode(bytes(broken)) is None
+    assert filters.decode(b"\x00") is None
+    with memory_file() as f:  # lzf: not a pipeline decoded here
+        f.create_dataset("l", data=rows, chunks=(500,), compression="lzf", fletcher32=True)
+        assert _decoded_here(f["l"].id) is None
 
 
 def test_encoded_chunks_equal_what_hdf5_would_store():
@@ -204,9 +242,27 @@ def test_the_pipeline_is_read_from_the_dataset():
         assert ChunkFilters.of(contiguous.id) is None
 
 
+@settings(max_examples=60, deadline=None)
+@given(st.binary(max_size=5000), st.integers(0, 9), st.integers(1, 40))
+def test_every_deflate_level_gives_a_stream_zlib_itself_inflates(data, level, repeat):
+    data = data * repeat  # repetitive as events are, and random
+    stream = chunks.deflate(data, level)
+    assert zlib.decompress(stream) == data  # what HDF5's deflate filter does
+    assert chunks.inflate(stream) == data
+    if level == 0 or level > 3:
+        assert stream == zlib.compress(data, level)  # zlib's own above ISA-L's levels
+
+
+def test_the_fast_deflate_is_isa_l_s_at_about_zlib_s_size():
+    rows = shuffle(events(np.random.default_rng(5), 8000).tobytes(), 49)
+    stream = chunks.deflate(rows, 1)
+    assert stream == isal_zlib.compress(rows, 1)
+    assert len(stream) < 1.25 * len(zlib.compress(rows, 1))
+
+
 def test_a_chunk_that_does_not_decompress_to_its_data_is_refused(monkeypatch):
     filters = ChunkFilters(49 * 10, 49, 1)
-    monkeypatch.setattr(chunks.zlib, "decompress", lambda data: b"something else")
+    monkeypatch.setattr(chunks, "inflate", lambda data: b"something else")
     with pytest.raises(ChunkEncodingError):
         filters.encode(events(np.random.default_rng(3), 10).view(np.uint8))
 

@@ -94,6 +94,21 @@ def test_the_file_follows_the_documented_layout(saved):
         assert tx.attrs[PACK_ATTR]["uncertainty/covariance"].shape == (4, 4)
 
 
+def test_site_metadata_with_a_nul_or_the_escape_marker_survives_a_save(tmp_path):
+    """HDF5 pads fixed-length strings with NUL, so the metadata attributes are escaped like
+    every other text (hypothesis found notes of one NUL refusing to save)."""
+    project = build_project(np.random.default_rng(8), points=1, postures=1)
+    path = tmp_path / "nul.fieldcal"
+    document = store.create_project(path, project)
+    project.set_metadata(notes="a\x00b\x00", site="\ue000Hall\x00")
+    document.save()
+    document.close()
+    loaded = store.read_project_file(path)
+    assert loaded.problems == ()
+    assert loaded.state.metadata.notes == "a\x00b\x00"
+    assert loaded.state.metadata.site == "\ue000Hall\x00"
+
+
 def test_saving_again_keeps_the_previous_version_as_backup(saved):
     path, _ = saved
     document = store.open_project(path)
@@ -550,7 +565,7 @@ def test_full_verification_also_decodes_new_events_through_hdf5(tmp_path, monkey
 def test_a_compression_fault_in_memory_fails_the_save_cleanly(saved, monkeypatch):
     path, _ = saved
     project, spool = _spooled_project(path.parent)
-    monkeypatch.setattr(chunks.zlib, "decompress", lambda data: b"not the data")
+    monkeypatch.setattr(chunks, "inflate", lambda data: b"not the data")
     target = path.parent / "other.fieldcal"
     with pytest.raises(ProjectSaveError, match="did not check out") as info:
         store.write_project_file(project.snapshot(), target)
