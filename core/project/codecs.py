@@ -7,9 +7,15 @@ Its init fields are stored by kind:
   (str keys) of scalars — go into the object's *tag*: one attribute ``fieldcal`` holding
   JSON, e.g. ``{"type": "fieldcal.ResectionResult", "version": 1, "fields": {"method":
   "so3", "redundancy": 6, "notes": []}}``;
-* **numpy arrays** of a record up to 16 KiB (numbers and booleans) are attributes of its
-  group, named after the field and listed in the tag as ``"arrays"``; larger ones — and
-  arrays elsewhere — are datasets (compound dtypes map directly): compact (inside the object
+* **records and containers held by a record** (a posture's resection, a list of gaps) are
+  described *inline* in that record's tag (``"inline": {field: description}``, nested as deep
+  as they go), when everything in them can be;
+* **numpy arrays** up to 16 KiB (numbers and booleans) of a record and of everything
+  described in its tag are *packed* into one attribute of its group, ``fieldcal.arrays``: a
+  compound value with one array member per array, named by its path (``resection/rotation``)
+  and listed in the descriptions as ``"packed"``; past the pack's budget a record's own arrays
+  are attributes of their own (``"arrays"``, schema 1's form). Larger arrays — and arrays
+  elsewhere — are datasets (compound dtypes map directly): compact (inside the object
   header) up to 16 KiB, else chunked, gzip-compressed with the shuffle filter and
   Fletcher-32 checksummed;
 * **everything else** becomes a child named after the field: a registered dataclass is a
@@ -844,16 +850,16 @@ class Reader:
             if name in scalars:
                 values[name] = _from_json(scalars[name])
                 continue
-            if name in packed or name in inline:
-                try:
-                    if name in packed:
-                        values[name] = pack.get(prefix + name, _join(location, name))
-                    else:
-                        values[name] = self._inline(
-                            inline[name], _join(location, name), pack, f"{prefix}{name}/"
-                        )
-                except DecodeError:
-                    failed = True
+            where = _join(location, name)
+            try:
+                if name in packed:
+                    values[name] = pack.get(prefix + name, where)
+                    continue
+                if name in inline:
+                    values[name] = self._inline(inline[name], where, pack, f"{prefix}{name}/")
+                    continue
+            except DecodeError:
+                failed = True
                 continue
             if name in arrays and oid is not None:
                 try:
