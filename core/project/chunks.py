@@ -2,9 +2,10 @@
 
 Why: HDF5 filters a dataset's chunks on the calling thread, one after another, and h5py
 holds one lock around every HDF5 call, so compressing a save's raw events (most of a first
-save's work) used one core however many the computer has. zlib and numpy's copies release
-the GIL, so the same filters run here in a pool of threads, and the finished chunks go into
-the file with ``H5Dwrite_chunk`` (h5py's ``write_direct_chunk``). The file is the one HDF5
+save's work) used one core however many the computer has. The compressors (ISA-L, zlib,
+zlib-ng) and numpy's copies release the GIL, so the same filters run here in a pool of
+threads, and the finished chunks go into the file with ``H5Dwrite_chunk`` (h5py's
+``write_direct_chunk``). The file is the one HDF5
 would have written: the filter pipeline stays declared on the dataset and every HDF5 reader
 decodes the chunks with it (the tests check it against HDF5's own filters, both ways).
 

@@ -50,8 +50,8 @@ FORMAT_NAME = "FieldCal project"
 #:    record an attribute of its own.
 #: 2. A record's nested records and containers are described in its own tag and all their
 #:    small arrays packed into one attribute (``codecs.PACK_ATTR``): a posture is one group
-#:    instead of five, with two attributes instead of twenty-six, which makes saving and
-#:    opening a project two to three times faster. A schema-2 reader still reads every form
+#:    instead of five, with two attributes instead of twenty-six, which makes writing and
+#:    reading the records two to three times faster. A schema-2 reader still reads every form
 #:    of schema 1 (a record too large for its header still stores that way), so migrating
 #:    a schema-1 file is a copy; schema-1 readers cannot read schema 2.
 SCHEMA_VERSION = 2

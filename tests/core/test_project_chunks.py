@@ -202,6 +202,12 @@ def test_a_chunk_that_does_not_decode_here_is_left_to_hdf5():
         broken[damage] ^= 0x40
         assert filters.decode(bytes(broken)) is None
     assert filters.decode(b"\x00") is None
+    # A damaged stream under a checksum that matches it (damage before the checksum was
+    # made): zlib-ng refuses the stream.
+    body = bytearray(stored[:-4])
+    body[2] ^= 0xFF
+    resealed = bytes(body) + chunks.fletcher32(bytes(body)).to_bytes(4, "little")
+    assert filters.decode(resealed) is None
     with memory_file() as f:  # lzf: not a pipeline decoded here
         f.create_dataset("l", data=rows, chunks=(500,), compression="lzf", fletcher32=True)
         assert _decoded_here(f["l"].id) is None
