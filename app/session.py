@@ -163,28 +163,9 @@ class Session(QObject):
 
         self.io.submit(lambda: fn(project), on_done=done, on_error=self.failed.emit)
 
-    def _solve(self, description: str, fn, on_done, on_progress=None):
-        self.busy.emit(True, description)
-
-        def finish(result):
-            self.busy.emit(False, "")
-            on_done(result)
-
-        def fail(error):
-            self.busy.emit(False, "")
-            self.failed.emit(error)
-
-        return self.runner.submit(
-            fn,
-            description=description,
-            on_done=finish,
-            on_error=fail,
-            on_progress=on_progress,
-            on_cancel=lambda: self.busy.emit(False, ""),
-        )
-
-    def _file_work(self, description: str, work, on_done, on_error=None) -> None:
-        """A long file operation on the I/O thread, announced as busy until it ends."""
+    def _announce(self, description: str, on_done, on_error=None):
+        """Announce ``description`` as busy; the callbacks that end it and pass the result
+        (or the error, to ``on_error`` or the session's ``failed``) on."""
         self.busy.emit(True, description)
 
         def done(result):
@@ -195,6 +176,22 @@ class Session(QObject):
             self.busy.emit(False, "")
             (on_error or self.failed.emit)(error)
 
+        return done, fail
+
+    def _solve(self, description: str, fn, on_done, on_progress=None):
+        done, fail = self._announce(description, on_done)
+        return self.runner.submit(
+            fn,
+            description=description,
+            on_done=done,
+            on_error=fail,
+            on_progress=on_progress,
+            on_cancel=lambda: self.busy.emit(False, ""),
+        )
+
+    def _file_work(self, description: str, work, on_done, on_error=None) -> None:
+        """A long file operation on the I/O thread, announced as busy until it ends."""
+        done, fail = self._announce(description, on_done, on_error)
         self.io.submit(work, on_done=done, on_error=fail)
 
     # ================================================================== lifecycle
