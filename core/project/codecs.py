@@ -751,7 +751,8 @@ class Reader:
         if tag is None or tag.get("container") != "dict":
             self.problem(group.name, "is not a dict container")
             raise DecodeError
-        return self._mapping(group.id, group.name, tag, salvage=salvage)
+        pack = _PackedArrays(self, group.id, group.name)
+        return self._mapping(group.id, group.name, tag, pack, "", salvage=salvage)
 
     def tag_of(self, node) -> dict | None:
         return self._tag(node.id, node.name)
@@ -863,7 +864,7 @@ class Reader:
                 continue
             if name in arrays and oid is not None:
                 try:
-                    values[name] = self._array_attribute(oid, _join(location, name), name)
+                    values[name] = self._array_attribute(oid, where, name)
                 except DecodeError:
                     failed = True
                 continue
@@ -968,13 +969,11 @@ class Reader:
         self.problem(location, f"has an unknown container kind {container!r}")
         raise DecodeError
 
-    def _mapping(self, oid, location, tag, pack=None, prefix="", *, salvage=False) -> dict:
+    def _mapping(self, oid, location, tag, pack, prefix, *, salvage=False) -> dict:
         keys, items = tag.get("keys"), tag.get("items")
         if not isinstance(keys, list) or not isinstance(items, dict):
             self.problem(location, "is a dict with a damaged description")
             raise DecodeError
-        if pack is None:
-            pack = _PackedArrays(self, oid, location)
         out, failed = self._items(oid, location, tag, items, keys, pack, prefix)
         if failed and not salvage:
             raise DecodeError
