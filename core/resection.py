@@ -33,7 +33,6 @@ from core.adjustment import critical_value
 from core.array import COPLANAR_RATIO, ReceiverArray
 from core.errors import ConvergenceError, GeometryError, InputError, TooFewObservationsError
 from core.rotations import (
-    det3,
     fit_similarity,
     project_to_rotation,
     rodrigues,
@@ -231,7 +230,14 @@ def _linear_initial(planes: _MeasuredPlanes, full_rows: np.ndarray | None = None
     J9 = -proj @ J3  # eq 20: r1..r6 and t1..t3
     R_raw = np.concatenate([J9[:6], J3]).reshape(3, 3)
     T = J9[6:]
-    if det3(R_raw) < 0:  # the eigenvector's sign: the mirrored pose has det < 0
+    # The equations are homogeneous, so (R, T) and (−R, −T) fit them alike, and the mirrored
+    # pose puts the receivers behind the fans. The receivers' side of their planes, the sign
+    # of the lever (ẑ × n)·P (see _fit_planes_on_so3), rests on T, which the data fix far
+    # better than R: with 1 mrad of noise det R < 0 picks the wrong sign for a quarter of the
+    # poses and this test for 2 %.
+    P = planes.positions @ R_raw.T + T
+    n = planes.normals
+    if (n[:, 0] * P[:, 1] - n[:, 1] * P[:, 0]).sum() < 0:
         R_raw, T = -R_raw, -T
     return project_to_rotation(R_raw), T
 

@@ -370,6 +370,41 @@ def test_bad_angle_input(scene):
         resect(array, tx, angles)
 
 
+def test_heavy_noise_does_not_mirror_the_linear_estimate(scene):
+    """000's equations are homogeneous: (R, T) and (−R, −T) fit them alike. The sign must
+    put the receivers in front of the fans; judged by det R, it picked the mirror for about
+    a quarter of the poses at 1 mrad and Levenberg–Marquardt then ran away from it."""
+    tx, array, _ = scene
+    rng = np.random.default_rng(31)
+    mirrored = solved = 0
+    for _ in range(200):
+        pose = random_pose_in_front(rng)
+        angles = simulate_angles(tx, array, pose, rng, sigma=1e-3)
+        planes = _MeasuredPlanes(tx, array.positions, angles, np.isfinite(angles))
+        start = _linear_initial(planes)
+        if start is None:  # eq 18 too ill-conditioned at this noise: resect uses P3P
+            continue
+        solved += 1
+        mirrored += start[1] @ pose.translation < 0
+    assert solved >= 100
+    assert mirrored <= 0.03 * solved
+
+
+def test_noisy_captures_converge_with_a_covariance_that_fits(scene):
+    """At 0.3 mrad per angle (30 times a good average) every pose still converges, and the
+    reported covariance describes the error: E[dᵀ C⁻¹ d] = 3 for the probe."""
+    tx, array, _ = scene
+    rng = np.random.default_rng(32)
+    sigma = 3e-4
+    normalized = []
+    for _ in range(150):
+        pose = random_pose_in_front(rng)
+        result = resect(tx, array, simulate_angles(tx, array, pose, rng, sigma=sigma), sigma=sigma)
+        d = result.probe - pose.translation
+        normalized.append(d @ np.linalg.solve(result.covariance_apriori[3:, 3:], d))
+    assert 2.4 < np.mean(normalized) < 3.6
+
+
 def test_non_convergence_raises(scene):
     tx, array, poses = scene
     rng = np.random.default_rng(2)
