@@ -143,7 +143,7 @@ def _validate(tx: Transmitter, array: ReceiverArray, angles, sigma):
     if np.count_nonzero(np.isinf(theta)):
         raise InputError("Scan angles contain infinity.", "Check the capture for corrupt events.")
     observed = ~np.isnan(theta)
-    if np.ndim(sigma) == 0:
+    if isinstance(sigma, float | int) or np.ndim(sigma) == 0:
         if not 0.0 < float(sigma) < np.inf:
             raise InputError("Angle sigmas must be positive and finite.")
         sig = np.full(theta.shape, float(sigma))
@@ -175,9 +175,8 @@ class _MeasuredPlanes:
     """
 
     def __init__(self, tx: Transmitter, x: np.ndarray, theta: np.ndarray, observed: np.ndarray):
-        self.rows = np.flatnonzero(observed)
-        self.receivers = self.rows // 2
-        self.plane = self.rows % 2
+        self.rows = observed.ravel().nonzero()[0]
+        self.receivers, self.plane = np.divmod(self.rows, 2)
         self.normals = tx.normals_at(theta).reshape(-1, 3)[self.rows]
         self.offsets = tx.offsets[self.plane]
         self.positions = x[self.receivers]
@@ -716,24 +715,21 @@ def _resect_once(
     scale = variance_factor if (options.scale_by_variance_factor and redundancy > 0) else 1.0
     covariance = cov_apriori * scale
 
+    # Baarda's w-test with the a-priori sigma: w = v / (σ √q_vv), Q_vv = I − J N⁻¹ Jᵀ.
+    # Observations without redundancy (q_vv ≈ 0) cannot be tested and get w = 0.
+    q_vv = 1.0 - leverages
+    w = np.where(q_vv > 1e-6, r / np.sqrt(np.maximum(q_vv, 1e-6)), 0.0)
     residuals = np.full(theta.shape, np.nan)
     residuals.ravel()[planes.rows] = r * sigma_rows
     residuals_mm = np.full(theta.shape, np.nan)
     residuals_mm.ravel()[planes.rows] = distances
-
-    # Baarda's w-test with the a-priori sigma: w = v / (σ √q_vv), Q_vv = I − J N⁻¹ Jᵀ.
-    # Observations without redundancy (q_vv ≈ 0) cannot be tested and get w = 0.
-    q_vv = 1.0 - leverages
-    testable = q_vv > 1e-6
-    w = np.zeros(n_obs)
-    w[testable] = r[testable] / np.sqrt(q_vv[testable])
     normalized = np.full(theta.shape, np.nan)
     normalized.ravel()[planes.rows] = w
     critical = critical_value(options.alpha)
     # Data snooping names one suspect at a time: a gross error raises the w of observations
     # that share the pose with it, so only the largest |w| above the critical value counts.
     gross = np.zeros(len(x), dtype=bool)
-    worst = int(np.argmax(np.abs(w)))
+    worst = int(np.abs(w).argmax())
     if abs(w[worst]) > critical:
         gross[planes.receivers[worst]] = True
 
