@@ -7,6 +7,9 @@ machine load affects them alike; the ratios are what to compare across machines.
 
 from __future__ import annotations
 
+import collections
+import contextlib
+import functools
 import json
 import pathlib
 import platform
@@ -21,6 +24,10 @@ SIGMA = 1e-5
 CALLS = 1000
 TRIALS = 1000
 BATCH = 10_000
+
+# The refinement's drivers: resect's (MINPACK's lmder through leastsq), the same lmder
+# through least_squares, and least_squares differencing the residuals (the baseline).
+SOLVERS = (("minpack", ""), ("least_squares", "_least_squares"), ("least_squares-fd", "_fd"))
 
 
 def crb_probe_rms(tx, array, pose):
@@ -39,6 +46,33 @@ def timed(fn):
     return (time.perf_counter_ns() - t) / 1e3  # µs
 
 
+@contextlib.contextmanager
+def refinement_through(solver):
+    """resect with its refinement through another driver of the same MINPACK lmder."""
+    original = rs._refine_so3
+    rs._refine_so3 = functools.partial(original, solver=solver)
+    try:
+        yield
+    finally:
+        rs._refine_so3 = original
+
+
+def cpu_steal_share(before, after):
+    """Share of the machine's time the hypervisor gave to others, from /proc/stat (Linux)."""
+    if before is None or after is None:
+        return None
+    spent = [b - a for a, b in zip(before, after, strict=True)]
+    return spent[7] / sum(spent) if sum(spent) else None
+
+
+def read_cpu_times():
+    try:
+        with open("/proc/stat") as f:
+            return [int(v) for v in f.readline().split()[1:9]]
+    except (OSError, ValueError, IndexError):
+        return None
+
+
 def main() -> None:
     tx, array, poses = seed000_transmitter(), seed000_array(), seed000_postures()
     rng = np.random.default_rng(1)
@@ -55,13 +89,20 @@ def main() -> None:
     def fitted(planes, R0, T0):
         return rs._fit_planes_on_so3(planes, sig.ravel()[planes.rows], R0, T0)
 
-    names = ("so3", "paper", "init", "fit", "refine", "refine_fd", "total_fd")
-    names += ("refine_linear", "refine_linear_fd", "total_linear_fd", "fit_and_refine")
-    samples = {k: [] for k in names}
+    def refine(angles, planes, R, T, solver="minpack"):
+        return timed(lambda: rs._refine_so3(tx, planes, angles, sig, R, T, solver=solver))
+
+    def resect_through(angles, solver):
+        with refinement_through(solver):
+            return timed(lambda: rs.resect(tx, array, angles, sigma=SIGMA))
+
+    samples = collections.defaultdict(list)
+    cpu_before = read_cpu_times()
     for _ in range(CALLS):
         angles = simulate_angles(tx, array, pose, rng, sigma=SIGMA)
         obs = np.isfinite(angles)
         samples["so3"].append(timed(lambda a=angles: rs.resect(tx, array, a, sigma=SIGMA)))
+        samples["so3_least_squares"].append(resect_through(angles, "least_squares"))
         samples["paper"].append(
             timed(lambda a=angles: rs.resect(tx, array, a, sigma=SIGMA, method="paper"))
         )
@@ -71,34 +112,14 @@ def main() -> None:
         R0, T0 = fitted(planes, R_lin, T_lin)
         samples["init"].append(init_us)
         samples["fit"].append(fit_us)
-        refine_us = timed(
-            lambda a=angles, p=planes, R=R0, T=T0: rs._refine_so3(tx, p, a, sig, R, T)
-        )
-        samples["refine"].append(refine_us)
-        samples["fit_and_refine"].append(fit_us + refine_us)
-        fd = timed(
-            lambda a=angles, p=planes, R=R0, T=T0: rs._refine_so3(
-                tx, p, a, sig, R, T, analytic=False
-            )
-        )
-        samples["refine_fd"].append(fd)
-        samples["total_fd"].append(init_us + fit_us + fd)
-        # From 000's linear estimate alone (the start on main), which takes LM several steps.
-        samples["refine_linear"].append(
-            timed(lambda a=angles, p=planes, R=R_lin, T=T_lin: rs._refine_so3(tx, p, a, sig, R, T))
-        )
-        samples["total_linear_fd"].append(init_us)  # completed with the FD time below
-        samples["refine_linear_fd"].append(
-            timed(
-                lambda a=angles, p=planes, R=R_lin, T=T_lin: rs._refine_so3(
-                    tx, p, a, sig, R, T, analytic=False
-                )
-            )
-        )
-
-    samples["total_linear_fd"] = [
-        a + b for a, b in zip(samples["total_linear_fd"], samples["refine_linear_fd"], strict=True)
-    ]
+        for solver, suffix in SOLVERS:
+            refine_us = refine(angles, planes, R0, T0, solver)
+            samples["refine" + suffix].append(refine_us)
+            samples["fit_and_refine" + suffix].append(fit_us + refine_us)
+            # From 000's linear estimate alone, which takes LM several steps.
+            samples["refine_linear" + suffix].append(refine(angles, planes, R_lin, T_lin, solver))
+        samples["total_linear_fd"].append(init_us + samples["refine_linear_fd"][-1])
+    steal = cpu_steal_share(cpu_before, read_cpu_times())
 
     def stats(name):
         v = np.array(samples[name])
@@ -122,49 +143,65 @@ def main() -> None:
     assert batch.converged.all()
 
     rows = [
-        ("resect, SO(3) angle-domain (incl. linear initial estimate)", *stats("so3")),
+        ("resect, SO(3) angle-domain (incl. initial estimate, statistics)", *stats("so3")),
+        (
+            "resect, the same with its lmder called through least_squares",
+            *stats("so3_least_squares"),
+        ),
         ("resect, 000 penalty formulation (incl. initial estimate)", *stats("paper")),
         ("  linear initial estimate (000 eqs 14–20, incl. building G)", *stats("init")),
         ("  start fitted to the measured planes (2 Gauss–Newton steps)", *stats("fit")),
-        ("  refinement, analytic Jacobian (scipy's LM)", *stats("refine")),
-        ("  refinement, finite-difference Jacobian (scipy's LM), same start", *stats("refine_fd")),
-        ("  initial estimate + finite-difference refinement", *stats("total_fd")),
-        ("  refinement from the linear estimate, analytic", *stats("refine_linear")),
-        ("  refinement from the linear estimate, finite-difference", *stats("refine_linear_fd")),
+        ("  from the fitted start: refinement, analytic (leastsq)", *stats("refine")),
+        ("    the same through least_squares", *stats("refine_least_squares")),
+        ("    finite differences (least_squares)", *stats("refine_fd")),
+        ("  from the linear estimate: refinement, analytic (leastsq)", *stats("refine_linear")),
+        ("    the same through least_squares", *stats("refine_linear_least_squares")),
+        ("    finite differences (least_squares)", *stats("refine_linear_fd")),
         ("  linear estimate + finite-difference refinement", *stats("total_linear_fd")),
     ]
     print(f"Resection benchmark — 6 receivers (000 Table 2) at 9.7 m, σ = {SIGMA:g} rad")
     print(f"{platform.processor() or platform.machine()}, Python {platform.python_version()}")
+    if steal is not None:
+        print(f"CPU time taken by the hypervisor during the timing: {steal:.0%}")
     print()
-    print(f"{'operation':66s} {'median µs':>10s} {'p95 µs':>10s}")
+    print(f"{'operation':68s} {'median µs':>10s} {'p95 µs':>10s}")
     for name, med, p95 in rows:
-        print(f"{name:66s} {med:10.0f} {p95:10.0f}")
-    # From 000's linear initial estimate (the issue's "same initial estimate"): resect's
-    # refinement (plane fit, then least_squares with the analytic Jacobian) against
-    # least_squares with finite differences.
-    speedup_pipeline = stats("refine_linear_fd")[0] / stats("fit_and_refine")[0]
-    speedup_linear = stats("refine_linear_fd")[0] / stats("refine_linear")[0]
-    # The Jacobian alone: both least_squares runs from the fitted start, where LM needs one
-    # step and its fixed cost (~0.15 ms here) is a larger share.
-    speedup_refine = stats("refine_fd")[0] / stats("refine")[0]
-    speedup_total = stats("total_fd")[0] / stats("so3")[0]
-    # Finite differences from the linear estimate against the whole of resect, which also
-    # validates the input and computes covariance, condition and w-tests.
-    speedup_total_linear = stats("total_linear_fd")[0] / stats("so3")[0]
+        print(f"{name:68s} {med:10.0f} {p95:10.0f}")
+
+    def ratio(slow, fast):
+        return stats(slow)[0] / stats(fast)[0]
+
+    # The issue's comparison: least_squares with finite differences from 000's linear
+    # estimate (the "same initial estimate") against resect's refinement from it (plane fit,
+    # then LM with the analytic Jacobian); and the whole of resect, which also validates the
+    # input and computes covariance, condition and w-tests.
+    speedups = {
+        "fd_over_fit_and_refine": ratio("refine_linear_fd", "fit_and_refine"),
+        "fd_over_fit_and_refine_least_squares": ratio(
+            "refine_linear_fd", "fit_and_refine_least_squares"
+        ),
+        "fd_over_analytic_from_linear": ratio("refine_linear_fd", "refine_linear"),
+        "linear_and_fd_over_resect": ratio("total_linear_fd", "so3"),
+        # The Jacobian alone, like for like: both through least_squares from the fitted
+        # start, where LM needs one step and its fixed cost is the larger share.
+        "fd_over_analytic_fitted": ratio("refine_fd", "refine_least_squares"),
+        # What calling lmder through leastsq saves.
+        "resect_least_squares_over_resect": ratio("so3_least_squares", "so3"),
+    }
     print()
-    print("speed-ups, medians, from 000's linear initial estimate:")
-    for label, value in (
-        ("  FD least_squares / plane fit + analytic least_squares", speedup_pipeline),
-        ("  FD least_squares / analytic least_squares", speedup_linear),
-        ("  linear estimate + FD / the whole of resect", speedup_total_linear),
+    print("ratios of medians:")
+    for label, key in (
+        ("  FD from the linear estimate / plane fit + analytic", "fd_over_fit_and_refine"),
+        ("    the same, analytic through least_squares", "fd_over_fit_and_refine_least_squares"),
+        ("  FD / analytic, both from the linear estimate", "fd_over_analytic_from_linear"),
+        ("  linear estimate + FD / the whole of resect", "linear_and_fd_over_resect"),
+        (
+            "  FD / analytic, both least_squares, fitted start",
+            "fd_over_analytic_fitted",
+        ),
+        ("  resect through least_squares / resect", "resect_least_squares_over_resect"),
     ):
-        print(f"{label:62s} {value:5.1f}×")
-    print("from the fitted start:")
-    for label, value in (
-        ("  FD least_squares / analytic least_squares", speedup_refine),
-        ("  start + FD / the whole of resect", speedup_total),
-    ):
-        print(f"{label:62s} {value:5.1f}×")
+        print(f"{label:62s} {speedups[key]:5.2f}×")
     print()
     print(f"{'accuracy over ' + str(TRIALS) + ' trials':40s} {'probe RMS mm':>12s} {'/ CRB':>8s}")
     print(f"{'Cramér–Rao bound':40s} {bound:12.4f} {1.0:8.3f}")
@@ -177,12 +214,9 @@ def main() -> None:
     )
 
     out = {
-        "latency_us": {name: {"median": med, "p95": p95} for name, med, p95 in rows},
-        "speedup_from_linear_pipeline": speedup_pipeline,
-        "speedup_refine": speedup_refine,
-        "speedup_total": speedup_total,
-        "speedup_refine_from_linear": speedup_linear,
-        "speedup_total_from_linear": speedup_total_linear,
+        "latency_us": {name.strip(): {"median": med, "p95": p95} for name, med, p95 in rows},
+        "ratios": speedups,
+        "cpu_steal_share": steal,
         "crb_probe_rms_mm": bound,
         "probe_rms_mm": rms,
         "batch": {"epochs": BATCH, "seconds": batch_s},

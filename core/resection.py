@@ -10,8 +10,9 @@ j = 1, 2 planes), NaN where a receiver saw nothing.
   arrays.
 * Refinement (default, ``method="so3"``): maximum likelihood for timing noise — residuals in
   the angle domain, ``(θ_measured − θ_predicted(P)) / σ`` — over a rotation parametrized on
-  SO(3) as ``R = exp([δ]×) R0`` with ``scipy.optimize.least_squares`` and an analytic
-  Jacobian. R is orthonormal by construction.
+  SO(3) as ``R = exp([δ]×) R0``, by Levenberg–Marquardt with an analytic Jacobian: MINPACK's
+  lmder, as ``scipy.optimize.least_squares(method="lm")`` runs it (called through ``leastsq``,
+  see :func:`_refine_so3`). R is orthonormal by construction.
 * ``method="paper"``: 000's own formulation for comparison — 12 unknowns (r1…r9, t1…t3),
   point-to-plane distances (eq 10) and the orthogonality penalty μ Σ f_m² (eqs 12–13).
 
@@ -456,40 +457,74 @@ _CROSS_B = np.array([2, 0, 1])
 # on every call).
 _UNBOUNDED = (np.full(6, -np.inf), np.full(6, np.inf))
 
+# Relative tolerances of the refinement. LM stops after the step that falls below them; that
+# step already squared the error (zero-residual data end at rounding level, 1e-10 mm) and with
+# noise the remaining change is < 1e-5 mm — a thousandth of any realistic σ.
+_TOLERANCES = {"xtol": 1e-6, "ftol": 1e-6, "gtol": 1e-6}
 
-def _refine_so3(tx, planes, theta, sigma, R0, T0, *, analytic=True, max_evaluations=200):
-    """Levenberg–Marquardt on (δ, T) from the initial pose (R0, T0).
+# MINPACK's lmder ends with info 1–4 when a tolerance is met; 5 is its evaluation limit and
+# 6–8 say that the tolerances cannot be met in floating point.
+_MINPACK_CONVERGED = (1, 2, 3, 4)
+
+Solver = Literal["minpack", "least_squares", "least_squares-fd"]
+
+
+def _refine_so3(
+    tx, planes, theta, sigma, R0, T0, *, solver: Solver = "minpack", max_evaluations=200
+):
+    """Levenberg–Marquardt on (δ, T) from the initial pose (R0, T0), analytic Jacobian.
+
+    The algorithm is MINPACK's ``lmder``, which ``scipy.optimize.least_squares(method="lm")``
+    runs. ``solver="minpack"`` (what :func:`resect` uses) calls it through
+    ``scipy.optimize.leastsq``: since scipy 1.16 ``least_squares`` wraps every call in its
+    ``VectorFunction``, which copies and compares x on each evaluation and costs about a
+    quarter of a whole resection of six receivers. Both drivers hand lmder the same
+    functions, tolerances and scaling (``diag=None``, ``factor=100``), so they take the same
+    steps to the same solution — ``solver="least_squares"`` is kept to show that (tested).
+    ``"least_squares-fd"`` lets ``least_squares`` difference the residuals instead: the
+    benchmark's baseline.
 
     Returns ``(R, T, iterations, evaluation)``: the pose, the number of Jacobian evaluations,
     and the model at the solution (its Jacobian is the one with respect to a left
-    perturbation at R). ``analytic=False`` lets ``least_squares`` difference the residuals
-    instead, for comparison.
+    perturbation at R).
     """
     model = _AngleModel(tx, planes, theta, sigma, R0)
     p0 = np.concatenate([np.zeros(3), T0])
-    sol = optimize.least_squares(
-        model.residuals if analytic else model.residuals_alone,
-        p0,
-        jac=model.jacobian if analytic else "2-point",
-        method="lm",
-        # Relative tolerances. LM stops after the step that falls below them; that step
-        # already squared the error (zero-residual data end at rounding level, 1e-10 mm) and
-        # with noise the remaining change is < 1e-5 mm — a thousandth of any realistic σ.
-        xtol=1e-6,
-        ftol=1e-6,
-        gtol=1e-6,
-        max_nfev=max_evaluations,
-        bounds=_UNBOUNDED,
-    )
-    if sol.status <= 0 or np.count_nonzero(np.isfinite(sol.x)) < len(sol.x):
+    if solver == "minpack":
+        x, _, info, message, status = optimize.leastsq(
+            model.residuals,
+            p0,
+            Dfun=model.jacobian,
+            full_output=True,
+            maxfev=max_evaluations,
+            **_TOLERANCES,
+        )
+        converged = status in _MINPACK_CONVERGED
+        iterations = info["njev"]
+    elif solver in ("least_squares", "least_squares-fd"):
+        analytic = solver == "least_squares"
+        sol = optimize.least_squares(
+            model.residuals if analytic else model.residuals_alone,
+            p0,
+            jac=model.jacobian if analytic else "2-point",
+            method="lm",
+            max_nfev=max_evaluations,
+            bounds=_UNBOUNDED,
+            **_TOLERANCES,
+        )
+        x, message, converged = sol.x, sol.message, sol.status > 0
+        iterations = sol.njev if sol.njev is not None else sol.nfev
+    else:
+        raise InputError(f"Unknown refinement solver {solver!r}.")
+    if not converged or np.count_nonzero(np.isfinite(x)) < len(x):
         raise ConvergenceError(
-            f"The resection did not converge ({sol.message}).",
+            f"The resection did not converge ({' '.join(message.split())}).",
             "Capture the posture again; if it keeps failing, check the transmitter parameters.",
         )
-    # least_squares evaluated the Jacobian at its solution last, so this comes from the cache.
-    solution = model.evaluate(sol.x)
-    iterations = sol.njev if sol.njev is not None else sol.nfev
-    return solution.rotation, sol.x[3:].copy(), int(iterations), solution
+    # The model evaluates residuals and Jacobian together, and the solution is normally the
+    # last point tried, so this comes from the cache.
+    solution = model.evaluate(x)
+    return solution.rotation, x[3:].copy(), int(iterations), solution
 
 
 # ---------------------------------------------------------------------------- 000's formulation

@@ -11,6 +11,7 @@ from core.resection import (
     _linear_initial,
     _MeasuredPlanes,
     _normal_matrix_svd,
+    _refine_so3,
     linearize_poses,
     resect,
     resect_batch,
@@ -290,6 +291,40 @@ def test_start_fitted_to_the_measured_planes_is_close_to_maximum_likelihood(scen
     R_bad, T_bad = R1, T1 + np.array([0.0, 0.0, 5000.0])
     R2, T2 = _fit_planes_on_so3(planes, sig.ravel(), R_bad, T_bad)
     assert np.sum(planes.distances(R2, T2) ** 2) <= np.sum(planes.distances(R_bad, T_bad) ** 2)
+
+
+def test_refinement_takes_the_steps_of_least_squares(scene):
+    """resect's refinement calls MINPACK's lmder through leastsq; least_squares(method="lm")
+    runs the same lmder with the same functions, tolerances and scaling, so both must take the
+    same steps to the same floating-point solution, and fail alike."""
+    tx, array, poses = scene
+    rng = np.random.default_rng(29)
+    x = array.positions
+    for pose in [*poses, *(random_pose_in_front(rng) for _ in range(6))]:
+        for noise in (1e-6, SIGMA, 3e-4):
+            angles = simulate_angles(tx, array, pose, rng, sigma=noise)
+            sig = np.full(angles.shape, noise)
+            planes = _MeasuredPlanes(tx, x, angles, np.isfinite(angles))
+            linear = _linear_initial(planes)
+            fitted = _fit_planes_on_so3(planes, sig.ravel(), *linear)
+            # A receiver that lost one fan, from a start near the pose.
+            partial = angles.copy()
+            partial[rng.integers(len(array)), rng.integers(2)] = np.nan
+            near = (perturb_rotation(pose.rotation, 0.01, rng), pose.translation + 20.0)
+            for theta, (R0, T0) in ((angles, linear), (angles, fitted), (partial, near)):
+                rows = _MeasuredPlanes(tx, x, theta, np.isfinite(theta))
+                R_a, T_a, iterations_a, solution_a = _refine_so3(tx, rows, theta, sig, R0, T0)
+                R_b, T_b, iterations_b, solution_b = _refine_so3(
+                    tx, rows, theta, sig, R0, T0, solver="least_squares"
+                )
+                np.testing.assert_array_equal(R_a, R_b)
+                np.testing.assert_array_equal(T_a, T_b)
+                np.testing.assert_array_equal(solution_a.jacobian, solution_b.jacobian)
+                assert iterations_a == iterations_b >= 1
+    # Out of evaluations: both report it, in the project's own error.
+    for solver in ("minpack", "least_squares"):
+        with pytest.raises(ConvergenceError, match="did not converge"):
+            _refine_so3(tx, planes, angles, sig, *linear, solver=solver, max_evaluations=1)
 
 
 def test_residuals_for_finite_differences_are_the_model_residuals(scene):
