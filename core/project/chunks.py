@@ -160,7 +160,6 @@ class ChunkFilters:
         stored = data + fletcher32(data).to_bytes(FLETCHER_BYTES, "little")
         return EncodedChunk(stored, zlib.crc32(stored), source_crc)
 
-
     def decode(self, stored) -> np.ndarray | None:
         """One stored chunk back to its rows' bytes (the whole chunk, padding included), or
         None when it does not decode here: a Fletcher-32 that does not match, a damaged

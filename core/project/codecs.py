@@ -501,9 +501,7 @@ class Writer:
     def _write_pack(self, group: h5py.Group, pack: _Pack) -> None:
         """The pack as one attribute of a compound type with one array member per value,
         named by its path below the object (``resection/covariance``)."""
-        dtype = np.dtype(
-            {"names": pack.keys, "formats": [(a.dtype, a.shape) for a in pack.arrays]}
-        )
+        dtype = np.dtype({"names": pack.keys, "formats": [(a.dtype, a.shape) for a in pack.arrays]})
         value = np.empty((), dtype)
         for key, arr in zip(pack.keys, pack.arrays, strict=True):
             value[key] = arr

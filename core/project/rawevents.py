@@ -277,9 +277,7 @@ class BlockWriter:
             self._embed(raw)
         # The low-level call: h5py's ``parent[name] = dataset`` opens the dataset by path
         # first, which costs more than the link (a save makes one per posture).
-        parent.id.links.create_hard(
-            name.encode(), self.file.id, self.blocks[raw.block_id].encode()
-        )
+        parent.id.links.create_hard(name.encode(), self.file.id, self.blocks[raw.block_id].encode())
 
     def finish(self) -> None:
         """Write every new block's chunks (waiting for their encoding as needed)."""
