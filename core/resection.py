@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Literal, NamedTuple
+from typing import Literal, NamedTuple, NoReturn
 
 import numpy as np
 from scipy import optimize
@@ -462,11 +462,44 @@ _UNBOUNDED = (np.full(6, -np.inf), np.full(6, np.inf))
 # noise the remaining change is < 1e-5 mm — a thousandth of any realistic σ.
 _TOLERANCES = {"xtol": 1e-6, "ftol": 1e-6, "gtol": 1e-6}
 
-# MINPACK's lmder ends with info 1–4 when a tolerance is met; 5 is its evaluation limit and
-# 6–8 say that the tolerances cannot be met in floating point.
-_MINPACK_CONVERGED = (1, 2, 3, 4)
-
 Solver = Literal["minpack", "least_squares", "least_squares-fd"]
+
+
+class _EvaluationLimit(Exception):
+    """The refinement used up its residual evaluations."""
+
+
+class _CountedModel:
+    """The angle model as ``leastsq`` calls it, counting its residual calls up to a limit and
+    the points where it asked for the Jacobian.
+
+    ``leastsq`` runs without ``full_output``, which would also compute a covariance that
+    nothing here uses (about a tenth of a resection). Without it, lmder's own evaluation limit
+    would end in a RuntimeWarning, so the limit is enforced here by raising; and with
+    tolerances above machine precision lmder's other ends (info 6–8) cannot happen.
+    ``leastsq`` calls both functions once at the start point to check their shapes: that
+    residual call counts towards the limit, and the Jacobian lmder then asks for at the same
+    point is the same Jacobian evaluation.
+    """
+
+    def __init__(self, model: _AngleModel, max_evaluations: int):
+        self._model = model
+        self._left = max_evaluations
+        self._last_jacobian_point = None
+        self.jacobian_points = 0
+
+    def residuals(self, p):
+        if self._left <= 0:
+            raise _EvaluationLimit
+        self._left -= 1
+        return self._model.residuals(p)
+
+    def jacobian(self, p):
+        key = p.tobytes()
+        if key != self._last_jacobian_point:
+            self._last_jacobian_point = key
+            self.jacobian_points += 1
+        return self._model.jacobian(p)
 
 
 def _refine_so3(
@@ -477,12 +510,12 @@ def _refine_so3(
     The algorithm is MINPACK's ``lmder``, which ``scipy.optimize.least_squares(method="lm")``
     runs. ``solver="minpack"`` (what :func:`resect` uses) calls it through
     ``scipy.optimize.leastsq``: since scipy 1.16 ``least_squares`` wraps every call in its
-    ``VectorFunction``, which copies and compares x on each evaluation and costs about a
+    ``VectorFunction``, which copies and compares x on each evaluation, an eighth to a
     quarter of a whole resection of six receivers. Both drivers hand lmder the same
     functions, tolerances and scaling (``diag=None``, ``factor=100``), so they take the same
     steps to the same solution — ``solver="least_squares"`` is kept to show that (tested).
     ``"least_squares-fd"`` lets ``least_squares`` difference the residuals instead: the
-    benchmark's baseline.
+    benchmark's baseline. ``max_evaluations`` bounds the residual evaluations.
 
     Returns ``(R, T, iterations, evaluation)``: the pose, the number of Jacobian evaluations,
     and the model at the solution (its Jacobian is the one with respect to a left
@@ -491,16 +524,20 @@ def _refine_so3(
     model = _AngleModel(tx, planes, theta, sigma, R0)
     p0 = np.concatenate([np.zeros(3), T0])
     if solver == "minpack":
-        x, _, info, message, status = optimize.leastsq(
-            model.residuals,
-            p0,
-            Dfun=model.jacobian,
-            full_output=True,
-            maxfev=max_evaluations,
-            **_TOLERANCES,
-        )
-        converged = status in _MINPACK_CONVERGED
-        iterations = info["njev"]
+        counted = _CountedModel(model, max_evaluations)
+        try:
+            x, status = optimize.leastsq(
+                counted.residuals,
+                p0,
+                Dfun=counted.jacobian,
+                maxfev=max_evaluations + 2,  # never reached: _CountedModel stops first
+                **_TOLERANCES,
+            )
+        except _EvaluationLimit:
+            _raise_not_converged(f"{max_evaluations} evaluations were not enough")
+        if status not in (1, 2, 3, 4):  # a tolerance met; see _CountedModel
+            _raise_not_converged(f"MINPACK's lmder ended with info {status}")
+        iterations = counted.jacobian_points
     elif solver in ("least_squares", "least_squares-fd"):
         analytic = solver == "least_squares"
         sol = optimize.least_squares(
@@ -512,19 +549,25 @@ def _refine_so3(
             bounds=_UNBOUNDED,
             **_TOLERANCES,
         )
-        x, message, converged = sol.x, sol.message, sol.status > 0
+        if sol.status <= 0:
+            _raise_not_converged(sol.message)
+        x = sol.x
         iterations = sol.njev if sol.njev is not None else sol.nfev
     else:
         raise InputError(f"Unknown refinement solver {solver!r}.")
-    if not converged or np.count_nonzero(np.isfinite(x)) < len(x):
-        raise ConvergenceError(
-            f"The resection did not converge ({' '.join(message.split())}).",
-            "Capture the posture again; if it keeps failing, check the transmitter parameters.",
-        )
+    if np.count_nonzero(np.isfinite(x)) < len(x):
+        _raise_not_converged("the solution is not finite")
     # The model evaluates residuals and Jacobian together, and the solution is normally the
     # last point tried, so this comes from the cache.
     solution = model.evaluate(x)
     return solution.rotation, x[3:].copy(), int(iterations), solution
+
+
+def _raise_not_converged(reason: str) -> NoReturn:
+    raise ConvergenceError(
+        f"The resection did not converge ({reason}).",
+        "Capture the posture again; if it keeps failing, check the transmitter parameters.",
+    )
 
 
 # ---------------------------------------------------------------------------- 000's formulation
