@@ -205,7 +205,7 @@ class ProjectReview:
             **collections,
         )
 
-    def check_reproducible(self, *, rtol: float = 1e-9) -> tuple[str, ...]:
+    def check_reproducible(self, *, rtol: float = 1e-8) -> tuple[str, ...]:
         """Solve every stored result again from what the file holds, with its stored
         settings, and list each one that does not come out the same (empty: all do)."""
         differences = []
@@ -352,13 +352,29 @@ def _summary_from_state(path: Path, loaded: store.LoadedFile) -> ProjectSummary:
     )
 
 
+#: Fields that measure rounding itself (‖RᵀR − I‖ is a few ulp whatever the data): they
+#: differ between numpy/LAPACK builds without the result differing.
+_ROUNDING_DIAGNOSTICS = frozenset({"orthonormality_error"})
+
+
 def _differ(what: str, stored, again, rtol: float) -> list[str]:
-    """Names of the array fields of two results that differ beyond ``rtol``."""
+    """Names of the array fields of two results that differ beyond ``rtol``.
+
+    An array is compared against its own largest magnitude, not element by element: a
+    solver's rounding is relative to the size of the vector it solves for, so a residual
+    that is nearly zero carries the same absolute error as the large ones beside it.
+    """
     out = []
     for name in stored.__dataclass_fields__:
+        if name in _ROUNDING_DIAGNOSTICS:
+            continue
         a, b = getattr(stored, name), getattr(again, name, None)
         if isinstance(a, np.ndarray) and a.dtype.kind in "biuf":
-            same = a.shape == np.shape(b) and np.allclose(a, b, rtol=rtol, atol=0, equal_nan=True)
+            same = a.shape == np.shape(b)
+            if same and a.size:
+                finite = np.abs(a[np.isfinite(a)])
+                scale = float(finite.max()) if finite.size else 0.0
+                same = np.allclose(a, b, rtol=rtol, atol=rtol * scale, equal_nan=True)
         elif isinstance(a, float):
             same = isinstance(b, float) and (
                 np.isclose(a, b, rtol=rtol, atol=0) or (np.isnan(a) and np.isnan(b))

@@ -376,8 +376,9 @@ def test_long_batches_are_solved_in_blocks_with_the_same_result(monkeypatch):
     monkeypatch.setattr(intersection, "_BLOCK_POINTS", 7)
     blocked = intersect(stations, angles, "igg", sigma=SIGMA, scale="mad")
     np.testing.assert_allclose(blocked.points, whole.points, atol=1e-9)
-    np.testing.assert_array_equal(blocked.weights, whole.weights)
-    assert blocked.scale == whole.scale
+    # Blocks change the shapes BLAS multiplies, so weights and scale agree to rounding only.
+    np.testing.assert_allclose(blocked.weights, whole.weights, rtol=1e-9, atol=0)
+    assert blocked.scale == pytest.approx(whole.scale, rel=1e-12)
     assert blocked.rejected.sum() >= 8
     np.testing.assert_array_equal(predict_covariance(stations, points, SIGMA), predicted)
 
