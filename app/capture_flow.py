@@ -16,12 +16,12 @@ from PySide6.QtCore import QObject, QTimer, Signal
 
 from app.device import DeviceController
 from app.workers import TaskRunner
-from core.array import ReceiverArray
 from core.capture import AveragedAngles, EventBlock, PostureCapture
 from core.capture.gates import QualityGate
 from core.errors import FieldCalError, TooFewObservationsError
-from core.resection import DEFAULT_SIGMA, ResectionResult, resect
-from core.transmitter import Transmitter
+from core.instruments.array import ReceiverArray
+from core.instruments.transmitter import Transmitter
+from core.station.resection import DEFAULT_SIGMA, ResectionResult, resect
 
 
 @dataclass(frozen=True)

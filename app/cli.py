@@ -41,11 +41,11 @@ def _number(low: float, *, inclusive: bool, high: float | None = None):
 
 
 def _demo(args: argparse.Namespace) -> int:
-    from core import simulate
-    from core.array import ReceiverArray
     from core.capture import PostureCapture
-    from core.points import advise_postures, combine_postures
-    from core.resection import resect
+    from core.instruments.array import ReceiverArray
+    from core.scenes import seed000 as simulate
+    from core.station.postures import advise_postures, combine_postures
+    from core.station.resection import resect
 
     rng = np.random.default_rng(args.seed)
     tx = simulate.seed000_transmitter()
@@ -131,7 +131,7 @@ def _simulate_device(args: argparse.Namespace) -> int:
     import threading
     import time
 
-    from core.hardware.device_sim import SimulatedDevice, demo_scene
+    from core.simulator.device import SimulatedDevice, demo_scene
 
     scene = demo_scene(
         args.transmitters,

@@ -27,12 +27,11 @@ from core.hardware import (
     LinkState,
     MessageReceived,
     ReceiverLink,
-    SimulatedDevice,
     StateChanged,
-    demo_scene,
     list_receivers,
 )
-from core.transmitter import TWO_PI
+from core.instruments.transmitter import TWO_PI
+from core.simulator import SimulatedDevice, demo_scene
 
 log = logging.getLogger(__name__)
 

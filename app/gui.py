@@ -25,8 +25,8 @@ def build_app(argv=None):
 
 def prepare_demo(window) -> None:
     """A ready demo project: the seed-000 instruments entered and the simulator running."""
-    from core.array import ReceiverArray
-    from core.instrument_files import read_array_file, read_transmitter_file
+    from core.instruments.array import ReceiverArray
+    from core.instruments.files import read_array_file, read_transmitter_file
 
     session = window.session
     session.new_project(

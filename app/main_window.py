@@ -34,8 +34,8 @@ from app.pages.report import ReportPage
 from app.session import PROJECT_SUFFIX, Session, metadata_as_dict
 from app.theme import apply_theme
 from app.widgets.status import StepNavigator, StepState, set_status
-from core.instrument_files import TransmitterFile
-from core.simulate import posture_on_point, seed000_nest_postures, seed000_site_points
+from core.instruments.files import TransmitterFile
+from core.scenes.seed000 import posture_on_point, seed000_nest_postures, seed000_site_points
 
 STEPS = ("Project", "Instruments", "Receivers", "Probe calibration", "Points", "Docking", "Report")
 MESSAGE_FADE_MS = 15_000

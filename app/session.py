@@ -20,12 +20,10 @@ from PySide6.QtCore import QObject, QTimer, Signal
 
 from app.capture_flow import CapturedPosture
 from app.workers import IOThread, TaskRunner
-from core.array import ReceiverArray
-from core.control_points import ControlPointSet, write_csv
+from core.docking.control_points import ControlPointSet, write_csv
 from core.errors import FieldCalError, InputError
-from core.instrument_files import TransmitterFile
-from core.points import PostureSet
-from core.probe import ProbeCalibration, calibrate_probe
+from core.instruments.array import ReceiverArray
+from core.instruments.files import TransmitterFile
 from core.project import (
     ArrayRecord,
     DockingSettings,
@@ -46,6 +44,8 @@ from core.project import (
 from core.project.model import Instrument
 from core.project.solve import solve_point
 from core.project.store import PROJECT_SUFFIX
+from core.station.postures import PostureSet
+from core.station.probe import ProbeCalibration, calibrate_probe
 from core.units import DisplayUnits
 
 log = logging.getLogger(__name__)

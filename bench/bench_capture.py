@@ -18,17 +18,17 @@ import time
 
 import numpy as np
 
-from core.array import ReceiverArray
 from core.capture import PostureCapture, average_sweeps
 from core.capture.events import MISSING_TICK
-from core.simulate import (
+from core.instruments.array import ReceiverArray
+from core.instruments.transmitter import rot_z
+from core.scenes.seed000 import (
     Pose,
     seed000_array,
     seed000_nest_postures,
     seed000_transmitter,
     simulate_sweep_events,
 )
-from core.transmitter import rot_z
 
 TICK_HZ = 100e6
 RATE_HZ = 50.0

@@ -36,9 +36,9 @@ from app.gui import build_app
 from app.main_window import MainWindow
 from app.session import Session
 from core.capture import EventBlock, PostureCapture
-from core.hardware.device_sim import demo_scene
-from core.instrument_files import read_array_file, read_transmitter_file
-from core.simulate import simulate_sweep_events
+from core.instruments.files import read_array_file, read_transmitter_file
+from core.scenes.seed000 import simulate_sweep_events
+from core.simulator.device import demo_scene
 
 TRANSMITTERS, RECEIVERS, RATE_HZ = 4, 8, 50.0
 PROBE_MS = 10

@@ -28,10 +28,10 @@ import numpy as np
 from core.capture import PostureCapture
 from core.capture.events import SWEEP_EVENT_DTYPE
 from core.hardware import protocol as p
-from core.hardware.device_sim import SimulatedDevice, demo_scene
 from core.hardware.parser import StreamParser
 from core.hardware.transport import EventBatch, ReceiverLink
-from core.simulate import simulate_sweep_events
+from core.scenes.seed000 import simulate_sweep_events
+from core.simulator.device import SimulatedDevice, demo_scene
 
 TRANSMITTERS, RECEIVERS, RATE_HZ = 4, 8, 50.0
 STREAM_S = 30.0

@@ -25,8 +25,8 @@ import time
 
 import numpy as np
 
-from core.helmert import CONVENTIONS, Helmert, estimate
-from core.rotations import fit_similarity
+from core.docking.estimate import CONVENTIONS, Helmert, estimate
+from core.geometry.rotations import fit_similarity
 
 SIZES = (3, 10, 100, 10_000)
 TABLE5 = Helmert.from_parameters(

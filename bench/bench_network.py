@@ -21,8 +21,8 @@ from core.network import (
     intersect,
     network_problem,
 )
-from core.network import scenarios as sc
 from core.network.model import NetworkModel, NetworkState
+from core.scenes import seed001 as sc
 
 SIGMA = 1e-5  # rad, a-priori angle sigma of the calibrations
 REPEATS = 3

@@ -56,8 +56,8 @@ def bench_array():
     """The seed-000 array (000 Table 2) with two more receivers: 8, as the scenario says."""
     import numpy as np
 
-    from core.array import ReceiverArray
-    from core.simulate import SEED000_ARRAY
+    from core.instruments.array import ReceiverArray
+    from core.scenes.seed000 import SEED000_ARRAY
 
     positions = np.vstack(
         [np.array(list(SEED000_ARRAY.values())), [[150, 200, -600], [-250, 120, -300]]]
@@ -70,7 +70,11 @@ def posture_events(rng, revolutions: int, first_revolution: int, pose_index: int
     8 receivers (IDs 0–7) of the array in one Table 3 pose."""
     import numpy as np
 
-    from core.simulate import seed000_nest_postures, seed000_transmitter, simulate_sweep_events
+    from core.scenes.seed000 import (
+        seed000_nest_postures,
+        seed000_transmitter,
+        simulate_sweep_events,
+    )
 
     tx = seed000_transmitter()
     _, poses = seed000_nest_postures()
@@ -101,7 +105,7 @@ def build(path: pathlib.Path, postures: int, spool_path: pathlib.Path) -> dict:
     from core.project import model, store
     from core.project.solve import solve_posture
     from core.project.spool import EventSpool
-    from core.simulate import seed000_transmitter
+    from core.scenes.seed000 import seed000_transmitter
 
     rng = np.random.default_rng(1)
     spool = EventSpool.create(spool_path)
@@ -247,7 +251,7 @@ def measure_recording(workdir: pathlib.Path, seconds: float) -> dict:
     template = posture_events(rng, revolutions, 0)  # 5 s of the rig
     per_chunk = int(TRANSMITTERS * RECEIVERS * RATE_HZ * chunk_s)
     spool = EventSpool.create(workdir / "hour.spool")
-    from core.simulate import seed000_transmitter
+    from core.scenes.seed000 import seed000_transmitter
 
     project = model.Project.new(model.Metadata("Hour"), spool=spool)
     tx_id = project.add_transmitter(seed000_transmitter(), "entered").id

@@ -17,8 +17,13 @@ import time
 
 import numpy as np
 
-from core import resection as rs
-from core.simulate import seed000_array, seed000_postures, seed000_transmitter, simulate_angles
+from core.scenes.seed000 import (
+    seed000_array,
+    seed000_postures,
+    seed000_transmitter,
+    simulate_angles,
+)
+from core.station import resection as rs
 
 SIGMA = 1e-5
 CALLS = 1000

@@ -17,8 +17,8 @@ import time
 
 import numpy as np
 
-from core.network import scenarios as sc
-from core.simulate import seed000_array, seed000_transmitter
+from core.scenes import seed001 as sc
+from core.scenes.seed000 import seed000_array, seed000_transmitter
 from core.uncertainty.angles import (
     AngleModelInputs,
     gum_angles,

@@ -26,8 +26,8 @@ from PySide6.QtWidgets import (
 from app.pages.base import Page
 from app.widgets.plots import PlanView
 from app.widgets.status import StepState, set_status
-from core.control_points import match
-from core.helmert import ARCSEC
+from core.docking.control_points import match
+from core.docking.estimate import ARCSEC
 from core.units import format_length
 
 ROLES = ("docking", "check", "off")

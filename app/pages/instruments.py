@@ -18,8 +18,8 @@ class InstrumentsPage(Page):
         "as you type."
     )
 
-    transmitter_changed = Signal(object)  # core.instrument_files.TransmitterFile
-    array_changed = Signal(object)  # core.array.ReceiverArray
+    transmitter_changed = Signal(object)  # core.instruments.files.TransmitterFile
+    array_changed = Signal(object)  # core.instruments.array.ReceiverArray
 
     def __init__(self, angle_unit: str = "deg", parent=None):
         super().__init__(parent)

@@ -26,9 +26,9 @@ from PySide6.QtWidgets import (
 from app.theme import current_theme
 from app.tools.network_sources import KnownDistanceRow, KnownPointRow
 from app.widgets.instrument_editors import TransmitterEditor
-from core.control_points import read_control_points
+from core.docking.control_points import read_control_points
 from core.errors import FieldCalError
-from core.instrument_files import TransmitterFile
+from core.instruments.files import TransmitterFile
 from core.network.frames import distances_from_geometry, read_known_distances
 from core.network.model import INTERNAL_NAMES, DistanceConstraint, KnownPoint
 from core.units import parse_length

@@ -4,7 +4,7 @@ seeded simulated scene for training and the demo.
 Each source gives a :class:`NetworkObservations`: the transmitters seen (with nominal
 internal parameters where they are known), the receivers, their averaged scan angles, and
 what is known about the frame (its geometry, the distances and points a scheme would use).
-The scenes are built from ``core.network.scenarios`` alone; nothing is computed here.
+The scenes are built from ``core.scenes.seed001`` alone; nothing is computed here.
 """
 
 from __future__ import annotations
@@ -15,13 +15,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from app.tools.network_capture import FrameCaptureResult
-from core.array import ReceiverArray
 from core.errors import TooFewObservationsError
-from core.instrument_files import TransmitterFile
+from core.instruments.array import ReceiverArray
+from core.instruments.files import TransmitterFile
+from core.instruments.transmitter import Transmitter
 from core.network import Station
-from core.network import scenarios as sc
-from core.resection import DEFAULT_SIGMA
-from core.transmitter import Transmitter
+from core.scenes import seed001 as sc
+from core.station.resection import DEFAULT_SIGMA
 
 ARCSEC = sc.ARCSEC
 #: Standard errors of averaged angles are never taken below this (rad, 0.02″): a receiver
@@ -157,7 +157,7 @@ def table_i_scene(
 def hall_scene(
     *, transmitters: int = 4, bars: int = 20, noise_arcsec: float = 2.0, seed: int = 7
 ) -> NetworkObservations:
-    """A simulated production hall (``core.network.scenarios.hall_network``): transmitters
+    """A simulated production hall (``core.scenes.seed001.hall_network``): transmitters
     along the walls, scale bars of 1 m in the middle, some lines of sight blocked."""
     rng = np.random.default_rng(seed)
     hall = sc.hall_network(rng, transmitters=transmitters, bars=bars)

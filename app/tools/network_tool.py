@@ -54,7 +54,7 @@ from app.widgets.instrument_editors import ArrayEditor
 from app.widgets.status import set_status
 from app.workers import TaskRunner
 from core.errors import FieldCalError, InputError
-from core.instrument_files import TransmitterFile
+from core.instruments.files import TransmitterFile
 from core.network import (
     Determinacy,
     NetworkCalibration,
@@ -64,7 +64,7 @@ from core.network import (
     check_determinacy,
     network_problem,
 )
-from core.resection import DEFAULT_SIGMA
+from core.station.resection import DEFAULT_SIGMA
 from core.units import DisplayUnits, format_angle
 
 ARCSEC = np.pi / 648000.0

@@ -32,13 +32,13 @@ from PySide6.QtWidgets import (
 from app.tools.network_inputs import message_label, show_message
 from app.widgets.fields import QuantityEdit
 from app.widgets.instrument_editors import TransmitterEditor
-from core.array import ReceiverArray
-from core.control_points import read_control_points
+from core.docking.control_points import read_control_points
 from core.errors import FieldCalError, InputError
-from core.instrument_files import TransmitterFile, read_array_file
+from core.instruments.array import ReceiverArray
+from core.instruments.files import TransmitterFile, read_array_file
+from core.instruments.transmitter import Transmitter
 from core.network import Station
-from core.simulate import seed000_array, seed000_transmitter
-from core.transmitter import Transmitter
+from core.scenes.seed000 import seed000_array, seed000_transmitter
 from core.uncertainty import AngleNoise, MapGrid, upright_stations
 from core.uncertainty.maps import axis_values, check_size
 from core.units import parse_angle, parse_length

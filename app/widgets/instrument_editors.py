@@ -31,16 +31,16 @@ from PySide6.QtWidgets import (
 
 from app.widgets.fields import QuantityEdit
 from app.widgets.plots import ArrayDrawing
-from core.array import ReceiverArray
 from core.errors import FieldCalError, InputError
-from core.instrument_files import (
+from core.instruments.array import ReceiverArray
+from core.instruments.files import (
     TransmitterFile,
     array_to_csv,
     read_array_file,
     read_transmitter_file,
     write_transmitter_file,
 )
-from core.transmitter import Transmitter
+from core.instruments.transmitter import Transmitter
 from core.units import format_angle, format_length
 
 

@@ -25,8 +25,9 @@ The steps, in order (each rejection is counted under its reason, see
    fitted clock throughout, for front ends whose per-receiver strobe times are unreliable
    (with good strobes it is noisier: interpolating between the strobes on either side of the
    crossings cancels part of their jitter).
-5. Scan angles ``θ_j = 2π (t_j − t0) / T`` (:func:`core.transmitter.scan_angle`); a crossing
-   outside its revolution is rejected, a missing fan is counted.
+5. Scan angles ``θ_j = 2π (t_j − t0) / T``
+   (:func:`core.instruments.transmitter.scan_angle`); a crossing outside its revolution is
+   rejected, a missing fan is counted.
 6. Per receiver and fan, angles are taken relative to their circular mean (so the wrap at 2π
    does no harm) and revolutions farther than ``outlier_threshold`` robust standard
    deviations (1.4826 × MAD) from the median are rejected; the rest are averaged.
@@ -68,7 +69,7 @@ from core.capture.gates import (
     evaluate_gates,
 )
 from core.errors import InputError
-from core.transmitter import TWO_PI, scan_angle, wrap_angle
+from core.instruments.transmitter import TWO_PI, scan_angle, wrap_angle
 
 #: Default capture per posture, s (003 §6: at least 1 s, preferably 2 s).
 DEFAULT_DURATION_S = 2.0

@@ -1,10 +1,9 @@
-"""The receiver hardware link: protocol, parser, serial transport, discovery, simulator.
+"""The receiver hardware link: protocol, parser, serial transport, discovery.
 
 Qt-free; the GUI runs a :class:`ReceiverLink` in a worker. The protocol is specified in
 ``docs/receiver-protocol.md``.
 """
 
-from core.hardware.device_sim import SimulatedDevice, SimulatedScene, demo_scene
 from core.hardware.discovery import Match, PortCandidate, identify, list_receivers
 from core.hardware.errors import (
     CommandRejectedError,
@@ -40,11 +39,8 @@ __all__ = [
     "PortUnavailableError",
     "ReceiverLink",
     "ReconnectPolicy",
-    "SimulatedDevice",
-    "SimulatedScene",
     "StateChanged",
     "StreamParser",
-    "demo_scene",
     "feed_capture",
     "identify",
     "list_receivers",

@@ -21,8 +21,8 @@ from core.network.initial import initial_estimate
 from core.network.intersection import IntersectionResult, intersect, predict_covariance
 from core.network.model import DistanceConstraint, KnownPoint, NetworkProblem, NetworkState
 from core.network.pso import SwarmResult, SwarmSettings, particle_swarm
-from core.network.robust import HUBER, IGG, RobustWeights
 from core.network.stations import Station
+from core.stats.robust import HUBER, IGG, RobustWeights
 
 __all__ = [
     "HUBER",

@@ -25,7 +25,6 @@ import numpy as np
 from scipy import optimize
 from scipy.spatial.transform import Rotation
 
-from core.adjustment import critical_value
 from core.errors import ConvergenceError, GeometryError, InputError, TooFewObservationsError
 from core.network.determinacy import Determinacy, assess
 from core.network.initial import initial_estimate
@@ -39,7 +38,8 @@ from core.network.model import (
 )
 from core.network.pso import SwarmSettings, particle_swarm
 from core.network.stations import Station
-from core.resection import DEFAULT_SIGMA
+from core.station.resection import DEFAULT_SIGMA
+from core.stats.snooping import critical_value
 
 #: Two-sided significance level of the w-test on the calibration residuals.
 W_TEST_ALPHA = 0.001

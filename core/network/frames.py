@@ -14,10 +14,10 @@ Delimiter (comma, semicolon, tab, bar or blanks) and decimal mark are detected; 
 comes from the caller, a header (``distance [m]``), or a comment (``# units: m``), else
 millimetres are assumed and the report says so — frames and bars are certified in mm.
 Known receiver coordinates are control points with X, Y, Z columns: read them with
-:func:`core.control_points.read_control_points` (``order="PXYZ"``).
+:func:`core.docking.control_points.read_control_points` (``order="PXYZ"``).
 
 Nothing is dropped silently: every line that is not imported is in the report with its
-line number and the reason, in the style of :mod:`core.control_points`.
+line number and the reason, in the style of :mod:`core.docking.control_points`.
 """
 
 from __future__ import annotations
@@ -30,9 +30,9 @@ from itertools import combinations
 
 import numpy as np
 
-from core.control_point_csv import DELIMITERS, UNITS_MM, is_comment, parse_number, split_fields
-from core.control_points import ImportIssue, ImportReport, decode
+from core.docking.control_points import ImportIssue, ImportReport, decode
 from core.errors import InputError
+from core.formats.delimited import DELIMITERS, UNITS_MM, is_comment, parse_number, split_fields
 from core.network.model import DistanceConstraint
 
 _MAX_FILE_BYTES = 10 * 1024 * 1024

@@ -5,7 +5,7 @@
    calibration frame, at least four receivers) — placed by classical multidimensional
    scaling of its distance matrix.
 2. Each transmitter that sees at least four structure receivers with both fans is resected
-   on the structure (:func:`core.resection.resect`, which copes with coplanar frames).
+   on the structure (:func:`core.station.resection.resect`, which copes with coplanar frames).
 3. Without a structure, the two transmitters that share the most receivers are oriented
    relative to each other from the receivers' bearing lines (the linear eight-point
    essential-matrix solution with a cheirality test) and scaled by the known distances.
@@ -21,13 +21,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from core.array import ReceiverArray
 from core.errors import FieldCalError, GeometryError
+from core.geometry.rotations import fit_similarity, project_to_rotation
+from core.instruments.array import ReceiverArray
 from core.network.intersection import intersect
 from core.network.model import NetworkProblem, NetworkState, nominal_internals
 from core.network.stations import Station
-from core.resection import resect
-from core.rotations import fit_similarity, project_to_rotation
+from core.station.resection import resect
 
 # Fewest structure receivers (both fans seen) to resect a transmitter on: three give up to
 # four mirror-like poses, four single one out.

@@ -13,7 +13,7 @@ frame (001 eqs 16–20): n_w·p + d_w = 0 with n_w = R n_j(θ), d_w = d_j − n_
   linear solution weighs every plane alike, so a far transmitter's planes — whose distance
   error grows with range — count as much as a near one's; that is what ML corrects.
 * ``robust="igg"`` / ``"huber"``: iteratively reweighted least squares on top (001 eqs
-  37–42 with the constants and standardization of :mod:`core.network.robust`). With
+  37–42 with the constants and standardization of :mod:`core.stats.robust`). With
   ``method="linear"`` this is the paper's eq 41; with ``method="ml"`` the same weights act
   on the angle residuals. Without gross errors every weight stays 1 and the result is the
   plain one.
@@ -30,10 +30,10 @@ from typing import Literal
 import numpy as np
 
 from core.errors import InputError, TooFewObservationsError
-from core.network.robust import MIN_SCALE_SAMPLE, RobustWeights, mad_scale, robust_weights
+from core.instruments.transmitter import wrap_angle
 from core.network.stations import Station, as_stations
-from core.resection import DEFAULT_SIGMA
-from core.transmitter import wrap_angle
+from core.station.resection import DEFAULT_SIGMA
+from core.stats.robust import MIN_SCALE_SAMPLE, RobustWeights, mad_scale, robust_weights
 
 # Eigenvalue ratio of the 3×3 normal matrix below which a point counts as undetermined: its
 # worst direction is ~30 000 times less certain than its best (its planes nearly share a

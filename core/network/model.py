@@ -32,10 +32,10 @@ from scipy import sparse
 from scipy.spatial.transform import Rotation
 
 from core.errors import InputError
+from core.geometry.rotations import rodrigues_with_jacobian, skew
+from core.instruments.transmitter import Transmitter, inclination_planes, wrap_angle
 from core.network.stations import Station
-from core.resection import DEFAULT_SIGMA
-from core.rotations import rodrigues_with_jacobian, skew
-from core.transmitter import Transmitter, inclination_planes, wrap_angle
+from core.station.resection import DEFAULT_SIGMA
 
 INTERNAL_NAMES = ("phi1", "phi2", "theta_off", "delta_z")
 POSE_NAMES = ("rx", "ry", "rz", "x", "y", "z")

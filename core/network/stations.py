@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from core.errors import InputError
-from core.transmitter import Transmitter
+from core.instruments.transmitter import Transmitter
 
 # ‖RᵀR − I‖ above which a given rotation is not accepted as one.
 _ORTHONORMAL_TOL = 1e-6

@@ -25,17 +25,18 @@ from types import MappingProxyType
 
 import numpy as np
 
-from core import helmert, network
-from core.array import ReceiverArray
+from core import network
 from core.capture import AveragedAngles, average_sweeps
 from core.capture.events import EventBlock
-from core.control_points import ControlPointSet, read_control_points
+from core.docking import estimate as helmert
+from core.docking.control_points import ControlPointSet, read_control_points
 from core.errors import InputError
-from core.points import PostureSet
-from core.probe import ProbeCalibration, calibrate_probe
+from core.instruments.array import ReceiverArray
+from core.instruments.transmitter import Transmitter
 from core.project.rawevents import RawEvents
-from core.resection import DEFAULT_SIGMA, ResectionResult
-from core.transmitter import Transmitter
+from core.station.postures import PostureSet
+from core.station.probe import ProbeCalibration, calibrate_probe
+from core.station.resection import DEFAULT_SIGMA, ResectionResult
 from core.units import DisplayUnits
 
 SPOOL_RECORD_EVENTS = 65536
@@ -147,7 +148,7 @@ class SolveSettings:
 
     ``sigma_source="capture"`` weights each angle by its standard error from averaging;
     ``"fixed"`` uses ``sigma`` (rad) for all. The resection options are those of
-    :func:`core.resection.resect`; ``averaging`` holds the options given to the averaging.
+    :func:`core.station.resection.resect`; ``averaging`` holds the options given to the averaging.
     """
 
     sigma_source: str = "capture"
@@ -259,7 +260,9 @@ class MeasuredPoint:
     postures: tuple[Posture, ...] = ()
     estimate: PostureSet | None = None  # the combined estimate of its included postures
     description: str = ""
-    estimate_options: Mapping = field(default_factory=dict)  # of core.points.combine_postures
+    estimate_options: Mapping = field(
+        default_factory=dict
+    )  # of core.station.postures.combine_postures
 
     def __post_init__(self) -> None:
         if not self.name.strip():
@@ -306,7 +309,7 @@ _DOCK_OPTIONS = frozenset(inspect.signature(helmert.estimate).parameters) - {
 @dataclass(frozen=True)
 class DockingSettings:
     """How a docking was solved: the scale (True: estimated, False: 1, a number: held) and
-    keyword options of :func:`core.helmert.dock` (robust, alpha, lock, covariances …)."""
+    keyword options of :func:`core.docking.estimate.dock` (robust, alpha, lock, covariances …)."""
 
     scale: bool | float = True
     options: Mapping = field(default_factory=dict)
@@ -617,7 +620,7 @@ class Project:
         options=None,
     ) -> ArrayRecord:
         """Store a probe calibration, the postures it was solved from (and the options of
-        :func:`core.probe.calibrate_probe`), and optionally the array re-expressed in the
+        :func:`core.station.probe.calibrate_probe`), and optionally the array re-expressed in the
         000 Table 2 frame it produced — the geometry used so far is then kept as
         ``calibration_array``."""
         with self._lock:
@@ -801,7 +804,7 @@ class Project:
 
     def set_point_estimate(self, point_id: str, estimate, options=None) -> MeasuredPoint:
         """Store the combined estimate of a point (``options``: those it was combined with,
-        of :func:`core.points.combine_postures`)."""
+        of :func:`core.station.postures.combine_postures`)."""
         with self._lock:
             changes = {"estimate": estimate}
             if options is not None:
@@ -812,8 +815,8 @@ class Project:
 
     # ------------------------------------------------------------ control points, dockings
     def import_control_points(self, path, **options) -> ControlPointRecord:
-        """Read a total-station file (CSV, TXT, GSI; see :mod:`core.control_points`) and keep
-        its points with the file's name and SHA-256. ``options`` go to the reader."""
+        """Read a total-station file (CSV, TXT, GSI; see :mod:`core.docking.control_points`)
+        and keep its points with the file's name and SHA-256. ``options`` go to the reader."""
         from pathlib import Path
 
         path = Path(path)

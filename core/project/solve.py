@@ -2,10 +2,11 @@
 project is reviewed, so that re-solving with the stored settings gives the stored results
 (and re-solving with other settings shows what they change).
 
-* a posture: raw events → :func:`core.capture.average_sweeps` → :func:`core.resection.resect`;
-* a point: its included postures → :func:`core.points.combine_postures`;
-* a probe calibration: the calibration postures → :func:`core.probe.calibrate_probe`;
-* a docking: the stored inputs → :func:`core.helmert.dock`;
+* a posture: raw events → :func:`core.capture.average_sweeps` →
+  :func:`core.station.resection.resect`;
+* a point: its included postures → :func:`core.station.postures.combine_postures`;
+* a probe calibration: the calibration postures → :func:`core.station.probe.calibrate_probe`;
+* a docking: the stored inputs → :func:`core.docking.estimate.dock`;
 * a network: the stored problem → :func:`core.network.calibrate_network`.
 """
 
@@ -13,16 +14,17 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from core import helmert, network
+from core import network
 from core.capture import AveragedAngles, PostureCapture, average_sweeps
 from core.capture.events import EventBlock
-from core.control_points import ControlPointSet
+from core.docking import estimate as helmert
+from core.docking.control_points import ControlPointSet
 from core.errors import InputError
-from core.points import PostureSet, combine_postures
-from core.probe import ProbeCalibration, calibrate_probe
 from core.project import model
 from core.project.rawevents import RawEvents
-from core.resection import ResectionResult, resect
+from core.station.postures import PostureSet, combine_postures
+from core.station.probe import ProbeCalibration, calibrate_probe
+from core.station.resection import ResectionResult, resect
 
 
 @dataclass(frozen=True, eq=False)

@@ -7,19 +7,22 @@ version when its fields change and give the upgrade from the old field dict; a f
 
 from __future__ import annotations
 
-from core import control_points, helmert, helmert_transform, network
-from core.array import ReceiverArray
+from core import network
 from core.capture import AveragedAngles
 from core.capture.events import EventBlock
+from core.docking import control_points
+from core.docking import estimate as helmert
+from core.docking import transform as helmert_transform
+from core.instruments.array import ReceiverArray
+from core.instruments.transmitter import Transmitter
 from core.network import determinacy, stations
 from core.network import model as network_model
-from core.points import PostureSet
-from core.probe import ProbeCalibration
 from core.project import model
 from core.project.codecs import register
 from core.project.rawevents import RawEvents  # noqa: F401 — registers itself (streamed)
-from core.resection import ResectionResult
-from core.transmitter import Transmitter
+from core.station.postures import PostureSet
+from core.station.probe import ProbeCalibration
+from core.station.resection import ResectionResult
 
 # Foundation types (core/).
 register(Transmitter, "fieldcal.Transmitter", 1)
@@ -27,12 +30,12 @@ register(ReceiverArray, "fieldcal.ReceiverArray", 1)
 register(ResectionResult, "fieldcal.ResectionResult", 1)
 register(EventBlock, "fieldcal.EventBlock", 1)
 
-# Measurement workflow (issue 3: core/capture/, core/probe.py, core/points.py).
+# Measurement workflow (issue 3: core/capture/, core/station/probe.py, core/station/postures.py).
 register(AveragedAngles, "fieldcal.AveragedAngles", 1)
 register(ProbeCalibration, "fieldcal.ProbeCalibration", 1)
 register(PostureSet, "fieldcal.PostureSet", 1)
 
-# Total-station docking (issue 4: core/control_points.py, core/helmert.py).
+# Total-station docking (issue 4: core/docking/control_points.py, core/docking/estimate.py).
 register(control_points.ImportIssue, "fieldcal.ImportIssue", 1, table=True)
 register(control_points.ImportReport, "fieldcal.ImportReport", 1)
 register(control_points.ControlPointSet, "fieldcal.ControlPointSet", 1)

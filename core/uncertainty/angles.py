@@ -12,9 +12,10 @@ through the counting interval ``α3``:
 with ``M(a) = [[cos a, sin a, 0], [−sin a, cos a, 0], [0, 0, 1]]``. The azimuth here is 003's
 (eq 10): counted clockwise seen from +Z, the head's sense of rotation, so a target at
 azimuth θ is met by fan 1 about θ after the strobe. FieldCal's own azimuth
-(:meth:`core.transmitter.Transmitter.azimuth_elevation`) is counter-clockwise, −θ; the two
-readings describe the same transmitter, ``Transmitter.from_alphas`` (verified against eqs
-1–10 in ``tests/core/test_transmitter.py``), which gives the nominal crossing times here.
+(:meth:`core.instruments.transmitter.Transmitter.azimuth_elevation`) is counter-clockwise,
+−θ; the two readings describe the same transmitter, ``Transmitter.from_alphas`` (verified
+against eqs 1–10 in ``tests/core/instruments/test_transmitter.py``), which gives the nominal
+crossing times here.
 
 **Inputs** (:class:`AngleModelInputs`, defaults 003 Table 1): standard uncertainties of the
 four times and of the four internal angles, independent and normal; the head speed ω.
@@ -47,7 +48,7 @@ import numpy as np
 from scipy import stats
 
 from core.errors import InputError
-from core.transmitter import TWO_PI, Transmitter, wrap_angle
+from core.instruments.transmitter import TWO_PI, Transmitter, wrap_angle
 
 #: Names of the eight inputs of 003 Table 1, in the order budgets use.
 INPUT_NAMES = ("t0", "t1", "t2", "t3", "alpha0", "alpha1", "alpha2", "alpha3")

@@ -2,7 +2,7 @@
 the best transmitter placement among candidates for a set of target points.
 
 A *layout* is either one transmitter with the receiver array (single-station resection: a
-:class:`~core.transmitter.Transmitter`, points in its tx frame, or a
+:class:`~core.instruments.transmitter.Transmitter`, points in its tx frame, or a
 :class:`~core.network.Station`, points in the world frame) or a network (two or more
 stations, points in the world frame). The numbers come from
 :mod:`core.uncertainty.points`; every answer carries the assumptions it rests on.
@@ -15,10 +15,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from core.array import ReceiverArray
 from core.errors import InputError
+from core.instruments.array import ReceiverArray
+from core.instruments.transmitter import Transmitter, rot_z
 from core.network import Station
-from core.transmitter import Transmitter, rot_z
 from core.uncertainty.coverage import PROBABILITY, radial_quantile
 from core.uncertainty.points import PointPrediction, predict_network, predict_resection
 

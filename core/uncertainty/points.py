@@ -10,11 +10,11 @@ away (003 §6: little is gained beyond about 2 s; 003's internal angles and envi
 effects). The effective σ of a reading is √(σ²/N + floor²), white across receivers and fans.
 
 **Single station with a receiver array** (:func:`predict_resection`). The pose
-``tx_from_array = (R, T)`` is solved from the receivers' angles (``core.resection``); the
+``tx_from_array = (R, T)`` is solved from the receivers' angles (``core.station.resection``); the
 probe is T. Two contributions:
 
 * angle noise: the resection's own covariance, (JᵀJ)⁻¹ of the weighted angle Jacobian
-  (the Cramér–Rao bound, ``core.resection``'s pose model);
+  (the Cramér–Rao bound, ``core.station.resection``'s pose model);
 * array calibration (000 §4.2.1: it dominates in practice): the receivers' positions in the
   array frame are known only to σ_x. A position error δx moves the observed angles by
   G R δx (G = ∂θ/∂P), which the solver, holding the nominal positions, turns into a pose
@@ -38,13 +38,13 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from core.array import ReceiverArray
 from core.errors import InputError
+from core.geometry.rotations import skew
+from core.instruments.array import ReceiverArray
+from core.instruments.transmitter import Transmitter, rot_z
 from core.network import Station, intersect, predict_covariance
 from core.network.stations import as_stations
-from core.resection import DEFAULT_SIGMA, linearize_poses, resect_batch
-from core.rotations import skew
-from core.transmitter import Transmitter, rot_z
+from core.station.resection import DEFAULT_SIGMA, linearize_poses, resect_batch
 from core.uncertainty.coverage import PROBABILITY, coordinate_expanded, radial_quantile
 
 #: Revolutions a default capture averages: 2 s at 50 revolutions per second (003 §6).
@@ -59,7 +59,7 @@ _BLOCK_POINTS = 16384
 class AngleNoise:
     """Scan-angle noise of a reading averaged over revolutions (rad).
 
-    The default is ``core.resection``'s a-priori σ for a 2 s capture (1e-5 rad) read as
+    The default is ``core.station.resection``'s a-priori σ for a 2 s capture (1e-5 rad) read as
     white noise of 1e-4 rad per revolution averaged over 100 revolutions.
     """
 
@@ -351,7 +351,7 @@ def simulate_resection(
 
     Each trial draws one calibration error of the array (σ_x per coordinate, shared by the
     postures) and fresh angle noise per posture, simulates the angles of the true
-    receivers, solves every posture with the real solver (``core.resection.resect_batch``,
+    receivers, solves every posture with the real solver (``core.station.resection.resect_batch``,
     vectorized over trials) holding the nominal array, and averages the postures' probes.
     """
     tx, R_world, t_world, _ = _single_station(station)

@@ -8,7 +8,7 @@ import pytest
 from PySide6.QtCore import Qt
 
 from app.pages.instruments import InstrumentsPage
-from core.simulate import seed000_array, seed000_transmitter
+from core.scenes.seed000 import seed000_array, seed000_transmitter
 
 RESOURCES = pathlib.Path(__file__).resolve().parents[2] / "resources" / "instruments"
 

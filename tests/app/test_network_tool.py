@@ -12,8 +12,8 @@ from app.device import DeviceController
 from app.tools.network_tool import NetworkCalibrationWindow, NetworkToolResult
 from app.tools.tables import cell_texts
 from core.network import calibrate_network
-from core.network import scenarios as sc
 from core.network.model import INTERNAL_NAMES
+from core.scenes import seed001 as sc
 
 ARCSEC = np.pi / 648000.0
 

@@ -10,9 +10,9 @@ from PySide6.QtWidgets import QApplication
 
 from app.tools.planner import PlannerWindow
 from app.tools.tables import cell_texts
-from core.instrument_files import read_transmitter_file
+from core.instruments.files import read_transmitter_file
 from core.network import Station
-from core.simulate import seed000_array, seed000_transmitter
+from core.scenes.seed000 import seed000_array, seed000_transmitter
 from core.uncertainty import (
     AngleNoise,
     MapGrid,

@@ -21,7 +21,7 @@ from core.project import (
     write_project_file,
 )
 from core.project.solve import solve_docking, solve_posture
-from tests.core.project_fixtures import build_project
+from tests.core.project.fixtures import build_project
 
 ARCSEC = np.pi / 648000.0
 

@@ -13,7 +13,7 @@ import pytest
 from PySide6.QtCore import Qt
 
 from core.project import ProjectReview
-from core.simulate import seed000_site_points
+from core.scenes.seed000 import seed000_site_points
 from tests.app.main_window_fixtures import main_window, wait_idle  # noqa: F401 (a fixture)
 
 RESOURCES = pathlib.Path(__file__).resolve().parents[2] / "resources"

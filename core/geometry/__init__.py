@@ -1,0 +1,1 @@
+"""Geometry every stage shares: rotations on SO(3) and the closed-form similarity fit."""

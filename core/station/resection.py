@@ -1,0 +1,1016 @@
+"""Single-station resection: the pose of a receiver array from one transmitter's scan angles.
+
+Unknown: ``tx_from_array = (R, T)``; receiver k sits at ``P_k = R x_k + T`` in the tx frame
+and the probe tip (array origin) at ``T``. Observations: scan angles θ_kj (k receivers,
+j = 1, 2 planes), NaN where a receiver saw nothing.
+
+* Initial estimate, never a user guess: the linear 12-unknown solution of 000 eqs 14–20 when
+  at least 6 non-coplanar receivers saw both fans, otherwise a ray-based one (P3P on the
+  receivers' bearing lines, :func:`_p3p_depths`) that works from 3 receivers and for coplanar
+  arrays.
+* Refinement (default, ``method="so3"``): maximum likelihood for timing noise — residuals in
+  the angle domain, ``(θ_measured − θ_predicted(P)) / σ`` — over a rotation parametrized on
+  SO(3) as ``R = exp([δ]×) R0``, by Levenberg–Marquardt with an analytic Jacobian: MINPACK's
+  lmder, as ``scipy.optimize.least_squares(method="lm")`` runs it (called through ``leastsq``,
+  see :func:`_refine_so3`). R is orthonormal by construction.
+* ``method="paper"``: 000's own formulation for comparison — 12 unknowns (r1…r9, t1…t3),
+  point-to-plane distances (eq 10) and the orthogonality penalty μ Σ f_m² (eqs 12–13).
+
+Covariances are 6×6 over (rotation, translation) where the rotation part is a left
+perturbation in the tx frame (rad) and the translation part in mm.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal, NamedTuple, NoReturn
+
+import numpy as np
+from scipy import optimize
+from scipy.linalg import lapack
+
+from core.errors import ConvergenceError, GeometryError, InputError, TooFewObservationsError
+from core.geometry.rotations import (
+    fit_similarity,
+    project_to_rotation,
+    rodrigues,
+    rodrigues_with_jacobian,
+    skew,
+)
+from core.instruments.array import COPLANAR_RATIO, ReceiverArray
+from core.instruments.transmitter import TWO_PI, Transmitter, wrap_angle
+from core.stats.snooping import critical_value
+
+#: Default a-priori standard deviation of one scan angle: 1e-5 rad ≈ 2″, what a 2 s average
+#: of a good transmitter gives (003 §6).
+DEFAULT_SIGMA = 1e-5
+
+# A residual that cannot be evaluated (a trial pose puts a receiver beyond the fans) is given
+# this many sigmas so that the optimizer rejects the step instead of failing.
+_UNREACHABLE_PENALTY = 1e6
+
+# [e_x]×, [e_y]×, [e_z]×: a left perturbation ε moves R by Σ_k ε_k [e_k]× R.
+_SO3_GENERATORS = skew(np.eye(3))
+_IDENTITY = np.eye(3)
+
+
+@dataclass(frozen=True, eq=False)
+class ResectionResult:
+    """Pose ``tx_from_array`` of the array with its uncertainty and diagnostics.
+
+    Attributes:
+        rotation: (3, 3) R of ``tx_from_array``.
+        translation: (3,) T in mm — the probe point in the tx frame.
+        covariance: (6, 6) of (rotation left-perturbation [rad], translation [mm]); the
+            a-priori one scaled by ``variance_factor`` unless the solve was asked not to.
+        covariance_apriori: the same from the given sigma alone.
+        residuals: (N, 2) angle residuals θ_measured − θ_predicted in rad (NaN: unobserved).
+        residuals_mm: (N, 2) point-to-plane distances in mm (000 eq 10) at the solution.
+        normalized_residuals: (N, 2) Baarda w-statistics (a-priori sigma).
+        gross_errors: (N,) True for the receiver suspected of a gross error: the one with the
+            largest |w| when that exceeds ``critical_value`` (data snooping, one at a time —
+            ``reject_gross_errors=True`` removes it and tests again).
+        used: (N,) True for receivers that contributed at least one observation.
+        sigma: (N, 2) a-priori angle standard deviations used (rad).
+        variance_factor: a-posteriori variance factor σ̂0² (1 when the sigma is right).
+        redundancy: observations minus unknowns.
+        iterations: Jacobian evaluations of the refinement.
+        condition_number: of the column-equilibrated Jacobian at the solution.
+        method: "so3" or "paper"; initial_method: "linear" or "p3p".
+        orthonormality_error: ‖RᵀR − I‖_F (0 to rounding for "so3").
+        critical_value: threshold on |w| (two-sided normal at ``alpha``).
+        notes: human-readable remarks (ambiguous 3-receiver solutions, rejected receivers).
+    """
+
+    rotation: np.ndarray
+    translation: np.ndarray
+    covariance: np.ndarray
+    covariance_apriori: np.ndarray
+    residuals: np.ndarray
+    residuals_mm: np.ndarray
+    normalized_residuals: np.ndarray
+    gross_errors: np.ndarray
+    used: np.ndarray
+    sigma: np.ndarray
+    variance_factor: float
+    redundancy: int
+    iterations: int
+    condition_number: float
+    method: str
+    initial_method: str
+    orthonormality_error: float
+    critical_value: float
+    notes: tuple[str, ...] = ()
+
+    @property
+    def probe(self) -> np.ndarray:
+        """The probe tip (array origin) in the tx frame, mm."""
+        return self.translation
+
+    @property
+    def probe_covariance(self) -> np.ndarray:
+        """(3, 3) covariance of the probe point in mm²."""
+        return self.covariance[3:, 3:]
+
+    @property
+    def probe_std(self) -> np.ndarray:
+        return np.sqrt(np.diag(self.probe_covariance))
+
+    @property
+    def rms_rad(self) -> float:
+        return float(np.sqrt(np.nanmean(self.residuals**2)))
+
+    @property
+    def rms_mm(self) -> float:
+        return float(np.sqrt(np.nanmean(self.residuals_mm**2)))
+
+    def receivers_tx(self, array: ReceiverArray) -> np.ndarray:
+        return array.in_frame(self.rotation, self.translation)
+
+
+# ---------------------------------------------------------------------------- validation
+def _validate(tx: Transmitter, array: ReceiverArray, angles, sigma):
+    if not isinstance(tx, Transmitter):
+        raise InputError("resect() needs a Transmitter as its first argument.")
+    if not isinstance(array, ReceiverArray):
+        raise InputError("resect() needs a ReceiverArray as its second argument.")
+    theta = np.array(angles, dtype=float)
+    if theta.shape != (len(array.positions), 2):
+        raise InputError(
+            f"Angles must have shape ({len(array)}, 2) — one (θ1, θ2) row per receiver of the "
+            f"array; got {theta.shape}."
+        )
+    if np.count_nonzero(np.isinf(theta)):
+        raise InputError("Scan angles contain infinity.", "Check the capture for corrupt events.")
+    observed = ~np.isnan(theta)
+    if isinstance(sigma, float | int) or np.ndim(sigma) == 0:
+        if not 0.0 < float(sigma) < np.inf:
+            raise InputError("Angle sigmas must be positive and finite.")
+        sig = np.full(theta.shape, float(sigma))
+    else:
+        sig = np.empty(theta.shape)
+        sig[...] = sigma
+        # NaN fails both comparisons; the sigma of an angle nobody observed is never used.
+        if not ((sig > 0.0) & (sig < np.inf) | ~observed).all():
+            raise InputError("Angle sigmas must be positive and finite.")
+    full = observed[:, 0] & observed[:, 1]
+    n_full = int(np.count_nonzero(full))
+    if n_full < 3:
+        raise TooFewObservationsError(
+            f"Only {n_full} receiver(s) saw both fans; resection needs at least 3.",
+            "Turn the array so that more receivers face the transmitter, then capture again.",
+        )
+    return theta, sig, observed, full
+
+
+# ---------------------------------------------------------------------------- measured planes
+class _MeasuredPlanes:
+    """The plane of every observed scan angle, as the measurement fixes it (000 eqs 9–10).
+
+    Row m belongs to the (receiver, plane) pair ``rows[m]`` of the flattened (N, 2) angles.
+    A receiver's distances from its planes, e = n_j(θ)·(R x + T) + d_j, are linear in the
+    twelve numbers p = (r1…r9, t1…t3): e = G p + d with G = [a x, b x, c x, n] (000 eq 14
+    before its split into U and V). 000's linear estimate, its refinement on SO(3) and 000's
+    penalty formulation all work on G.
+    """
+
+    def __init__(self, tx: Transmitter, x: np.ndarray, theta: np.ndarray, observed: np.ndarray):
+        self.rows = observed.ravel().nonzero()[0]
+        self.receivers, self.plane = np.divmod(self.rows, 2)
+        self.normals = tx.normals_at(theta).reshape(-1, 3)[self.rows]
+        self.offsets = tx.offsets[self.plane]
+        self.positions = x[self.receivers]
+        self.design = np.empty((len(self.rows), 12))
+        n_x = self.normals[:, :, None] * self.positions[:, None, :]  # n_i x_j ↔ r_ij
+        self.design[:, :9] = n_x.reshape(-1, 9)
+        self.design[:, 9:] = self.normals
+
+    def distances(self, R: np.ndarray, T: np.ndarray) -> np.ndarray:
+        """Point-to-plane distances e (M,) in mm of the receivers at the pose (R, T)."""
+        return self.design @ np.concatenate([R.ravel(), T]) + self.offsets
+
+
+# ---------------------------------------------------------------------------- initial estimates
+# G's columns reordered as 000's U (r1..r6, t1..t3) followed by V (r7..r9), eq 14.
+_LINEAR_ORDER = np.r_[0:6, 9:12, 6:9]
+_LINEAR_BLOCKS = np.ix_(_LINEAR_ORDER, _LINEAR_ORDER)
+
+
+def _solve_positive_definite(N: np.ndarray, b: np.ndarray) -> np.ndarray | None:
+    """x of N x = b for a symmetric positive-definite N (normal equations), by Cholesky;
+    None when N is not positive definite (the system does not determine x). LAPACK is called
+    directly: at 6 × 6, numpy's wrapper costs five times the factorization."""
+    _, solution, info = lapack.dposv(N, b)
+    return solution if info == 0 else None
+
+
+def _linear_initial(planes: _MeasuredPlanes, full_rows: np.ndarray | None = None):
+    """000 eqs 14–20 on the planes of receivers with both angles (``full_rows`` of G; None
+    when every observed receiver saw both fans).
+
+    Returns ``(R, T)``, or None when the eigenvalue problem of eq 18 does not single out a
+    solution (the smallest eigenvalue of Q is not well separated from the next).
+    """
+    G = planes.design if full_rows is None else planes.design[full_rows]
+    # UᵀU, UᵀV and VᵀV are blocks of one normal matrix. 000 sets D = 0 for the initial
+    # value (d1 = 0 and d2 is an assembly error of ~0.1 mm).
+    N = (G.T @ G)[_LINEAR_BLOCKS]
+    proj = _solve_positive_definite(N[:9, :9], N[:9, 9:])
+    if proj is None:
+        return None
+    Q = N[9:, 9:] - N[9:, :9] @ proj  # eq 19: VᵀV − VᵀU (UᵀU)⁻¹ UᵀV
+    evals, evecs, info = lapack.dsyev(Q)
+    if info != 0:
+        return None
+    smallest, next_smallest = float(evals[0]), float(evals[1])
+    if not (math.isfinite(smallest) and next_smallest > 0 and smallest <= 0.1 * next_smallest):
+        return None
+    J3 = evecs[:, 0]  # eq 18: eigenvector of the smallest eigenvalue
+    J9 = -proj @ J3  # eq 20: r1..r6 and t1..t3
+    R_raw = np.concatenate([J9[:6], J3]).reshape(3, 3)
+    T = J9[6:]
+    # The equations are homogeneous, so (R, T) and (−R, −T) fit them alike, and the mirrored
+    # pose puts the receivers behind the fans. The receivers' side of their planes, the sign
+    # of the lever (ẑ × n)·P (see _fit_planes_on_so3), rests on T, which the data fix far
+    # better than R: with 1 mrad of noise det R < 0 picks the wrong sign for a quarter of the
+    # poses and this test for 2 %.
+    P = planes.positions @ R_raw.T + T
+    n = planes.normals
+    if (n[:, 0] * P[:, 1] - n[:, 1] * P[:, 0]).sum() < 0:
+        R_raw, T = -R_raw, -T
+    return project_to_rotation(R_raw), T
+
+
+def _fit_planes_on_so3(planes: _MeasuredPlanes, sigma: np.ndarray, R, T, steps: int = 2):
+    """Improve an initial pose against the measured planes, R on SO(3) (Gauss–Newton).
+
+    To first order an angle residual is θ_measured − θ_predicted ≈ −s e / g, e the
+    receiver's distance from the plane at the measured angle and g = (ẑ × n)·P its lever
+    (docs/conventions.md), so e / (σ g) is the residual of the maximum-likelihood refinement
+    without its trigonometry: the planes stay fixed, and e is linear in T and, with
+    R = exp([ε]×) R, in ε. Two such steps bring 000's linear estimate (whose rotation is
+    only the nearest one to an unconstrained 3 × 3 matrix) to a few hundredths of σ of the
+    maximum-likelihood pose, so that Levenberg–Marquardt confirms it in one step instead of
+    reaching it in three. ``sigma`` (M,) holds the planes' angle sigmas. A step that does
+    not lower the weighted distances is not taken.
+    """
+    P = planes.positions @ R.T + T
+    n = planes.normals
+    lever = n[:, 0] * P[:, 1] - n[:, 1] * P[:, 0]
+    weights = 1.0 / (sigma * np.abs(lever))
+    G = planes.design * weights[:, None]
+    G_rotation, G_translation = G[:, :9], G[:, 9:]
+    d = planes.offsets * weights
+    e = G_rotation @ R.ravel() + G_translation @ T + d
+    cost = e @ e
+    A = np.empty((len(e), 6))
+    A[:, 3:] = G_translation
+    for _ in range(steps):
+        # ∂vec(R)/∂ε: the columns are vec([e_k]× R) (generators of so(3) times R).
+        A[:, :3] = G_rotation @ (_SO3_GENERATORS @ R).reshape(3, 9).T
+        step = _solve_positive_definite(A.T @ A, A.T @ e)
+        if step is None:
+            break
+        R_try = rodrigues(-step[:3]) @ R
+        T_try = T - step[3:]
+        e_try = G_rotation @ R_try.ravel() + G_translation @ T_try + d
+        cost_try = e_try @ e_try
+        if not cost_try < cost:
+            break
+        R, T, e, cost = R_try, T_try, e_try, cost_try
+    return R, T
+
+
+def _p3p_depths(bearings: np.ndarray, x: np.ndarray) -> list[np.ndarray]:
+    """Distances (s1, s2, s3) along three unit bearings that reproduce the three pairwise
+    distances of the array points x (3, 3): all real solutions of the P3P problem.
+
+    The triangle (origin, P1, P2) is parametrized by its angle ξ at P2 (law of sines), which
+    covers both branches of s2 smoothly; s3 follows from |P1 − P3| on two branches, and the
+    roots of the remaining condition |P2 − P3| = a are bracketed on a dense grid and polished
+    with Brent's method. No closed-form quartic is needed, and none of its degeneracies.
+    """
+    b1, b2, b3 = bearings
+    a = np.linalg.norm(x[1] - x[2])
+    b = np.linalg.norm(x[0] - x[2])
+    c = np.linalg.norm(x[0] - x[1])
+    cos_a, cos_b, cos_g = b2 @ b3, b1 @ b3, b1 @ b2
+    sin_b = np.sqrt(max(1.0 - cos_b**2, 0.0))
+    sin_g = np.sqrt(max(1.0 - cos_g**2, 0.0))
+    gamma = np.arccos(np.clip(cos_g, -1.0, 1.0))
+    if sin_g < 1e-12:
+        return []
+
+    def depths(xi, branch):
+        s1 = c * np.sin(xi) / sin_g
+        s2 = c * np.sin(xi + gamma) / sin_g
+        disc = b**2 - (s1 * sin_b) ** 2
+        s3 = s1 * cos_b + branch * np.sqrt(np.maximum(disc, 0.0))
+        return s1, s2, s3, disc
+
+    def condition(xi, branch):
+        _, s2, s3, _ = depths(xi, branch)
+        return s2**2 + s3**2 - 2 * s2 * s3 * cos_a - a**2
+
+    # s3 is real only where s1 sin β ≤ b, i.e. sin ξ ≤ k. Sample each valid interval with its
+    # exact end points (where the two s3 branches meet and a root may sit) and points that
+    # cluster towards the ends, where F has square-root behaviour.
+    upper = np.pi - gamma
+    k = b * sin_g / (c * sin_b) if sin_b > 0 else np.inf
+    if k >= 1.0:
+        intervals = [(0.0, upper)]
+    else:
+        edge = np.arcsin(k)
+        intervals = [(0.0, min(edge, upper)), (np.pi - edge, upper)]
+    u = (1.0 - np.cos(np.linspace(0.0, np.pi, 2001))) / 2.0
+    solutions = []
+    for lo, hi in intervals:
+        if hi <= lo:
+            continue
+        grid = lo + (hi - lo) * u
+        grid[0], grid[-1] = lo + 1e-12 * (hi - lo), hi - 1e-12 * (hi - lo)
+        for branch in (1.0, -1.0):
+            F = condition(grid, branch)
+            sign_change = np.flatnonzero(np.sign(F[:-1]) != np.sign(F[1:]))
+            for i in sign_change:
+                xi = optimize.brentq(condition, grid[i], grid[i + 1], args=(branch,), xtol=1e-15)
+                d1, d2, d3, _ = depths(xi, branch)
+                if d1 > 0 and d2 > 0 and d3 > 0:
+                    solutions.append(np.array([d1, d2, d3]))
+    return solutions
+
+
+def _best_triangles(x: np.ndarray, count: int) -> list[tuple[int, int, int]]:
+    m = len(x)
+    triples = [(i, j, k) for i in range(m) for j in range(i + 1, m) for k in range(j + 1, m)]
+    areas = [np.linalg.norm(np.cross(x[j] - x[i], x[k] - x[i])) for i, j, k in triples]
+    order = np.argsort(areas)[::-1]
+    return [triples[i] for i in order[:count]]
+
+
+def _p3p_initial(tx: Transmitter, x: np.ndarray, theta: np.ndarray, sigma: np.ndarray):
+    """Ray-based initial pose from receivers with both angles; returns (R, T, ambiguous)."""
+    origins, bearings = tx.rays(theta)
+    candidates = []
+    for tri in _best_triangles(x, 4):
+        idx = list(tri)
+        for s in _p3p_depths(bearings[idx], x[idx]):
+            P = origins[idx] + s[:, None] * bearings[idx]
+            R, T, _ = fit_similarity(x[idx], P, with_scale=False)
+            predicted = tx.predict_angles(x @ R.T + T, unreachable="nan")
+            r = wrap_angle(theta - predicted) / sigma
+            cost = np.nansum(r**2) + _UNREACHABLE_PENALTY * np.isnan(predicted).sum()
+            candidates.append((cost, R, T))
+        if len(x) > 3 and candidates and min(c[0] for c in candidates) < 1e6 * len(x):
+            break
+    if not candidates:
+        raise GeometryError(
+            "No pose reproduces the observed bearings: the scan angles are inconsistent with "
+            "the array geometry.",
+            "Check that the array definition matches the receivers in use, then capture again.",
+        )
+    candidates.sort(key=lambda c: c[0])
+    ambiguous = len(x) == 3 and len(candidates) > 1
+    return candidates[0][1], candidates[0][2], ambiguous
+
+
+# ---------------------------------------------------------------------------- SO(3) refinement
+class _Evaluation(NamedTuple):
+    """The angle model at one parameter vector; rows are the observed angles (M of them)."""
+
+    residuals: np.ndarray  # (M,) (θ_measured − θ_predicted) / σ
+    jacobian: np.ndarray  # (M, 6) with respect to (ε, T), ε a left perturbation of rotation
+    jacobian_delta: np.ndarray  # (M, 6) with respect to the parameters (δ, T)
+    rotation: np.ndarray  # (3, 3) R = exp([δ]×) R0
+    unreachable: np.ndarray  # (M,) True where the pose puts the receiver beyond the fan
+
+
+class _AngleModel:
+    """Weighted angle residuals and their Jacobian for R = exp([δ]×) R0, params (δ, T).
+
+    Only the observed angles are kept, as the rows of ``planes`` (the measured planes of the
+    same angles). ``least_squares`` asks for the residuals and then the Jacobian at the same
+    point; both come from one evaluation, cached on the parameter vector.
+    """
+
+    def __init__(self, tx, planes: _MeasuredPlanes, theta, sigma, R0):
+        rows = planes.rows
+        self.x = planes.positions
+        self.inv_sigma = 1.0 / sigma.ravel()[rows]
+        # wrap(θ − θ̂) = π − mod(π − θ + θ̂, 2π): the first part per solve, once.
+        self._pi_minus_theta = np.pi - theta.ravel()[rows]
+        # The residual is −θ̂/σ, so its gradient is ∂θ̂/∂P times −1/σ.
+        self.fans = tx.fan_rows(planes.plane, gradient_weights=-self.inv_sigma)
+        self.R0 = R0
+        self._cache_key = None
+        self._cache = None
+
+    def evaluate(self, p) -> _Evaluation:
+        key = p.tobytes()
+        if key == self._cache_key:
+            return self._cache
+        R_delta, J_l = rodrigues_with_jacobian(p[:3])
+        R = R_delta @ self.R0
+        Rx = self.x @ R.T
+        predicted, J_T, reachable = self.fans.angles_with_gradient(Rx + p[3:], reduce=False)
+        r = self._weighted_residuals(predicted)
+        # dP = ε × Rx + dT, so ∂r/∂ε = Rx × ∂r/∂P.
+        J_eps = Rx.take(_CROSS_A, axis=1) * J_T.take(_CROSS_B, axis=1)
+        J_eps -= Rx.take(_CROSS_B, axis=1) * J_T.take(_CROSS_A, axis=1)
+        unreachable = ~reachable
+        if np.count_nonzero(unreachable):
+            r[unreachable] = _UNREACHABLE_PENALTY
+            J_T[unreachable] = 0.0
+            J_eps[unreachable] = 0.0
+        J = np.concatenate([J_eps, J_T], axis=1)
+        # The optimizer moves δ, and dε = J_l(δ) dδ.
+        J_delta = np.concatenate([J_eps @ J_l, J_T], axis=1)
+        self._cache_key = key
+        self._cache = _Evaluation(r, J, J_delta, R, unreachable)
+        return self._cache
+
+    def residuals(self, p):
+        return self.evaluate(p).residuals
+
+    def jacobian(self, p):
+        return self.evaluate(p).jacobian_delta
+
+    def residuals_alone(self, p):
+        """The residuals without any Jacobian: what a finite-difference solver would call."""
+        R = rodrigues(p[:3]) @ self.R0
+        predicted, reachable = self.fans.angles(self.x @ R.T + p[3:], reduce=False)
+        r = self._weighted_residuals(predicted)
+        r[~reachable] = _UNREACHABLE_PENALTY
+        return r
+
+    def _weighted_residuals(self, predicted):
+        return (np.pi - np.mod(self._pi_minus_theta + predicted, TWO_PI)) * self.inv_sigma
+
+
+# Component indices of a × b = a[A] * b[B] − a[B] * b[A], row by row.
+_CROSS_A = np.array([1, 2, 0])
+_CROSS_B = np.array([2, 0, 1])
+
+
+# least_squares' default bounds, already as arrays of the six parameters (it would build them
+# on every call).
+_UNBOUNDED = (np.full(6, -np.inf), np.full(6, np.inf))
+
+# Relative tolerances of the refinement. LM stops after the step that falls below them; that
+# step already squared the error (zero-residual data end at rounding level, 1e-10 mm) and with
+# noise the remaining change is < 1e-5 mm — a thousandth of any realistic σ.
+_TOLERANCES = {"xtol": 1e-6, "ftol": 1e-6, "gtol": 1e-6}
+
+Solver = Literal["minpack", "least_squares", "least_squares-fd"]
+
+
+class _EvaluationLimit(Exception):
+    """The refinement used up its residual evaluations."""
+
+
+class _CountedModel:
+    """The angle model as ``leastsq`` calls it, counting its residual calls up to a limit and
+    the points where it asked for the Jacobian.
+
+    ``leastsq`` runs without ``full_output``, which would also compute a covariance that
+    nothing here uses (about a tenth of a resection). Without it, lmder's own evaluation limit
+    would end in a RuntimeWarning, so the limit is enforced here by raising; and with
+    tolerances above machine precision lmder's other ends (info 6–8) cannot happen.
+    ``leastsq`` calls both functions once at the start point to check their shapes: that
+    residual call counts towards the limit, and the Jacobian lmder then asks for at the same
+    point is the same Jacobian evaluation.
+    """
+
+    def __init__(self, model: _AngleModel, max_evaluations: int):
+        self._model = model
+        self._left = max_evaluations
+        self._last_jacobian_point = None
+        self.jacobian_points = 0
+
+    def residuals(self, p):
+        if self._left <= 0:
+            raise _EvaluationLimit
+        self._left -= 1
+        return self._model.residuals(p)
+
+    def jacobian(self, p):
+        key = p.tobytes()
+        if key != self._last_jacobian_point:
+            self._last_jacobian_point = key
+            self.jacobian_points += 1
+        return self._model.jacobian(p)
+
+
+def _refine_so3(
+    tx, planes, theta, sigma, R0, T0, *, solver: Solver = "minpack", max_evaluations=200
+):
+    """Levenberg–Marquardt on (δ, T) from the initial pose (R0, T0), analytic Jacobian.
+
+    The algorithm is MINPACK's ``lmder``, which ``scipy.optimize.least_squares(method="lm")``
+    runs. ``solver="minpack"`` (what :func:`resect` uses) calls it through
+    ``scipy.optimize.leastsq``: since scipy 1.16 ``least_squares`` wraps every call in its
+    ``VectorFunction``, which copies and compares x on each evaluation, an eighth to a
+    quarter of a whole resection of six receivers. Both drivers hand lmder the same
+    functions, tolerances and scaling (``diag=None``, ``factor=100``), so they take the same
+    steps to the same solution — ``solver="least_squares"`` is kept to show that (tested).
+    ``"least_squares-fd"`` lets ``least_squares`` difference the residuals instead: the
+    benchmark's baseline. ``max_evaluations`` bounds the residual evaluations.
+
+    Returns ``(R, T, iterations, evaluation)``: the pose, the number of Jacobian evaluations,
+    and the model at the solution (its Jacobian is the one with respect to a left
+    perturbation at R).
+    """
+    model = _AngleModel(tx, planes, theta, sigma, R0)
+    p0 = np.concatenate([np.zeros(3), T0])
+    if solver == "minpack":
+        counted = _CountedModel(model, max_evaluations)
+        try:
+            x, status = optimize.leastsq(
+                counted.residuals,
+                p0,
+                Dfun=counted.jacobian,
+                maxfev=max_evaluations + 2,  # never reached: _CountedModel stops first
+                **_TOLERANCES,
+            )
+        except _EvaluationLimit:
+            _raise_not_converged(f"{max_evaluations} evaluations were not enough")
+        if status not in (1, 2, 3, 4):  # a tolerance met; see _CountedModel
+            _raise_not_converged(f"MINPACK's lmder ended with info {status}")
+        iterations = counted.jacobian_points
+    elif solver in ("least_squares", "least_squares-fd"):
+        analytic = solver == "least_squares"
+        sol = optimize.least_squares(
+            model.residuals if analytic else model.residuals_alone,
+            p0,
+            jac=model.jacobian if analytic else "2-point",
+            method="lm",
+            max_nfev=max_evaluations,
+            bounds=_UNBOUNDED,
+            **_TOLERANCES,
+        )
+        if sol.status <= 0:
+            _raise_not_converged(sol.message)
+        x = sol.x
+        iterations = sol.njev if sol.njev is not None else sol.nfev
+    else:
+        raise InputError(f"Unknown refinement solver {solver!r}.")
+    if np.count_nonzero(np.isfinite(x)) < len(x):
+        _raise_not_converged("the solution is not finite")
+    # The model evaluates residuals and Jacobian together, and the solution is normally the
+    # last point tried, so this comes from the cache.
+    solution = model.evaluate(x)
+    return solution.rotation, x[3:].copy(), int(iterations), solution
+
+
+def _raise_not_converged(reason: str) -> NoReturn:
+    raise ConvergenceError(
+        f"The resection did not converge ({reason}).",
+        "Capture the posture again; if it keeps failing, check the transmitter parameters.",
+    )
+
+
+# ---------------------------------------------------------------------------- 000's formulation
+def _refine_paper(planes: _MeasuredPlanes, R0, T0, penalty, max_evaluations=200):
+    """000 eq 13: min Σ e² + μ Σ f_m² over (r1..r9, t1..t3), e from eq 10, f from eq 12."""
+    G = planes.design
+    sqrt_mu = np.sqrt(penalty)
+    pairs = [(0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2)]
+
+    def fun(p):
+        Rm = p[:9].reshape(3, 3)
+        f = [Rm[i] @ Rm[k] - (1.0 if i == k else 0.0) for i, k in pairs]
+        return np.concatenate([G @ p + planes.offsets, sqrt_mu * np.array(f)])
+
+    def jac(p):
+        Rm = p[:9].reshape(3, 3)
+        Jf = np.zeros((6, 12))
+        for row, (i, k) in enumerate(pairs):
+            Jf[row, 3 * i : 3 * i + 3] += Rm[k]
+            Jf[row, 3 * k : 3 * k + 3] += Rm[i]
+        return np.vstack([G, sqrt_mu * Jf])
+
+    p0 = np.concatenate([R0.ravel(), T0])
+    sol = optimize.least_squares(
+        fun, p0, jac=jac, method="lm", xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=max_evaluations
+    )
+    if sol.status <= 0:
+        raise ConvergenceError(f"000's penalty formulation did not converge ({sol.message}).")
+    p = sol.x
+    A = jac(p)
+    iterations = sol.njev if sol.njev is not None else sol.nfev
+    return p[:9].reshape(3, 3), p[9:].copy(), A, int(iterations)
+
+
+def _paper_covariance(tx, x, sigma, planes: _MeasuredPlanes, R, T, A):
+    """Sandwich covariance of the unweighted penalty estimator, mapped to (ε, T).
+
+    Only the distance rows carry noise: σ_e = σ_θ g (g = |∂e/∂θ|, see Transmitter).
+    Returns the covariance, the distances e and their sigmas σ_e (M,).
+    """
+    _, dtheta = tx.angle_jacobian(x @ R.T + T)
+    g = 1.0 / np.linalg.norm(dtheta, axis=2)  # |∂θ/∂P| = 1/g since |n| = 1
+    sigma_e = (sigma * g).ravel()[planes.rows]
+    G = planes.design
+    AtA_inv = np.linalg.pinv(A.T @ A)
+    meat = G.T @ (G * sigma_e[:, None] ** 2)
+    cov12 = AtA_inv @ meat @ AtA_inv
+    # Left perturbation from dR: [ε]× = sym-skew part of dR Rᵀ, i.e. ε = vee((dR Rᵀ − R dRᵀ)/2).
+    L = np.zeros((6, 12))
+    Rt = R.T
+    for k in range(9):
+        dR = np.zeros((3, 3))
+        dR.flat[k] = 1.0
+        W = 0.5 * (dR @ Rt - R @ dR.T)
+        L[0:3, k] = [W[2, 1], W[0, 2], W[1, 0]]
+    L[3:, 9:] = np.eye(3)
+    return L @ cov12 @ L.T, planes.distances(R, T), sigma_e
+
+
+# Below this ratio of its extreme singular values the equilibrated Jacobian counts as
+# singular: the rank tolerance numpy's matrix_rank uses for a (12, 6) matrix.
+_SINGULAR_RATIO = 12 * np.finfo(float).eps
+
+
+def _normal_matrix_svd(J: np.ndarray) -> tuple[np.ndarray | None, float, np.ndarray | None]:
+    """``((JᵀJ)⁻¹, condition number, leverages)`` of a weighted Jacobian J (M, n).
+
+    The condition number is that of J with its columns scaled to unit length, so that it
+    does not depend on the units of rotation and translation. The SVD of that J = U S Vᵀ C
+    gives (JᵀJ)⁻¹ = W Wᵀ, W = C⁻¹ V S⁻¹, without forming JᵀJ, whose condition is the square
+    of it; and since J W = U, the leverages diag(J (JᵀJ)⁻¹ Jᵀ) (M,) are the squared row
+    lengths of U. All three are None / inf when J is singular.
+    """
+    column_norms = np.sqrt(np.einsum("ij,ij->j", J, J))
+    if np.count_nonzero(column_norms > 0) < len(column_norms):
+        return None, float("inf"), None
+    U, s, Vt, info = lapack.dgesdd(J / column_norms, full_matrices=0)
+    if info != 0 or not s[-1] > _SINGULAR_RATIO * s[0]:
+        return None, float("inf"), None
+    W = Vt.T / (s * column_norms[:, None])
+    return W @ W.T, float(s[0] / s[-1]), np.einsum("ij,ij->i", U, U)
+
+
+# ---------------------------------------------------------------------------- public API
+def resect(
+    tx: Transmitter,
+    array: ReceiverArray,
+    angles,
+    sigma=DEFAULT_SIGMA,
+    *,
+    method: Literal["so3", "paper"] = "so3",
+    initial: Literal["auto", "linear", "p3p"] = "auto",
+    scale_by_variance_factor: bool = True,
+    reject_gross_errors: bool = False,
+    alpha: float = 0.001,
+    penalty: float = 1e8,
+    max_evaluations: int = 200,
+) -> ResectionResult:
+    """Solve the pose ``tx_from_array`` of a receiver array from one transmitter.
+
+    Args:
+        tx: the transmitter's internal parameters.
+        array: receiver positions in the array frame (probe at the origin).
+        angles: (N, 2) scan angles θ1, θ2 in rad per receiver, NaN where not seen.
+        sigma: a-priori angle standard deviation(s) in rad, scalar or (N, 2) (e.g. the
+            standard error of each averaged angle from the capture).
+        method: "so3" (maximum likelihood, default) or "paper" (000 eqs 10–13).
+        initial: "auto" picks 000's linear estimate when ≥ 6 non-coplanar receivers saw both
+            fans and it is well conditioned, else the ray-based (P3P) estimate.
+        scale_by_variance_factor: scale the covariance by σ̂0² (the a-posteriori one).
+        reject_gross_errors: drop the worst receiver failing the w-test and re-solve, while
+            redundancy remains.
+        alpha: significance level of the w-test (two-sided).
+        penalty: μ of eq 13 for ``method="paper"``, in mm² (distances are in mm).
+        max_evaluations: bound on residual evaluations of the refinement; reaching it raises
+            :class:`ConvergenceError`.
+    """
+    theta, sig, observed, full = _validate(tx, array, angles, sigma)
+    if method not in ("so3", "paper"):
+        raise InputError(f"Unknown resection method {method!r}; use 'so3' or 'paper'.")
+    options = _Options(method, initial, scale_by_variance_factor, alpha, penalty, max_evaluations)
+    notes: list[str] = []
+    result = _resect_once(tx, array, theta, sig, observed, full, options, notes)
+    while reject_gross_errors and result.gross_errors.any() and result.redundancy > 1:
+        w = np.nan_to_num(np.abs(result.normalized_residuals), nan=0.0).max(axis=1)
+        worst = int(np.argmax(np.where(result.used, w, 0.0)))
+        trial = observed.copy()
+        trial[worst] = False
+        if trial.all(axis=1).sum() < 3:
+            break
+        notes.append(
+            f"Receiver {array.names[worst]} rejected as a gross error (|w| = {w[worst]:.1f})."
+        )
+        observed = trial
+        theta = np.where(observed, theta, np.nan)
+        full = observed.all(axis=1)
+        result = _resect_once(tx, array, theta, sig, observed, full, options, notes)
+    return result
+
+
+@dataclass(frozen=True)
+class _Options:
+    method: str
+    initial: str
+    scale_by_variance_factor: bool
+    alpha: float
+    penalty: float
+    max_evaluations: int
+
+
+def _resect_once(
+    tx, array, theta, sig, observed, full, options: _Options, notes
+) -> ResectionResult:
+    x = array.positions
+    R0 = T0 = None
+    initial_method = "p3p"
+    collinear, coplanar = array.geometry_ratios(full)
+    if collinear < 1e-6:
+        raise GeometryError(
+            "The receivers that saw both fans lie on one line, so the pose is undetermined.",
+            "Turn the array so that receivers off that line are visible.",
+        )
+    planes = _MeasuredPlanes(tx, x, theta, observed)
+    n_full = np.count_nonzero(full)
+    spread_enough = n_full >= 6 and coplanar >= COPLANAR_RATIO
+    if options.initial in ("auto", "linear") and spread_enough:
+        every_row_full = 2 * n_full == len(planes.rows)
+        linear = _linear_initial(planes, None if every_row_full else full[planes.receivers])
+        if linear is not None:
+            R0, T0 = linear
+            initial_method = "linear"
+    if R0 is None:
+        if options.initial == "linear":
+            raise GeometryError(
+                "000's linear initial estimate needs at least 6 non-coplanar receivers that saw "
+                "both fans, with a well-conditioned system.",
+                "Use initial='auto' or 'p3p'.",
+            )
+        R0, T0, ambiguous = _p3p_initial(tx, x[full], theta[full], sig[full])
+        if ambiguous:
+            notes.append(
+                "Only 3 receivers saw both fans: the pose is exactly determined and may be one "
+                "of several mirror-like solutions. Capture with more receivers visible."
+            )
+    sigma_rows = sig.ravel()[planes.rows]
+    R0, T0 = _fit_planes_on_so3(planes, sigma_rows, R0, T0)
+
+    n_obs = len(planes.rows)
+    n_params = 6
+    if options.method == "so3":
+        R, T, iterations, solution = _refine_so3(
+            tx, planes, theta, sig, R0, T0, max_evaluations=options.max_evaluations
+        )
+        r, J = solution.residuals, solution.jacobian
+        cov_apriori, condition_number, leverages = _normal_matrix_svd(J)
+        if cov_apriori is None:
+            raise GeometryError(
+                "The observations do not determine the array's pose (singular normal matrix).",
+                "Capture with more receivers visible, or turn the array.",
+            )
+        chi2 = float(r @ r)
+        distances = planes.distances(R, T)
+    else:
+        R, T, A, iterations = _refine_paper(
+            planes, R0, T0, options.penalty, options.max_evaluations
+        )
+        cov_apriori, distances, sigma_e = _paper_covariance(tx, x, sig, planes, R, T, A)
+        model = _AngleModel(tx, planes, theta, sig, project_to_rotation(R))
+        solution = model.evaluate(np.concatenate([np.zeros(3), T]))
+        r, J = solution.residuals, solution.jacobian
+        _, condition_number, _ = _normal_matrix_svd(J)
+        leverages = np.einsum("ij,ij->i", J @ cov_apriori, J)
+        chi2 = float(np.sum((distances / sigma_e) ** 2))
+    if np.count_nonzero(solution.unreachable):
+        raise ConvergenceError(
+            "The solved pose puts a receiver where the fans cannot reach it; the solution is "
+            "not trustworthy.",
+            "Capture the posture again with the array held still.",
+        )
+
+    redundancy = n_obs - n_params
+    variance_factor = chi2 / redundancy if redundancy > 0 else float("nan")
+    scale = variance_factor if (options.scale_by_variance_factor and redundancy > 0) else 1.0
+    covariance = cov_apriori * scale
+
+    # Baarda's w-test with the a-priori sigma: w = v / (σ √q_vv), Q_vv = I − J N⁻¹ Jᵀ.
+    # Observations without redundancy (q_vv ≈ 0) cannot be tested and get w = 0.
+    q_vv = 1.0 - leverages
+    w = np.where(q_vv > 1e-6, r / np.sqrt(np.maximum(q_vv, 1e-6)), 0.0)
+    residuals = np.full(theta.shape, np.nan)
+    residuals.ravel()[planes.rows] = r * sigma_rows
+    residuals_mm = np.full(theta.shape, np.nan)
+    residuals_mm.ravel()[planes.rows] = distances
+    normalized = np.full(theta.shape, np.nan)
+    normalized.ravel()[planes.rows] = w
+    critical = critical_value(options.alpha)
+    # Data snooping names one suspect at a time: a gross error raises the w of observations
+    # that share the pose with it, so only the largest |w| above the critical value counts.
+    gross = np.zeros(len(x), dtype=bool)
+    worst = int(np.abs(w).argmax())
+    if abs(w[worst]) > critical:
+        gross[planes.receivers[worst]] = True
+
+    return ResectionResult(
+        rotation=R,
+        translation=T,
+        covariance=covariance,
+        covariance_apriori=cov_apriori,
+        residuals=residuals,
+        residuals_mm=residuals_mm,
+        normalized_residuals=normalized,
+        gross_errors=gross,
+        used=observed[:, 0] | observed[:, 1],
+        sigma=sig,
+        variance_factor=variance_factor,
+        redundancy=redundancy,
+        iterations=iterations,
+        condition_number=condition_number,
+        method=options.method,
+        initial_method=initial_method,
+        orthonormality_error=float(np.sqrt(np.square(R.T @ R - _IDENTITY).sum())),
+        critical_value=critical,
+        notes=tuple(notes),
+    )
+
+
+# ---------------------------------------------------------------------------- batch mode
+@dataclass(frozen=True, eq=False)
+class BatchResectionResult:
+    """Poses of many epochs solved at once (e.g. every revolution of a capture).
+
+    Attributes:
+        rotations: (E, 3, 3); translations: (E, 3) in mm (probe points).
+        covariances: (E, 6, 6) a-priori (sigma-based) covariances, as in
+            :attr:`ResectionResult.covariance_apriori`.
+        variance_factors: (E,) a-posteriori variance factors σ̂0² (≈ 1 when sigma is right).
+        converged: (E,) False where an epoch could not be solved (its pose is NaN).
+        iterations: (E,) Gauss–Newton/LM iterations each epoch took.
+    """
+
+    rotations: np.ndarray
+    translations: np.ndarray
+    covariances: np.ndarray
+    variance_factors: np.ndarray
+    converged: np.ndarray
+    iterations: np.ndarray
+
+    @property
+    def probes(self) -> np.ndarray:
+        return self.translations
+
+
+def linearize_poses(tx: Transmitter, positions, angles, inv_sigma, rotations, translations):
+    """Weighted angle residuals and their Jacobian at one pose ``tx_from_array`` or many.
+
+    Args:
+        tx: the transmitter.
+        positions: (N, 3) receiver positions in the array frame, mm.
+        angles: (..., N, 2) measured scan angles in rad, NaN where not seen.
+        inv_sigma: 1/σ of each angle in 1/rad, broadcastable to (..., N, 2).
+        rotations: (..., 3, 3) and translations: (..., 3): the poses (R, T), with the same
+            leading shape as ``angles``.
+
+    Returns ``(residuals, jacobian, unusable)``: the residuals (θ_measured − θ_predicted)/σ
+    (..., N, 2), wrapped to ±π/σ; their derivatives (..., N, 2, 6) with respect to (ε, T),
+    ε a left perturbation of R in the tx frame (rad) and T in mm, the order of every pose
+    covariance (docs/conventions.md); and a mask (..., N, 2) of angles that cannot be used,
+    because they were not seen or the pose puts the receiver beyond the fan. Residuals and
+    Jacobian rows are 0 there. ``JᵀJ`` at the true pose is the Fisher information of the pose.
+    """
+    Rx = positions @ np.swapaxes(rotations, -1, -2)
+    shape = Rx.shape[:-1]
+    predicted, dtheta = tx.angle_jacobian((Rx + translations[..., None, :]).reshape(-1, 3))
+    predicted = predicted.reshape(*shape, 2)
+    dtheta = dtheta.reshape(*shape, 2, 3)
+    r = wrap_angle(angles - predicted) * inv_sigma
+    J = np.empty((*shape, 2, 6))
+    # dP = ε × Rx + dT, so ∂θ/∂ε = Rx × ∂θ/∂P = (∂θ/∂P) [−Rx]×; the residual is −θ/σ.
+    J[..., :3] = dtheta @ skew(-Rx)
+    J[..., 3:] = dtheta
+    J *= -inv_sigma[..., None]
+    unusable = ~np.isfinite(r)
+    if unusable.any():
+        r[unusable] = 0.0
+        J[unusable] = 0.0
+    return r, J, unusable
+
+
+def resect_batch(
+    tx: Transmitter,
+    array: ReceiverArray,
+    angles,
+    sigma=DEFAULT_SIGMA,
+    *,
+    initial: tuple[np.ndarray, np.ndarray] | None = None,
+    max_iterations: int = 30,
+    tolerance: float = 1e-10,
+) -> BatchResectionResult:
+    """Resect many epochs at once, vectorized: ``angles`` is (E, N, 2), NaN where unseen.
+
+    All epochs start from ``initial`` = (R, T), or by default from :func:`resect` on the
+    per-receiver median angles — right for a capture, where the array is meant to be still.
+    Each epoch then runs its own Levenberg–Marquardt iteration, re-linearized on SO(3) at
+    every accepted step; an epoch that has not converged after ``max_iterations`` (the array
+    really moved) is solved alone with :func:`resect`, and marked not converged only if that
+    fails too.
+    """
+    theta = np.array(angles, dtype=float)
+    if theta.ndim != 3 or theta.shape[1:] != (len(array), 2):
+        raise InputError(
+            f"Batch angles must have shape (epochs, {len(array)}, 2); got {theta.shape}."
+        )
+    if np.any(np.isinf(theta)):
+        raise InputError("Scan angles contain infinity.", "Check the capture for corrupt events.")
+    E = len(theta)
+    sig = np.broadcast_to(np.asarray(sigma, dtype=float), theta.shape)
+    inv_sigma = 1.0 / sig
+    if initial is None:
+        with np.errstate(all="ignore"):
+            median = _circular_median(theta)
+        start = resect(tx, array, median, sigma=np.nanmedian(sig, axis=0))
+        initial = (start.rotation, start.translation)
+    R = np.broadcast_to(initial[0], (E, 3, 3)).copy()
+    T = np.broadcast_to(initial[1], (E, 3)).copy()
+    x = array.positions
+
+    r, J, unusable = linearize_poses(tx, x, theta, inv_sigma, R, T)
+    cost = np.sum(r**2, axis=(1, 2))
+    lam = np.full(E, 1e-3)
+    active = np.ones(E, dtype=bool)
+    iterations = np.zeros(E, dtype=int)
+    for _ in range(max_iterations):
+        idx = np.flatnonzero(active)
+        if idx.size == 0:
+            break
+        Ja = J[idx].reshape(idx.size, -1, 6)
+        ra = r[idx].reshape(idx.size, -1)
+        H = np.einsum("emi,emj->eij", Ja, Ja)
+        g = np.einsum("emi,em->ei", Ja, ra)
+        damped = H + lam[idx, None, None] * np.einsum("eii->ei", H)[:, :, None] * np.eye(6)
+        try:
+            step = -np.linalg.solve(damped, g[..., None])[..., 0]
+        except np.linalg.LinAlgError:  # some epoch is singular: fall back to pseudo-inverses
+            step = -(np.linalg.pinv(damped) @ g[..., None])[..., 0]
+        R_try = _rodrigues_batch(step[:, :3]) @ R[idx]
+        T_try = T[idx] + step[:, 3:]
+        r_try, J_try, unusable_try = linearize_poses(
+            tx, x, theta[idx], inv_sigma[idx], R_try, T_try
+        )
+        cost_try = np.sum(r_try**2, axis=(1, 2))
+        # An observation that the trial pose cannot predict makes the step unacceptable.
+        newly_unusable = (unusable_try & ~unusable[idx]).any(axis=(1, 2))
+        better = (cost_try <= cost[idx]) & ~newly_unusable
+        accepted = idx[better]
+        R[accepted], T[accepted] = R_try[better], T_try[better]
+        r[accepted], J[accepted] = r_try[better], J_try[better]
+        iterations[idx] += 1
+        scale = 1.0 + np.linalg.norm(T[idx], axis=1)
+        small_step = np.linalg.norm(step[:, 3:], axis=1) <= tolerance * scale
+        small_step &= np.linalg.norm(step[:, :3], axis=1) <= tolerance
+        relative_change = np.abs(cost[idx] - cost_try) <= tolerance * np.maximum(cost[idx], 1e-300)
+        cost[accepted] = cost_try[better]
+        lam[idx] = np.where(better, lam[idx] * 0.1, lam[idx] * 10.0)
+        done = (better & (small_step | relative_change)) | (lam[idx] > 1e12)
+        active[idx[done]] = False
+
+    converged = ~active & (lam < 1e12)
+    covariances = np.full((E, 6, 6), np.nan)
+    Jf = J.reshape(E, -1, 6)
+    H = np.einsum("emi,emj->eij", Jf, Jf)
+    ok = converged & (np.linalg.det(H) > 0)
+    covariances[ok] = np.linalg.inv(H[ok])
+    redundancy = (~unusable).sum(axis=(1, 2)) - 6
+    with np.errstate(all="ignore"):
+        variance_factors = np.where(redundancy > 0, cost / redundancy, np.nan)
+
+    for e in np.flatnonzero(~converged):
+        try:
+            single = resect(tx, array, theta[e], sigma=sig[e])
+        except (ConvergenceError, GeometryError, TooFewObservationsError):
+            R[e], T[e] = np.nan, np.nan
+            continue
+        R[e], T[e] = single.rotation, single.translation
+        covariances[e] = single.covariance_apriori
+        variance_factors[e] = single.variance_factor
+        converged[e] = True
+    return BatchResectionResult(R, T, covariances, variance_factors, converged, iterations)
+
+
+def _rodrigues_batch(v: np.ndarray) -> np.ndarray:
+    """Rotation matrices (E, 3, 3) of rotation vectors (E, 3)."""
+    angle = np.linalg.norm(v, axis=1)[:, None, None]
+    K = skew(v)
+    small = angle < 1e-8
+    safe = np.where(small, 1.0, angle)
+    a = np.where(small, 1.0, np.sin(safe) / safe)
+    b = np.where(small, 0.5, (1.0 - np.cos(safe)) / safe**2)
+    return np.eye(3) + a * K + b * (K @ K)
+
+
+def _circular_median(theta: np.ndarray) -> np.ndarray:
+    """Per-receiver median of scan angles over epochs, robust to the wrap at 2π."""
+    first_seen = np.argmax(np.isfinite(theta), axis=0)
+    reference = np.take_along_axis(theta, first_seen[None], axis=0)[0]
+    offset = wrap_angle(theta - reference)
+    return np.mod(reference + np.nanmedian(offset, axis=0), 2 * np.pi)
