@@ -1,0 +1,155 @@
+"""Check points judged against their tolerances: PASS or FAIL per point, and for the docking.
+
+A check point is measured by both systems but kept out of the estimate, so its discrepancy
+ΔL (000 Table 6) is an independent test of the transform. Its tolerance is a project
+setting, one of:
+
+* ``predicted``: ``k`` times the predicted spread of the discrepancy,
+  ``k · √(σ_DX² + σ_DY² + σ_DZ²)``, from both point sets' covariances and the transform's
+  (:attr:`core.docking.estimate.CheckTable.expected_std`). ``k = 3`` passes a correct
+  transform at practically every check point and fails a mis-set or mis-named point.
+* ``fixed``: one length in mm, as a specification or a client states it.
+
+Every check point must pass for the docking's checks to pass. A docking without check
+points has no independent check: its verdict says so rather than passing.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from core.errors import InputError
+
+CheckVerdict = Literal["PASS", "FAIL", "NO CHECK POINTS"]
+
+#: The predicted tolerance's default multiple of the discrepancy's spread.
+DEFAULT_CHECK_K = 3.0
+
+
+@dataclass(frozen=True)
+class CheckTolerance:
+    """How check points are judged: ``kind`` "predicted" (``k`` × the predicted spread) or
+    "fixed" (``fixed_mm`` for every check point)."""
+
+    kind: Literal["predicted", "fixed"] = "predicted"
+    k: float = DEFAULT_CHECK_K
+    fixed_mm: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.kind not in ("predicted", "fixed"):
+            raise InputError(
+                f"Unknown check tolerance {self.kind!r}.",
+                "Use 'predicted' (a multiple of the predicted discrepancy) or 'fixed' (mm).",
+            )
+        if self.kind == "predicted" and not (math.isfinite(self.k) and self.k > 0):
+            raise InputError(
+                f"The check tolerance's multiple must be a positive number; got {self.k}.",
+                "3 (three times the predicted discrepancy) is the usual choice.",
+            )
+        if self.kind == "fixed" and not (
+            self.fixed_mm is not None and math.isfinite(self.fixed_mm) and self.fixed_mm > 0
+        ):
+            raise InputError(
+                f"A fixed check tolerance must be a positive length in mm; got {self.fixed_mm}.",
+                "Enter the tolerance your specification gives, e.g. 5 mm.",
+            )
+
+    def describe(self) -> str:
+        """The rule in words, for pages and reports."""
+        if self.kind == "fixed":
+            return f"ΔL ≤ {self.fixed_mm:g} mm"
+        return f"ΔL ≤ {self.k:g} × its predicted spread"
+
+
+@dataclass(frozen=True, eq=False)
+class CheckJudgement:
+    """The verdict of every check point of a docking, in the order of ``ids``.
+
+    Attributes:
+        ids: check-point names.
+        discrepancy_mm: ΔL per point (mm).
+        tolerance_mm: the tolerance each point was judged against (mm); NaN when the
+            predicted spread is unknown (the point then fails: it cannot be judged).
+        passed: per point, ΔL within its tolerance.
+        rule: the tolerance that was applied.
+    """
+
+    ids: tuple[str, ...]
+    discrepancy_mm: np.ndarray
+    tolerance_mm: np.ndarray
+    passed: np.ndarray
+    rule: CheckTolerance
+
+    @property
+    def verdict(self) -> CheckVerdict:
+        if not self.ids:
+            return "NO CHECK POINTS"
+        return "PASS" if bool(np.all(self.passed)) else "FAIL"
+
+    @property
+    def failed_ids(self) -> tuple[str, ...]:
+        return tuple(i for i, ok in zip(self.ids, self.passed, strict=True) if not ok)
+
+    def point_verdicts(self) -> tuple[str, ...]:
+        """ "PASS" or "FAIL" per check point."""
+        return tuple("PASS" if ok else "FAIL" for ok in self.passed)
+
+    def summary(self) -> str:
+        """One line for logs and headlines."""
+        if not self.ids:
+            return "No check points: the transform has no independent check."
+        n, bad = len(self.ids), self.failed_ids
+        if not bad:
+            return f"Check points PASS: {n} of {n} within {self.rule.describe()}."
+        worst = int(np.nanargmax(np.where(self.passed, -np.inf, self.discrepancy_mm)))
+        return (
+            f"Check points FAIL: {len(bad)} of {n} outside {self.rule.describe()} "
+            f"(worst {self.ids[worst]}: ΔL {self.discrepancy_mm[worst]:.1f} mm, "
+            f"tolerance {self.tolerance_mm[worst]:.1f} mm)."
+        )
+
+
+def judge_checks(check, tolerance: CheckTolerance | None = None) -> CheckJudgement:
+    """Judge the check points of a :class:`~core.docking.estimate.CheckTable`.
+
+    Parameters
+    ----------
+    check : CheckTable
+        The check-point comparison of a docking (``HelmertEstimate.check``).
+    tolerance : CheckTolerance, optional
+        The rule; the default is three times the predicted spread of each discrepancy.
+
+    Returns
+    -------
+    CheckJudgement
+        PASS/FAIL per point and for the docking.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from core.docking.estimate import check_table
+    >>> table = check_table(["C1", "C2"], [[0, 0, 0], [10, 0, 0]], [[0.5, 0, 0], [10, 6, 0]],
+    ...                     expected_covariance=np.tile(np.eye(3), (2, 1, 1)))
+    >>> judgement = judge_checks(table)
+    >>> judgement.point_verdicts(), judgement.verdict
+    (('PASS', 'FAIL'), 'FAIL')
+    >>> judge_checks(table, CheckTolerance("fixed", fixed_mm=7.0)).verdict
+    'PASS'
+    """
+    rule = tolerance if tolerance is not None else CheckTolerance()
+    lengths = np.asarray(check.lengths, dtype=float).reshape(-1)
+    n = len(lengths)
+    if rule.kind == "fixed":
+        limit = np.full(n, float(rule.fixed_mm))
+    elif check.expected_std is None:
+        limit = np.full(n, np.nan)
+    else:
+        spread = np.sqrt(np.sum(np.asarray(check.expected_std, dtype=float) ** 2, axis=1))
+        limit = rule.k * spread
+    with np.errstate(invalid="ignore"):
+        passed = np.isfinite(lengths) & np.isfinite(limit) & (lengths <= limit)
+    return CheckJudgement(tuple(check.ids), lengths, limit, passed, rule)
