@@ -44,7 +44,8 @@ def _demo(args: argparse.Namespace) -> int:
     from core.capture import PostureCapture
     from core.instruments.array import ReceiverArray
     from core.scenes import seed000 as simulate
-    from core.station.postures import advise_postures, combine_postures
+    from core.station.advisor import advise_postures
+    from core.station.postures import combine_postures
     from core.station.resection import resect
 
     rng = np.random.default_rng(args.seed)

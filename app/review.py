@@ -42,13 +42,13 @@ from PySide6.QtWidgets import (
 
 from app.device import live_angles
 from app.errors import describe, show_error
-from app.tools.look import polish
 from app.tools.network_result import NetworkResultView
-from app.tools.tables import fill_table, result_table
-from app.tools.task_panel import TaskPanel
 from app.widgets.fields import QuantityEdit
+from app.widgets.look import polish
 from app.widgets.plots import AngleTraceWidget, PlanView, ResidualBars
 from app.widgets.status import set_status
+from app.widgets.tables import fill_table, result_table
+from app.widgets.task_panel import TaskPanel
 from app.workers import IOThread, TaskRunner
 from core.errors import FieldCalError, InputError
 from core.network import calibrate_network

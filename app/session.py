@@ -41,7 +41,7 @@ from core.project import (
     open_project,
     recover,
 )
-from core.project.model import Instrument
+from core.project.records import Instrument
 from core.project.solve import solve_point
 from core.project.store import PROJECT_SUFFIX
 from core.station.postures import PostureSet

@@ -102,17 +102,17 @@ def build(path: pathlib.Path, postures: int, spool_path: pathlib.Path) -> dict:
     import numpy as np
 
     from core.capture.events import EventBlock
-    from core.project import model, store
+    from core.project import model, records, store
     from core.project.solve import solve_posture
     from core.project.spool import EventSpool
     from core.scenes.seed000 import seed000_transmitter
 
     rng = np.random.default_rng(1)
     spool = EventSpool.create(spool_path)
-    project = model.Project.new(model.Metadata("Benchmark", "Hall 3", "bench"), spool=spool)
+    project = model.Project.new(records.Metadata("Benchmark", "Hall 3", "bench"), spool=spool)
     tx_record = project.add_transmitter(seed000_transmitter(), "entered")
     array_record = project.add_array(bench_array())
-    settings = model.SolveSettings()
+    settings = records.SolveSettings()
     revolutions = int(RATE_HZ * POSTURE_S)
     templates = [posture_events(rng, revolutions, 0, j) for j in range(5)]
     for k in range(postures // 5):
@@ -242,7 +242,8 @@ def measure_recording(workdir: pathlib.Path, seconds: float) -> dict:
     """An hour of the full rig into the spool in 50 ms chunks, then saved."""
     import numpy as np
 
-    from core.project import model, store
+    from core.project import model, records, store
+    from core.project.rawevents import RawEvents
     from core.project.spool import EventSpool
 
     rng = np.random.default_rng(3)
@@ -253,7 +254,7 @@ def measure_recording(workdir: pathlib.Path, seconds: float) -> dict:
     spool = EventSpool.create(workdir / "hour.spool")
     from core.scenes.seed000 import seed000_transmitter
 
-    project = model.Project.new(model.Metadata("Hour"), spool=spool)
+    project = model.Project.new(records.Metadata("Hour"), spool=spool)
     tx_id = project.add_transmitter(seed000_transmitter(), "entered").id
     array_id = project.add_array(bench_array()).id
     point = project.add_point("long capture")
@@ -267,7 +268,7 @@ def measure_recording(workdir: pathlib.Path, seconds: float) -> dict:
         writer.append(piece)
         if i % 20 == 0:  # the I/O thread syncs about once a second
             spool.sync()
-    raw = writer.finish()
+    raw = RawEvents.from_spool(spool.path, writer.finish())
     record_s = time.perf_counter() - t
     record_peak = peak_mb()
     posture = project.new_posture(transmitter_id=tx_id, array_id=array_id, events=raw)

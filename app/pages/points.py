@@ -20,7 +20,8 @@ from app.capture_flow import CapturedPosture, PostureCaptureRunner
 from app.pages.base import CapturePage
 from app.widgets.capture_panel import CapturePanel
 from app.widgets.status import StepState, set_status
-from core.station.postures import PostureSet, advise_postures
+from core.station.advisor import advise_postures
+from core.station.postures import PostureSet
 from core.units import format_length, format_length_with_sigma
 
 MIN_POINTS_FOR_DOCKING = 3

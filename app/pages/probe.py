@@ -23,7 +23,7 @@ from app.widgets.capture_panel import CapturePanel
 from app.widgets.plots import ARCSEC, ResidualBars
 from app.widgets.status import StepState, set_status
 from core.errors import FieldCalError
-from core.station.postures import advise_postures
+from core.station.advisor import advise_postures
 from core.units import format_length
 
 MIN_POSTURES = 4

@@ -5,5 +5,5 @@
   crew's "expect ± x mm" answer, and the ranking of candidate transmitter placements.
 
 Every number they show is computed in ``core``; long work runs on workers with a progress
-bar and Cancel (:mod:`app.tools.task_panel`).
+bar and Cancel (:mod:`app.widgets.task_panel`).
 """

@@ -19,9 +19,9 @@ from PySide6.QtWidgets import (
 )
 
 from app.tools.network_sources import NetworkObservations
-from app.tools.tables import fill_table, result_table
 from app.widgets.plots import ResidualBars
 from app.widgets.status import set_status
+from app.widgets.tables import fill_table, result_table
 from core.network import NetworkCalibration, NetworkProblem
 from core.network.model import INTERNAL_NAMES, POSE_NAMES
 from core.units import DisplayUnits, format_angle, format_length

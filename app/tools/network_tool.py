@@ -42,16 +42,16 @@ from PySide6.QtWidgets import (
 from app.device import DeviceController
 from app.errors import describe, show_error
 from app.tools import network_sources as sources
-from app.tools.look import polish
 from app.tools.network_capture import FrameCapture, FrameCaptureResult
 from app.tools.network_inputs import ConstraintsPanel, TransmittersPanel
 from app.tools.network_result import NetworkResultView
 from app.tools.network_sources import NetworkObservations
-from app.tools.tables import fill_table, result_table
-from app.tools.task_panel import TaskPanel
 from app.widgets.fields import QuantityEdit
 from app.widgets.instrument_editors import ArrayEditor
+from app.widgets.look import polish
 from app.widgets.status import set_status
+from app.widgets.tables import fill_table, result_table
+from app.widgets.task_panel import TaskPanel
 from app.workers import TaskRunner
 from core.errors import FieldCalError, InputError
 from core.instruments.files import TransmitterFile

@@ -35,7 +35,6 @@ from PySide6.QtWidgets import (
 
 from app.errors import describe, show_error
 from app.theme import current_theme
-from app.tools.look import polish
 from app.tools.network_inputs import message_label, show_message
 from app.tools.planner_inputs import (
     NoisePanel,
@@ -46,11 +45,12 @@ from app.tools.planner_inputs import (
     VolumePanel,
     metres,
 )
-from app.tools.tables import fill_table, result_table
-from app.tools.task_panel import TaskPanel
 from app.widgets.fields import QuantityEdit
+from app.widgets.look import polish
 from app.widgets.plots import HeatMap
 from app.widgets.status import set_status
+from app.widgets.tables import fill_table, result_table
+from app.widgets.task_panel import TaskPanel
 from app.workers import TaskRunner
 from core.errors import FieldCalError, InputError
 from core.uncertainty import (

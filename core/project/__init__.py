@@ -30,7 +30,9 @@ from core.project.errors import (
     RecoveryError,
     UnsupportedSchemaError,
 )
-from core.project.model import (
+from core.project.model import Project
+from core.project.rawevents import RawEvents
+from core.project.records import (
     ArrayRecord,
     ControlPointRecord,
     DockingRecord,
@@ -43,12 +45,10 @@ from core.project.model import (
     NetworkSettings,
     ParameterUncertainty,
     Posture,
-    Project,
     ProjectState,
     SolveSettings,
     TransmitterRecord,
 )
-from core.project.rawevents import RawEvents
 from core.project.recovery import (
     RecoverableSession,
     RecoveredProject,

@@ -28,6 +28,8 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from core.project.errors import ProjectLockedError
+from core.project.records import utc_now
+from core.project.schema import program_version
 
 LOCK_SUFFIX = ".lock"
 # A lock file that is empty or unreadable is being written right now — unless it is older
@@ -54,8 +56,6 @@ def lock_path(project_path) -> Path:
 
 
 def current_owner() -> LockOwner:
-    from core.project.model import utc_now
-    from core.project.schema import program_version
 
     try:
         user = getpass.getuser()

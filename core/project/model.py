@@ -1,454 +1,50 @@
-"""The in-memory project: immutable records, one mutable holder, an append-only log.
+"""The in-memory project: one mutable holder of immutable records, an append-only log.
 
-Records are frozen dataclasses. A :class:`Project` holds one immutable
-:class:`ProjectState`; every change builds a new state (sharing all unchanged records) and
-appends a :class:`LogEntry` saying who did what and when (UTC). So :meth:`Project.snapshot`
-is free — it returns the current state — and the GUI hands it to its I/O thread to save
-while the crew keeps working; the next change simply makes another state.
-
-Raw events never live here: a posture holds a :class:`~core.project.rawevents.RawEvents`
-handle (in the spool while capturing, in the project file once saved).
+A :class:`Project` holds one immutable :class:`~core.project.records.ProjectState`; every
+change builds a new state (sharing all unchanged records) and appends a
+:class:`~core.project.records.LogEntry` saying who did what and when (UTC). So
+:meth:`Project.snapshot` is free — it returns the current state — and the GUI hands it to
+its I/O thread to save while the crew keeps working; the next change simply makes another
+state. Changes that need a solve (a docking, a network, points after a new probe
+calibration) call :mod:`core.project.solve`, which reads records only.
 """
 
 from __future__ import annotations
 
 import getpass
 import hashlib
-import inspect
 import socket
 import threading
 import uuid
-from collections.abc import Iterator, Mapping
-from dataclasses import dataclass, field, replace
-from datetime import UTC, datetime
-from types import MappingProxyType
-
-import numpy as np
+from dataclasses import replace
 
 from core import network
-from core.capture import AveragedAngles, average_sweeps
 from core.capture.events import EventBlock
-from core.docking import estimate as helmert
 from core.docking.control_points import ControlPointSet, read_control_points
 from core.errors import InputError
 from core.instruments.array import ReceiverArray
 from core.instruments.transmitter import Transmitter
 from core.project.rawevents import RawEvents
-from core.station.postures import PostureSet
-from core.station.probe import ProbeCalibration, calibrate_probe
-from core.station.resection import DEFAULT_SIGMA, ResectionResult
-from core.units import DisplayUnits
-
-SPOOL_RECORD_EVENTS = 65536
-PARAMETER_SOURCES = ("factory file", "entered", "calibrated")
-_AVERAGING_OPTIONS = frozenset(inspect.signature(average_sweeps).parameters) - {
-    "events",
-    "tick_hz",
-    "receiver_ids",
-    "transmitter_id",
-}
-_POINT_OPTIONS = frozenset({"position_sigma", "alpha", "apriori"})
-_PROBE_OPTIONS = frozenset(inspect.signature(calibrate_probe).parameters) - {
-    "postures",
-    "tx",
-    "array",
-}
-SIGMA_SOURCES = ("capture", "fixed")
-
-
-def utc_now() -> str:
-    """The current time as ISO 8601 UTC with milliseconds, e.g. 2026-12-14T17:11:00.123Z."""
-    return datetime.now(UTC).isoformat(timespec="milliseconds").replace("+00:00", "Z")
-
-
-def _check_choice(value: str, choices: tuple[str, ...], what: str) -> None:
-    if value not in choices:
-        raise InputError(f"Unknown {what} {value!r}; use one of {', '.join(choices)}.")
-
-
-# ---------------------------------------------------------------------------- metadata
-@dataclass(frozen=True)
-class Instrument:
-    """One instrument of the set-up (transmitter, receiver array, total station, …)."""
-
-    role: str
-    model: str = ""
-    serial: str = ""
-
-
-@dataclass(frozen=True)
-class Metadata:
-    """Site metadata, shown on every report."""
-
-    project_name: str = ""
-    site: str = ""
-    operator: str = ""
-    instruments: tuple[Instrument, ...] = ()
-    notes: str = ""
-    length_unit: str = "m"  # how the GUI and reports show numbers (core.units.DisplayUnits;
-    angle_unit: str = "deg"  # core itself works in mm and rad)
-
-    def __post_init__(self) -> None:
-        DisplayUnits(self.length_unit, self.angle_unit)  # its check: mm or m; deg, gon, arcsec
-        object.__setattr__(self, "instruments", tuple(self.instruments))
-
-    @property
-    def display_units(self) -> DisplayUnits:
-        return DisplayUnits(self.length_unit, self.angle_unit)
-
-
-# ---------------------------------------------------------------------------- instruments
-@dataclass(frozen=True, eq=False)
-class ParameterUncertainty:
-    """Covariance of named parameters, e.g. 001's (phi1, phi2, theta_off, delta_z) in
-    rad and mm, as a factory certificate or a network calibration gives it."""
-
-    names: tuple[str, ...]
-    covariance: np.ndarray
-
-    def __post_init__(self) -> None:
-        cov = np.array(self.covariance, dtype=float)
-        k = len(self.names)
-        if cov.shape != (k, k):
-            raise InputError(f"A covariance of {k} parameters must be {k}×{k}; got {cov.shape}.")
-        if not np.all(np.isfinite(cov)) or not np.allclose(cov, cov.T, rtol=1e-9, atol=0):
-            raise InputError("A parameter covariance must be finite and symmetric.")
-        if k and np.linalg.eigvalsh(cov).min() < -1e-12 * max(np.abs(cov).max(), 1e-300):
-            raise InputError("A parameter covariance must be positive semi-definite.")
-        cov.flags.writeable = False
-        object.__setattr__(self, "names", tuple(self.names))
-        object.__setattr__(self, "covariance", cov)
-
-    @property
-    def std(self) -> np.ndarray:
-        return np.sqrt(np.diag(self.covariance))
-
-
-@dataclass(frozen=True, eq=False)
-class TransmitterRecord:
-    """A transmitter of the set-up with where its internal parameters came from."""
-
-    id: str
-    transmitter: Transmitter
-    source: str  # "factory file", "entered" or "calibrated"
-    source_file: str = ""  # factory file name, or the calibration the parameters came from
-    source_sha256: str = ""
-    uncertainty: ParameterUncertainty | None = None
-    channel: int = 0  # its ID on the shared optical channel (events' "transmitter" field)
-    serial: str = ""
-    notes: str = ""
-
-    def __post_init__(self) -> None:
-        _check_choice(self.source, PARAMETER_SOURCES, "parameter source")
-
-
-@dataclass(frozen=True)
-class SolveSettings:
-    """How a posture's raw events became its result — enough to do it again.
-
-    ``sigma_source="capture"`` weights each angle by its standard error from averaging;
-    ``"fixed"`` uses ``sigma`` (rad) for all. The resection options are those of
-    :func:`core.station.resection.resect`; ``averaging`` holds the options given to the averaging.
-    """
-
-    sigma_source: str = "capture"
-    sigma: float = DEFAULT_SIGMA
-    method: str = "so3"
-    initial: str = "auto"
-    scale_by_variance_factor: bool = True
-    reject_gross_errors: bool = False
-    alpha: float = 0.001
-    penalty: float = 1e8
-    max_evaluations: int = 200
-    averaging: Mapping = field(default_factory=dict)
-
-    def __post_init__(self) -> None:
-        _check_choice(self.sigma_source, SIGMA_SOURCES, "sigma source")
-        _check_choice(self.method, ("so3", "paper"), "resection method")
-        _check_choice(self.initial, ("auto", "linear", "p3p"), "initial estimate")
-        if not (np.isfinite(self.sigma) and self.sigma > 0):
-            raise InputError("The angle sigma must be a positive number of radians.")
-        unknown = sorted(set(self.averaging) - _AVERAGING_OPTIONS)
-        if unknown:
-            raise InputError(f"Unknown averaging option(s): {', '.join(unknown)}.")
-        averaging = dict(self.averaging)
-        if "noted_gaps" in averaging:  # stored as tuples, compared as tuples
-            averaging["noted_gaps"] = tuple(tuple(map(float, g)) for g in averaging["noted_gaps"])
-        object.__setattr__(self, "averaging", MappingProxyType(averaging))
-
-    def resect_options(self) -> dict:
-        return {
-            "method": self.method,
-            "initial": self.initial,
-            "scale_by_variance_factor": self.scale_by_variance_factor,
-            "reject_gross_errors": self.reject_gross_errors,
-            "alpha": self.alpha,
-            "penalty": self.penalty,
-            "max_evaluations": self.max_evaluations,
-        }
-
-
-@dataclass(frozen=True, eq=False)
-class Posture:
-    """One capture of the array in one position: raw events, how they were solved, results."""
-
-    id: str
-    transmitter_id: str
-    array_id: str
-    events: RawEvents
-    settings: SolveSettings
-    averaged: AveragedAngles | None = None  # the averaged scan angles of the capture
-    resection: ResectionResult | None = None
-    captured_utc: str = ""
-    label: str = ""
-    excluded: bool = False  # left out of its point's estimate by the user
-    notes: str = ""
-
-
-@dataclass(frozen=True, eq=False)
-class ArrayRecord:
-    """A receiver array: its geometry, how its receivers appear in the events, and its
-    probe calibration with the postures that gave it."""
-
-    id: str
-    array: ReceiverArray
-    receiver_ids: tuple[int, ...]  # the events' receiver ID of each receiver, array order
-    source: str = "entered"
-    source_file: str = ""
-    source_sha256: str = ""
-    serial: str = ""
-    probe_calibration: ProbeCalibration | None = None
-    calibration_postures: tuple[Posture, ...] = ()
-    # The geometry the calibration postures were solved with, when the calibration then
-    # replaced ``array`` by the calibrated one (000 Table 2 frame); None: ``array`` itself.
-    calibration_array: ReceiverArray | None = None
-    calibration_options: Mapping = field(default_factory=dict)  # of calibrate_probe
-    notes: str = ""
-
-    def __post_init__(self) -> None:
-        _check_choice(self.source, PARAMETER_SOURCES, "array source")
-        unknown = sorted(set(self.calibration_options) - _PROBE_OPTIONS)
-        if unknown:
-            raise InputError(f"Unknown probe-calibration option(s): {', '.join(unknown)}.")
-        object.__setattr__(
-            self, "calibration_options", MappingProxyType(dict(self.calibration_options))
-        )
-        ids = tuple(int(i) for i in self.receiver_ids)
-        if len(ids) != len(self.array):
-            raise InputError(
-                f"{len(ids)} receiver IDs were given for an array of {len(self.array)}."
-            )
-        if len(set(ids)) != len(ids):
-            raise InputError("Each receiver of an array needs its own receiver ID.")
-        object.__setattr__(self, "receiver_ids", ids)
-        object.__setattr__(self, "calibration_postures", tuple(self.calibration_postures))
-
-    def geometry_of(self, posture: Posture) -> ReceiverArray:
-        """The array geometry a posture of this array was (and is re-)solved with."""
-        calibrating = any(p.id == posture.id for p in self.calibration_postures)
-        if calibrating and self.calibration_array is not None:
-            return self.calibration_array
-        return self.array
-
-
-@dataclass(frozen=True, eq=False)
-class MeasuredPoint:
-    """A point the probe was held on, from one or more postures."""
-
-    id: str
-    name: str
-    postures: tuple[Posture, ...] = ()
-    estimate: PostureSet | None = None  # the combined estimate of its included postures
-    description: str = ""
-    estimate_options: Mapping = field(
-        default_factory=dict
-    )  # of core.station.postures.combine_postures
-
-    def __post_init__(self) -> None:
-        if not self.name.strip():
-            raise InputError("A measured point needs a name.")
-        unknown = sorted(set(self.estimate_options) - _POINT_OPTIONS)
-        if unknown:
-            raise InputError(f"Unknown point-estimate option(s): {', '.join(unknown)}.")
-        object.__setattr__(self, "postures", tuple(self.postures))
-        object.__setattr__(self, "estimate_options", MappingProxyType(dict(self.estimate_options)))
-
-    @property
-    def included(self) -> tuple[Posture, ...]:
-        """The postures that take part in the estimate (not excluded, solved)."""
-        return tuple(p for p in self.postures if not p.excluded and p.resection is not None)
-
-    def posture(self, posture_id: str) -> Posture:
-        for p in self.postures:
-            if p.id == posture_id:
-                return p
-        raise InputError(f"Point {self.name} has no posture {posture_id}.")
-
-
-@dataclass(frozen=True, eq=False)
-class ControlPointRecord:
-    """Control points from the total station, with the file they came from."""
-
-    id: str
-    points: ControlPointSet
-    source_file: str = ""  # the file's name as imported
-    source_sha256: str = ""  # of the file's bytes, so the report can name exactly which
-    imported_utc: str = ""
-    notes: str = ""
-
-
-_DOCK_OPTIONS = frozenset(inspect.signature(helmert.estimate).parameters) - {
-    "source",
-    "target",
-    "scale",
-    "ids",
-    "use",
-}
-
-
-@dataclass(frozen=True)
-class DockingSettings:
-    """How a docking was solved: the scale (True: estimated, False: 1, a number: held) and
-    keyword options of :func:`core.docking.estimate.dock` (robust, alpha, lock, covariances …)."""
-
-    scale: bool | float = True
-    options: Mapping = field(default_factory=dict)
-
-    def __post_init__(self) -> None:
-        unknown = sorted(set(self.options) - _DOCK_OPTIONS)
-        if unknown:
-            raise InputError(f"Unknown docking option(s): {', '.join(unknown)}.")
-        object.__setattr__(self, "options", MappingProxyType(dict(self.options)))
-
-
-@dataclass(frozen=True, eq=False)
-class DockingRecord:
-    """A docking of the transmitter to control points: the inputs as solved, the settings,
-    and the estimate (parameters, covariance, per-point residuals and use, check table).
-
-    ``source`` holds the transmitter-frame points as they were docked (with covariances), so
-    that the docking can be solved again exactly; ``point_ids`` says which measured point
-    each came from; ``use`` maps point IDs to "docking", "check" or "off".
-    """
-
-    id: str
-    control_points_id: str
-    source: ControlPointSet
-    use: Mapping[str, str]
-    settings: DockingSettings
-    estimate: object | None = None
-    point_ids: Mapping[str, str] = field(default_factory=dict)
-    solved_utc: str = ""
-    label: str = ""
-    notes: str = ""
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "use", MappingProxyType(dict(self.use)))
-        object.__setattr__(self, "point_ids", MappingProxyType(dict(self.point_ids)))
-
-
-_NETWORK_OPTIONS = frozenset(inspect.signature(network.calibrate_network).parameters) - {
-    "problem",
-    "initial",
-    "swarm",
-    "search_box",
-    "progress",  # a GUI's progress bar, not a setting of the result
-}
-
-
-@dataclass(frozen=True)
-class NetworkSettings:
-    """Keyword options of :func:`core.network.calibrate_network` (algorithm, form, jacobian,
-    scale_by_variance_factor, allow_weak, max_evaluations, rng seed)."""
-
-    options: Mapping = field(default_factory=dict)
-
-    def __post_init__(self) -> None:
-        unknown = sorted(set(self.options) - _NETWORK_OPTIONS)
-        if unknown:
-            raise InputError(f"Unknown network-calibration option(s): {', '.join(unknown)}.")
-        rng = self.options.get("rng", 0)
-        if rng is not None and not isinstance(rng, int):
-            raise InputError("A stored network calibration needs an integer seed (rng).")
-        object.__setattr__(self, "options", MappingProxyType(dict(self.options)))
-
-
-@dataclass(frozen=True, eq=False)
-class NetworkRecord:
-    """A network calibration: the problem it was solved from (transmitters, angles, sigmas,
-    distances, known points, what was estimated), the settings, and the result.
-    ``postures`` names the postures whose captures gave the angles, if any."""
-
-    id: str
-    problem: network.NetworkProblem
-    settings: NetworkSettings
-    calibration: object | None = None
-    postures: tuple[str, ...] = ()
-    solved_utc: str = ""
-    label: str = ""
-    notes: str = ""
-
-
-@dataclass(frozen=True)
-class LogEntry:
-    """One thing the user did: when (UTC), who, on which computer, what, to what."""
-
-    time_utc: str
-    user: str
-    host: str
-    action: str
-    target: str = ""
-    detail: str = ""
-
-
-# ---------------------------------------------------------------------------- the state
-COLLECTIONS = ("transmitters", "arrays", "points", "control_points", "dockings", "networks")
-
-
-@dataclass(frozen=True, eq=False)
-class ProjectState:
-    """Everything a project holds, immutable. Collections map record id → record in the
-    order the records were made."""
-
-    project_id: str
-    created_utc: str
-    metadata: Metadata = field(default_factory=Metadata)
-    transmitters: Mapping[str, TransmitterRecord] = field(default_factory=dict)
-    arrays: Mapping[str, ArrayRecord] = field(default_factory=dict)
-    points: Mapping[str, MeasuredPoint] = field(default_factory=dict)
-    control_points: Mapping[str, ControlPointRecord] = field(default_factory=dict)
-    dockings: Mapping[str, DockingRecord] = field(default_factory=dict)
-    networks: Mapping[str, NetworkRecord] = field(default_factory=dict)
-    log: tuple[LogEntry, ...] = ()
-    next_ids: Mapping[str, int] = field(default_factory=dict)
-    revision: int = 0
-
-    def __post_init__(self) -> None:
-        for name in (*COLLECTIONS, "next_ids"):
-            object.__setattr__(self, name, MappingProxyType(dict(getattr(self, name))))
-        object.__setattr__(self, "log", tuple(self.log))
-
-    def postures(self) -> Iterator[tuple[str, Posture]]:
-        """Every posture with the id of its owner (a point or, for calibration, an array)."""
-        for array in self.arrays.values():
-            for p in array.calibration_postures:
-                yield array.id, p
-        for point in self.points.values():
-            for p in point.postures:
-                yield point.id, p
-
-    def find_posture(self, posture_id: str) -> tuple[str, Posture]:
-        for owner, p in self.postures():
-            if p.id == posture_id:
-                return owner, p
-        raise InputError(f"The project has no posture {posture_id}.")
-
-    def raw_event_blocks(self) -> dict[str, RawEvents]:
-        return {p.events.block_id: p.events for _, p in self.postures()}
-
-    @property
-    def event_count(self) -> int:
-        return sum(p.events.count for _, p in self.postures())
+from core.project.records import (
+    SPOOL_RECORD_EVENTS,
+    ArrayRecord,
+    ControlPointRecord,
+    DockingRecord,
+    DockingSettings,
+    LogEntry,
+    MeasuredPoint,
+    Metadata,
+    NetworkRecord,
+    NetworkSettings,
+    Posture,
+    ProjectState,
+    SolveSettings,
+    TransmitterRecord,
+    utc_now,
+)
+from core.project.solve import solve_docking, solve_network, solve_point
+from core.station.probe import ProbeCalibration
+from core.station.resection import ResectionResult
 
 
 def _record_id(prefix: str, counters: dict) -> str:
@@ -696,7 +292,6 @@ class Project:
         """The points, those measured with ``array_id`` combined again: a point's estimate
         carries the tip's uncertainty (:func:`core.project.solve.solve_point`), so a new
         calibration changes it and the stored estimate must follow."""
-        from core.project.solve import solve_point
 
         state = replace(self._state, arrays={**self._state.arrays, array_id: record})
         points = dict(state.points)
@@ -849,7 +444,6 @@ class Project:
     ) -> DockingRecord:
         """Dock ``source`` (transmitter-frame points) to a control-point record; solved here
         with :func:`core.project.solve.solve_docking` unless ``estimate`` is given."""
-        from core.project.solve import solve_docking
 
         settings = settings or DockingSettings()
         with self._lock:
@@ -893,7 +487,6 @@ class Project:
     ) -> NetworkRecord:
         """Keep a network calibration; solved here (:func:`core.project.solve.solve_network`)
         unless ``calibration`` is given."""
-        from core.project.solve import solve_network
 
         settings = settings or NetworkSettings()
         draft = NetworkRecord("", problem, settings, None, tuple(postures))
@@ -977,7 +570,7 @@ class Project:
         # transient memory to spool, and saving reads it back a record at a time.
         for start in range(0, len(events.events), SPOOL_RECORD_EVENTS):
             writer.append(events.events[start : start + SPOOL_RECORD_EVENTS])
-        return writer.finish()
+        return RawEvents.from_spool(self.spool.path, writer.finish())
 
     def _posture_from(self, posture: Posture) -> Posture:
         if not isinstance(posture, Posture):

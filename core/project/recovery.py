@@ -28,7 +28,7 @@ import uuid
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from core.project import model, store
+from core.project import model, records, store
 from core.project.errors import Problem, RecoveryError
 from core.project.lock import LockOwner, current_owner, is_stale
 from core.project.rawevents import RawEvents
@@ -85,7 +85,7 @@ class RecoverySession:
         )
         self._write_info()
 
-    def autosave(self, snapshot: model.ProjectState) -> store.SaveReport:
+    def autosave(self, snapshot: records.ProjectState) -> store.SaveReport:
         """Write the snapshot to the autosave file (safely; previous autosave replaced)."""
         self.spool.sync()
         report = store.write_project_file(
@@ -100,7 +100,7 @@ class RecoverySession:
             self.info.owner,
             self.info.project_path,
             snapshot.metadata.project_name,
-            model.utc_now(),
+            records.utc_now(),
             snapshot.revision,
         )
         self._write_info()
@@ -203,7 +203,7 @@ def recover(candidate: RecoverableSession, *, user: str | None = None) -> Recove
         state = loaded.state
         notices.append(f"Recovered the autosave of {info.autosave_utc}.")
     else:
-        state = model.ProjectState(uuid.uuid4().hex, model.utc_now(), model.Metadata())
+        state = records.ProjectState(uuid.uuid4().hex, records.utc_now(), records.Metadata())
         notices.append("There was no autosave; only raw events captured can be recovered.")
     project = model.Project(state, user=user, spool=spool)
     project.saved_revision = -1  # nothing recovered is in the project file yet

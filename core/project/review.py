@@ -21,7 +21,7 @@ import h5py
 import numpy as np
 
 from core.capture.events import EventBlock
-from core.project import model, schema, store
+from core.project import records, schema, store
 from core.project.codecs import H5_READ_ERRORS, DecodeError, Reader
 from core.project.errors import CorruptProjectError, Problem, ProjectFileError
 from core.project.lock import LockOwner, read_owner
@@ -43,15 +43,15 @@ class ProjectSummary:
     path: Path
     size_bytes: int
     header: schema.FileHeader
-    metadata: model.Metadata
-    transmitters: tuple[model.TransmitterRecord, ...]
-    arrays: tuple[model.ArrayRecord, ...]
+    metadata: records.Metadata
+    transmitters: tuple[records.TransmitterRecord, ...]
+    arrays: tuple[records.ArrayRecord, ...]
     points: tuple[schema.PointIndex, ...]
     postures: tuple[schema.PostureIndex, ...]
     control_points: tuple
     dockings: tuple
     networks: tuple
-    log: tuple[model.LogEntry, ...]
+    log: tuple[records.LogEntry, ...]
     locked_by: LockOwner | None  # someone has it open for editing right now
     problems: tuple[Problem, ...]
 
@@ -108,7 +108,7 @@ class ProjectReview:
         except KeyError:
             raise ProjectFileError(self.path, f"The project has no posture {posture_id}.") from None
 
-    def posture(self, posture_id: str) -> model.Posture:
+    def posture(self, posture_id: str) -> records.Posture:
         """One posture's record (settings, averaged angles, resection), its events left on
         disk."""
         row = self.posture_row(posture_id)
@@ -120,7 +120,7 @@ class ProjectReview:
                 posture = reader.read_node(file[row.group])
             except (DecodeError, *H5_READ_ERRORS):
                 posture = None
-            if not isinstance(posture, model.Posture) or posture.id != posture_id:
+            if not isinstance(posture, records.Posture) or posture.id != posture_id:
                 raise CorruptProjectError(
                     self.path,
                     f"Posture {posture_id} cannot be read from {self.path.name}.",
@@ -141,10 +141,10 @@ class ProjectReview:
         self._check_unchanged()
         return self.raw_events(posture_id).load()
 
-    def transmitter(self, transmitter_id: str) -> model.TransmitterRecord:
+    def transmitter(self, transmitter_id: str) -> records.TransmitterRecord:
         return self._transmitters[transmitter_id]
 
-    def array(self, array_id: str) -> model.ArrayRecord:
+    def array(self, array_id: str) -> records.ArrayRecord:
         return self._arrays[array_id]
 
     def record(self, collection: str, record_id: str):
@@ -155,7 +155,7 @@ class ProjectReview:
         except KeyError:
             raise ProjectFileError(self.path, f"The project has no {record_id}.") from None
 
-    def point(self, point_id: str) -> model.MeasuredPoint:
+    def point(self, point_id: str) -> records.MeasuredPoint:
         """One measured point with all its postures (events left on disk)."""
         if self._migrated is not None:
             return self._migrated.state.points[point_id]
@@ -165,13 +165,13 @@ class ProjectReview:
                 point = reader.read_node(file[f"/points/{point_id}"])
             except (DecodeError, *H5_READ_ERRORS):
                 point = None
-        if not isinstance(point, model.MeasuredPoint):
+        if not isinstance(point, records.MeasuredPoint):
             raise ProjectFileError(self.path, f"The project has no readable point {point_id}.")
         return point
 
     # ------------------------------------------------------------ re-solving
     def resolve_posture(
-        self, posture_id: str, settings: model.SolveSettings | None = None
+        self, posture_id: str, settings: records.SolveSettings | None = None
     ) -> PostureSolution:
         """A posture solved again from its raw events — with its stored settings (which
         reproduces the stored result) or with ``settings``. Nothing is written."""
@@ -194,9 +194,9 @@ class ProjectReview:
         """An array's probe calibration from its stored calibration postures."""
         return solve_probe_calibration(self._small_state(), array_id, options)
 
-    def _small_state(self, **collections) -> model.ProjectState:
+    def _small_state(self, **collections) -> records.ProjectState:
         header = self.summary.header
-        return model.ProjectState(
+        return records.ProjectState(
             header.project_id,
             header.created_utc,
             self.summary.metadata,
@@ -243,14 +243,14 @@ class ProjectReview:
                 differences += _differ(f"network {net.id}", net.calibration, again, rtol)
         return tuple(differences)
 
-    def resolve_docking(self, docking_id: str, settings: model.DockingSettings | None = None):
+    def resolve_docking(self, docking_id: str, settings: records.DockingSettings | None = None):
         """The docking solved again from its stored inputs — with its own settings (which
         reproduces the stored estimate) or with ``settings``. Nothing is written."""
         record = self.record("dockings", docking_id)
         control_points = self.record("control_points", record.control_points_id)
         return solve_docking(record, control_points.points, settings)
 
-    def resolve_network(self, network_id: str, settings: model.NetworkSettings | None = None):
+    def resolve_network(self, network_id: str, settings: records.NetworkSettings | None = None):
         """The network calibrated again from its stored problem (nothing is written)."""
         return solve_network(self.record("networks", network_id), settings)
 
@@ -290,11 +290,11 @@ class ProjectReview:
 
 def _read_summary(file: h5py.File, path: Path, header: schema.FileHeader) -> ProjectSummary:
     reader = Reader(file, path=str(path))
-    metadata = schema.read_metadata(reader) or model.Metadata()
+    metadata = schema.read_metadata(reader) or records.Metadata()
     small = {}
     for name in ("transmitters", "arrays", "control_points", "dockings", "networks"):
-        records = schema.read_collection(reader, file, name)
-        small[name] = tuple(records.values())
+        collection = schema.read_collection(reader, file, name)
+        small[name] = tuple(collection.values())
     log = schema.read_log(reader)
     catalog = schema.read_catalog(reader)
     if catalog is None:
@@ -303,7 +303,7 @@ def _read_summary(file: h5py.File, path: Path, header: schema.FileHeader) -> Pro
             f"/{schema.CATALOG_GROUP}", "is missing; postures were read instead", "warning"
         )
         points = schema.read_collection(reader, file, "points")
-        state = model.ProjectState(
+        state = records.ProjectState(
             header.project_id,
             header.created_utc,
             metadata,

@@ -21,7 +21,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from core.project import model
+from core.project import records
 from core.project import types as _types  # noqa: F401 — registers every storable type
 from core.project.codecs import (
     H5_READ_ERRORS,
@@ -117,7 +117,9 @@ def _text(value) -> str:
     return str(value)
 
 
-def write_header(file: h5py.File, state: model.ProjectState, role: str, modified_utc: str) -> None:
+def write_header(
+    file: h5py.File, state: records.ProjectState, role: str, modified_utc: str
+) -> None:
     texts = {
         "format": FORMAT_NAME,
         "program": "FieldCal",
@@ -234,7 +236,7 @@ register(PostureIndex, "fieldcal.PostureIndex", 1, table=True)
 register(PointIndex, "fieldcal.PointIndex", 1, table=True)
 
 
-def posture_index(group, owner_id, owner_kind, owner_name, p: model.Posture) -> PostureIndex:
+def posture_index(group, owner_id, owner_kind, owner_name, p: records.Posture) -> PostureIndex:
     r = p.resection
     nan = float("nan")
     probe = r.translation if r is not None else (nan, nan, nan)
@@ -263,7 +265,7 @@ def posture_index(group, owner_id, owner_kind, owner_name, p: model.Posture) -> 
 
 
 def build_catalog(
-    state: model.ProjectState,
+    state: records.ProjectState,
 ) -> tuple[tuple[PostureIndex, ...], tuple[PointIndex, ...]]:
     postures = []
     for array in state.arrays.values():
@@ -290,12 +292,12 @@ def build_catalog(
 
 
 # ---------------------------------------------------------------------------- state ↔ file
-def write_state(writer: Writer, state: model.ProjectState, role: str, modified_utc: str) -> None:
+def write_state(writer: Writer, state: records.ProjectState, role: str, modified_utc: str) -> None:
     """Write the whole project into the (new, empty) file of ``writer``."""
     file = writer.file
     write_header(file, state, role, modified_utc)
     write_metadata(writer, state.metadata)
-    for name in model.COLLECTIONS:
+    for name in records.COLLECTIONS:
         writer.write(file, name, dict(getattr(state, name)))
     writer.write(file, LOG_GROUP, state.log)
     writer.write(file, NEXT_IDS_GROUP, dict(state.next_ids))
@@ -306,7 +308,7 @@ def write_state(writer: Writer, state: model.ProjectState, role: str, modified_u
     writer.write(catalog, "points", points)
 
 
-def write_metadata(writer: Writer, metadata: model.Metadata) -> None:
+def write_metadata(writer: Writer, metadata: records.Metadata) -> None:
     """Site metadata as plain root attributes (any HDF5 tool shows them); the instruments as
     the table ``/instruments``."""
     for name in METADATA_TEXT:  # escaped: a NUL (pasted into the notes) must come back
@@ -314,7 +316,7 @@ def write_metadata(writer: Writer, metadata: model.Metadata) -> None:
     writer.write(writer.file, "instruments", metadata.instruments)
 
 
-def read_metadata(reader: Reader) -> model.Metadata | None:
+def read_metadata(reader: Reader) -> records.Metadata | None:
     file = reader.file
     values = {}
     try:
@@ -329,27 +331,27 @@ def read_metadata(reader: Reader) -> model.Metadata | None:
         pass
     except H5_READ_ERRORS as error:
         reader.problem("/", f"site metadata cannot be read ({error})")
-    spec = REGISTRY.by_class(model.Metadata)
+    spec = REGISTRY.by_class(records.Metadata)
     try:
         return reader.construct("/", spec, values, spec.version)
     except DecodeError:
         return None
 
 
-def read_state(reader: Reader, header: FileHeader) -> model.ProjectState:
+def read_state(reader: Reader, header: FileHeader) -> records.ProjectState:
     """Decode everything but raw event data; unreadable records are left out and reported
     in ``reader.problems``."""
     file = reader.file
-    metadata = read_metadata(reader) or model.Metadata()
+    metadata = read_metadata(reader) or records.Metadata()
     collections = {}
-    for name in model.COLLECTIONS:
+    for name in records.COLLECTIONS:
         collections[name] = read_collection(reader, file, name)
     log = read_log(reader)
     try:
         next_ids = reader.read_member(file, NEXT_IDS_GROUP)
     except DecodeError:
         next_ids = {}
-    state = model.ProjectState(
+    state = records.ProjectState(
         header.project_id,
         header.created_utc,
         metadata,
@@ -361,7 +363,7 @@ def read_state(reader: Reader, header: FileHeader) -> model.ProjectState:
     return _repair_next_ids(state)
 
 
-def read_log(reader: Reader) -> tuple[model.LogEntry, ...]:
+def read_log(reader: Reader) -> tuple[records.LogEntry, ...]:
     file = reader.file
     if not reader.has_member(file, LOG_GROUP):
         reader.problem(f"/{LOG_GROUP}", "is missing")
@@ -370,7 +372,7 @@ def read_log(reader: Reader) -> tuple[model.LogEntry, ...]:
         log = reader.read_member(file, LOG_GROUP)
     except DecodeError:
         return ()
-    if not isinstance(log, tuple) or not all(isinstance(e, model.LogEntry) for e in log):
+    if not isinstance(log, tuple) or not all(isinstance(e, records.LogEntry) for e in log):
         reader.problem(f"/{LOG_GROUP}", "is not a table of log entries")
         return ()
     return log
@@ -394,10 +396,10 @@ def read_collection(reader: Reader, file, name: str) -> dict:
     return records
 
 
-def _repair_next_ids(state: model.ProjectState) -> model.ProjectState:
+def _repair_next_ids(state: records.ProjectState) -> records.ProjectState:
     """Id counters at least as high as every id in use, so that no id is ever reused."""
     counters = dict(state.next_ids)
-    ids = [r.id for c in model.COLLECTIONS for r in getattr(state, c).values()]
+    ids = [r.id for c in records.COLLECTIONS for r in getattr(state, c).values()]
     ids += [p.id for _, p in state.postures()]
     for record_id in ids:
         prefix, _, number = record_id.rpartition("-")
@@ -422,7 +424,7 @@ def read_catalog(reader: Reader) -> tuple[tuple[PostureIndex, ...], tuple[PointI
 
 
 # ---------------------------------------------------------------------------- validation
-def check_state(state: model.ProjectState, *, role: str = "project", path=None) -> list[Problem]:
+def check_state(state: records.ProjectState, *, role: str = "project", path=None) -> list[Problem]:
     """Everything that is wrong across records (each record checks itself when built)."""
     problems: list[Problem] = []
 
@@ -466,7 +468,7 @@ def check_state(state: model.ProjectState, *, role: str = "project", path=None) 
     return problems
 
 
-def check_catalog(state: model.ProjectState, catalog) -> list[Problem]:
+def check_catalog(state: records.ProjectState, catalog) -> list[Problem]:
     if catalog is None:
         return [
             Problem(f"/{CATALOG_GROUP}", "is missing or unreadable; rebuilt on save", "warning")

@@ -20,7 +20,7 @@ from core.capture.events import EventBlock
 from core.docking import estimate as helmert
 from core.docking.control_points import ControlPointSet
 from core.errors import InputError
-from core.project import model
+from core.project import records
 from core.project.rawevents import RawEvents
 from core.station.postures import PostureSet, combine_postures
 from core.station.probe import ProbeCalibration, calibrate_probe
@@ -31,16 +31,16 @@ from core.station.resection import ResectionResult, resect
 class PostureSolution:
     """A posture solved from its raw events with ``settings`` — not stored anywhere yet."""
 
-    settings: model.SolveSettings
+    settings: records.SolveSettings
     averaged: AveragedAngles
     resection: ResectionResult
 
 
 def solve_posture(
     events: RawEvents | EventBlock,
-    transmitter: model.TransmitterRecord,
-    array: model.ArrayRecord,
-    settings: model.SolveSettings,
+    transmitter: records.TransmitterRecord,
+    array: records.ArrayRecord,
+    settings: records.SolveSettings,
     *,
     geometry=None,
 ) -> PostureSolution:
@@ -73,27 +73,27 @@ def solve_posture(
 
 def solve_capture(
     capture: PostureCapture,
-    transmitter: model.TransmitterRecord,
-    array: model.ArrayRecord,
-    settings: model.SolveSettings | None = None,
+    transmitter: records.TransmitterRecord,
+    array: records.ArrayRecord,
+    settings: records.SolveSettings | None = None,
 ) -> tuple[EventBlock, PostureSolution]:
     """A finished live capture as the project stores it: its raw events, and their solution
     with the gaps the transport noted kept in the settings (so re-solving sees them too)."""
-    settings = settings or model.SolveSettings()
+    settings = settings or records.SolveSettings()
     averaging = {**dict(settings.averaging), "noted_gaps": capture.noted_gaps}
-    settings = model.SolveSettings(
+    settings = records.SolveSettings(
         **{**_fields(settings), "averaging": averaging},
     )
     block = EventBlock(capture.events, capture.tick_hz, "capture")
     return block, solve_posture(block, transmitter, array, settings)
 
 
-def _fields(settings: model.SolveSettings) -> dict:
+def _fields(settings: records.SolveSettings) -> dict:
     return {name: getattr(settings, name) for name in settings.__dataclass_fields__}
 
 
 def solve_stored_posture(
-    state: model.ProjectState, posture_id: str, settings: model.SolveSettings | None = None
+    state: records.ProjectState, posture_id: str, settings: records.SolveSettings | None = None
 ) -> PostureSolution:
     """A posture of a project solved again from its raw events (default: its own settings)."""
     _, posture = state.find_posture(posture_id)
@@ -107,7 +107,7 @@ def solve_stored_posture(
     )
 
 
-def solve_point(state: model.ProjectState, point_id: str, options=None) -> PostureSet:
+def solve_point(state: records.ProjectState, point_id: str, options=None) -> PostureSet:
     """The combined estimate of a point from its included postures (default: its options)."""
     point = state.points[point_id]
     postures = point.included
@@ -134,7 +134,7 @@ def solve_point(state: model.ProjectState, point_id: str, options=None) -> Postu
 
 
 def solve_probe_calibration(
-    state: model.ProjectState, array_id: str, options=None
+    state: records.ProjectState, array_id: str, options=None
 ) -> ProbeCalibration:
     """The probe calibration of an array from its calibration postures (default: its
     stored options)."""
@@ -150,9 +150,9 @@ def solve_probe_calibration(
 
 
 def solve_docking(
-    record: model.DockingRecord,
+    record: records.DockingRecord,
     control_points: ControlPointSet,
-    settings: model.DockingSettings | None = None,
+    settings: records.DockingSettings | None = None,
 ):
     """The docking ``site_from_tx`` of ``record``'s transmitter-frame points to the control
     points, with ``settings`` (default: the record's own)."""
@@ -166,7 +166,7 @@ def solve_docking(
     )
 
 
-def solve_network(record: model.NetworkRecord, settings: model.NetworkSettings | None = None):
+def solve_network(record: records.NetworkRecord, settings: records.NetworkSettings | None = None):
     """The network calibration of ``record``'s problem with ``settings`` (default: the
     record's own; the seed is stored, so a PSO run is repeated exactly)."""
     settings = settings or record.settings

@@ -212,12 +212,10 @@ class SpoolBlockWriter:
     def count(self) -> int:
         return self.spool._blocks[self.block_id].count
 
-    def finish(self):
-        """Seal the block and return its :class:`~core.project.rawevents.RawEvents`."""
-        from core.project.rawevents import RawEvents
-
-        block = self.spool._finish(self.block_id)
-        return RawEvents.from_spool(self.spool.path, block)
+    def finish(self) -> SpoolBlock:
+        """Seal the block and return where it lies in the spool (a project's posture holds
+        it as :meth:`core.project.rawevents.RawEvents.from_spool`)."""
+        return self.spool._finish(self.block_id)
 
     def discard(self) -> None:
         self.spool._finish(self.block_id, discard=True)

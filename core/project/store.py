@@ -33,7 +33,7 @@ from pathlib import Path
 
 import h5py
 
-from core.project import model, schema
+from core.project import model, records, schema
 from core.project.chunks import ChunkEncodingError
 from core.project.codecs import H5_READ_ERRORS, Reader, WriteOptions, Writer
 from core.project.errors import (
@@ -75,7 +75,7 @@ class LoadedFile:
     """A project file read into memory (raw events stay on disk)."""
 
     path: Path
-    state: model.ProjectState
+    state: records.ProjectState
     header: schema.FileHeader
     problems: tuple[Problem, ...]
     migrated_from: int | None
@@ -103,7 +103,7 @@ def migration_backup_path(path, version: int) -> Path:
 
 # ---------------------------------------------------------------------------- writing
 def write_project_file(
-    state: model.ProjectState,
+    state: records.ProjectState,
     path,
     *,
     role: str = "project",
@@ -139,7 +139,7 @@ def write_project_file(
                 # The new raw events are encoded in worker threads while the records are
                 # written, then their chunks go in.
                 events.begin(state.raw_event_blocks().values())
-                schema.write_state(writer, state, role, model.utc_now())
+                schema.write_state(writer, state, role, records.utc_now())
                 events.finish()
             finally:
                 events.close()
@@ -177,7 +177,7 @@ def write_project_file(
     )
 
 
-def _verify(temp: Path, state: model.ProjectState, events: BlockWriter, level: str) -> None:
+def _verify(temp: Path, state: records.ProjectState, events: BlockWriter, level: str) -> None:
     try:
         with h5py.File(temp, "r", locking=False) as f:
             header = schema.read_header(f, temp)
@@ -199,13 +199,13 @@ def _verify(temp: Path, state: model.ProjectState, events: BlockWriter, level: s
         )
 
 
-def _fingerprint(state: model.ProjectState):
+def _fingerprint(state: records.ProjectState):
     postures, points = schema.build_catalog(state)
     return (
         state.project_id,
         state.revision,
         repr(state.metadata),
-        {name: tuple(getattr(state, name)) for name in model.COLLECTIONS},
+        {name: tuple(getattr(state, name)) for name in records.COLLECTIONS},
         len(state.log),
         [
             (r.posture_id, r.owner_id, r.block_id, r.event_count, r.excluded, r.solved)
@@ -359,7 +359,7 @@ def _read_open_file(file: h5py.File, path: Path, deep: bool) -> LoadedFile:
     return LoadedFile(path, state, header, tuple(problems), migrated_from)
 
 
-def check_event_data(file: h5py.File, state: model.ProjectState) -> list[Problem]:
+def check_event_data(file: h5py.File, state: records.ProjectState) -> list[Problem]:
     """Read every raw event block of the file (Fletcher-32 checks each chunk)."""
     problems = []
     for block_id, raw in state.raw_event_blocks().items():
@@ -485,7 +485,7 @@ class ProjectDocument:
     def read_only(self) -> bool:
         return self.read_only_reason is not None
 
-    def save(self, snapshot: model.ProjectState | None = None, **options) -> SaveReport:
+    def save(self, snapshot: records.ProjectState | None = None, **options) -> SaveReport:
         """Save to the document's own file (the previous version becomes the backup)."""
         if self.path is None:
             raise ProjectSaveError(None, "This project has no file yet.", "Use Save As.")
@@ -517,7 +517,7 @@ class ProjectDocument:
             self.migrated_from = None
         return report
 
-    def save_as(self, path, snapshot: model.ProjectState | None = None, **options) -> SaveReport:
+    def save_as(self, path, snapshot: records.ProjectState | None = None, **options) -> SaveReport:
         """Save to another file, which this document then edits (its old lock is released)."""
         path = Path(path).absolute()
         self._refuse_newer(path)

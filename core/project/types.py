@@ -17,7 +17,7 @@ from core.instruments.array import ReceiverArray
 from core.instruments.transmitter import Transmitter
 from core.network import determinacy, stations
 from core.network import model as network_model
-from core.project import model
+from core.project import records
 from core.project.codecs import register
 from core.project.rawevents import RawEvents  # noqa: F401 — registers itself (streamed)
 from core.station.postures import PostureSet
@@ -55,17 +55,17 @@ register(network.PositioningCheck, "fieldcal.PositioningCheck", 1)
 register(network.NetworkCalibration, "fieldcal.NetworkCalibration", 1)
 
 # The project's own records (core/project/model.py).
-register(model.Instrument, "fieldcal.Instrument", 1, table=True)
-register(model.Metadata, "fieldcal.Metadata", 1)
-register(model.ParameterUncertainty, "fieldcal.ParameterUncertainty", 1)
-register(model.TransmitterRecord, "fieldcal.TransmitterRecord", 1)
-register(model.SolveSettings, "fieldcal.SolveSettings", 1)
-register(model.Posture, "fieldcal.Posture", 1)
-register(model.ArrayRecord, "fieldcal.ArrayRecord", 1)
-register(model.MeasuredPoint, "fieldcal.MeasuredPoint", 1)
-register(model.ControlPointRecord, "fieldcal.ControlPointRecord", 1)
-register(model.DockingSettings, "fieldcal.DockingSettings", 1)
-register(model.DockingRecord, "fieldcal.DockingRecord", 1)
-register(model.NetworkSettings, "fieldcal.NetworkSettings", 1)
-register(model.NetworkRecord, "fieldcal.NetworkRecord", 1)
-register(model.LogEntry, "fieldcal.LogEntry", 1, table=True)
+register(records.Instrument, "fieldcal.Instrument", 1, table=True)
+register(records.Metadata, "fieldcal.Metadata", 1)
+register(records.ParameterUncertainty, "fieldcal.ParameterUncertainty", 1)
+register(records.TransmitterRecord, "fieldcal.TransmitterRecord", 1)
+register(records.SolveSettings, "fieldcal.SolveSettings", 1)
+register(records.Posture, "fieldcal.Posture", 1)
+register(records.ArrayRecord, "fieldcal.ArrayRecord", 1)
+register(records.MeasuredPoint, "fieldcal.MeasuredPoint", 1)
+register(records.ControlPointRecord, "fieldcal.ControlPointRecord", 1)
+register(records.DockingSettings, "fieldcal.DockingSettings", 1)
+register(records.DockingRecord, "fieldcal.DockingRecord", 1)
+register(records.NetworkSettings, "fieldcal.NetworkSettings", 1)
+register(records.NetworkRecord, "fieldcal.NetworkRecord", 1)
+register(records.LogEntry, "fieldcal.LogEntry", 1, table=True)

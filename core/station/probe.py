@@ -32,14 +32,14 @@ from core.errors import GeometryError, InputError, TooFewObservationsError
 from core.geometry.rotations import skew
 from core.instruments.array import ReceiverArray, table2_frame
 from core.instruments.transmitter import Transmitter
-from core.station.postures import (
+from core.station.block_fit import (
     DEFAULT_ALPHA,
     block_least_squares,
     flag_suspect,
     joint_covariance,
-    posture_array_gain,
 )
 from core.station.resection import ResectionResult
+from core.station.sensitivity import posture_array_gain
 
 #: Largest accepted condition number of the unweighted design [R_i  −I]. It grows as
 #: ≈ 2 / (rotation spread in rad): 50 is about 2.3° of spread about the weakest axis.

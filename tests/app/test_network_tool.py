@@ -10,7 +10,7 @@ from PySide6.QtWidgets import QApplication, QMessageBox
 
 from app.device import DeviceController
 from app.tools.network_tool import NetworkCalibrationWindow, NetworkToolResult
-from app.tools.tables import cell_texts
+from app.widgets.tables import cell_texts
 from core.network import calibrate_network
 from core.network.model import INTERNAL_NAMES
 from core.scenes import seed001 as sc

@@ -9,7 +9,7 @@ from PySide6.QtCore import QPointF, Qt
 from PySide6.QtWidgets import QApplication
 
 from app.tools.planner import PlannerWindow
-from app.tools.tables import cell_texts
+from app.widgets.tables import cell_texts
 from core.instruments.files import read_transmitter_file
 from core.network import Station
 from core.scenes.seed000 import seed000_array, seed000_transmitter

@@ -11,7 +11,7 @@ from PySide6.QtWidgets import QApplication, QFormLayout, QMessageBox
 
 from app import review as review_module
 from app.review import BANNER, ReviewWindow
-from app.tools.tables import cell_texts
+from app.widgets.tables import cell_texts
 from app.workers import IOThread
 from core.project import (
     DockingSettings,

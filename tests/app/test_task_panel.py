@@ -4,7 +4,7 @@ import threading
 
 import pytest
 
-from app.tools.task_panel import TaskPanel
+from app.widgets.task_panel import TaskPanel
 from app.workers import Cancelled
 from core.errors import InputError
 

@@ -14,7 +14,7 @@ from core.docking.control_points import ControlPointSet
 from core.docking.transform import Helmert, rotation_from_angles
 from core.instruments.array import ReceiverArray
 from core.network import network_problem
-from core.project import model
+from core.project import model, records
 from core.project.codecs import PACK_ATTR, TAG_ATTR, write_text_attribute
 from core.project.rawevents import RawEvents
 from core.project.solve import solve_point, solve_posture
@@ -49,13 +49,13 @@ def build_project(
     array = seed000_array(position_sigma=0.02)
     _, poses = seed000_nest_postures()
     project = model.Project.new(
-        model.Metadata(
+        records.Metadata(
             "Hall 3 — Kalibrierung",
             "Werft Süd, Dock 2",
             "A. Surveyor",
             (
-                model.Instrument("transmitter", "RL-200", "TX-0042"),
-                model.Instrument("total station", "TS16", "1234567"),
+                records.Instrument("transmitter", "RL-200", "TX-0042"),
+                records.Instrument("total station", "TS16", "1234567"),
             ),
             "Wind 3 m/s, 14 °C.",
         ),
@@ -67,13 +67,13 @@ def build_project(
         "factory file",
         source_file="tx0042.json",
         source_sha256="ab" * 32,
-        uncertainty=model.ParameterUncertainty(
+        uncertainty=records.ParameterUncertainty(
             ("phi1", "phi2", "theta_off", "delta_z"), np.diag([1e-10, 1e-10, 4e-10, 0.01])
         ),
         serial="TX-0042",
     )
     array_record = project.add_array(array, receiver_ids=tuple(range(10, 16)), serial="ARR-7")
-    settings = model.SolveSettings(averaging={"min_revolutions": 5})
+    settings = records.SolveSettings(averaging={"min_revolutions": 5})
 
     def capture(pose, label):
         events = simulate_sweep_events(
@@ -122,7 +122,7 @@ def build_project(
 HALL_SEED = 5
 
 
-def add_network(project: model.Project, rng: np.random.Generator) -> model.NetworkRecord:
+def add_network(project: model.Project, rng: np.random.Generator) -> records.NetworkRecord:
     """A small simulated hall (3 transmitters, 6 scale bars) calibrated by least squares."""
     # The hall's layout from its own seed: some random layouts leave a transmitter seeing
     # too few receivers (a determinacy error, rightly), which is not what this fixture tests.
@@ -135,11 +135,11 @@ def add_network(project: model.Project, rng: np.random.Generator) -> model.Netwo
         internal="none",
     )
     return project.add_network(
-        problem, settings=model.NetworkSettings({"max_evaluations": 100}), label="hall"
+        problem, settings=records.NetworkSettings({"max_evaluations": 100}), label="hall"
     )
 
 
-def add_docking(project: model.Project, rng: np.random.Generator) -> model.DockingRecord:
+def add_docking(project: model.Project, rng: np.random.Generator) -> records.DockingRecord:
     """Control points of a total station (000 Table 5's transform, 0.5 mm noise) and the
     transmitter-frame points docked to them, one of them a check point."""
     site_from_tx = Helmert(
@@ -164,7 +164,7 @@ def add_docking(project: model.Project, rng: np.random.Generator) -> model.Docki
         cps.id,
         source,
         use={"CP6": "check"},
-        settings=model.DockingSettings(options={"leave_one_out": True}),
+        settings=records.DockingSettings(options={"leave_one_out": True}),
         label="morning",
     )
 
@@ -238,9 +238,9 @@ def assert_same(a, b, where: str = "", *, rtol: float = 0.0) -> None:
     assert a == b, f"{where}: {a!r} vs {b!r}"
 
 
-def assert_same_state(a: model.ProjectState, b: model.ProjectState) -> None:
+def assert_same_state(a: records.ProjectState, b: records.ProjectState) -> None:
     """Equal content; the log and revision included, file locations of events excluded."""
-    for name in ("project_id", "created_utc", "metadata", *model.COLLECTIONS, "log", "revision"):
+    for name in ("project_id", "created_utc", "metadata", *records.COLLECTIONS, "log", "revision"):
         assert_same(getattr(a, name), getattr(b, name), name)
 
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from core.capture import PostureCapture
-from core.project import model, store
+from core.project import model, records, store
 from core.project.review import ProjectReview
 from core.project.solve import solve_capture, solve_probe_calibration
 from core.project.spool import EventSpool
@@ -24,7 +24,7 @@ def test_a_live_capture_is_stored_and_re_solved_with_the_gaps_it_noted(tmp_path,
     monkeypatch.setattr(model, "SPOOL_RECORD_EVENTS", 100)
     rng = np.random.default_rng(31)
     spool = EventSpool.create(tmp_path / "session.spool")
-    project = model.Project.new(model.Metadata("Capture"), spool=spool)
+    project = model.Project.new(records.Metadata("Capture"), spool=spool)
     tx = project.add_transmitter(seed000_transmitter(), "factory file")
     array = project.add_array(seed000_array(), receiver_ids=(3, 4, 5, 6, 7, 8))
     point = project.add_point("N1")
@@ -41,7 +41,7 @@ def test_a_live_capture_is_stored_and_re_solved_with_the_gaps_it_noted(tmp_path,
     for chunk in np.array_split(events, 30):  # as the reader thread hands them over
         capture.add(chunk)
     capture.note_gap(1.5, 1.8)  # the cable was pulled for a moment
-    block, solution = solve_capture(capture, tx, array, model.SolveSettings())
+    block, solution = solve_capture(capture, tx, array, records.SolveSettings())
     assert solution.settings.averaging["noted_gaps"] == ((1.5, 1.8),)
     assert_same(capture.result().angles, solution.averaged.angles)
     posture = project.add_posture(

@@ -16,7 +16,7 @@ from core.capture.events import SWEEP_EVENT_DTYPE, EventBlock
 from core.errors import InputError
 from core.instruments.array import ReceiverArray
 from core.instruments.transmitter import Transmitter
-from core.project import model
+from core.project import records
 from core.project.codecs import (
     PACK_ATTR,
     REGISTRY,
@@ -329,12 +329,12 @@ def test_any_valid_receiver_array_round_trips(positions, sigma):
 
 
 def test_model_records_round_trip():
-    uncertainty = model.ParameterUncertainty(("a", "b"), [[1.0, 0.5], [0.5, 2.0]])
-    settings_ = model.SolveSettings(
+    uncertainty = records.ParameterUncertainty(("a", "b"), [[1.0, 0.5], [0.5, 2.0]])
+    settings_ = records.SolveSettings(
         sigma_source="fixed", sigma=2e-5, method="paper", averaging={"min_revolutions": 5}
     )
-    metadata = model.Metadata(
-        "P", "S", "O", (model.Instrument("total station", "TS", "1"),), "n", "mm", "gon"
+    metadata = records.Metadata(
+        "P", "S", "O", (records.Instrument("total station", "TS", "1"),), "n", "mm", "gon"
     )
     for value in (uncertainty, settings_, metadata):
         assert_same(value, roundtrip(value, REGISTRY))
@@ -435,6 +435,11 @@ def test_fields_added_with_defaults_need_no_upgrade(tmp_path):
 
 def test_dataclass_fields_listing_matches_registry():
     # Every registered model type stores exactly its init fields.
-    for cls in (model.Posture, model.TransmitterRecord, model.ArrayRecord, model.MeasuredPoint):
+    for cls in (
+        records.Posture,
+        records.TransmitterRecord,
+        records.ArrayRecord,
+        records.MeasuredPoint,
+    ):
         spec = REGISTRY.by_class(cls)
         assert spec.fields == tuple(f.name for f in dataclasses.fields(cls) if f.init)

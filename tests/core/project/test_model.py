@@ -13,7 +13,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from core.errors import InputError
-from core.project import model, store
+from core.project import model, records, store
 from core.project.spool import EventSpool
 from tests.core.project.fixtures import assert_same_state, build_project, raw_block
 
@@ -180,9 +180,9 @@ def test_snapshots_taken_while_another_thread_changes_the_project_are_consistent
 
 
 def test_display_units_are_those_the_gui_knows():
-    metadata = model.Metadata(length_unit="mm", angle_unit="gon")
+    metadata = records.Metadata(length_unit="mm", angle_unit="gon")
     assert metadata.display_units.angle == "gon"
     with pytest.raises(InputError, match="angle unit"):
-        model.Metadata(angle_unit="rad")  # core's unit, not one to show a crew
+        records.Metadata(angle_unit="rad")  # core's unit, not one to show a crew
     with pytest.raises(InputError, match="length unit"):
-        model.Metadata(length_unit="ft")
+        records.Metadata(length_unit="ft")

@@ -6,7 +6,7 @@ import h5py
 import numpy as np
 import pytest
 
-from core.project import codecs, model, store
+from core.project import codecs, records, store
 from core.project.codecs import PACK_ATTR
 from core.project.errors import ProjectFileError
 from core.project.review import ProjectReview
@@ -108,7 +108,7 @@ def test_a_docking_re_solved_from_the_file_reproduces_the_stored_one(saved):
     assert_same(stored.estimate, review.resolve_docking(docking.id), rtol=1e-12)
     # Other settings give another answer, and the file is not touched.
     before = path.read_bytes()
-    rigid = review.resolve_docking(docking.id, model.DockingSettings(scale=False))
+    rigid = review.resolve_docking(docking.id, records.DockingSettings(scale=False))
     assert rigid.scale == 1.0
     assert docking.estimate.scale != 1.0
     assert rigid.redundancy == docking.estimate.redundancy + 1
@@ -123,7 +123,7 @@ def test_an_accepted_re_solve_changes_the_stored_docking_only_when_saved(saved):
     document = store.open_project(path)
     docking_id = next(iter(document.project.state.dockings))
     review = ProjectReview.open(path)
-    settings = model.DockingSettings(scale=False)
+    settings = records.DockingSettings(scale=False)
     rigid = review.resolve_docking(docking_id, settings)
     document.project.replace_docking_solution(docking_id, settings=settings, estimate=rigid)
     assert ProjectReview.open(path).record("dockings", docking_id).settings.scale is True
@@ -145,7 +145,7 @@ def test_a_network_re_solved_from_the_file_reproduces_the_stored_calibration(sav
     assert_same(state.networks[network.id], network)
     assert network.calibration.redundancy > 0
     assert_same(network.calibration, review.resolve_network(network.id), rtol=1e-12)
-    paper = review.resolve_network(network.id, model.NetworkSettings({"form": "paper"}))
+    paper = review.resolve_network(network.id, records.NetworkSettings({"form": "paper"}))
     assert paper.form == "paper"
     assert not np.array_equal(paper.receivers, network.calibration.receivers)
 
@@ -172,13 +172,15 @@ def test_re_solving_with_other_settings_changes_results_not_the_file(saved):
     before = path.read_bytes()
     review = ProjectReview.open(path)
     posture = next(iter(state.points.values())).postures[0]
-    fixed = model.SolveSettings(sigma_source="fixed", sigma=5e-5, averaging={"min_revolutions": 5})
+    fixed = records.SolveSettings(
+        sigma_source="fixed", sigma=5e-5, averaging={"min_revolutions": 5}
+    )
     again = review.resolve_posture(posture.id, fixed)
     assert again.settings is fixed
     np.testing.assert_allclose(again.resection.sigma, 5e-5)
     assert not np.array_equal(again.resection.covariance, posture.resection.covariance)
     paper = review.resolve_posture(
-        posture.id, model.SolveSettings(method="paper", averaging={"min_revolutions": 5})
+        posture.id, records.SolveSettings(method="paper", averaging={"min_revolutions": 5})
     )
     assert paper.resection.method == "paper"
     assert path.read_bytes() == before

@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 
 from core.capture.events import SWEEP_EVENT_DTYPE
 from core.project.errors import RecoveryError
-from core.project.rawevents import InSpool
+from core.project.rawevents import InSpool, RawEvents
 from core.project.spool import DISK_DTYPE, EventSpool, scan
 from tests.core.project.fixtures import raw_block
 
@@ -42,7 +42,7 @@ def test_interleaved_blocks_come_back_exactly(tmp_path_factory, chunk_sizes, see
                     chunk = events(rng, sizes[step])
                     writers[i].append(chunk)
                     sent[i].append(chunk)
-        handles = [w.finish() for w in writers]
+        handles = [RawEvents.from_spool(path, w.finish()) for w in writers]
     for i, raw in enumerate(handles):
         expected = np.concatenate(sent[i]) if sent[i] else np.zeros(0, SWEEP_EVENT_DTYPE)
         block = raw.load()
@@ -62,7 +62,7 @@ def test_a_torn_tail_loses_only_the_unfinished_record(tmp_path):
     with EventSpool.create(path) as spool:
         first = spool.begin(1e8, "a")
         first.append(events(rng, 50))
-        done = first.finish()
+        done = RawEvents.from_spool(path, first.finish())
         second = spool.begin(1e8, "b")
         second.append(events(rng, 20))
         second.append(events(rng, 30))
@@ -88,7 +88,7 @@ def test_a_damaged_record_ends_the_readable_part_and_reading_its_block_says_so(t
         writer = spool.begin(1e8, "a")
         writer.append(events(rng, 10))
         writer.append(events(rng, 10))
-        raw = writer.finish()
+        raw = RawEvents.from_spool(path, writer.finish())
     data = bytearray(path.read_bytes())
     first_data = raw.location.segments[0][0]
     data[first_data + 32 + 5] ^= 0x40  # one bit of the first chunk's payload
@@ -105,7 +105,7 @@ def test_reopening_after_a_crash_appends_after_the_intact_part(tmp_path):
     spool = EventSpool.create(path)
     writer = spool.begin(1e8, "a")
     writer.append(events(rng, 40))
-    raw = writer.finish()
+    raw = RawEvents.from_spool(path, writer.finish())
     half = spool.begin(1e8, "b")
     half.append(events(rng, 40))
     spool.close()
@@ -114,7 +114,7 @@ def test_reopening_after_a_crash_appends_after_the_intact_part(tmp_path):
         assert set(again.blocks()) == {raw.block_id, half.block_id}
         more = again.begin(1e8, "c")
         more.append(events(rng, 5))
-        raw_c = more.finish()
+        raw_c = RawEvents.from_spool(path, more.finish())
     assert raw.load().events.shape == (40,)
     assert raw_c.load().events.shape == (5,)
     blocks, _ = scan(path)
@@ -146,7 +146,7 @@ def test_handles_know_their_segments(tmp_path):
         writer = spool.begin(1e8)
         for n in (3, 4, 5):
             writer.append(events(np.random.default_rng(n), n))
-        raw = writer.finish()
+        raw = RawEvents.from_spool(spool.path, writer.finish())
     assert isinstance(raw.location, InSpool)
     assert raw.location.segments[:, 1].tolist() == [3, 4, 5]
     assert not raw.location.segments.flags.writeable

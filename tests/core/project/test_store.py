@@ -12,7 +12,7 @@ import h5py
 import numpy as np
 import pytest
 
-from core.project import chunks, model, schema, store
+from core.project import chunks, model, records, schema, store
 from core.project.codecs import PACK_ATTR, WriteOptions
 from core.project.errors import (
     CorruptProjectError,
@@ -403,7 +403,7 @@ def test_a_copy_that_does_not_read_back_is_never_put_in_place(saved, monkeypatch
         state = real(reader, header)
         points = dict(state.points)
         points.popitem()
-        return model.ProjectState(
+        return records.ProjectState(
             state.project_id,
             state.created_utc,
             state.metadata,

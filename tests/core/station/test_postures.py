@@ -20,7 +20,9 @@ from core.scenes.seed000 import (
     simulate_angles,
     simulate_sweep_events,
 )
-from core.station.postures import advise_postures, block_least_squares, combine_postures
+from core.station.advisor import advise_postures
+from core.station.block_fit import block_least_squares
+from core.station.postures import combine_postures
 from core.station.resection import resect
 
 SIGMA = 1e-5

@@ -18,7 +18,7 @@ from core.scenes.seed000 import (
     seed000_transmitter,
     simulate_angles,
 )
-from core.station.postures import advise_postures
+from core.station.advisor import advise_postures
 from core.station.probe import calibrate_probe
 from core.station.resection import resect
 

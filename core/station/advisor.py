@@ -1,0 +1,318 @@
+"""The posture advisor: before capturing, how much another posture would help a measured
+point or the probe calibration, and which orientation change helps most
+(:func:`advise_postures`).
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from scipy import linalg
+
+from core.errors import GeometryError, InputError, TooFewObservationsError
+from core.geometry.rotations import matrix_from_rotvec, skew
+from core.instruments.array import ReceiverArray
+from core.instruments.transmitter import Transmitter
+from core.station.probe import calibrate_probe
+from core.station.resection import DEFAULT_SIGMA, ResectionResult
+from core.station.sensitivity import pose_sensitivity
+
+
+@dataclass(frozen=True, eq=False)
+class PostureSuggestion:
+    """One orientation change the crew could make next, and what it would give.
+
+    ``rotation`` and ``translation`` are the suggested pose ``tx_from_array`` (the probe
+    stays on the spot); ``predicted_covariance`` is that of the point (or the probe offset)
+    once this posture is added, ``predicted_std_mm`` its root trace.
+    """
+
+    description: str
+    axis_tx: np.ndarray
+    angle_deg: float
+    rotation: np.ndarray
+    translation: np.ndarray
+    predicted_covariance: np.ndarray
+    predicted_std_mm: float
+    improvement: float
+
+
+@dataclass(frozen=True, eq=False)
+class PostureAdvice:
+    """The advisor's answer to "how many postures are enough, and which one next?".
+
+    Attributes:
+        target: "point" (the measured point, tx frame) or "probe" (the probe offset of a
+            probe calibration, array frame).
+        current_covariance: (3, 3) predicted covariance with the postures so far (mm²),
+            with ``timing_part`` and ``array_part`` (from the array's calibration error,
+            which is the same in every posture and so averages out only by turning the array).
+        current_std_mm: root trace of the current covariance (inf: not yet determined).
+        suggestions: candidate next postures, best first.
+        plan_std_mm: predicted root trace after adding 1, 2, … postures, each time the best
+            suggestion around the previous one (greedy).
+        postures_needed: how many more postures reach ``target_mm`` (0 if already there),
+            or None when the plan does not reach it (or no target was given).
+    """
+
+    target: str
+    current_covariance: np.ndarray
+    timing_part: np.ndarray
+    array_part: np.ndarray
+    current_std_mm: float
+    suggestions: tuple[PostureSuggestion, ...]
+    plan_std_mm: tuple[float, ...]
+    postures_needed: int | None
+    target_mm: float | None
+
+    @property
+    def best(self) -> PostureSuggestion | None:
+        return self.suggestions[0] if self.suggestions else None
+
+    def summary(self) -> str:
+        """Two or three sentences for the crew."""
+        what = "point" if self.target == "point" else "probe offset"
+        if np.isfinite(self.current_std_mm):
+            text = f"Predicted {what} uncertainty now: {self.current_std_mm:.2f} mm (3D, 1σ)."
+        else:
+            text = f"The {what} is not determined by these postures yet."
+        if self.best is not None:
+            text += f" Next: {self.best.description} (→ {self.best.predicted_std_mm:.2f} mm)."
+        if self.target_mm is not None:
+            if self.postures_needed == 0:
+                text += f" The target of {self.target_mm:g} mm is reached."
+            elif self.postures_needed is not None:
+                text += (
+                    f" About {self.postures_needed} more posture(s) reach {self.target_mm:g} mm."
+                )
+            else:
+                text += (
+                    f" {len(self.plan_std_mm)} more postures would not reach "
+                    f"{self.target_mm:g} mm; the array calibration limits it."
+                )
+        return text
+
+
+def _predict(target, sens, rotations, position_sigma, probe_offset, weighting):
+    """Predicted (total, timing, array) covariance of the point or the probe offset."""
+    if target == "point":
+        maps = [np.hstack([np.zeros((3, 3)), np.eye(3)]) for _ in sens]  # the probe = T
+        A = [np.eye(3) for _ in sens]
+    else:
+        maps = [np.hstack([-skew(R @ probe_offset), np.eye(3)]) for R in rotations]
+        A = [np.hstack([R, -np.eye(3)]) for R in rotations]
+    timing = linalg.block_diag(*(L @ s.cov_timing @ L.T for L, s in zip(maps, sens, strict=True)))
+    gain = np.vstack([L @ s.array_gain for L, s in zip(maps, sens, strict=True)])
+    A = np.vstack(A)
+    if weighting == "joint":  # as combine_postures / calibrate_probe given tx and array
+        W = np.linalg.inv(timing + position_sigma**2 * gain @ gain.T)
+    else:  # as they weight without the array: by timing alone
+        W = np.linalg.inv(timing)
+    normal = A.T @ W @ A
+    if np.linalg.cond(normal) > 1e12:
+        inf = np.full((3, 3), np.inf)
+        return inf, inf, inf
+    B = np.linalg.solve(normal, A.T @ W)
+    timing_cov = B @ timing @ B.T
+    array_gain = B @ gain
+    array_cov = position_sigma**2 * array_gain @ array_gain.T
+    # The unknowns are q (point) or (p, q) (probe): either way the first three are wanted.
+    timing_cov, array_cov = timing_cov[:3, :3], array_cov[:3, :3]
+    return timing_cov + array_cov, timing_cov, array_cov
+
+
+def _describe(axis_kind: str, signed_angle: float, R_before, R_after, top, toward_tx, left):
+    a = abs(np.degrees(signed_angle))
+    if axis_kind == "up":
+        sense = "counter-clockwise" if signed_angle > 0 else "clockwise"
+        return f"turn the array {a:.0f}° {sense} (seen from above) about the vertical"
+    if axis_kind == "handle":
+        return f"roll the array {a:.0f}° about its own long axis"
+    moved = R_after @ top - R_before @ top
+    if axis_kind == "side":
+        where = "toward" if moved @ toward_tx > 0 else "away from"
+        return f"lean the array {a:.0f}° {where} the transmitter"
+    side = "left" if moved @ left > 0 else "right"
+    return f"lean the array {a:.0f}° to the {side} (seen from the transmitter)"
+
+
+def advise_postures(
+    tx: Transmitter,
+    array: ReceiverArray,
+    postures,
+    *,
+    target: Literal["point", "probe"] = "point",
+    angle_sigma: float | None = None,
+    position_sigma: float | None = None,
+    probe_offset=None,
+    angles_deg: Sequence[float] = (15.0, 30.0),
+    target_mm: float | None = None,
+    max_extra: int = 8,
+    weighting: Literal["joint", "timing"] = "joint",
+) -> PostureAdvice:
+    """Predict the uncertainty the postures so far give, and which orientation change helps
+    most (beyond the papers: "how many postures are enough?").
+
+    The prediction is first-order, from the same Jacobians ``resect`` uses: each posture's
+    pose error is driven by angle noise — for a solved posture the observations and sigmas it
+    was solved with; for a pose and for the candidates ``angle_sigma`` (rad per averaged
+    angle; default the median of the solved postures' sigmas), independent between
+    postures — and by the array's calibration error
+    (``position_sigma`` mm per coordinate, default ``array.position_sigma`` — the *same*
+    error in every posture, so it shrinks only as far as different orientations decorrelate
+    it). Postures are combined as :func:`combine_postures` and
+    :func:`core.station.probe.calibrate_probe` combine them: given the transmitter and the array,
+    by generalized least squares with that shared error (``weighting="joint"``), else by
+    their timing covariances alone (``"timing"`` — then a posture can even make it worse).
+
+    Candidate next postures pivot the array about the probe tip, starting from the latest
+    posture: lean toward / away from the transmitter, lean left / right, turn about the
+    vertical, roll about the array's own axis, each by every angle of ``angles_deg``.
+    Candidates that put a receiver beyond the fans' reach are skipped.
+
+    Args:
+        postures: resection results or poses (anything with ``.rotation`` and
+            ``.translation``: ``tx_from_array``).
+        target: "point" for a measured point; "probe" for a probe calibration, where the
+            array frame is the uncalibrated one and ``probe_offset`` (default: from
+            :func:`core.station.probe.calibrate_probe` when it can solve, else the frame origin) is
+            the tip in it.
+        target_mm: desired root-trace uncertainty; the answer says how many more postures
+            reach it, following the greedy plan up to ``max_extra``.
+    """
+    if target not in ("point", "probe"):
+        raise InputError(f"Unknown advisor target {target!r}; use 'point' or 'probe'.")
+    if weighting not in ("joint", "timing"):
+        raise InputError(f"Unknown weighting {weighting!r}; use 'joint' or 'timing'.")
+    if angle_sigma is None:
+        sigmas = [
+            p.sigma[np.isfinite(p.residuals)] for p in postures if isinstance(p, ResectionResult)
+        ]
+        angle_sigma = float(np.median(np.concatenate(sigmas))) if sigmas else DEFAULT_SIGMA
+    if not (np.isfinite(angle_sigma) and angle_sigma > 0):
+        raise InputError("angle_sigma must be a positive angle in rad.")
+    sigma_x = array.position_sigma if position_sigma is None else float(position_sigma)
+    if not (np.isfinite(sigma_x) and sigma_x >= 0):
+        raise InputError("position_sigma must be a finite, non-negative length in mm.")
+    if len(postures) == 0:
+        raise TooFewObservationsError(
+            "The advisor needs at least one captured posture.", "Capture a posture first."
+        )
+    rotations = [np.asarray(p.rotation, dtype=float) for p in postures]
+    translations = [np.asarray(p.translation, dtype=float) for p in postures]
+    if target == "probe":
+        if probe_offset is None:
+            probe_offset = np.zeros(3)
+            if len(postures) >= 3 and all(isinstance(p, ResectionResult) for p in postures):
+                with contextlib.suppress(GeometryError, TooFewObservationsError, InputError):
+                    probe_offset = calibrate_probe(postures, min_postures=3).offset
+        probe_offset = np.asarray(probe_offset, dtype=float).reshape(3)
+    else:
+        probe_offset = np.zeros(3)
+    tip = np.mean([R @ probe_offset + T for R, T in zip(rotations, translations, strict=True)], 0)
+
+    sens = []
+    for posture, R, T in zip(postures, rotations, translations, strict=True):
+        if isinstance(posture, ResectionResult):  # the observations and sigmas it was solved with
+            s = pose_sensitivity(tx, array, R, T, posture.sigma, np.isfinite(posture.residuals))
+        else:
+            s = pose_sensitivity(tx, array, R, T, angle_sigma)
+        if s is None:
+            raise GeometryError(
+                "A posture has fewer than 3 receivers that the fans reach, so its "
+                "uncertainty cannot be predicted.",
+                "Check the postures given to the advisor.",
+            )
+        sens.append(s)
+
+    def root_trace(cov):
+        return float(np.sqrt(np.trace(cov))) if np.all(np.isfinite(cov)) else float("inf")
+
+    total, timing, arr = _predict(target, sens, rotations, sigma_x, probe_offset, weighting)
+    current = root_trace(total)
+
+    # Axes at the tip, in the tx frame, as the crew sees them from the transmitter.
+    horizontal = np.array([tip[0], tip[1], 0.0])
+    if np.linalg.norm(horizontal) < 1e-9:
+        raise GeometryError("The point lies on the transmitter's axis; no advice possible.")
+    toward_tx = -horizontal / np.linalg.norm(horizontal)
+    up = np.array([0.0, 0.0, 1.0])
+    side = np.cross(up, -toward_tx)  # horizontal, perpendicular to the line of sight
+    left = side  # seen from the transmitter looking along −toward_tx, ẑ × that is the left
+    centroid = array.positions.mean(axis=0) - probe_offset
+    top = centroid / np.linalg.norm(centroid)  # tip → receivers, in the array frame
+
+    def candidates(R_base):
+        handle = R_base @ top
+        for kind, axis in (("side", side), ("sight", -toward_tx), ("up", up), ("handle", handle)):
+            for degrees in angles_deg:
+                for sign in (1.0, -1.0):
+                    angle = sign * np.radians(degrees)
+                    R_new = matrix_from_rotvec(axis * angle) @ R_base
+                    T_new = tip - R_new @ probe_offset
+                    s = pose_sensitivity(tx, array, R_new, T_new, angle_sigma)
+                    if (
+                        s is None
+                        or not np.isfinite(
+                            tx.predict_angles(array.in_frame(R_new, T_new), unreachable="nan")
+                        ).all()
+                    ):
+                        continue
+                    text = _describe(kind, angle, R_base, R_new, top, toward_tx, left)
+                    yield text, axis, degrees, R_new, T_new, s
+
+    def ranked(R_base, sens_now, rotations_now, reference):
+        out = []
+        for text, axis, degrees, R_new, T_new, s in candidates(R_base):
+            cov, _, _ = _predict(
+                target, [*sens_now, s], [*rotations_now, R_new], sigma_x, probe_offset, weighting
+            )
+            std = root_trace(cov)
+            gain = (1.0 - std / reference) if np.isfinite(reference) else 1.0
+            out.append(
+                PostureSuggestion(
+                    text, axis.copy(), float(degrees), R_new, T_new, cov, std, float(gain)
+                )
+            )
+        out.sort(key=lambda s: s.predicted_std_mm)
+        return out
+
+    suggestions = ranked(rotations[-1], sens, rotations, current)
+
+    # Greedy plan: add the best suggestion around the latest posture, again and again.
+    plan = []
+    plan_sens, plan_rot = list(sens), list(rotations)
+    base = rotations[-1]
+    reference = current
+    for _ in range(max_extra):
+        options = ranked(base, plan_sens, plan_rot, reference)
+        if not options:
+            break
+        best = options[0]
+        plan_rot.append(best.rotation)
+        plan_sens.append(pose_sensitivity(tx, array, best.rotation, best.translation, angle_sigma))
+        base = best.rotation
+        reference = best.predicted_std_mm
+        plan.append(best.predicted_std_mm)
+    needed = None
+    if target_mm is not None:
+        if current <= target_mm:
+            needed = 0
+        else:
+            reached = [i + 1 for i, std in enumerate(plan) if std <= target_mm]
+            needed = reached[0] if reached else None
+    return PostureAdvice(
+        target=target,
+        current_covariance=total,
+        timing_part=timing,
+        array_part=arr,
+        current_std_mm=current,
+        suggestions=tuple(suggestions),
+        plan_std_mm=tuple(plan),
+        postures_needed=needed,
+        target_mm=target_mm,
+    )
