@@ -8,25 +8,20 @@ apology with the place to find the details (the log file), and the work in memor
 from __future__ import annotations
 
 import logging
-import os
 import pathlib
 import sys
 import traceback
 
 from PySide6.QtWidgets import QMessageBox, QWidget
 
+from app.paths import user_folders
 from core.errors import FieldCalError
 
 log = logging.getLogger("fieldcal")
 
 
 def log_directory() -> pathlib.Path:
-    base = (
-        os.environ.get("FIELDCAL_HOME")
-        or (os.environ.get("APPDATA") if sys.platform == "win32" else None)
-        or pathlib.Path.home() / ".fieldcal"
-    )
-    path = pathlib.Path(base) / "logs"
+    path = user_folders().logs
     path.mkdir(parents=True, exist_ok=True)
     return path
 

@@ -10,7 +10,6 @@ work off the GUI thread and announces what changed with :attr:`changed`.
 from __future__ import annotations
 
 import logging
-import os
 import pathlib
 from collections.abc import Callable
 from dataclasses import replace
@@ -19,6 +18,7 @@ import numpy as np
 from PySide6.QtCore import QObject, QTimer, Signal
 
 from app.capture_flow import CapturedPosture
+from app.paths import UserFolders, user_folders
 from app.workers import IOThread, TaskRunner
 from core.docking.control_points import ControlPointSet, write_csv
 from core.errors import FieldCalError, InputError
@@ -66,11 +66,6 @@ TOPICS = (
 )
 
 
-def default_home() -> pathlib.Path:
-    base = os.environ.get("FIELDCAL_HOME")
-    return pathlib.Path(base) if base else pathlib.Path.home() / ".fieldcal"
-
-
 class Session(QObject):
     changed = Signal(str)  # one of TOPICS
     message = Signal(str, str)  # status (good/warn/bad/idle), text — for the status bar
@@ -79,8 +74,8 @@ class Session(QObject):
 
     def __init__(self, home: pathlib.Path | None = None, parent=None):
         super().__init__(parent)
-        self.home = pathlib.Path(home) if home else default_home()
-        self.recovery_root = self.home / "recovery"
+        self.folders = UserFolders.under(home) if home else user_folders()
+        self.recovery_root = self.folders.data / "recovery"
         self.io = IOThread(self)
         self.runner = TaskRunner(self, max_threads=2)
         self.project: Project | None = None
@@ -355,7 +350,7 @@ class Session(QObject):
         self.io.submit(lambda: discard(candidate), on_error=self.failed.emit)
 
     def recent(self) -> list[str]:
-        path = self.home / "recent.txt"
+        path = self.folders.config / "recent.txt"
         if not path.exists():
             return []
         return [line for line in path.read_text(encoding="utf-8").splitlines() if line.strip()][:10]
@@ -363,8 +358,10 @@ class Session(QObject):
     def remember_recent(self, project_path) -> None:
         entries = [str(pathlib.Path(project_path).absolute())]
         entries += [e for e in self.recent() if e != entries[0]]
-        self.home.mkdir(parents=True, exist_ok=True)
-        (self.home / "recent.txt").write_text("\n".join(entries[:10]) + "\n", encoding="utf-8")
+        self.folders.config.mkdir(parents=True, exist_ok=True)
+        (self.folders.config / "recent.txt").write_text(
+            "\n".join(entries[:10]) + "\n", encoding="utf-8"
+        )
 
     # ================================================================== undo
     @property
