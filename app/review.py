@@ -61,9 +61,8 @@ from core.project import (
 )
 from core.project.schema import posture_index
 from core.project.solve import PostureSolution, solve_docking, solve_posture
-from core.units import DisplayUnits, format_angle, format_length
+from core.units import ARCSEC, DisplayUnits, format_angle, format_length
 
-ARCSEC = np.pi / 648000.0
 BANNER = "Review — read-only"
 #: Raw angle traces show at most this much of a posture (postures are a few seconds).
 TRACE_WINDOW_S = 120.0

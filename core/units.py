@@ -18,12 +18,16 @@ from core.errors import InputError
 LengthUnit = Literal["mm", "m"]
 AngleUnit = Literal["deg", "gon", "arcsec", "rad"]
 
+#: One arc-second in radians: the one definition every module uses (000's tables and
+#: PROJ's helmert rotations are in ″).
+ARCSEC = math.pi / 648000.0
+
 LENGTH_UNITS: dict[str, float] = {"mm": 1.0, "m": 1000.0}  # mm per unit
 ANGLE_UNITS: dict[str, float] = {  # rad per unit
     "rad": 1.0,
     "deg": math.pi / 180.0,
     "gon": math.pi / 200.0,
-    "arcsec": math.pi / 648000.0,
+    "arcsec": ARCSEC,
 }
 LENGTH_SYMBOLS = {"mm": "mm", "m": "m"}
 ANGLE_SYMBOLS = {"rad": "rad", "deg": "°", "gon": "gon", "arcsec": "″"}

@@ -24,9 +24,8 @@ from app.widgets.status import set_status
 from app.widgets.tables import fill_table, result_table
 from core.network import NetworkCalibration, NetworkProblem
 from core.network.model import INTERNAL_NAMES, POSE_NAMES
-from core.units import DisplayUnits, format_angle, format_length
+from core.units import ARCSEC, DisplayUnits, format_angle, format_length
 
-ARCSEC = np.pi / 648000.0
 PARAMETER_WORDS = {
     "rx": "attitude about X",
     "ry": "attitude about Y",

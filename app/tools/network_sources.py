@@ -22,8 +22,8 @@ from core.instruments.transmitter import Transmitter
 from core.network import Station
 from core.scenes import seed001 as sc
 from core.station.resection import DEFAULT_SIGMA
+from core.units import ARCSEC
 
-ARCSEC = sc.ARCSEC
 #: Standard errors of averaged angles are never taken below this (rad, 0.02″): a receiver
 #: whose angles were unusually steady must not get an unbounded weight (as in a posture).
 SIGMA_FLOOR = 1e-7

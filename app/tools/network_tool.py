@@ -67,8 +67,6 @@ from core.network import (
 from core.station.resection import DEFAULT_SIGMA
 from core.units import DisplayUnits, format_angle
 
-ARCSEC = np.pi / 648000.0
-
 ALGORITHMS = (
     ("LM, angle residuals (best)", {"algorithm": "lm", "form": "angle"}),
     ("LM, 001's plane residuals", {"algorithm": "lm", "form": "paper"}),

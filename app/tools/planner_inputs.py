@@ -43,8 +43,6 @@ from core.uncertainty import AngleNoise, MapGrid, upright_stations
 from core.uncertainty.maps import axis_values, check_size
 from core.units import parse_angle, parse_length
 
-ARCSEC = np.pi / 648000.0
-
 
 @dataclass(frozen=True, eq=False)
 class PlannerSetup:

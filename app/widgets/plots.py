@@ -9,8 +9,7 @@ from PySide6.QtGui import QColor, QFont
 from PySide6.QtWidgets import QVBoxLayout, QWidget
 
 from app.theme import current_theme, series_color
-
-ARCSEC = np.pi / 648000.0
+from core.units import ARCSEC
 
 
 def _styled_plot(title: str = "") -> pg.PlotWidget:

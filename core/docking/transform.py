@@ -30,12 +30,12 @@ from scipy.spatial.transform import Rotation
 from core.docking import proj_strings
 from core.errors import InputError
 from core.geometry.rotations import project_to_rotation, skew
+from core.units import ARCSEC
 
 Convention = Literal["position_vector", "coordinate_frame"]
 CONVENTIONS: tuple[str, ...] = proj_strings.CONVENTIONS
 
 #: Radians per arc-second.
-ARCSEC = np.pi / (180.0 * 3600.0)
 PPM = 1e-6
 
 #: Names and units of :meth:`Helmert.parameters`, EPSG/PROJ order.

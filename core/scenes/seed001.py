@@ -39,8 +39,8 @@ from core.instruments.transmitter import Transmitter
 from core.network.calibration import calibrate_network, network_problem
 from core.network.intersection import intersect
 from core.network.stations import Station
+from core.units import ARCSEC
 
-ARCSEC = np.pi / 180 / 3600
 DEG = np.pi / 180
 
 #: 001 Table I internal parameters, shared by T1 and T2: φ1, φ2, θoff (rad), Δz (mm).

@@ -15,6 +15,7 @@ import numpy as np
 from scipy import linalg, stats
 
 from core.errors import GeometryError, InputError
+from core.stats.conditioning import MAX_CONDITION
 
 #: Significance level of the posture tests. Postures are few and cheap to repeat, so a
 #: disagreeing one is better flagged at 1 % than missed.
@@ -85,7 +86,7 @@ def block_least_squares(A, b, C, *, what: str = "a posture") -> BlockFit:
     scale = 1.0 / np.sqrt(np.diag(normal))
     eig = np.linalg.eigvalsh(normal * np.outer(scale, scale))
     condition = float(eig[-1] / eig[0]) if eig[0] > 0 else float("inf")
-    if not np.isfinite(condition) or condition > 1e12:
+    if not np.isfinite(condition) or condition > MAX_CONDITION:
         raise GeometryError(
             f"The {M} block(s) do not determine the {p} unknowns (normal matrix condition "
             f"{condition:.3g}).",
