@@ -20,6 +20,7 @@ from core.instruments.transmitter import Transmitter
 from core.station.probe import calibrate_probe
 from core.station.resection import DEFAULT_SIGMA, ResectionResult
 from core.station.sensitivity import pose_sensitivity
+from core.stats.conditioning import MAX_CONDITION
 
 
 @dataclass(frozen=True, eq=False)
@@ -113,7 +114,7 @@ def _predict(target, sens, rotations, position_sigma, probe_offset, weighting):
     else:  # as they weight without the array: by timing alone
         W = np.linalg.inv(timing)
     normal = A.T @ W @ A
-    if np.linalg.cond(normal) > 1e12:
+    if np.linalg.cond(normal) > MAX_CONDITION:
         inf = np.full((3, 3), np.inf)
         return inf, inf, inf
     B = np.linalg.solve(normal, A.T @ W)
@@ -184,120 +185,21 @@ def advise_postures(
         target_mm: desired root-trace uncertainty; the answer says how many more postures
             reach it, following the greedy plan up to ``max_extra``.
     """
-    if target not in ("point", "probe"):
-        raise InputError(f"Unknown advisor target {target!r}; use 'point' or 'probe'.")
-    if weighting not in ("joint", "timing"):
-        raise InputError(f"Unknown weighting {weighting!r}; use 'joint' or 'timing'.")
-    if angle_sigma is None:
-        sigmas = [
-            p.sigma[np.isfinite(p.residuals)] for p in postures if isinstance(p, ResectionResult)
-        ]
-        angle_sigma = float(np.median(np.concatenate(sigmas))) if sigmas else DEFAULT_SIGMA
-    if not (np.isfinite(angle_sigma) and angle_sigma > 0):
-        raise InputError("angle_sigma must be a positive angle in rad.")
-    sigma_x = array.position_sigma if position_sigma is None else float(position_sigma)
-    if not (np.isfinite(sigma_x) and sigma_x >= 0):
-        raise InputError("position_sigma must be a finite, non-negative length in mm.")
-    if len(postures) == 0:
-        raise TooFewObservationsError(
-            "The advisor needs at least one captured posture.", "Capture a posture first."
-        )
+    angle_sigma, sigma_x = _check_options(
+        postures, target, weighting, angle_sigma, position_sigma, array
+    )
     rotations = [np.asarray(p.rotation, dtype=float) for p in postures]
     translations = [np.asarray(p.translation, dtype=float) for p in postures]
-    if target == "probe":
-        if probe_offset is None:
-            probe_offset = np.zeros(3)
-            if len(postures) >= 3 and all(isinstance(p, ResectionResult) for p in postures):
-                with contextlib.suppress(GeometryError, TooFewObservationsError, InputError):
-                    probe_offset = calibrate_probe(postures, min_postures=3).offset
-        probe_offset = np.asarray(probe_offset, dtype=float).reshape(3)
-    else:
-        probe_offset = np.zeros(3)
+    probe_offset = _probe_offset_for(target, postures, probe_offset)
     tip = np.mean([R @ probe_offset + T for R, T in zip(rotations, translations, strict=True)], 0)
-
-    sens = []
-    for posture, R, T in zip(postures, rotations, translations, strict=True):
-        if isinstance(posture, ResectionResult):  # the observations and sigmas it was solved with
-            s = pose_sensitivity(tx, array, R, T, posture.sigma, np.isfinite(posture.residuals))
-        else:
-            s = pose_sensitivity(tx, array, R, T, angle_sigma)
-        if s is None:
-            raise GeometryError(
-                "A posture has fewer than 3 receivers that the fans reach, so its "
-                "uncertainty cannot be predicted.",
-                "Check the postures given to the advisor.",
-            )
-        sens.append(s)
-
-    def root_trace(cov):
-        return float(np.sqrt(np.trace(cov))) if np.all(np.isfinite(cov)) else float("inf")
-
+    sens = _sensitivities(tx, array, postures, rotations, translations, angle_sigma)
     total, timing, arr = _predict(target, sens, rotations, sigma_x, probe_offset, weighting)
-    current = root_trace(total)
-
-    # Axes at the tip, in the tx frame, as the crew sees them from the transmitter.
-    horizontal = np.array([tip[0], tip[1], 0.0])
-    if np.linalg.norm(horizontal) < 1e-9:
-        raise GeometryError("The point lies on the transmitter's axis; no advice possible.")
-    toward_tx = -horizontal / np.linalg.norm(horizontal)
-    up = np.array([0.0, 0.0, 1.0])
-    side = np.cross(up, -toward_tx)  # horizontal, perpendicular to the line of sight
-    left = side  # seen from the transmitter looking along −toward_tx, ẑ × that is the left
-    centroid = array.positions.mean(axis=0) - probe_offset
-    top = centroid / np.linalg.norm(centroid)  # tip → receivers, in the array frame
-
-    def candidates(R_base):
-        handle = R_base @ top
-        for kind, axis in (("side", side), ("sight", -toward_tx), ("up", up), ("handle", handle)):
-            for degrees in angles_deg:
-                for sign in (1.0, -1.0):
-                    angle = sign * np.radians(degrees)
-                    R_new = matrix_from_rotvec(axis * angle) @ R_base
-                    T_new = tip - R_new @ probe_offset
-                    s = pose_sensitivity(tx, array, R_new, T_new, angle_sigma)
-                    if (
-                        s is None
-                        or not np.isfinite(
-                            tx.predict_angles(array.in_frame(R_new, T_new), unreachable="nan")
-                        ).all()
-                    ):
-                        continue
-                    text = _describe(kind, angle, R_base, R_new, top, toward_tx, left)
-                    yield text, axis, degrees, R_new, T_new, s
-
-    def ranked(R_base, sens_now, rotations_now, reference):
-        out = []
-        for text, axis, degrees, R_new, T_new, s in candidates(R_base):
-            cov, _, _ = _predict(
-                target, [*sens_now, s], [*rotations_now, R_new], sigma_x, probe_offset, weighting
-            )
-            std = root_trace(cov)
-            gain = (1.0 - std / reference) if np.isfinite(reference) else 1.0
-            out.append(
-                PostureSuggestion(
-                    text, axis.copy(), float(degrees), R_new, T_new, cov, std, float(gain)
-                )
-            )
-        out.sort(key=lambda s: s.predicted_std_mm)
-        return out
-
-    suggestions = ranked(rotations[-1], sens, rotations, current)
-
-    # Greedy plan: add the best suggestion around the latest posture, again and again.
-    plan = []
-    plan_sens, plan_rot = list(sens), list(rotations)
-    base = rotations[-1]
-    reference = current
-    for _ in range(max_extra):
-        options = ranked(base, plan_sens, plan_rot, reference)
-        if not options:
-            break
-        best = options[0]
-        plan_rot.append(best.rotation)
-        plan_sens.append(pose_sensitivity(tx, array, best.rotation, best.translation, angle_sigma))
-        base = best.rotation
-        reference = best.predicted_std_mm
-        plan.append(best.predicted_std_mm)
+    advisor = _Advisor(
+        tx, array, target, weighting, angle_sigma, sigma_x, probe_offset, tip, angles_deg
+    )
+    current = _root_trace(total)
+    suggestions = advisor.ranked(rotations[-1], sens, rotations, current)
+    plan = advisor.greedy_plan(sens, rotations, current, max_extra)
     needed = None
     if target_mm is not None:
         if current <= target_mm:
@@ -316,3 +218,147 @@ def advise_postures(
         postures_needed=needed,
         target_mm=target_mm,
     )
+
+
+def _check_options(postures, target, weighting, angle_sigma, position_sigma, array):
+    """The advisor's options checked; returns (angle σ in rad, array position σ in mm)."""
+    if target not in ("point", "probe"):
+        raise InputError(f"Unknown advisor target {target!r}; use 'point' or 'probe'.")
+    if weighting not in ("joint", "timing"):
+        raise InputError(f"Unknown weighting {weighting!r}; use 'joint' or 'timing'.")
+    if angle_sigma is None:
+        sigmas = [
+            p.sigma[np.isfinite(p.residuals)] for p in postures if isinstance(p, ResectionResult)
+        ]
+        angle_sigma = float(np.median(np.concatenate(sigmas))) if sigmas else DEFAULT_SIGMA
+    if not (np.isfinite(angle_sigma) and angle_sigma > 0):
+        raise InputError("angle_sigma must be a positive angle in rad.")
+    sigma_x = array.position_sigma if position_sigma is None else float(position_sigma)
+    if not (np.isfinite(sigma_x) and sigma_x >= 0):
+        raise InputError("position_sigma must be a finite, non-negative length in mm.")
+    if len(postures) == 0:
+        raise TooFewObservationsError(
+            "The advisor needs at least one captured posture.", "Capture a posture first."
+        )
+    return angle_sigma, sigma_x
+
+
+def _probe_offset_for(target, postures, probe_offset) -> np.ndarray:
+    """The tip in the array frame: the origin for a point (the array is calibrated); for a
+    probe calibration the given offset, else a calibration of the postures so far."""
+    if target != "probe":
+        return np.zeros(3)
+    if probe_offset is None:
+        probe_offset = np.zeros(3)
+        if len(postures) >= 3 and all(isinstance(p, ResectionResult) for p in postures):
+            with contextlib.suppress(GeometryError, TooFewObservationsError, InputError):
+                probe_offset = calibrate_probe(postures, min_postures=3).offset
+    return np.asarray(probe_offset, dtype=float).reshape(3)
+
+
+def _sensitivities(tx, array, postures, rotations, translations, angle_sigma):
+    """Each posture's sensitivity: a solved one with the observations and sigmas it was
+    solved with, a bare pose with ``angle_sigma``."""
+    sens = []
+    for posture, R, T in zip(postures, rotations, translations, strict=True):
+        if isinstance(posture, ResectionResult):
+            s = pose_sensitivity(tx, array, R, T, posture.sigma, np.isfinite(posture.residuals))
+        else:
+            s = pose_sensitivity(tx, array, R, T, angle_sigma)
+        if s is None:
+            raise GeometryError(
+                "A posture has fewer than 3 receivers that the fans reach, so its "
+                "uncertainty cannot be predicted.",
+                "Check the postures given to the advisor.",
+            )
+        sens.append(s)
+    return sens
+
+
+def _root_trace(cov) -> float:
+    return float(np.sqrt(np.trace(cov))) if np.all(np.isfinite(cov)) else float("inf")
+
+
+class _Advisor:
+    """The candidate orientation changes about the tip, ranked by the uncertainty they
+    predict. Axes are those the crew sees from the transmitter: toward it, left, up."""
+
+    def __init__(
+        self, tx, array, target, weighting, angle_sigma, sigma_x, probe_offset, tip, angles_deg
+    ):
+        self.tx, self.array, self.target, self.weighting = tx, array, target, weighting
+        self.angle_sigma, self.sigma_x, self.angles_deg = angle_sigma, sigma_x, angles_deg
+        self.probe_offset, self.tip = probe_offset, tip
+        horizontal = np.array([tip[0], tip[1], 0.0])
+        if np.linalg.norm(horizontal) < 1e-9:
+            raise GeometryError("The point lies on the transmitter's axis; no advice possible.")
+        self.toward_tx = -horizontal / np.linalg.norm(horizontal)
+        self.up = np.array([0.0, 0.0, 1.0])
+        # Horizontal and perpendicular to the line of sight; seen from the transmitter
+        # looking along −toward_tx, ẑ × that is the left.
+        self.side = np.cross(self.up, -self.toward_tx)
+        centroid = array.positions.mean(axis=0) - probe_offset
+        self.top = centroid / np.linalg.norm(centroid)  # tip → receivers, in the array frame
+
+    def candidates(self, R_base):
+        """Every reachable pivot of the array about the tip from ``R_base``."""
+        handle = R_base @ self.top
+        axes = (("side", self.side), ("sight", -self.toward_tx), ("up", self.up))
+        for kind, axis in (*axes, ("handle", handle)):
+            for degrees in self.angles_deg:
+                for sign in (1.0, -1.0):
+                    angle = sign * np.radians(degrees)
+                    R_new = matrix_from_rotvec(axis * angle) @ R_base
+                    T_new = self.tip - R_new @ self.probe_offset
+                    s = pose_sensitivity(self.tx, self.array, R_new, T_new, self.angle_sigma)
+                    reached = self.tx.predict_angles(
+                        self.array.in_frame(R_new, T_new), unreachable="nan"
+                    )
+                    if s is None or not np.isfinite(reached).all():
+                        continue
+                    text = _describe(
+                        kind, angle, R_base, R_new, self.top, self.toward_tx, self.side
+                    )
+                    yield text, axis, degrees, R_new, T_new, s
+
+    def ranked(self, R_base, sens_now, rotations_now, reference) -> list[PostureSuggestion]:
+        out = []
+        for text, axis, degrees, R_new, T_new, s in self.candidates(R_base):
+            cov, _, _ = _predict(
+                self.target,
+                [*sens_now, s],
+                [*rotations_now, R_new],
+                self.sigma_x,
+                self.probe_offset,
+                self.weighting,
+            )
+            std = _root_trace(cov)
+            gain = (1.0 - std / reference) if np.isfinite(reference) else 1.0
+            out.append(
+                PostureSuggestion(
+                    text, axis.copy(), float(degrees), R_new, T_new, cov, std, float(gain)
+                )
+            )
+        out.sort(key=lambda s: s.predicted_std_mm)
+        return out
+
+    def greedy_plan(self, sens, rotations, current, max_extra) -> list[float]:
+        """The predicted σ after each of up to ``max_extra`` more postures, each the best
+        suggestion around the one before."""
+        plan = []
+        plan_sens, plan_rot = list(sens), list(rotations)
+        base, reference = rotations[-1], current
+        for _ in range(max_extra):
+            options = self.ranked(base, plan_sens, plan_rot, reference)
+            if not options:
+                break
+            best = options[0]
+            plan_rot.append(best.rotation)
+            plan_sens.append(
+                pose_sensitivity(
+                    self.tx, self.array, best.rotation, best.translation, self.angle_sigma
+                )
+            )
+            base, reference = best.rotation, best.predicted_std_mm
+            plan.append(best.predicted_std_mm)
+        return plan
