@@ -39,6 +39,7 @@ from core.network.model import (
 from core.network.pso import SwarmSettings, particle_swarm
 from core.network.stations import Station
 from core.station.resection import DEFAULT_SIGMA
+from core.stats.diagnostics import SolveDiagnostics, alpha_of, chi2_tail
 from core.stats.snooping import critical_value
 
 #: Two-sided significance level of the w-test on the calibration residuals.
@@ -173,6 +174,28 @@ class NetworkCalibration:
         return Rotation.from_matrix(np.stack([s.rotation for s in self.stations])).as_euler("xyz")
 
     @property
+    def diagnostics(self) -> SolveDiagnostics:
+        """LM either converges or raises :class:`ConvergenceError`; a swarm runs its
+        generations. The global test's level is that of the stored w-test threshold."""
+        chi2 = self.variance_factor * self.redundancy
+        return SolveDiagnostics(
+            True,
+            self.iterations,
+            self.variance_factor,
+            self.redundancy,
+            chi2_tail(chi2, self.redundancy),
+            alpha_of(self.critical_value),
+            self.notes,
+        )
+
+    def summary(self) -> str:
+        """One line for logs."""
+        return (
+            f"network of {len(self.stations)} transmitters and {len(self.receivers)} receivers "
+            f"({self.algorithm}); {self.diagnostics.summary()}"
+        )
+
+    @property
     def receiver_std(self) -> np.ndarray:
         return np.sqrt(np.einsum("mii->mi", self.receiver_covariances))
 
@@ -301,91 +324,17 @@ def calibrate_network(
         raise InputError(f"Unknown jacobian {jacobian!r}; use 'auto', 'sparse' or 'dense'.")
     report = progress if progress is not None else _no_progress
     report(0.0, "checking the set-up")
-    counted = assess(problem)
-    if not counted.determined:
-        raise UnderdeterminedNetworkError(counted)
     notes: list[str] = []
-    if initial is None:
-        start = initial_estimate(problem)
-        state0, initial_method = start.state, start.method
-        notes.extend(start.notes)
-    else:
-        state0, initial_method = initial, "given"
-    model = NetworkModel(problem, state0, "angle")
-    determinacy = assess(problem, model)
-    if not determinacy.determined or (not determinacy.usable and not allow_weak):
-        raise UnderdeterminedNetworkError(determinacy)
-    if determinacy.loose or determinacy.condition_number > 1e6:
-        notes.append(determinacy.message)
+    state0, initial_method, determinacy = _checked_start(problem, initial, allow_weak, notes)
     report(_STARTED, "initial estimate made; adjusting")
-
     if algorithm == "lm":
-        if jacobian == "auto":
-            jacobian = "dense" if model.layout.size <= DENSE_UP_TO else "sparse"
-        solver = NetworkModel(problem, state0, form)
-        residuals = (
-            solver.residuals
-            if progress is None
-            else _reporting(solver.residuals, report, max_evaluations)
+        final_state, iterations, evaluations, cost, jacobian = _adjust_lm(
+            problem, state0, form, jacobian, max_evaluations, report if progress else None
         )
-        x0 = np.zeros(model.layout.size)
-        options = dict(xtol=1e-12, ftol=1e-12, gtol=1e-12, max_nfev=max_evaluations, x_scale="jac")
-        # LSMR solves each trust-region step only approximately; with its default
-        # tolerances the steps of a weakly conditioned network (internal parameters from a
-        # small frame) stall. Solving them to rounding keeps the iteration count of exact LM.
-        lsmr = dict(
-            regularize=False, atol=1e-14, btol=1e-14, maxiter=max(1000, 2 * model.layout.size)
-        )
-        if jacobian == "sparse":
-            sol = optimize.least_squares(
-                residuals,
-                x0,
-                jac=solver.jacobian,
-                method="trf",
-                tr_solver="lsmr",
-                tr_options=lsmr,
-                **options,
-            )
-        else:
-            sol = optimize.least_squares(
-                residuals, x0, jac=solver.jacobian_dense, method="lm", **options
-            )
-        if sol.status <= 0 or not np.all(np.isfinite(sol.x)):
-            raise ConvergenceError(
-                f"The network adjustment did not converge ({sol.message}).",
-                "Check the receiver numbering and the distances; if the data are right, "
-                "allow more evaluations.",
-            )
-        final_state = solver.state(sol.x)[0]
-        iterations = int(sol.njev if sol.njev is not None else sol.nfev)
-        evaluations, cost = int(sol.nfev), float(sol.cost)
     else:
-        paper = NetworkModel(problem, state0, "paper")
-        half = _box(paper, search_box)
-        generator = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
-        settings = swarm or SwarmSettings()
-
-        def generation_done(generation: int, best: float) -> None:
-            report(
-                _STARTED + (_ADJUSTED - _STARTED) * generation / settings.max_generations,
-                f"PSO generation {generation} of at most {settings.max_generations}: "
-                f"max |e| {best:.3g} mm",
-            )
-
-        result = particle_swarm(
-            lambda X: np.max(np.abs(paper.paper_residuals_batch(X)), axis=1),
-            -half,
-            half,
-            generator,
-            settings=settings,
-            start=np.zeros(paper.layout.size),
-            callback=None if progress is None else generation_done,
+        final_state, iterations, evaluations, cost = _adjust_pso(
+            problem, state0, search_box, rng, swarm, report if progress else None, notes
         )
-        final_state = paper.state(result.x)[0]
-        iterations, evaluations, cost = result.generations, result.evaluations, result.fitness
-        notes.append(f"PSO stopped: {result.stopped} after {result.generations} generations.")
-        if np.any(np.abs(result.x) >= 0.999 * half):
-            notes.append("The PSO solution touches its search box; widen search_box.")
         form, jacobian = "paper", "none"
     report(_ADJUSTED, "covariance, residual tests and positioning check")
     calibration = _finish(
@@ -404,6 +353,98 @@ def calibrate_network(
     )
     report(1.0, "done")
     return calibration
+
+
+def _checked_start(problem, initial, allow_weak, notes):
+    """The initial state and how it was found, after checking that the set-up determines
+    the unknowns (by counting, then by the Jacobian's rank at the start)."""
+    counted = assess(problem)
+    if not counted.determined:
+        raise UnderdeterminedNetworkError(counted)
+    if initial is None:
+        start = initial_estimate(problem)
+        state0, initial_method = start.state, start.method
+        notes.extend(start.notes)
+    else:
+        state0, initial_method = initial, "given"
+    determinacy = assess(problem, NetworkModel(problem, state0, "angle"))
+    if not determinacy.determined or (not determinacy.usable and not allow_weak):
+        raise UnderdeterminedNetworkError(determinacy)
+    if determinacy.loose or determinacy.condition_number > 1e6:
+        notes.append(determinacy.message)
+    return state0, initial_method, determinacy
+
+
+def _adjust_lm(problem, state0, form, jacobian, max_evaluations, report):
+    """Least squares from ``state0``: (state, iterations, evaluations, cost, jacobian used)."""
+    solver = NetworkModel(problem, state0, form)
+    if jacobian == "auto":
+        jacobian = "dense" if solver.layout.size <= DENSE_UP_TO else "sparse"
+    residuals = (
+        solver.residuals
+        if report is None
+        else _reporting(solver.residuals, report, max_evaluations)
+    )
+    x0 = np.zeros(solver.layout.size)
+    options = dict(xtol=1e-12, ftol=1e-12, gtol=1e-12, max_nfev=max_evaluations, x_scale="jac")
+    if jacobian == "sparse":
+        # LSMR solves each trust-region step only approximately; with its default
+        # tolerances the steps of a weakly conditioned network (internal parameters from a
+        # small frame) stall. Solving them to rounding keeps the iteration count of exact LM.
+        lsmr = dict(
+            regularize=False, atol=1e-14, btol=1e-14, maxiter=max(1000, 2 * solver.layout.size)
+        )
+        sol = optimize.least_squares(
+            residuals,
+            x0,
+            jac=solver.jacobian,
+            method="trf",
+            tr_solver="lsmr",
+            tr_options=lsmr,
+            **options,
+        )
+    else:
+        sol = optimize.least_squares(
+            residuals, x0, jac=solver.jacobian_dense, method="lm", **options
+        )
+    if sol.status <= 0 or not np.all(np.isfinite(sol.x)):
+        raise ConvergenceError(
+            f"The network adjustment did not converge ({sol.message}).",
+            "Check the receiver numbering and the distances; if the data are right, "
+            "allow more evaluations.",
+        )
+    iterations = int(sol.njev if sol.njev is not None else sol.nfev)
+    return solver.state(sol.x)[0], iterations, int(sol.nfev), float(sol.cost), jacobian
+
+
+def _adjust_pso(problem, state0, search_box, rng, swarm, report, notes):
+    """001's particle swarm in a box about ``state0``: (state, generations, evaluations,
+    best max |e|)."""
+    paper = NetworkModel(problem, state0, "paper")
+    half = _box(paper, search_box)
+    generator = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+    settings = swarm or SwarmSettings()
+
+    def generation_done(generation: int, best: float) -> None:
+        report(
+            _STARTED + (_ADJUSTED - _STARTED) * generation / settings.max_generations,
+            f"PSO generation {generation} of at most {settings.max_generations}: "
+            f"max |e| {best:.3g} mm",
+        )
+
+    result = particle_swarm(
+        lambda X: np.max(np.abs(paper.paper_residuals_batch(X)), axis=1),
+        -half,
+        half,
+        generator,
+        settings=settings,
+        start=np.zeros(paper.layout.size),
+        callback=None if report is None else generation_done,
+    )
+    notes.append(f"PSO stopped: {result.stopped} after {result.generations} generations.")
+    if np.any(np.abs(result.x) >= 0.999 * half):
+        notes.append("The PSO solution touches its search box; widen search_box.")
+    return paper.state(result.x)[0], result.generations, result.evaluations, result.fitness
 
 
 # Shares of the progress bar: checks and initial estimate, then the adjustment, then the rest.

@@ -36,6 +36,7 @@ from core.station.block_fit import (
 )
 from core.station.resection import ResectionResult
 from core.station.sensitivity import posture_array_gain
+from core.stats.diagnostics import SolveDiagnostics, chi2_tail
 
 
 @dataclass(frozen=True)
@@ -160,6 +161,33 @@ class PostureSet:
     @property
     def std(self) -> np.ndarray:
         return np.sqrt(np.diag(self.covariance))
+
+    @property
+    def diagnostics(self) -> SolveDiagnostics:
+        """A closed-form combination: converged in 0 iterations; the spread test is the
+        global test."""
+        notes = []
+        if self.suspect is not None:
+            notes.append(f"Posture {self.labels[self.suspect]} disagrees with the others.")
+        if self.systematic:
+            notes.append("The postures disagree and no single posture explains it.")
+        return SolveDiagnostics(
+            True,
+            0,
+            self.variance_factor,
+            self.dof,
+            chi2_tail(self.chi2, self.dof),
+            self.alpha,
+            tuple(notes),
+        )
+
+    def summary(self) -> str:
+        """One line for logs: the point ± σ and the spread test."""
+        p, s = self.point, self.std
+        return (
+            f"point ({p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f}) mm ± ({s[0]:.3f}, {s[1]:.3f}, "
+            f"{s[2]:.3f}) mm from {len(self)} postures; {self.diagnostics.summary()}"
+        )
 
     @property
     def covariance_scaled(self) -> np.ndarray:

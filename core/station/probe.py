@@ -40,6 +40,7 @@ from core.station.block_fit import (
 )
 from core.station.resection import ResectionResult
 from core.station.sensitivity import posture_array_gain
+from core.stats.diagnostics import SolveDiagnostics, chi2_tail
 
 #: Largest accepted condition number of the unweighted design [R_i  −I]. It grows as
 #: ≈ 2 / (rotation spread in rad): 50 is about 2.3° of spread about the weakest axis.
@@ -87,6 +88,35 @@ class ProbeCalibration:
     weakest_axis: np.ndarray
     weighted: bool
     iterations: int
+    #: False when the reweighting stopped at ``max_iterations`` still moving (files written
+    #: before this field was kept hold only converged calibrations).
+    converged: bool = True
+
+    @property
+    def diagnostics(self) -> SolveDiagnostics:
+        notes = []
+        if self.suspect is not None:
+            notes.append(f"Posture {self.suspect + 1} disagrees with the others.")
+        if self.systematic:
+            notes.append("The postures disagree and no single posture explains it.")
+        return SolveDiagnostics(
+            self.converged,
+            self.iterations,
+            self.variance_factor,
+            self.dof,
+            chi2_tail(self.chi2, self.dof),
+            self.alpha,
+            tuple(notes),
+        )
+
+    def summary(self) -> str:
+        """One line for logs: the tip ± σ and how the solve went."""
+        std = np.sqrt(np.diag(self.offset_covariance))
+        return (
+            f"probe tip ({self.offset[0]:.3f}, {self.offset[1]:.3f}, {self.offset[2]:.3f}) mm "
+            f"± ({std[0]:.3f}, {std[1]:.3f}, {std[2]:.3f}) mm from {self.posture_count} "
+            f"postures; {self.diagnostics.summary()}"
+        )
 
     @property
     def posture_count(self) -> int:
@@ -234,7 +264,9 @@ def calibrate_probe(
 
     x = np.linalg.lstsq(A.reshape(-1, 6), b.reshape(-1), rcond=None)[0]
     iterations = 0
+    converged = True
     if weighted:
+        converged = False
         for iterations in range(1, max_iterations + 1):  # noqa: B007 - reported below
             L = np.zeros((M, 3, 6))
             L[:, :, :3] = -skew(R @ x[:3])
@@ -247,6 +279,7 @@ def calibrate_probe(
             change = np.abs(fit.estimate - x).max()
             x = fit.estimate
             if change <= 1e-9 * (1.0 + np.abs(x).max()):
+                converged = True
                 break
     else:
         residuals = (A @ x - b).reshape(-1)
@@ -289,4 +322,5 @@ def calibrate_probe(
         weakest_axis=axis,
         weighted=weighted,
         iterations=iterations,
+        converged=converged,
     )
