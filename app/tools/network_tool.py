@@ -202,7 +202,35 @@ class NetworkCalibrationWindow(QMainWindow):
         source.addWidget(self.source_stack, 1)
         left.addWidget(source_box, 1)
 
-        # Live capture.
+        for source in (self._live_source(frame), self._table_i_source(), self._hall_source()):
+            self.source_stack.addWidget(source)
+        left.addWidget(self._sigma_box())
+
+        right = QVBoxLayout()
+        row.addLayout(right, 3)
+        right.addWidget(QLabel("<b>Averaged scan angles</b> (° of the head's turn; — not seen)"))
+        self.angles_table = result_table(("Receiver", "Seen by"))
+        right.addWidget(self.angles_table, 1)
+
+        self.source_buttons.idToggled.connect(self._source_picked)
+        self.capture_button.clicked.connect(self.capture)
+        self.capture_cancel.clicked.connect(self.cancel_capture)
+        self.frame_button.clicked.connect(self._edit_frame)
+        self.t1_button.clicked.connect(self.load_table_i)
+        self.hall_button.clicked.connect(self.load_hall)
+        self.sigma.value_changed.connect(lambda *_: self._inputs_changed())
+        self.use_capture_sigma.toggled.connect(lambda *_: self._inputs_changed())
+        self.frame_capture = FrameCapture(self.device, self.runner, self)
+        self.frame_capture.progressed.connect(self._capture_progressed)
+        self.frame_capture.finished.connect(self._captured)
+        self.frame_capture.failed.connect(self._capture_failed)
+        if self.device is not None:
+            self.device.state_changed.connect(lambda *_: self._refresh_live())
+        self.source_buttons.button(0 if self.device is not None else 1).setChecked(True)
+        return tab
+
+    def _live_source(self, frame) -> QWidget:
+        """The live capture: duration, capture and stop, what each transmitter saw, the frame."""
         live = QWidget()
         live_layout = QVBoxLayout(live)
         live_layout.setContentsMargins(0, 0, 0, 0)
@@ -232,14 +260,15 @@ class NetworkCalibrationWindow(QMainWindow):
         live_layout.addWidget(self.capture_table)
         self.frame_button = QPushButton("Frame receivers and channels…")
         live_layout.addWidget(self.frame_button)
-        self.source_stack.addWidget(live)
         self.frame_editor = ArrayEditor()
         self.frame_editor.setWindowTitle("Calibration frame — receivers, channels, coordinates")
         self.frame_editor.setWindowFlag(Qt.WindowType.Window)
         self.frame_editor.resize(1000, 560)
         self._initial_frame(frame)
+        return live
 
-        # Table I.
+    def _table_i_source(self) -> QWidget:
+        """001's Table I scene: its constant and random angle errors and the seed."""
         table1 = QWidget()
         form = QFormLayout(table1)
         self.t1_constant = QDoubleSpinBox()
@@ -262,9 +291,10 @@ class NetworkCalibrationWindow(QMainWindow):
         self.t1_button = QPushButton("Load Table I scene")
         self.t1_button.setObjectName("Primary")
         form.addRow(self.t1_button)
-        self.source_stack.addWidget(table1)
+        return table1
 
-        # Hall.
+    def _hall_source(self) -> QWidget:
+        """A simulated hall with scale bars: transmitters, bars, noise and the seed."""
         hall = QWidget()
         form = QFormLayout(hall)
         self.hall_transmitters = QSpinBox()
@@ -287,8 +317,10 @@ class NetworkCalibrationWindow(QMainWindow):
         self.hall_button = QPushButton("Load hall scene")
         self.hall_button.setObjectName("Primary")
         form.addRow(self.hall_button)
-        self.source_stack.addWidget(hall)
+        return hall
 
+    def _sigma_box(self) -> QWidget:
+        """The a-priori angle σ, or each angle's standard error from the capture."""
         sigma_box = QGroupBox("Angle uncertainty")
         sigma_form = QFormLayout(sigma_box)
         self.sigma_message = QLabel()
@@ -302,30 +334,7 @@ class NetworkCalibrationWindow(QMainWindow):
         sigma_form.addRow("A-priori σ of an angle", self.sigma)
         sigma_form.addRow(self.use_capture_sigma)
         sigma_form.addRow(self.sigma_message)
-        left.addWidget(sigma_box)
-
-        right = QVBoxLayout()
-        row.addLayout(right, 3)
-        right.addWidget(QLabel("<b>Averaged scan angles</b> (° of the head's turn; — not seen)"))
-        self.angles_table = result_table(("Receiver", "Seen by"))
-        right.addWidget(self.angles_table, 1)
-
-        self.source_buttons.idToggled.connect(self._source_picked)
-        self.capture_button.clicked.connect(self.capture)
-        self.capture_cancel.clicked.connect(self.cancel_capture)
-        self.frame_button.clicked.connect(self._edit_frame)
-        self.t1_button.clicked.connect(self.load_table_i)
-        self.hall_button.clicked.connect(self.load_hall)
-        self.sigma.value_changed.connect(lambda *_: self._inputs_changed())
-        self.use_capture_sigma.toggled.connect(lambda *_: self._inputs_changed())
-        self.frame_capture = FrameCapture(self.device, self.runner, self)
-        self.frame_capture.progressed.connect(self._capture_progressed)
-        self.frame_capture.finished.connect(self._captured)
-        self.frame_capture.failed.connect(self._capture_failed)
-        if self.device is not None:
-            self.device.state_changed.connect(lambda *_: self._refresh_live())
-        self.source_buttons.button(0 if self.device is not None else 1).setChecked(True)
-        return tab
+        return sigma_box
 
     def _solve_panel(self) -> QWidget:
         panel = QWidget()
