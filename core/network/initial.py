@@ -269,98 +269,132 @@ def _to_001_gauge(stations: dict[int, Station]) -> tuple[np.ndarray, np.ndarray]
 
 
 def initial_estimate(problem: NetworkProblem) -> InitialEstimate:
-    """Poses, internals (nominal) and receiver positions to start the adjustment from."""
-    S, M = problem.angles.shape[:2]
-    full = _full_view(problem)
-    notes: list[str] = []
-    stations: dict[int, Station] = {}
-    structure = _structure(problem)
-    method = "relative orientation"
-    in_world = False
-    if structure is not None:
-        members, coords, in_world, method = structure
-        candidates = [coords] if in_world else [coords, coords * [1.0, 1.0, -1.0]]
-        best = None
-        for version in candidates:  # MDS cannot tell a frame from its mirror image
-            trial = {}
-            quality = []
-            for k in range(S):
-                placed = _resect_on(problem, k, members, version)
-                if placed is not None:
-                    trial[k] = placed[0]
-                    quality.append(placed[1])
-            if trial and (best is None or (len(trial), -np.nanmax(quality)) > best[0]):
-                best = ((len(trial), -np.nanmax(quality)), trial)
-        if best is not None:
-            stations = best[1]
-        else:
-            notes.append("No transmitter sees enough of the frame; starting from bearings.")
-            method, in_world = "relative orientation", False
-    if not stations:
-        pair_counts = full.astype(int) @ full.T.astype(int)
-        np.fill_diagonal(pair_counts, -1)
-        a, b = np.unravel_index(np.argmax(pair_counts), pair_counts.shape)
-        common = np.flatnonzero(full[a] & full[b])
-        if len(common) < _MIN_RELATIVE_RECEIVERS:
-            raise GeometryError(
-                "There is no calibration frame (four or more receivers with all distances "
-                "known, or three known points) and no two transmitters share "
-                f"{_MIN_RELATIVE_RECEIVERS} receivers, so the network cannot be started.",
-                "Add a calibration frame or known points, or more receivers seen by two "
-                "transmitters.",
-            )
-        R, t = _relative_orientation(problem, int(a), int(b), common)
-        pair = {int(a): Station(problem.transmitters[a], np.eye(3), np.zeros(3))}
-        pair[int(b)] = Station(problem.transmitters[b], R, t)
-        located = np.zeros(M, dtype=bool)
-        located[common] = True
-        points = np.zeros((M, 3))
-        points[common] = _midpoints(pair, problem, common)
-        scale = _scale_from_distances(problem, points, located)
-        if scale is None and len(problem.known_points) >= 2:
-            known = [p for p in problem.known_points if located[p.receiver]]
-            if len(known) >= 3:
-                _, _, scale = fit_similarity(
-                    points[[p.receiver for p in known]], np.array([p.coordinates for p in known])
-                )
-        if scale is None:
-            raise GeometryError(
-                "The scale of the network is unknown: no known distance or known point joins "
-                "receivers that two transmitters share.",
-                "Add a scale bar (a known distance) between receivers both transmitters see.",
-            )
-        stations = {
-            k: Station(s.transmitter, s.rotation, s.translation * scale) for k, s in pair.items()
-        }
-    stations = _place_the_rest(problem, stations)
+    """Poses, internals (nominal) and receiver positions to start the adjustment from.
 
-    if problem.gauge == "001":
-        R_w, t_w = _to_001_gauge(stations)
-    elif in_world:
-        R_w, t_w = np.eye(3), np.zeros(3)
-    else:
-        result = intersect([stations[k] for k in range(S)], problem.angles)
-        known = [p for p in problem.known_points if result.determined[p.receiver]]
-        if len(known) < 3:
-            raise GeometryError(
-                "Fewer than three known points can be intersected, so the network cannot be "
-                "tied to their frame.",
-                "Give at least three known points that two transmitters see.",
-            )
-        R_w, t_w, _ = fit_similarity(
-            result.points[[p.receiver for p in known]],
-            np.array([p.coordinates for p in known]),
-            with_scale=False,
-        )
+    The stations are placed on a calibration frame or known points when the problem has
+    them (:func:`_stations_on_structure`), else by the relative orientation of the two
+    transmitters that share the most receivers (:func:`_stations_by_bearings`); the rest
+    are resected on what those two locate, the gauge is fixed, and every receiver is
+    intersected.
+    """
+    S = problem.angles.shape[0]
+    notes: list[str] = []
+    structure = _structure(problem)
+    stations, method, in_world = {}, "relative orientation", False
+    if structure is not None:
+        stations, method, in_world = _stations_on_structure(problem, structure, notes)
+    if not stations:
+        stations = _stations_by_bearings(problem)
+    stations = _place_the_rest(problem, stations)
+    R_w, t_w = _gauge(problem, stations, in_world)
     placed = [
         Station(
             stations[k].transmitter, R_w @ stations[k].rotation, R_w @ stations[k].translation + t_w
         )
         for k in range(S)
     ]
+    receivers = _receivers(problem, placed, structure if not in_world else None)
+    state = NetworkState(
+        np.stack([s.rotation for s in placed]),
+        np.stack([s.translation for s in placed]),
+        nominal_internals(problem),
+        receivers,
+    )
+    return InitialEstimate(state, method, tuple(notes))
+
+
+def _stations_on_structure(problem, structure, notes):
+    """Each transmitter resected on the frame or known points: (stations, method, whether
+    they are in the world frame already). MDS cannot tell a frame from its mirror image, so
+    a frame without world coordinates is tried both ways and the better fit kept."""
+    S = problem.angles.shape[0]
+    members, coords, in_world, method = structure
+    candidates = [coords] if in_world else [coords, coords * [1.0, 1.0, -1.0]]
+    best = None
+    for version in candidates:
+        trial = {}
+        quality = []
+        for k in range(S):
+            placed = _resect_on(problem, k, members, version)
+            if placed is not None:
+                trial[k] = placed[0]
+                quality.append(placed[1])
+        if trial and (best is None or (len(trial), -np.nanmax(quality)) > best[0]):
+            best = ((len(trial), -np.nanmax(quality)), trial)
+    if best is None:
+        notes.append("No transmitter sees enough of the frame; starting from bearings.")
+        return {}, "relative orientation", False
+    return best[1], method, in_world
+
+
+def _stations_by_bearings(problem) -> dict[int, Station]:
+    """Two transmitters placed by their relative orientation on the receivers they share,
+    scaled by a known distance or known points among those receivers."""
+    M = problem.angles.shape[1]
+    full = _full_view(problem)
+    pair_counts = full.astype(int) @ full.T.astype(int)
+    np.fill_diagonal(pair_counts, -1)
+    a, b = np.unravel_index(np.argmax(pair_counts), pair_counts.shape)
+    common = np.flatnonzero(full[a] & full[b])
+    if len(common) < _MIN_RELATIVE_RECEIVERS:
+        raise GeometryError(
+            "There is no calibration frame (four or more receivers with all distances "
+            "known, or three known points) and no two transmitters share "
+            f"{_MIN_RELATIVE_RECEIVERS} receivers, so the network cannot be started.",
+            "Add a calibration frame or known points, or more receivers seen by two transmitters.",
+        )
+    R, t = _relative_orientation(problem, int(a), int(b), common)
+    pair = {int(a): Station(problem.transmitters[a], np.eye(3), np.zeros(3))}
+    pair[int(b)] = Station(problem.transmitters[b], R, t)
+    located = np.zeros(M, dtype=bool)
+    located[common] = True
+    points = np.zeros((M, 3))
+    points[common] = _midpoints(pair, problem, common)
+    scale = _scale_from_distances(problem, points, located)
+    if scale is None and len(problem.known_points) >= 2:
+        known = [p for p in problem.known_points if located[p.receiver]]
+        if len(known) >= 3:
+            _, _, scale = fit_similarity(
+                points[[p.receiver for p in known]], np.array([p.coordinates for p in known])
+            )
+    if scale is None:
+        raise GeometryError(
+            "The scale of the network is unknown: no known distance or known point joins "
+            "receivers that two transmitters share.",
+            "Add a scale bar (a known distance) between receivers both transmitters see.",
+        )
+    return {k: Station(s.transmitter, s.rotation, s.translation * scale) for k, s in pair.items()}
+
+
+def _gauge(problem, stations, in_world):
+    """The rotation and translation that put the stations in the problem's gauge: 001's
+    (T1 at the origin, X toward T2), the frame's own, or the known points' frame."""
+    if problem.gauge == "001":
+        return _to_001_gauge(stations)
+    if in_world:
+        return np.eye(3), np.zeros(3)
+    S = problem.angles.shape[0]
+    result = intersect([stations[k] for k in range(S)], problem.angles)
+    known = [p for p in problem.known_points if result.determined[p.receiver]]
+    if len(known) < 3:
+        raise GeometryError(
+            "Fewer than three known points can be intersected, so the network cannot be "
+            "tied to their frame.",
+            "Give at least three known points that two transmitters see.",
+        )
+    R_w, t_w, _ = fit_similarity(
+        result.points[[p.receiver for p in known]],
+        np.array([p.coordinates for p in known]),
+        with_scale=False,
+    )
+    return R_w, t_w
+
+
+def _receivers(problem, placed, structure) -> np.ndarray:
+    """Every receiver intersected from the placed stations; frame receivers nobody can
+    intersect keep their frame coordinates carried along, fixed known points theirs."""
     receivers = intersect(placed, problem.angles).points
-    if structure is not None and not in_world:
-        # Frame receivers nobody can intersect keep their frame coordinates, carried along.
+    if structure is not None:
         members, coords = structure[0], structure[1]
         lost = [i for i, m in enumerate(members) if not np.isfinite(receivers[m]).all()]
         if lost:
@@ -383,10 +417,4 @@ def initial_estimate(problem: NetworkProblem) -> InitialEstimate:
             "fans (or known coordinates).",
             "Make sure every receiver is seen by at least two transmitters.",
         )
-    state = NetworkState(
-        np.stack([s.rotation for s in placed]),
-        np.stack([s.translation for s in placed]),
-        nominal_internals(problem),
-        receivers,
-    )
-    return InitialEstimate(state, method, tuple(notes))
+    return receivers
