@@ -9,7 +9,6 @@ import pytest
 from PySide6.QtCore import Qt
 from PySide6.QtWidgets import QApplication, QFormLayout, QMessageBox
 
-from app import review as review_module
 from app.review import BANNER, ReviewWindow
 from app.widgets.tables import cell_texts
 from app.workers import IOThread
@@ -77,7 +76,7 @@ def test_a_project_opens_read_only_on_the_io_thread_and_lists_everything(
         threads.append(threading.get_ident())
         return original(cls, path)
 
-    monkeypatch.setattr(review_module.ProjectReview, "open", classmethod(recording))
+    monkeypatch.setattr(ProjectReview, "open", classmethod(recording))
     before = digest(project_file)
     review = opened(qtbot, window, project_file)
     assert threads == [io.thread_ident]
@@ -120,7 +119,7 @@ def test_a_posture_and_its_raw_events_are_read_on_demand_on_the_io_thread(
         threads.append(threading.get_ident())
         return original(self, posture_id)
 
-    monkeypatch.setattr(review_module.ProjectReview, "events", recording)
+    monkeypatch.setattr(ProjectReview, "events", recording)
     row = first_posture(review)
     window.select("posture", row.posture_id)
     assert "Reading the posture" in window.posture_page.loading.text()

@@ -1,0 +1,53 @@
+"""What the review's pages share: the banner, its style, number formatting."""
+
+from __future__ import annotations
+
+import numpy as np
+from PySide6.QtWidgets import (
+    QLabel,
+    QVBoxLayout,
+    QWidget,
+)
+
+from core.units import format_length
+
+BANNER = "Review — read-only"
+#: Raw angle traces show at most this much of a posture (postures are a few seconds).
+TRACE_WINDOW_S = 120.0
+
+REVIEW_STYLE = """
+QLabel#ReviewBanner { border: 3px solid #8a5a00; background: #fff4d6; color: #000000;
+    font-size: 15pt; font-weight: 700; padding: 8px 12px; }
+"""
+
+
+def signed(value: float, decimals: int = 3) -> str:
+    """A difference: with its sign (true minus), “0” when it rounds to nothing."""
+    if value is None or not np.isfinite(value):
+        return "—"
+    text = fmt(value, decimals)
+    if float(text.replace("−", "-")) == 0:
+        return fmt(0.0, decimals)
+    return text if text.startswith("−") else f"+{text}"
+
+
+def fmt(value: float, decimals: int = 3) -> str:
+    """A number for a table: fixed decimals, a true minus, never “−0.00”; — when missing."""
+    if value is None or not np.isfinite(value):
+        return "—"
+    return format_length(float(value), "mm", decimals, with_unit=False)
+
+
+class ReviewPage(QWidget):
+    def __init__(self, title: str, parent=None):
+        super().__init__(parent)
+        self.layout_ = QVBoxLayout(self)
+        self.layout_.setContentsMargins(8, 0, 0, 0)
+        self.title = QLabel(title)
+        self.title.setObjectName("PageTitle")
+        self.title.setWordWrap(True)
+        self.layout_.addWidget(self.title)
+        self.subtitle = QLabel()
+        self.subtitle.setObjectName("PageHint")
+        self.subtitle.setWordWrap(True)
+        self.layout_.addWidget(self.subtitle)
