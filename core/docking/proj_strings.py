@@ -92,12 +92,46 @@ def parse_helmert(text: str) -> ProjHelmert:
     parameters, rotations without a convention.
     """
     head, steps = _split_steps(_tokens(text))
-    pipeline_inverse = False
+    pipeline_inverse = _pipeline_inverse(head)
+    step = _the_helmert_step(steps)
+    values, given, convention, flags, towgs84 = _read_step(step)
+    if towgs84 is not None:
+        if given:
+            raise InputError("Give either 'towgs84=…' or x, y, z, rx, …, not both.")
+        if convention not in (None, "position_vector"):
+            raise InputError("towgs84 is always position vector; drop the other convention.")
+        towgs84 += [0.0] * (7 - len(towgs84))
+        values = dict(zip(_VALUE_KEYS, towgs84, strict=True))
+        convention = "position_vector"
+    rotation = (values["rx"], values["ry"], values["rz"])
+    if any(rotation) and convention is None:
+        raise InputError(
+            "A PROJ helmert with rotations must state its convention: the sign of the "
+            "rotations depends on it.",
+            "Add '+convention=position_vector' or '+convention=coordinate_frame'.",
+        )
+    return ProjHelmert(
+        translation_m=(values["x"], values["y"], values["z"]),
+        rotation_arcsec=rotation,
+        scale_ppm=values["s"],
+        convention=convention,
+        exact=flags["exact"],
+        inverse=flags["inv"] != pipeline_inverse,
+    )
+
+
+def _pipeline_inverse(head) -> bool:
+    """Whether the pipeline's own options invert it (``+inv``, possibly twice)."""
+    inverse = False
     for token in head:
-        if token == "inv":
-            pipeline_inverse = not pipeline_inverse
-        else:
+        if token != "inv":
             raise InputError(f"Unsupported pipeline option '+{token}'.", _PROJ_HINT)
+        inverse = not inverse
+    return inverse
+
+
+def _the_helmert_step(steps) -> list[str]:
+    """The one helmert step among the steps (no-ops aside), or a clear refusal."""
     helmert_steps = [s for s in steps if "proj=helmert" in s]
     others = [s for s in steps if "proj=helmert" not in s and s != ["proj=noop"]]
     if len(helmert_steps) != 1 or others:
@@ -106,12 +140,18 @@ def parse_helmert(text: str) -> ProjHelmert:
             f"Expected exactly one 'proj=helmert' operation; found: {found or 'none'}.",
             _PROJ_HINT,
         )
+    return helmert_steps[0]
+
+
+def _read_step(step):
+    """The parameters of one helmert step: (values, which were given, convention, flags,
+    towgs84 or None); refuses what FieldCal cannot reproduce exactly."""
     values = dict.fromkeys(_VALUE_KEYS, 0.0)
     given: set[str] = set()
     convention = None
     flags = dict.fromkeys(_FLAG_KEYS, False)
     towgs84 = None
-    for token in helmert_steps[0]:
+    for token in step:
         key, _, value = token.partition("=")
         if key == "proj":
             continue
@@ -147,29 +187,7 @@ def parse_helmert(text: str) -> ProjHelmert:
             )
         else:
             raise InputError(f"Unknown or unsupported helmert parameter '+{token}'.", _PROJ_HINT)
-    if towgs84 is not None:
-        if given:
-            raise InputError("Give either 'towgs84=…' or x, y, z, rx, …, not both.")
-        if convention not in (None, "position_vector"):
-            raise InputError("towgs84 is always position vector; drop the other convention.")
-        towgs84 += [0.0] * (7 - len(towgs84))
-        values = dict(zip(_VALUE_KEYS, towgs84, strict=True))
-        convention = "position_vector"
-    rotation = (values["rx"], values["ry"], values["rz"])
-    if any(rotation) and convention is None:
-        raise InputError(
-            "A PROJ helmert with rotations must state its convention: the sign of the "
-            "rotations depends on it.",
-            "Add '+convention=position_vector' or '+convention=coordinate_frame'.",
-        )
-    return ProjHelmert(
-        translation_m=(values["x"], values["y"], values["z"]),
-        rotation_arcsec=rotation,
-        scale_ppm=values["s"],
-        convention=convention,
-        exact=flags["exact"],
-        inverse=flags["inv"] != pipeline_inverse,
-    )
+    return values, given, convention, flags, towgs84
 
 
 def format_number(value: float) -> str:
