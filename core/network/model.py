@@ -133,47 +133,9 @@ class NetworkProblem:
         if not txs or not all(isinstance(t, Transmitter) for t in txs):
             raise InputError("A network problem needs a list of Transmitter objects.")
         S = len(txs)
-        try:
-            theta = np.array(self.angles, dtype=float)
-            sig = np.asarray(self.sigma, dtype=float)
-        except (TypeError, ValueError):
-            raise InputError(
-                "Scan angles and sigmas must be numbers (NaN where a receiver was not seen).",
-                "Check the capture or the file the angles came from.",
-            ) from None
-        if theta.ndim != 3 or theta.shape[0] != S or theta.shape[2] != 2 or theta.shape[1] < 1:
-            raise InputError(
-                f"Angles must have shape ({S}, receivers, 2) — one (θ1, θ2) pair per "
-                f"transmitter and receiver; got {theta.shape}."
-            )
-        if np.any(np.isinf(theta)):
-            raise InputError(
-                "Scan angles contain infinity.", "Check the capture for corrupt events."
-            )
+        theta, sig = self._checked_angles(S)
         M = theta.shape[1]
-        if sig.ndim == 1 and sig.size == S:
-            sig = sig[:, None, None]
-        try:
-            sig = np.broadcast_to(sig, theta.shape).copy()
-        except ValueError:
-            raise InputError(
-                f"Angle sigmas of shape {np.shape(self.sigma)} do not fit angles {theta.shape}."
-            ) from None
-        observed = np.isfinite(theta)
-        if np.any(~np.isfinite(sig[observed])) or np.any(sig[observed] <= 0):
-            raise InputError("Angle sigmas must be positive and finite.")
-        internal = _internal_selection(self.internal, S)
-        for k, (tx, names) in enumerate(zip(txs, internal, strict=True)):
-            if names:
-                try:
-                    tx.to_inclinations()
-                except InputError as error:
-                    raise InputError(
-                        f"Transmitter {k + 1}'s internal parameters cannot be calibrated in 001's "
-                        f"form: {error.message}",
-                        "Re-express it with Transmitter.canonical(), or calibrate with "
-                        "internal='none'.",
-                    ) from None
+        internal = self._checked_internals(txs)
         distances = tuple(self._check_distance(d, M) for d in self.distances)
         pairs = [frozenset((d.first, d.second)) for d in distances]
         if len(set(pairs)) != len(pairs):
@@ -212,6 +174,55 @@ class NetworkProblem:
             ("transmitter_names", tx_names),
         ):
             object.__setattr__(self, name, value)
+
+    def _checked_angles(self, S: int) -> tuple[np.ndarray, np.ndarray]:
+        """The angles (S, M, 2) and their sigmas broadcast to them, checked."""
+        try:
+            theta = np.array(self.angles, dtype=float)
+            sig = np.asarray(self.sigma, dtype=float)
+        except (TypeError, ValueError):
+            raise InputError(
+                "Scan angles and sigmas must be numbers (NaN where a receiver was not seen).",
+                "Check the capture or the file the angles came from.",
+            ) from None
+        if theta.ndim != 3 or theta.shape[0] != S or theta.shape[2] != 2 or theta.shape[1] < 1:
+            raise InputError(
+                f"Angles must have shape ({S}, receivers, 2) — one (θ1, θ2) pair per "
+                f"transmitter and receiver; got {theta.shape}."
+            )
+        if np.any(np.isinf(theta)):
+            raise InputError(
+                "Scan angles contain infinity.", "Check the capture for corrupt events."
+            )
+        if sig.ndim == 1 and sig.size == S:
+            sig = sig[:, None, None]
+        try:
+            sig = np.broadcast_to(sig, theta.shape).copy()
+        except ValueError:
+            raise InputError(
+                f"Angle sigmas of shape {np.shape(self.sigma)} do not fit angles {theta.shape}."
+            ) from None
+        observed = np.isfinite(theta)
+        if np.any(~np.isfinite(sig[observed])) or np.any(sig[observed] <= 0):
+            raise InputError("Angle sigmas must be positive and finite.")
+        return theta, sig
+
+    def _checked_internals(self, txs) -> tuple:
+        """Which internal parameters each transmitter calibrates; 001's form must exist."""
+        S = len(txs)
+        internal = _internal_selection(self.internal, S)
+        for k, (tx, names) in enumerate(zip(txs, internal, strict=True)):
+            if names:
+                try:
+                    tx.to_inclinations()
+                except InputError as error:
+                    raise InputError(
+                        f"Transmitter {k + 1}'s internal parameters cannot be calibrated in 001's "
+                        f"form: {error.message}",
+                        "Re-express it with Transmitter.canonical(), or calibrate with "
+                        "internal='none'.",
+                    ) from None
+        return internal
 
     @staticmethod
     def _check_distance(d, M) -> DistanceConstraint:
