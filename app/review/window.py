@@ -64,6 +64,8 @@ class ReviewWindow(QMainWindow):
     def __init__(
         self, io: IOThread | None = None, *, units: DisplayUnits | None = None, parent=None
     ):
+        """Builds the review window in the order the crew reads it, top to bottom. It is long
+        because a layout is: splitting it would scatter one screen over many methods."""
         super().__init__(parent)
         self.setWindowTitle(f"FieldCal — {BANNER}")
         self._own_io = io is None

@@ -58,6 +58,8 @@ class NetworkResultView(QWidget):
     """Shows one :class:`core.network.NetworkCalibration`."""
 
     def __init__(self, units: DisplayUnits | None = None, parent=None):
+        """Builds the network result view in the order the crew reads it, top to bottom. It is long
+        because a layout is: splitting it would scatter one screen over many methods."""
         super().__init__(parent)
         self.units = units or DisplayUnits()
         self.calibration: NetworkCalibration | None = None

@@ -95,6 +95,8 @@ class PlannerWindow(QMainWindow):
     map_ready = Signal(object)  # UncertaintyMap
 
     def __init__(self, parent=None):
+        """Builds the planner window in the order the crew reads it, top to bottom. It is long
+        because a layout is: splitting it would scatter one screen over many methods."""
         super().__init__(parent)
         self.setWindowTitle("FieldCal — Uncertainty planner")
         self.runner = TaskRunner(self)
