@@ -184,8 +184,9 @@ class SetupPanel(QWidget):
     changed = Signal()
 
     def __init__(self, parent=None):
-        """Builds the planner's set-up panel in the order the crew reads it, top to bottom. It is long
-        because a layout is: splitting it would scatter one screen over many methods."""
+        """Builds the planner's set-up panel in the order the crew reads it, top to bottom.
+        It is long because a layout is: splitting it would scatter one screen over many
+        methods."""
         super().__init__(parent)
         self.transmitter_info = TransmitterFile(
             seed000_transmitter(), model="000 Table 1", parametrization="normals"
