@@ -289,34 +289,75 @@ def calibrate_network(
 ) -> NetworkCalibration:
     """Calibrate a network: poses, selected internal parameters and receiver positions.
 
-    Args:
-        problem: from :func:`network_problem`.
-        algorithm: "lm" (least squares) or "pso" (001's particle swarm, eqs 33–36).
-        form: residuals for "lm": "angle" (maximum likelihood, default) or "paper" (001's
-            unweighted plane and distance residuals, eqs 28–29). PSO always uses 001's.
-        jacobian: for "lm", the analytic Jacobian as a sparse matrix (trust-region
-            reflective with LSMR, which scales to large networks) or dense (MINPACK's LM,
-            exact steps, faster for small networks); "auto" (default) takes dense up to
-            :data:`DENSE_UP_TO` unknowns and sparse beyond.
-        initial: start from this state instead of :func:`initial_estimate`.
-        scale_by_variance_factor: scale ``covariance`` by σ̂0².
-        allow_weak: solve a set-up that is determined only in theory (some a-priori standard
-            deviation beyond :data:`~core.network.determinacy.PRACTICAL_LIMITS`) instead of
-            refusing it; its covariance will show how loose the result is.
-        max_evaluations: bound on residual evaluations of LM.
-        swarm, search_box: PSO settings and the half-widths of its box around the initial
-            estimate (keys of :data:`DEFAULT_SEARCH_BOX`).
-        rng: seed or Generator for the PSO.
-        progress: ``progress(fraction, message)`` is called as the work advances — after
-            the checks, at every residual evaluation of LM (the fraction of
-            ``max_evaluations`` used: LM usually stops well before), after every PSO
-            generation (the fraction of ``max_generations``) and at the end (1.0). It may
-            raise to abandon the calibration (a user's Cancel): the exception propagates and
-            nothing is returned. It does not change the result.
+    Parameters
+    ----------
+    problem : NetworkProblem
+        From :func:`network_problem`.
+    algorithm : {"lm", "pso"}
+        Least squares, or 001's particle swarm (eqs 33–36).
+    form : {"angle", "paper"}
+        Residuals for "lm": "angle" (maximum likelihood, default) or "paper" (001's
+        unweighted plane and distance residuals, eqs 28–29). PSO always uses 001's.
+    jacobian : {"auto", "sparse", "dense"}
+        For "lm", the analytic Jacobian as a sparse matrix (trust-region reflective with
+        LSMR, which scales to large networks) or dense (MINPACK's LM, exact steps, faster
+        for small networks); "auto" takes dense up to :data:`DENSE_UP_TO` unknowns.
+    initial : NetworkState, optional
+        Start from this state instead of :func:`initial_estimate`.
+    scale_by_variance_factor : bool
+        Scale ``covariance`` by σ̂0².
+    allow_weak : bool
+        Solve a set-up that is determined only in theory (some a-priori standard deviation
+        beyond :data:`~core.network.determinacy.PRACTICAL_LIMITS`) instead of refusing it;
+        its covariance will show how loose the result is.
+    max_evaluations : int
+        Bound on residual evaluations of LM.
+    swarm, search_box : SwarmSettings, dict, optional
+        PSO settings and the half-widths of its box around the initial estimate (keys of
+        :data:`DEFAULT_SEARCH_BOX`).
+    rng : Generator or int, optional
+        Seed or Generator for the PSO.
+    progress : callable, optional
+        ``progress(fraction, message)`` is called as the work advances — after the checks,
+        at every residual evaluation of LM (the fraction of ``max_evaluations`` used),
+        after every PSO generation and at the end (1.0). It may raise to abandon the
+        calibration (a user's Cancel): the exception propagates and nothing is returned.
+        It does not change the result.
 
-    Raises :class:`UnderdeterminedNetworkError` (a :class:`TooFewObservationsError` and a
-    :class:`GeometryError`) when the set-up cannot determine the unknowns — or, unless
-    ``allow_weak``, determines them only far too loosely — with what to add.
+    Returns
+    -------
+    NetworkCalibration
+        Stations, internals and receivers with covariances, residuals and w-tests, the
+        positioning check and the solve's ``diagnostics``.
+
+    Raises
+    ------
+    UnderdeterminedNetworkError
+        (a :class:`TooFewObservationsError` and a :class:`GeometryError`) when the set-up
+        cannot determine the unknowns — or, unless ``allow_weak``, determines them only far
+        too loosely — with what to add.
+    ConvergenceError
+        When least squares does not converge within ``max_evaluations``.
+
+    Examples
+    --------
+    001's two transmitters and six-receiver frame, scaled by the frame's distances:
+
+    >>> import numpy as np
+    >>> from core.network import network_problem
+    >>> from core.scenes import seed001 as sc
+    >>> stations, frame = sc.table_i_stations(), sc.table_i_frame()
+    >>> angles = sc.observe(stations, frame)
+    >>> angles = angles + np.random.default_rng(1).normal(scale=1e-5, size=angles.shape)
+    >>> distances = [(i, j, float(np.linalg.norm(frame[i] - frame[j])))
+    ...              for i, j, _ in sc.frame_distance_pairs()]
+    >>> problem = network_problem([s.transmitter for s in stations], angles, sigma=1e-5,
+    ...                           distances=distances, internal="none")
+    >>> calibration = calibrate_network(problem)
+    >>> calibration.diagnostics.converged, calibration.redundancy
+    (True, 15)
+    >>> calibration.summary()  # doctest: +ELLIPSIS
+    'network of 2 transmitters and 6 receivers (lm); converged in ... iterations; ...'
     """
     if algorithm not in ("lm", "pso"):
         raise InputError(f"Unknown algorithm {algorithm!r}; use 'lm' or 'pso'.")

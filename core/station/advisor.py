@@ -159,31 +159,78 @@ def advise_postures(
     most (beyond the papers: "how many postures are enough?").
 
     The prediction is first-order, from the same Jacobians ``resect`` uses: each posture's
-    pose error is driven by angle noise — for a solved posture the observations and sigmas it
-    was solved with; for a pose and for the candidates ``angle_sigma`` (rad per averaged
-    angle; default the median of the solved postures' sigmas), independent between
-    postures — and by the array's calibration error
-    (``position_sigma`` mm per coordinate, default ``array.position_sigma`` — the *same*
-    error in every posture, so it shrinks only as far as different orientations decorrelate
-    it). Postures are combined as :func:`combine_postures` and
-    :func:`core.station.probe.calibrate_probe` combine them: given the transmitter and the array,
-    by generalized least squares with that shared error (``weighting="joint"``), else by
-    their timing covariances alone (``"timing"`` — then a posture can even make it worse).
+    pose error is driven by angle noise — for a solved posture the observations and sigmas
+    it was solved with; for a pose and for the candidates ``angle_sigma`` — and by the
+    array's calibration error, the *same* error in every posture, so it shrinks only as far
+    as different orientations decorrelate it. Postures are combined as
+    :func:`core.station.postures.combine_postures` and
+    :func:`core.station.probe.calibrate_probe` combine them: given the transmitter and the
+    array, by generalized least squares with that shared error (``weighting="joint"``),
+    else by their timing covariances alone (``"timing"`` — then a posture can even make it
+    worse).
 
     Candidate next postures pivot the array about the probe tip, starting from the latest
     posture: lean toward / away from the transmitter, lean left / right, turn about the
     vertical, roll about the array's own axis, each by every angle of ``angles_deg``.
     Candidates that put a receiver beyond the fans' reach are skipped.
 
-    Args:
-        postures: resection results or poses (anything with ``.rotation`` and
-            ``.translation``: ``tx_from_array``).
-        target: "point" for a measured point; "probe" for a probe calibration, where the
-            array frame is the uncalibrated one and ``probe_offset`` (default: from
-            :func:`core.station.probe.calibrate_probe` when it can solve, else the frame origin) is
-            the tip in it.
-        target_mm: desired root-trace uncertainty; the answer says how many more postures
-            reach it, following the greedy plan up to ``max_extra``.
+    Parameters
+    ----------
+    tx, array : Transmitter, ReceiverArray
+        The instruments the postures were (or will be) solved with.
+    postures : sequence
+        Resection results or poses (anything with ``.rotation`` and ``.translation``:
+        ``tx_from_array``).
+    target : {"point", "probe"}
+        "point" for a measured point; "probe" for a probe calibration, where the array frame
+        is the uncalibrated one and ``probe_offset`` is the tip in it.
+    angle_sigma : float, optional
+        rad per averaged angle for poses and candidates; default the median of the solved
+        postures' sigmas.
+    position_sigma : float, optional
+        The array's calibration error, mm per coordinate; default ``array.position_sigma``.
+    probe_offset : array_like (3,), optional
+        With ``target="probe"``: default from :func:`core.station.probe.calibrate_probe`
+        when it can solve, else the frame origin.
+    angles_deg : sequence of float
+        The tilts and turns to try, in degrees.
+    target_mm : float, optional
+        Desired root-trace uncertainty; the answer says how many more postures reach it,
+        following the greedy plan up to ``max_extra``.
+    max_extra : int
+        Length of the greedy plan.
+    weighting : {"joint", "timing"}
+        How the postures will be combined (see above).
+
+    Returns
+    -------
+    PostureAdvice
+        The predicted uncertainty now (and its timing and array parts), the ranked
+        suggestions, the plan and how many postures reach ``target_mm``.
+
+    Raises
+    ------
+    InputError, TooFewObservationsError, GeometryError
+        Bad options, no posture, a posture the fans barely reach or a point on the axis.
+
+    Examples
+    --------
+    Two postures of the seed-000 scene, and what to do next:
+
+    >>> import numpy as np
+    >>> from core.scenes.seed000 import (
+    ...     seed000_array, seed000_nest_postures, seed000_transmitter, simulate_angles)
+    >>> from core.station.resection import resect
+    >>> tx, array = seed000_transmitter(), seed000_array()
+    >>> _, poses = seed000_nest_postures()
+    >>> rng = np.random.default_rng(0)
+    >>> solved = [resect(tx, array, simulate_angles(tx, array, p, rng, sigma=2e-6), sigma=2e-6)
+    ...           for p in poses[:2]]
+    >>> advice = advise_postures(tx, array, solved)
+    >>> advice.best.description
+    'lean the array 15° toward the transmitter'
+    >>> advice.best.predicted_std_mm < advice.current_std_mm
+    True
     """
     angle_sigma, sigma_x = _check_options(
         postures, target, weighting, angle_sigma, position_sigma, array

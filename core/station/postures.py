@@ -286,33 +286,67 @@ def combine_postures(
 ) -> PostureSet:
     """Combine postures with the probe on one spot into one point (generalized least squares).
 
-    Args:
-        postures: resection results (their probe points and covariances are used), or an
-            (M, 3) array of probe points in mm with ``covariances``: (M, 3, 3) per posture, or
-            (3M, 3M) jointly, in mm².
-        tx, array: with resection results, the transmitter and the array they were solved
-            with. Then the array's calibration error (``position_sigma`` mm per coordinate,
-            default ``array.position_sigma``) is propagated into every posture through the
-            same Jacobians ``resect`` uses — and since it is one error shared by all postures,
-            into their correlation too. Without them only the postures' own (timing)
-            covariances count.
-        tip_covariance: (3, 3) mm², with resection results: the uncertainty of the probe tip
-            in the array frame (:attr:`core.station.probe.ProbeCalibration.offset_covariance`) when
-            the array was re-expressed about a calibrated tip. Its error is one offset δ
-            shared by every posture, seen as R_i δ, so it spreads postures turned against
-            each other and is correlated between them.
-        labels: posture names (default "1", "2", ...).
-        true_point: a known true value (3,), for deviations in the verification table.
-        alpha: significance level of the spread test and of the local posture tests.
-        apriori: with resection results, take their a-priori covariances (default: from the
-            capture's standard errors; fixed, so the χ² test is exact when the model is right)
-            or, when False, the a-posteriori ones (each scaled by a variance factor with only
-            2N − 6 degrees of freedom, which makes the test reject too often).
-
     When the spread test fails, the posture with the worst local test is named as the
     suspect only if the others agree without it; if they do not, the spread is systematic
     (every posture scatters more than its covariance explains — typically an array
     calibration error that was not modelled, 000 §4.2.1) and ``systematic`` is set instead.
+
+    Parameters
+    ----------
+    postures : sequence of ResectionResult, or array_like (M, 3)
+        Resection results (their probe points and covariances are used), or probe points in
+        mm with ``covariances``.
+    covariances : array_like, optional
+        With points: (M, 3, 3) per posture, or (3M, 3M) jointly, in mm².
+    tx, array : Transmitter, ReceiverArray, optional
+        With resection results, the transmitter and the array they were solved with. Then
+        the array's calibration error (``position_sigma`` mm per coordinate, default
+        ``array.position_sigma``) is propagated into every posture through the same
+        Jacobians ``resect`` uses — and since it is one error shared by all postures, into
+        their correlation too. Without them only the postures' own (timing) covariances
+        count.
+    position_sigma : float, optional
+        The array's calibration error (mm per coordinate) to model instead of the array's.
+    tip_covariance : array_like (3, 3), optional
+        mm², with resection results: the uncertainty of the probe tip in the array frame
+        (:attr:`core.station.probe.ProbeCalibration.offset_covariance`) when the array was
+        re-expressed about a calibrated tip. Its error is one offset δ shared by every
+        posture, seen as R_i δ, so it spreads postures turned against each other and is
+        correlated between them.
+    labels : sequence of str, optional
+        Posture names (default "1", "2", ...).
+    true_point : array_like (3,), optional
+        A known true value, for deviations in the verification table.
+    alpha : float
+        Significance level of the spread test and of the local posture tests.
+    apriori : bool
+        With resection results, take their a-priori covariances (default: from the
+        capture's standard errors; fixed, so the χ² test is exact when the model is right)
+        or, when False, the a-posteriori ones (each scaled by a variance factor with only
+        2N − 6 degrees of freedom, which makes the test reject too often).
+
+    Returns
+    -------
+    PostureSet
+        The point ± covariance, the spread test (its ``diagnostics``), the local tests and
+        the 000 Table 4 layout (:meth:`PostureSet.verification_table`).
+
+    Raises
+    ------
+    InputError
+        Shapes that do not fit, covariances that are not positive definite, a bad ``alpha``.
+
+    Examples
+    --------
+    Four postures 0.2 mm apart, each known to ±0.2 mm per axis:
+
+    >>> import numpy as np
+    >>> points = [[0.0, 0.0, 0.0], [0.2, 0.0, 0.0], [0.0, -0.2, 0.0], [0.0, 0.0, 0.2]]
+    >>> result = combine_postures(points, covariances=np.tile(np.eye(3) * 0.04, (4, 1, 1)))
+    >>> np.round(result.point, 3), np.round(result.std, 3)
+    (array([ 0.05, -0.05,  0.05]), array([0.1, 0.1, 0.1]))
+    >>> result.dof, result.consistent
+    (9, True)
     """
     if not 0.0 < alpha < 0.5:
         raise InputError("alpha must lie between 0 and 0.5.")
