@@ -15,9 +15,10 @@ The filters, as HDF5 applies them when writing (``H5Zshuffle.c``, ``H5Zdeflate.c
 * **shuffle** (element size: the datatype's size): byte 0 of every element, then byte 1 of
   every element, …;
 * **deflate**: a zlib stream (RFC 1950) of the chunk at the dataset's level; any deflate
-  encoder may write it, for HDF5 only inflates it. Levels 1–3 are ISA-L's deflate (the
-  ``isal`` package: about four times zlib's speed at level 1, for 10–15 % more bytes), higher
-  levels zlib's own;
+  encoder may write it, for HDF5 only inflates it. Levels 1–3 are ISA-L's deflate when the
+  optional ``isal`` package is installed (about four times zlib's speed at level 1, for
+  10–15 % more bytes), higher levels and computers without it zlib's own. A chunk is read
+  back with zlib-ng when installed (faster), else with zlib;
 * **Fletcher-32** (``H5_checksum_fletcher32``) of the bytes so far, appended as four
   little-endian bytes.
 
@@ -37,8 +38,20 @@ from dataclasses import dataclass
 
 import h5py
 import numpy as np
-from isal import isal_zlib
-from zlib_ng import zlib_ng
+
+try:  # optional: ISA-L's deflate, about four times zlib's speed at the levels saves use
+    from isal import isal_zlib
+except ImportError:  # pragma: no cover - exercised where isal is not installed
+    isal_zlib = None
+try:  # optional: zlib-ng's inflate, about 0.4 s per million events faster than zlib's
+    from zlib_ng import zlib_ng
+except ImportError:  # pragma: no cover - exercised where zlib-ng is not installed
+    zlib_ng = None
+
+#: The deflate and inflate this computer uses, for the benchmark and the logs.
+DEFLATE_LIBRARY = "isal" if isal_zlib is not None else "zlib"
+INFLATE_LIBRARY = "zlib-ng" if zlib_ng is not None else "zlib"
+_INFLATE_ERRORS = (zlib.error,) if zlib_ng is None else (zlib.error, zlib_ng.error)
 
 FLETCHER_BYTES = 4
 _MOD = 65535
@@ -84,15 +97,18 @@ def shuffle(data, element_size: int) -> bytes:
 
 def deflate(data, level: int) -> bytes:
     """A zlib stream of ``data`` at ``level`` (1–9; 0 stores it uncompressed, as zlib does)."""
-    if 1 <= level <= isal_zlib.ISAL_BEST_COMPRESSION:
+    if isal_zlib is not None and 1 <= level <= isal_zlib.ISAL_BEST_COMPRESSION:
         return isal_zlib.compress(data, level)
     return zlib.compress(data, level)
 
 
 def inflate(data) -> bytes:
-    """What a zlib stream holds, decoded by zlib-ng: another implementation than the one
-    that encoded it, and of zlib's family, which every HDF5 reader uses to decode."""
-    return zlib_ng.decompress(data)
+    """What a zlib stream holds, decoded by zlib-ng where installed, else by zlib — of
+    zlib's family, which every HDF5 reader uses to decode, and (with ISA-L encoding) another
+    implementation than the one that encoded it."""
+    if zlib_ng is not None:
+        return zlib_ng.decompress(data)
+    return zlib.decompress(data)
 
 
 class ChunkEncodingError(RuntimeError):
@@ -174,7 +190,7 @@ class ChunkFilters:
         if self.deflate_level is not None:
             try:
                 body = inflate(body)
-            except zlib_ng.error:
+            except _INFLATE_ERRORS:
                 return None
         octets = np.frombuffer(body, dtype=np.uint8)
         if len(octets) != self.chunk_bytes:

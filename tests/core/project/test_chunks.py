@@ -343,3 +343,19 @@ def test_closing_stops_a_reader_that_waits_for_room():
     time.sleep(0.1)
     encoder.close()
     assert not any(t.name == "fieldcal-read" and t.is_alive() for t in threading.enumerate())
+
+
+def test_without_the_optional_compressors_zlib_encodes_and_decodes(monkeypatch):
+    rows = shuffle(events(np.random.default_rng(6), 4000).tobytes(), 49)
+    monkeypatch.setattr(chunks, "isal_zlib", None)
+    monkeypatch.setattr(chunks, "zlib_ng", None)
+    monkeypatch.setattr(chunks, "_INFLATE_ERRORS", (zlib.error,))
+    stream = chunks.deflate(rows, 1)
+    assert stream == zlib.compress(rows, 1)
+    assert chunks.inflate(stream) == rows
+    filters = ChunkFilters(len(rows), 49, 1)
+    stored = filters.encode(rows).data
+    assert filters.decode(stored).tobytes() == rows
+    damaged = bytearray(stored)
+    damaged[10] ^= 0xFF
+    assert filters.decode(bytes(damaged)) is None
