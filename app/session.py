@@ -87,7 +87,11 @@ class Session(QObject):
         self.document: ProjectDocument | None = None
         self.recovery: RecoverySession | None = None
         self.read_only_reason = ""
+        # The file a recovered session was editing: Save writes the recovered work back
+        # there (the file's previous version becomes its backup), not to a new name.
+        self.recovered_path: pathlib.Path | None = None
         self.history: list[tuple[ProjectState, str]] = []
+        self.redo_stack: list[tuple[ProjectState, str]] = []
         self.calibration_draft: ProbeCalibration | None = None
         self.autosave_timer = QTimer(self)
         self.autosave_timer.timeout.connect(self._autosave)
@@ -155,13 +159,19 @@ class Session(QObject):
         before = project.snapshot()
 
         def done(result):
-            self.history.append((before, action))
-            del self.history[:-UNDO_DEPTH]
+            self._remember(before, action)
             self.changed.emit(topic)
             if on_done is not None:
                 on_done(result)
 
         self.io.submit(lambda: fn(project), on_done=done, on_error=self.failed.emit)
+
+    def _remember(self, before: ProjectState, action: str) -> None:
+        """A change was made: it can be undone, and what was undone before can no longer
+        be redone (it would overwrite this change)."""
+        self.history.append((before, action))
+        del self.history[:-UNDO_DEPTH]
+        self.redo_stack.clear()
 
     def _announce(self, description: str, on_done, on_error=None):
         """Announce ``description`` as busy; the callbacks that end it and pass the result
@@ -211,37 +221,52 @@ class Session(QObject):
         self.project = Project.new(meta, spool=recovery.spool)
         self.read_only_reason = ""
         self.history.clear()
+        self.redo_stack.clear()
         self.changed.emit("project")
         self.message.emit("good", "New project started. Save it to choose where it lives.")
 
     def open_project(self, path, *, read_only: bool = False, on_done=None) -> None:
+        """Open ``path`` completely (read and validated) on the I/O thread, and only then
+        close the current project: a file that is refused leaves the open project, its
+        file and its recovery session exactly as they were."""
         path = pathlib.Path(path)
-        self.close_project()
-        recovery = None if read_only else self._start_recovery(path, path.stem)
+        if self.document is not None and self.path == path.absolute() and not read_only:
+            self.message.emit("good", f"{path.name} is already open.")
+            return
 
         def work():
-            return open_project(
-                path, read_only=read_only, spool=recovery.spool if recovery else None
-            )
+            document = open_project(path, read_only=read_only)
+            try:
+                recovery = (
+                    None
+                    if read_only
+                    else RecoverySession.start(
+                        self.recovery_root, project_path=path, project_name=path.stem
+                    )
+                )
+            except BaseException:
+                document.close()
+                raise
+            if recovery is not None:
+                document.project.spool = recovery.spool
+            return document, recovery
 
-        def done(document: ProjectDocument):
+        def done(result):
+            document, recovery = result
+            self.close_project()
             self.document = document
+            self.recovery = recovery
             self.project = document.project
             self.read_only_reason = document.read_only_reason or ""
             self.history.clear()
+            self.redo_stack.clear()
             self.remember_recent(path)
             self.changed.emit("project")
             self.message.emit("good", f"Opened {path.name}.")
             if on_done:
                 on_done(document)
 
-        def fail(error):
-            if recovery is not None:
-                recovery.close(discard=True)
-                self.recovery = None
-            self.failed.emit(error)
-
-        self._file_work(f"Opening {path.name}…", work, done, fail)
+        self._file_work(f"Opening {path.name}…", work, done, self.failed.emit)
 
     def save(self, path=None, *, on_done=None) -> None:
         """Save (or save as ``path``): safely, on the I/O thread, from a snapshot."""
@@ -261,7 +286,13 @@ class Session(QObject):
                 path = path.with_suffix(PROJECT_SUFFIX)
         snapshot = project.snapshot()
 
+        recovered_path = self.recovered_path
+
         def work():
+            if self.document is None and recovered_path is not None and path == recovered_path:
+                document = ProjectDocument(project, None)
+                document.save_as(path, snapshot)
+                return document, path
             if self.document is None:
                 return create_project(path, project), path
             if path is not None:
@@ -273,6 +304,7 @@ class Session(QObject):
         def done(result):
             document, saved = result
             self.document = document
+            self.recovered_path = None
             if self.recovery is not None:
                 self.recovery.set_project(saved, project.state.metadata.project_name)
             self.remember_recent(saved)
@@ -300,6 +332,7 @@ class Session(QObject):
         self.document = None
         self.recovery = None
         self.project = None
+        self.recovered_path = None
         self.calibration_draft = None
         if document is not None or recovery is not None:
             done = []
@@ -341,13 +374,19 @@ class Session(QObject):
         self.close_project()
 
         def done(recovered):
-            recovery = self._start_recovery(name=recovered.project.state.metadata.project_name)
+            name = recovered.project.state.metadata.project_name
+            recovery = self._start_recovery(recovered.project_path, name)
             self.project = recovered.project
             self.project.spool = recovery.spool
             self.read_only_reason = ""
+            self.recovered_path = recovered.project_path
+            if self.recovered_path is not None:
+                recovery.set_project(self.recovered_path, name)
             self.history.clear()
+            self.redo_stack.clear()
             self.changed.emit("project")
-            self.message.emit("good", "Recovered the unsaved work. Save it now.")
+            where = f" Save writes it back to {self.recovered_path}." if self.recovered_path else ""
+            self.message.emit("warn", "Recovered the unsaved work. Save it now." + where)
 
         self._file_work("Recovering…", lambda: recover(candidate), done)
 
@@ -371,16 +410,37 @@ class Session(QObject):
     def can_undo(self) -> bool:
         return bool(self.history) and not self.read_only
 
+    @property
+    def can_redo(self) -> bool:
+        return bool(self.redo_stack) and not self.read_only
+
     def undo(self) -> None:
         if not self.can_undo:
             return
         earlier, action = self.history.pop()
         project = self.project
+        self.redo_stack.append((project.snapshot(), action))
         self.io.submit(
             lambda: project.restore(earlier, action),
             on_done=lambda _: (
                 self.changed.emit("project"),
                 self.message.emit("good", f"Undone: {action}."),
+            ),
+            on_error=self.failed.emit,
+        )
+
+    def redo(self) -> None:
+        """Make the change the last Undo took back again (the log records it as a redo)."""
+        if not self.can_redo:
+            return
+        later, action = self.redo_stack.pop()
+        project = self.project
+        self.history.append((project.snapshot(), action))
+        self.io.submit(
+            lambda: project.restore(later, action, verb="redo"),
+            on_done=lambda _: (
+                self.changed.emit("project"),
+                self.message.emit("good", f"Redone: {action}."),
             ),
             on_error=self.failed.emit,
         )
@@ -689,7 +749,7 @@ class Session(QObject):
             )
 
         def done(record):
-            self.history.append((before, "dock to control points"))
+            self._remember(before, "dock to control points")
             self.changed.emit("docking")
             if on_done:
                 on_done(record)

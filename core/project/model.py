@@ -18,10 +18,12 @@ import threading
 import uuid
 from dataclasses import replace
 
+import numpy as np
+
 from core import network
 from core.capture.events import EventBlock
 from core.docking.control_points import ControlPointSet, read_control_points
-from core.errors import InputError
+from core.errors import FieldCalError, InputError
 from core.instruments.array import ReceiverArray
 from core.instruments.transmitter import Transmitter
 from core.project.rawevents import RawEvents
@@ -36,13 +38,20 @@ from core.project.records import (
     Metadata,
     NetworkRecord,
     NetworkSettings,
+    Outdated,
     Posture,
     ProjectState,
     SolveSettings,
     TransmitterRecord,
     utc_now,
 )
-from core.project.solve import solve_docking, solve_network, solve_point
+from core.project.solve import (
+    solve_docking,
+    solve_network,
+    solve_point,
+    solve_posture,
+    solve_probe_calibration,
+)
 from core.station.probe import ProbeCalibration
 from core.station.resection import ResectionResult
 
@@ -145,8 +154,9 @@ class Project:
         # Same content, same revision: relocating is not a change the user made.
         self._state = replace(state, arrays=arrays, points=points)
 
-    def restore(self, earlier: ProjectState, undone: str) -> None:
-        """Undo: make the records of an ``earlier`` state of this project current again.
+    def restore(self, earlier: ProjectState, undone: str, verb: str = "undo") -> None:
+        """Undo (or, with ``verb="redo"``, redo): make the records of another state of this
+        project current again.
 
         The log is append-only, so it keeps every entry and gains one saying what was
         undone; record ids are never reused, so the id counters only move forward.
@@ -159,7 +169,7 @@ class Project:
             for key, value in state.next_ids.items():
                 counters[key] = max(value, counters.get(key, 0))
             restored = replace(earlier, log=state.log, next_ids=counters, revision=state.revision)
-            self._commit(restored, "undo", "", undone)
+            self._commit(restored, verb, "", undone)
 
     # ------------------------------------------------------------ metadata
     def set_metadata(self, **changes) -> Metadata:
@@ -179,10 +189,70 @@ class Project:
             return record
 
     def update_transmitter(self, transmitter_id: str, **changes) -> TransmitterRecord:
+        """Change a transmitter. While nothing was solved with it the record changes; once
+        a posture or a probe calibration was, a change to what solving uses (parameters,
+        channel, their source) makes a new version instead — the old record stays, so every
+        stored result still names the parameters it was solved with, and
+        :meth:`ProjectState.outdated` lists what to re-solve."""
         with self._lock:
-            record = replace(self._get("transmitters", transmitter_id), **changes)
+            record = self._get("transmitters", transmitter_id)
+            self._refuse_superseded(record)
+            solving = {k for k in changes if k not in _UNVERSIONED_FIELDS}
+            if solving and self._in_use(transmitter_id):
+                return self._new_version("transmitters", "tx", record, changes)
+            record = replace(record, **changes)
             self._update("transmitters", record, "edit transmitter", ", ".join(sorted(changes)))
             return record
+
+    def update_array(self, array_id: str, **changes) -> ArrayRecord:
+        """Change a receiver array (geometry, receiver IDs …), versioned as
+        :meth:`update_transmitter`. Its geometry cannot change under a probe calibration
+        (start the calibration over first)."""
+        with self._lock:
+            record = self._get("arrays", array_id)
+            self._refuse_superseded(record)
+            if record.probe_calibration is not None and {"array", "receiver_ids"} & set(changes):
+                raise InputError(
+                    "The array's geometry cannot change under a probe calibration.",
+                    "Start the probe calibration over first (Probe calibration page).",
+                )
+            solving = {k for k in changes if k not in _UNVERSIONED_FIELDS}
+            if solving and self._in_use(array_id):
+                return self._new_version("arrays", "array", record, changes)
+            record = replace(record, **changes)
+            self._update("arrays", record, "edit receiver array", ", ".join(sorted(changes)))
+            return record
+
+    def _in_use(self, record_id: str) -> bool:
+        state = self._state
+        return any(record_id in (p.transmitter_id, p.array_id) for _, p in state.postures()) or any(
+            a.calibration_transmitter_id == record_id for a in state.arrays.values()
+        )
+
+    def _refuse_superseded(self, record) -> None:
+        if record.id in self._state.superseded():
+            raise InputError(
+                f"{record.id} is an old version of an instrument; a newer one replaced it.",
+                "Edit the current version (the Instruments page shows it).",
+            )
+
+    def _new_version(self, collection: str, prefix: str, record, changes: dict):
+        record_id, counters = self._new_id(prefix)
+        extra = {}
+        if collection == "arrays":  # the postures stay with the version they were solved with
+            extra = {"calibration_postures": ()}
+        new = replace(
+            record,
+            **changes,
+            **extra,
+            id=record_id,
+            version=record.version + 1,
+            supersedes=record.id,
+        )
+        what = "transmitter" if collection == "transmitters" else "receiver array"
+        detail = f"version {new.version} replaces {record.id}: {', '.join(sorted(changes))}"
+        self._update(collection, new, f"new {what} version", detail, next_ids=counters)
+        return new
 
     def remove_transmitter(self, transmitter_id: str) -> None:
         with self._lock:
@@ -222,10 +292,12 @@ class Project:
         with self._lock:
             record = self._get("arrays", array_id)
             postures = self._joining_calibration(record, postures)
+            transmitters = {p.transmitter_id for p in postures}
             changes = {
                 "probe_calibration": calibration,
                 "calibration_postures": postures,
                 "calibration_options": dict(options or {}),
+                "calibration_transmitter_id": transmitters.pop() if len(transmitters) == 1 else "",
             }
             if calibrated_array is not None:
                 changes.update(
@@ -266,6 +338,7 @@ class Project:
                 calibration_postures=(),
                 calibration_array=None,
                 calibration_options={},
+                calibration_transmitter_id="",
             )
             self._update("arrays", record, "start probe calibration over")
             return record
@@ -302,6 +375,100 @@ class Project:
             points[point.id] = replace(point, estimate=estimate)
             state = replace(state, points=points)
         return points
+
+    # ------------------------------------------------------------ re-solving
+    def resolve_with_current_instruments(self) -> Outdated:
+        """Re-solve everything :meth:`ProjectState.outdated` lists with the current
+        instrument versions, from the stored raw events and each result's own settings:
+        postures (probe calibration first, then the array it re-expresses), the probe
+        calibration, the points' estimates, the dockings. One logged change; returns what
+        was outdated. Old instrument versions stay in the project."""
+        with self._lock:
+            state = self._state
+            outdated = state.outdated()
+            if not outdated:
+                raise InputError("Nothing was solved with an old instrument version.")
+            arrays = dict(state.arrays)
+            recalibrated: set[str] = set()
+            for array in state.arrays.values():
+                if not array.calibration_postures:
+                    continue
+                target = arrays[state.current_version_of("arrays", array.id).id]
+                if not any(p.id in outdated.postures for p in array.calibration_postures):
+                    continue
+                geometry = target.calibration_array or target.array
+                postures = tuple(
+                    self._resolved(state, p, target, geometry) for p in array.calibration_postures
+                )
+                if target.id != array.id:
+                    arrays[array.id] = replace(array, calibration_postures=())
+                changes = {"calibration_postures": postures}
+                if target.probe_calibration is not None:
+                    draft = replace(target, calibration_postures=postures)
+                    calibration = solve_probe_calibration(
+                        replace(state, arrays={**arrays, target.id: draft}), target.id
+                    )
+                    changes["probe_calibration"] = calibration
+                    changes["calibration_transmitter_id"] = postures[0].transmitter_id
+                    if target.calibration_array is not None:
+                        changes["array"] = calibration.calibrated_array(target.calibration_array)
+                    recalibrated.add(target.id)
+                arrays[target.id] = replace(target, **changes)
+            state = replace(state, arrays=arrays)
+            points = dict(state.points)
+            for point in state.points.values():
+                if point.id not in outdated.points:
+                    continue
+                postures = tuple(
+                    self._resolved(state, p, None, None)
+                    if p.id in outdated.postures or p.array_id in outdated.calibrations
+                    else p
+                    for p in point.postures
+                )
+                point = replace(point, postures=postures)
+                points[point.id] = point
+                state = replace(state, points=points)
+                if point.estimate is not None and point.included:
+                    points[point.id] = replace(point, estimate=solve_point(state, point.id))
+                    state = replace(state, points=points)
+            dockings = dict(state.dockings)
+            for docking_id in outdated.dockings:
+                record = state.dockings[docking_id]
+                source = _docked_points(state, record)
+                target = state.control_points[record.control_points_id].points
+                draft = replace(record, source=source)
+                dockings[docking_id] = replace(
+                    draft, estimate=solve_docking(draft, target), solved_utc=utc_now()
+                )
+            self._commit(
+                replace(state, dockings=dockings),
+                "re-solve with new instruments",
+                "",
+                outdated.describe(),
+            )
+            return outdated
+
+    def _resolved(self, state: ProjectState, posture: Posture, array, geometry) -> Posture:
+        """``posture`` solved again from its raw events with the current version of its
+        transmitter and of its array (or ``array`` and its ``geometry``)."""
+        tx = state.current_version_of("transmitters", posture.transmitter_id)
+        if array is None:
+            array = state.arrays[state.current_version_of("arrays", posture.array_id).id]
+        try:
+            solution = solve_posture(posture.events, tx, array, posture.settings, geometry=geometry)
+        except FieldCalError as error:
+            raise InputError(
+                f"Posture {posture.label or posture.id} cannot be solved with the new "
+                f"instruments: {error}",
+                "Check the values just entered (Undo brings the old ones back).",
+            ) from error
+        return replace(
+            posture,
+            transmitter_id=tx.id,
+            array_id=array.id,
+            averaged=solution.averaged,
+            resection=solution.resection,
+        )
 
     # ------------------------------------------------------------ points and postures
     def add_point(self, name: str, description: str = "") -> MeasuredPoint:
@@ -602,6 +769,32 @@ class Project:
             raise InputError(f"Posture {posture.id} is already in the project.")
         if posture.events.block_id in state.raw_event_blocks():
             raise InputError("These raw events already belong to another posture.")
+
+
+# Fields that describe an instrument without changing what a solve does with it.
+_UNVERSIONED_FIELDS = frozenset({"serial", "notes"})
+
+
+def _docked_points(state: ProjectState, record: DockingRecord) -> ControlPointSet:
+    """A docking's transmitter-frame points as the points' current estimates give them (a
+    point no longer estimated keeps what it was docked with)."""
+    old = record.source
+    coordinates, covariances = [], []
+    for k, name in enumerate(old.ids):
+        point = state.points.get(record.point_ids.get(name, ""))
+        if point is None or point.estimate is None:
+            coordinates.append(old.coordinates[k])
+            covariances.append(None if old.covariance is None else old.covariance[k])
+        else:
+            coordinates.append(point.estimate.point)
+            covariances.append(point.estimate.covariance)
+    known = all(c is not None for c in covariances)
+    return ControlPointSet(
+        tuple(old.ids),
+        np.array(coordinates),
+        frame=old.frame,
+        covariance=np.array(covariances) if known else None,
+    )
 
 
 def _settings_text(settings: SolveSettings) -> str:

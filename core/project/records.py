@@ -130,6 +130,11 @@ class TransmitterRecord:
     channel: int = 0  # its ID on the shared optical channel (events' "transmitter" field)
     serial: str = ""
     notes: str = ""
+    # Instrument versions: a change to a transmitter that postures were solved with makes
+    # a new record (version + 1) that names the one it supersedes; the old one stays, so
+    # that every stored result still names the exact parameters it was solved with.
+    version: int = 1
+    supersedes: str = ""
 
     def __post_init__(self) -> None:
         _check_choice(self.source, PARAMETER_SOURCES, "parameter source")
@@ -217,6 +222,11 @@ class ArrayRecord:
     calibration_array: ReceiverArray | None = None
     calibration_options: Mapping = field(default_factory=dict)  # of calibrate_probe
     notes: str = ""
+    version: int = 1  # as for TransmitterRecord: a changed array in use is a new record
+    supersedes: str = ""
+    # The transmitter (version) the probe calibration was solved with; "" in files written
+    # before versions were recorded (then its calibration postures say it).
+    calibration_transmitter_id: str = ""
 
     def __post_init__(self) -> None:
         _check_choice(self.source, PARAMETER_SOURCES, "array source")
@@ -395,6 +405,28 @@ class LogEntry:
 
 
 # ---------------------------------------------------------------------------- the state
+@dataclass(frozen=True)
+class Outdated:
+    """Ids of the results solved with instrument versions that were replaced since."""
+
+    postures: frozenset[str] = frozenset()
+    calibrations: frozenset[str] = frozenset()  # array ids whose probe calibration is
+    points: frozenset[str] = frozenset()
+    dockings: frozenset[str] = frozenset()
+
+    def __bool__(self) -> bool:
+        return bool(self.postures or self.calibrations or self.points or self.dockings)
+
+    def describe(self) -> str:
+        parts = [
+            (len(self.postures), "posture"),
+            (len(self.calibrations), "probe calibration"),
+            (len(self.points), "point"),
+            (len(self.dockings), "docking"),
+        ]
+        return ", ".join(f"{n} {what}{'s' if n != 1 else ''}" for n, what in parts if n)
+
+
 COLLECTIONS = ("transmitters", "arrays", "points", "control_points", "dockings", "networks")
 
 
@@ -435,6 +467,58 @@ class ProjectState:
             if p.id == posture_id:
                 return owner, p
         raise InputError(f"The project has no posture {posture_id}.")
+
+    # ------------------------------------------------------------ instrument versions
+    def superseded(self) -> frozenset[str]:
+        """Ids of transmitter and array records a newer version replaces."""
+        return frozenset(
+            r.supersedes
+            for r in (*self.transmitters.values(), *self.arrays.values())
+            if r.supersedes
+        )
+
+    def current(self, collection: str) -> tuple:
+        """The current versions of ``"transmitters"`` or ``"arrays"`` (not superseded)."""
+        old = self.superseded()
+        return tuple(r for r in getattr(self, collection).values() if r.id not in old)
+
+    def current_version_of(self, collection: str, record_id: str):
+        """The newest version of the instrument ``record_id`` is a version of."""
+        records = getattr(self, collection)
+        newer = {r.supersedes: r for r in records.values() if r.supersedes}
+        record = records[record_id]
+        while record.id in newer:
+            record = newer[record.id]
+        return record
+
+    def outdated(self) -> Outdated:
+        """What was solved with an instrument version that a newer one has replaced."""
+        old = self.superseded()
+
+        def stale(p: Posture) -> bool:
+            return p.transmitter_id in old or p.array_id in old
+
+        postures = frozenset(p.id for _, p in self.postures() if stale(p))
+        calibrations = frozenset(
+            a.id
+            for a in self.arrays.values()
+            if a.probe_calibration is not None
+            and (
+                a.id in old
+                or a.calibration_transmitter_id in old
+                or any(p.id in postures for p in a.calibration_postures)
+            )
+        )
+        points = frozenset(
+            pt.id
+            for pt in self.points.values()
+            if any(p.id in postures for p in pt.postures)
+            or any(p.array_id in calibrations for p in pt.included)
+        )
+        dockings = frozenset(
+            d.id for d in self.dockings.values() if set(d.point_ids.values()) & points
+        )
+        return Outdated(postures, calibrations, points, dockings)
 
     def raw_event_blocks(self) -> dict[str, RawEvents]:
         return {p.events.block_id: p.events for _, p in self.postures()}
