@@ -240,11 +240,10 @@ def _measured_project(rng, revolutions=20):
     estimate = project.state.points[point.id].estimate
     others = np.array([[5000.0, 0, 0], [0, 5000.0, 0], [0, 0, 3000.0]]) + estimate.point
     coordinates = np.vstack([estimate.point, others])
+    shift = np.array([1000.0, 2000.0, 3000.0])
     cov = np.broadcast_to(np.eye(3) * 0.25, (4, 3, 3))
     cps = project.add_control_points(
-        ControlPointSet(
-            ("N1", "A", "B", "C"), [*coordinates, 1000.0, 2000.0, 3000.0], covariance=cov
-        )
+        ControlPointSet(("N1", "A", "B", "C"), coordinates + shift, covariance=cov)
     )
     source = ControlPointSet(("N1", "A", "B", "C"), coordinates, frame="tx", covariance=cov)
     project.add_docking(cps.id, source, point_ids={"N1": point.id}, label="accepted")
