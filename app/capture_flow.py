@@ -63,6 +63,9 @@ class PostureCaptureRunner(QObject):
     progressed = Signal(float, float, object)  # elapsed s, duration s, gates (tuple)
     finished = Signal(object)  # CapturedPosture
     failed = Signal(object)  # FieldCalError
+    # A capture started (True) or ended in any way (False): the status bar shows it on every
+    # page and offers Cancel.
+    active_changed = Signal(bool)
 
     def __init__(self, device: DeviceController, runner: TaskRunner, parent=None):
         super().__init__(parent)
@@ -75,6 +78,10 @@ class PostureCaptureRunner(QObject):
         self._started = 0.0
         self._last_growth = 0.0
         self._last_count = 0
+        # The capture a lost link interrupted, kept (raw events in memory) until the crew
+        # keeps it as a posture, captures again, or it is replaced by the next one.
+        self.interrupted: tuple[PostureCapture, tuple, str] | None = None
+        device.link_lost.connect(self.link_lost)
 
     @property
     def active(self) -> bool:
@@ -110,14 +117,55 @@ class PostureCaptureRunner(QObject):
         self._context = (tx, array, dict(resect_options or {}), no_data_timeout_s)
         self._started = self._last_growth = time.monotonic()
         self._last_count = 0
+        self.interrupted = None
         self.device.start_capture(self.capture)
         self.timer.start(200)
+        self.active_changed.emit(True)
 
     def cancel(self) -> None:
         if self.capture is not None:
             self.device.stop_capture()
             self.capture = None
             self.timer.stop()
+            self.active_changed.emit(False)
+
+    def link_lost(self, reason: str) -> None:
+        """The link stopped delivering: stop the running capture at once and say why. What
+        was captured is kept aside (:attr:`interrupted`), not made into a posture."""
+        capture = self.capture
+        if capture is None:
+            return
+        self.cancel()
+        count = capture.count
+        if count:
+            self.interrupted = (capture, self._context, reason)
+        kept = (
+            f"The {count} events captured so far are kept aside, not as a posture: keep "
+            "them as a posture only if you are sure the array did not move."
+            if count
+            else "Nothing had been captured yet."
+        )
+        self.failed.emit(
+            FieldCalError(
+                f"The capture stopped: {reason}. {kept}",
+                "Reconnect on the Receivers page, then capture this posture again.",
+            )
+        )
+
+    def keep_interrupted(self) -> bool:
+        """Solve the interrupted capture's events as a posture after all (the crew chose
+        to); ``finished`` (or ``failed``) follows. False when there is none."""
+        if self.interrupted is None:
+            return False
+        capture, (tx, array, options, _), _reason = self.interrupted
+        self.interrupted = None
+        self.runner.submit(
+            lambda ctx, c=capture: self._solve(c, tx, array, options),
+            description="solve interrupted posture",
+            on_done=self.finished.emit,
+            on_error=self.failed.emit,
+        )
+        return True
 
     def _poll(self) -> None:
         capture = self.capture
@@ -129,12 +177,15 @@ class PostureCaptureRunner(QObject):
             self._last_count = count
             self._last_growth = now
         timeout = self._context[3]
+        if not self.device.connected:
+            self.link_lost("the receiver is no longer connected")
+            return
         if now - self._last_growth > timeout:
             self.cancel()
             self.failed.emit(
                 TooFewObservationsError(
-                    f"No events from this transmitter for {timeout:.0f} s; the capture stopped "
-                    "and nothing was kept.",
+                    f"The receiver is connected, but no events came from this transmitter for "
+                    f"{timeout:.0f} s; the capture stopped and nothing was kept.",
                     "Check that the transmitter is running and the array faces it, then "
                     "capture again.",
                 )
@@ -146,6 +197,7 @@ class PostureCaptureRunner(QObject):
             self.timer.stop()
             self.device.stop_capture()
             self.capture = None
+            self.active_changed.emit(False)
             tx, array, options, _ = self._context
             self.runner.submit(
                 lambda ctx, c=capture: self._solve(c, tx, array, options),

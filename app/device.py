@@ -44,6 +44,13 @@ STATE_WORDS = {
 }
 
 
+USER_DISCONNECTED = "Disconnect was pressed"
+LOST_WORDS = {
+    LinkState.DISCONNECTED: "the receiver's port is gone (unplugged, or the cable moved)",
+    LinkState.SILENT: "the receiver went silent (no data from the port)",
+}
+
+
 @dataclass(frozen=True)
 class LiveSample:
     """Scan angles of events received since the last update, for the live traces."""
@@ -99,6 +106,9 @@ class DeviceController(QObject):
     live = Signal(object)  # LiveSample
     gap = Signal(float, float, str)  # host times and the reason
     error = Signal(object)  # a FieldCalError for the user
+    # The link stopped delivering: why, in the crew's words ("Disconnect was pressed", "the
+    # port is gone …", "the receiver went silent …"). A running capture stops on it.
+    link_lost = Signal(str)
 
     def __init__(self, parent=None, ui_hz: float = 10.0):
         super().__init__(parent)
@@ -160,10 +170,14 @@ class DeviceController(QObject):
 
     def disconnect(self) -> None:
         """Close the port and stop the built-in simulator, if it runs."""
+        was_open = self.link is not None
         self._close_link()
         if self.simulator is not None:
             self.simulator.stop()
             self.simulator = None
+        if was_open:
+            self.link_lost.emit(USER_DISCONNECTED)
+            self.state_changed.emit("idle", "Not connected", "Disconnect was pressed.")
 
     def _close_link(self) -> None:
         self._stop.set()
@@ -229,6 +243,9 @@ class DeviceController(QObject):
                 self.last_state = item.state
                 status, headline = STATE_WORDS.get(item.state, ("idle", str(item.state)))
                 self.state_changed.emit(status, headline, item.detail)
+                reason = LOST_WORDS.get(item.state)
+                if reason is not None:
+                    self.link_lost.emit(f"{reason} ({item.detail})" if item.detail else reason)
             elif isinstance(item, MessageReceived):
                 pass  # status heartbeats show up in the statistics
 

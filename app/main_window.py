@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from PySide6.QtCore import Qt, QTimer
-from PySide6.QtGui import QAction, QKeySequence
+from PySide6.QtGui import QAction, QKeySequence, QShortcut
 from PySide6.QtWidgets import (
     QComboBox,
     QDockWidget,
@@ -22,8 +22,9 @@ from PySide6.QtWidgets import (
 )
 
 from app.capture_flow import PostureCaptureRunner
-from app.device import DeviceController
+from app.device import STATE_WORDS, DeviceController
 from app.errors import show_error
+from app.pages.base import CapturePage
 from app.pages.connection import ConnectionPage
 from app.pages.docking import DockingPage
 from app.pages.instruments import InstrumentsPage
@@ -34,10 +35,23 @@ from app.pages.report import ReportPage
 from app.session import PROJECT_SUFFIX, Session, metadata_as_dict
 from app.theme import apply_theme
 from app.widgets.status import StepNavigator, StepState, set_status
+from core.hardware import LinkState
 from core.instruments.files import TransmitterFile
+from core.project.schema import program_version
 from core.scenes.seed000 import posture_on_point, seed000_nest_postures, seed000_site_points
 
 STEPS = ("Project", "Instruments", "Receivers", "Probe calibration", "Points", "Docking", "Report")
+# The user guide's section for each page (F1): its "## " heading starts with these words.
+GUIDE_SECTIONS = (
+    "1. Project",
+    "2. Instruments",
+    "3. Receivers",
+    "4. Probe calibration",
+    "5. Points",
+    "6. Docking",
+    "7. Report",
+)
+LINK_SYNC_MS = 500
 MESSAGE_FADE_MS = 15_000
 FILE_FILTER = f"FieldCal project (*{PROJECT_SUFFIX});;All files (*)"
 
@@ -62,10 +76,21 @@ class SimulatorPanel(QWidget):
         for k in range(4):
             self.posture.addItem(f"posture {k + 1} (000 Table 3)", k)
         self.move_button = QPushButton("Move the array")
+        # Space captures from anywhere on a capture page: this button must not take it.
+        self.move_button.setFocusPolicy(Qt.FocusPolicy.NoFocus)
+        self.where = QLabel()
         row.addWidget(self.target, 2)
         row.addWidget(self.posture, 2)
         row.addWidget(self.move_button, 1)
+        row.addWidget(self.where, 2)
         self.move_button.clicked.connect(self.move)
+        self.reset()
+
+    def reset(self) -> None:
+        """The simulator (re)started with the array in the nest, posture 1."""
+        self.target.setCurrentIndex(0)
+        self.posture.setCurrentIndex(0)
+        self.where.setText(f"Now: {self.target.itemText(0)}, {self.posture.itemText(0)}")
 
     def move(self) -> None:
         point = self.target.currentData()
@@ -76,6 +101,7 @@ class SimulatorPanel(QWidget):
         else:
             pose = posture_on_point(point, k)
         self.device.set_simulated_posture(pose)
+        self.where.setText(f"Now: {self.target.currentText()}, {self.posture.currentText()}")
 
     def choose(self, target_index: int, posture: int) -> None:
         self.target.setCurrentIndex(target_index)
@@ -156,6 +182,7 @@ class MainWindow(QMainWindow):
         p.recover_requested.connect(self._recover)
         p.discard_recovery_requested.connect(self._discard_recovery)
         self.instruments_page.transmitter_changed.connect(self._transmitter_entered)
+        self.instruments_page.resolve_requested.connect(session.resolve_outdated)
         self.instruments_page.array_changed.connect(
             lambda array: session.set_array(array, self.instruments_page.array_editor.receiver_ids)
         )
@@ -171,6 +198,22 @@ class MainWindow(QMainWindow):
         self.device.summary.connect(lambda _: self._update_navigator())
         self.device.live.connect(self.connection_page.show_live)
         self.device.error.connect(lambda error: show_error(self, error))
+        self.device.link_lost.connect(self._link_lost)
+        # The link's state is the device's: every view follows it within LINK_SYNC_MS,
+        # whatever path (a signal, a closed port, a dead simulator) changed it.
+        self._link_key = None
+        self._link_timer = QTimer(self)
+        self._link_timer.timeout.connect(self._sync_link)
+        self._link_timer.start(LINK_SYNC_MS)
+        self.capture.active_changed.connect(self._capture_active)
+        self.capture.progressed.connect(self._capture_progress)
+        # Space and F5 capture from anywhere on a capture page (a focused field that takes
+        # text keeps its Space).
+        for key in (Qt.Key.Key_Space, Qt.Key.Key_F5):
+            shortcut = QShortcut(QKeySequence(key), self)
+            shortcut.setContext(Qt.ShortcutContext.WindowShortcut)
+            shortcut.activated.connect(self.capture_key)
+        self.guide_window = None
 
         self.review_windows = []
         self.tool_windows = []
@@ -179,6 +222,7 @@ class MainWindow(QMainWindow):
         QTimer.singleShot(0, self.refresh_ports)
         self.go_to(0)
         self._session_changed("project")
+        self._sync_link()
 
     # ------------------------------------------------------------------ chrome
     def _build_status_bar(self) -> None:
@@ -192,7 +236,18 @@ class MainWindow(QMainWindow):
         self.busy_bar.setMaximumWidth(160)
         self.busy_bar.hide()
         self.message_label = QLabel()
+        self.message_label.setWordWrap(True)
+        # A capture in progress, seen from every page, and its Cancel.
+        self.capture_status = QLabel()
+        self.capture_cancel = QPushButton("Cancel capture")
+        self.capture_cancel.setObjectName("Danger")
+        self.capture_cancel.setFocusPolicy(Qt.FocusPolicy.NoFocus)
+        self.capture_status.hide()
+        self.capture_cancel.hide()
+        self.capture_cancel.clicked.connect(self.cancel_capture)
         bar.addWidget(self.message_label, 1)
+        bar.addPermanentWidget(self.capture_status)
+        bar.addPermanentWidget(self.capture_cancel)
         bar.addPermanentWidget(self.busy_label)
         bar.addPermanentWidget(self.busy_bar)
         bar.addPermanentWidget(self.save_status)
@@ -222,6 +277,9 @@ class MainWindow(QMainWindow):
         self.undo_action = action(
             edit_menu, "&Undo", self.session.undo, QKeySequence.StandardKey.Undo
         )
+        self.redo_action = action(
+            edit_menu, "&Redo", self.session.redo, QKeySequence.StandardKey.Redo
+        )
         view_menu = self.menuBar().addMenu("&View")
         for k, title in enumerate(STEPS):
             action(
@@ -234,6 +292,8 @@ class MainWindow(QMainWindow):
         action(tools, "&Network calibration…", self.open_network_tool)
         action(tools, "&Uncertainty planner…", self.open_planner)
         help_menu = self.menuBar().addMenu("&Help")
+        action(help_menu, "&User guide", lambda: self.open_guide(""))
+        action(help_menu, "Guide for &this page", self.help_for_page, "F1")
         action(help_menu, "About FieldCal", self._about)
 
     def _theme(self, name: str) -> None:
@@ -241,14 +301,32 @@ class MainWindow(QMainWindow):
 
         apply_theme(QApplication.instance(), name)
 
-    def _about(self) -> None:
-        QMessageBox.about(
-            self,
-            "FieldCal",
-            "FieldCal — field calibration of rotary-laser positioning systems.\n"
-            "Single-station resection with a receiver array (Xiong & Bai 2020), networks "
-            "(Hao et al. 2021), angle uncertainty (Muelaner et al. 2009).",
+    def about_text(self) -> str:
+        return (
+            f"FieldCal {program_version()} — field calibration of rotary-laser positioning "
+            "systems.\nSingle-station resection with a receiver array (Xiong & Bai 2020), "
+            "networks (Hao et al. 2021), angle uncertainty (Muelaner et al. 2009).\n"
+            "The user guide is under Help → User guide (F1 opens the current page's part)."
         )
+
+    def _about(self) -> None:
+        QMessageBox.about(self, f"FieldCal {program_version()}", self.about_text())
+
+    def open_guide(self, section: str = ""):
+        """The user guide, offline, in its own window (at ``section`` if given)."""
+        from app.widgets.guide import GuideWindow
+
+        if self.guide_window is None:
+            self.guide_window = GuideWindow()
+            self.guide_window.resize(900, 700)
+        self.guide_window.show()
+        self.guide_window.raise_()
+        if section:
+            self.guide_window.show_section(section)
+        return self.guide_window
+
+    def help_for_page(self):
+        return self.open_guide(GUIDE_SECTIONS[self.stack.currentIndex()])
 
     def _message(self, status: str, text: str) -> None:
         set_status(self.message_label, status, text)
@@ -278,9 +356,33 @@ class MainWindow(QMainWindow):
             states = [states[0]] + [StepState("blocked", "start or open a project")] * (
                 len(STEPS) - 1
             )
+        else:
+            states = self._outdated_states(states)
         for k, state in enumerate(states):
             self.navigator.states[k] = state
         self.navigator.refresh()
+
+    def _outdated_states(self, states: list[StepState]) -> list[StepState]:
+        """Steps whose results were solved with a replaced instrument version show ⚠ in the
+        navigator and say so on their page."""
+        outdated = self.session.outdated
+        texts = [""] * len(STEPS)
+        if outdated:
+            fix = "Re-solve them with the new instruments on the Instruments page."
+            texts[1] = f"Results solved with an old instrument version: {outdated.describe()}."
+            states[1] = StepState("outdated", f"⚠ new version: {outdated.describe()} outdated")
+            for step, count, what in (
+                (3, len(outdated.calibrations), "The probe calibration"),
+                (4, len(outdated.points), f"{len(outdated.points)} point(s)"),
+                (5, len(outdated.dockings), f"{len(outdated.dockings)} docking(s)"),
+                (6, len(outdated.dockings), "The report's docking"),
+            ):
+                if count:
+                    texts[step] = f"Outdated: {what} used an old instrument version. {fix}"
+                    states[step] = StepState("outdated", "⚠ outdated — re-solve (Instruments)")
+        for page, text in zip(self.pages, texts, strict=True):
+            page.show_outdated(text)
+        return states
 
     def station(self):
         """The transmitter channel to capture from, or None and why not."""
@@ -303,15 +405,22 @@ class MainWindow(QMainWindow):
             title += f" — {name or 'untitled'}{' *' if dirty else ''}"
             if path:
                 title += f" ({path})"
+            elif session.recovered_path:
+                title += f" (recovered from {session.recovered_path}, not saved yet)"
             if session.read_only:
                 title += " — read-only"
         self.setWindowTitle(title)
         self.save_status.setText(("● unsaved changes" if dirty else "saved") if state else "")
         self.undo_action.setEnabled(session.can_undo)
+        self.redo_action.setEnabled(session.can_redo)
+        if topic in ("project", "file"):
+            self.project_page.set_recent(session.recent())
         if topic in ("project", "metadata", "file") and state is not None:
             self.project_page.show_project(
                 metadata_as_dict(state.metadata), session.units, str(path or "")
             )
+        if topic in ("project", "metadata"):
+            self._apply_units()
         if topic in ("project", "instruments", "calibration"):
             self._show_instruments()
         if state is not None:
@@ -340,14 +449,44 @@ class MainWindow(QMainWindow):
             array.probe_calibration is not None or bool(array.calibration_postures)
         )
         page.array_editor.setEnabled(not locked)
-        page.array_editor.setToolTip(
-            "Locked while a probe calibration uses this geometry (start it over to edit)."
+        why_locked = (
+            "The array is locked: a probe calibration uses this geometry. To edit it, start "
+            "the probe calibration over (Probe calibration page)."
             if locked
             else ""
         )
+        page.array_editor.setToolTip(why_locked)
+        page.show_lock(why_locked)
+        page.show_versions(self._versions_text(), self.session.outdated.describe())
         page._retitle()
         if array is not None:
             self.connection_page.set_array(array.array.names, array.receiver_ids)
+
+    def _versions_text(self) -> str:
+        state = self.session.state
+        tx, array = self.session.transmitter, self.session.array
+        if state is None or (tx is None and array is None):
+            return ""
+        parts = []
+        if tx is not None:
+            parts.append(f"Transmitter version {tx.version}")
+        if array is not None:
+            parts.append(f"array version {array.version}")
+        used = any(True for _ in state.postures())
+        text = ", ".join(parts) + "."
+        if used:
+            text += (
+                " Postures were measured with them: a change makes a new version, and what "
+                "the old one gave is marked outdated until you re-solve it."
+            )
+        return text
+
+    def _apply_units(self) -> None:
+        """The project's angle unit on every page that shows angles."""
+        angle = self.session.units.angle
+        editor = self.instruments_page.transmitter_editor
+        if hasattr(editor, "set_angle_unit"):
+            editor.set_angle_unit(angle)
 
     def _transmitter_entered(self, info: TransmitterFile) -> None:
         editor = self.instruments_page.transmitter_editor
@@ -413,6 +552,9 @@ class MainWindow(QMainWindow):
     def save(self) -> bool:
         if self.session.project is None:
             return False
+        if self.session.document is None and self.session.recovered_path is not None:
+            self.session.save(self.session.recovered_path)
+            return True
         if self.session.document is None:
             return self.save_as()
         self.session.save()
@@ -479,7 +621,8 @@ class MainWindow(QMainWindow):
 
     def start_simulator(self, transmitters: int = 1, receivers: int = 6) -> None:
         def started(_):
-            self.simulator_dock.setVisible(self.device.simulator is not None)
+            self.simulator_panel.reset()
+            self._sync_link()
 
         self.session.runner.submit(
             lambda ctx: self.device.start_simulator(transmitters, receivers),
@@ -489,16 +632,74 @@ class MainWindow(QMainWindow):
         )
 
     def disconnect(self) -> None:
-        self.device.disconnect()
-        self.simulator_dock.hide()
-        set_status(self.connection_status, "idle", "Receiver: not connected")
+        self.device.disconnect()  # says link_lost and state_changed, which the views follow
+        self._sync_link()
 
     def _device_state(self, status: str, headline: str, detail: str) -> None:
         self.connection_page.show_state(status, headline, detail)
         set_status(self.connection_status, status, f"Receiver: {headline.lower()}")
         if status == "bad":
             self._message("bad", f"Receiver: {headline}. {detail}")
+        self._link_key = None  # re-read the device's state now
+        self._sync_link()
+
+    def _sync_link(self) -> None:
+        """Make every view say the device's link state (called on every link event and
+        every LINK_SYNC_MS)."""
+        device = self.device
+        link_open = device.link is not None
+        state = device.last_state if link_open else LinkState.CLOSED
+        key = (state, link_open, device.simulator is not None)
+        if key == self._link_key:
+            return
+        first = self._link_key is None
+        self._link_key = key
+        self.connection_page.set_link_state(state, link_open, device.simulator is not None)
+        if not first or not link_open:
+            status, headline = STATE_WORDS.get(state, ("idle", str(state)))
+            set_status(self.connection_status, status, f"Receiver: {headline.lower()}")
+            if not link_open:
+                self.connection_page.show_state("idle", "Not connected", "")
+        self.simulator_dock.setVisible(link_open and device.simulator is not None)
         self._update_navigator()
+
+    def _link_lost(self, reason: str) -> None:
+        self._message("warn", f"Receiver: {reason}.")
+        self._link_key = None
+        self._sync_link()
+
+    # ------------------------------------------------------------------ capture
+    def capture_key(self) -> bool:
+        """Space / F5: capture on the current page, if it is a capture page."""
+        page = self.pages[self.stack.currentIndex()]
+        if isinstance(page, CapturePage):
+            return page.panel.press_capture()
+        return False
+
+    def cancel_capture(self) -> None:
+        for page in self.pages:
+            if isinstance(page, CapturePage) and page._capturing:
+                page._cancel()
+        self.capture.cancel()
+
+    def _capture_active(self, active: bool) -> None:
+        if active:
+            page = next(
+                (p for p in self.pages if isinstance(p, CapturePage) and p._capturing), None
+            )
+            self._capture_page = page.title if page is not None else "capture"
+            set_status(self.capture_status, "warn", f"Capturing ({self._capture_page})…")
+        self.capture_status.setVisible(active)
+        self.capture_cancel.setVisible(active)
+
+    def _capture_progress(self, elapsed: float, duration: float, _gates) -> None:
+        if self.capture.active:
+            remaining = max(0.0, duration - elapsed)
+            set_status(
+                self.capture_status,
+                "warn",
+                f"Capturing ({self._capture_page}): hold still, {remaining:.1f} s to go",
+            )
 
     # ------------------------------------------------------------------ closing
     def closeEvent(self, event) -> None:  # noqa: N802 — Qt's name

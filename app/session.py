@@ -41,7 +41,7 @@ from core.project import (
     open_project,
     recover,
 )
-from core.project.records import Instrument
+from core.project.records import Instrument, Outdated
 from core.project.solve import solve_point
 from core.project.store import PROJECT_SUFFIX
 from core.station.postures import PostureSet
@@ -116,13 +116,21 @@ class Session(QObject):
 
     @property
     def transmitter(self) -> TransmitterRecord | None:
+        """The current version of the project's transmitter (older versions stay in the
+        project, named by the results solved with them)."""
         state = self.state
-        return next(iter(state.transmitters.values()), None) if state else None
+        return next(iter(state.current("transmitters")), None) if state else None
 
     @property
     def array(self) -> ArrayRecord | None:
         state = self.state
-        return next(iter(state.arrays.values()), None) if state else None
+        return next(iter(state.current("arrays")), None) if state else None
+
+    @property
+    def outdated(self) -> Outdated:
+        """What was solved with an instrument version that a newer one replaced."""
+        state = self.state
+        return state.outdated() if state else Outdated()
 
     @property
     def probe_calibration(self) -> ProbeCalibration | None:
@@ -478,7 +486,41 @@ class Session(QObject):
                 existing.id, transmitter=info.transmitter, source=source, **fields
             )
 
-        self._edit("set transmitter", "instruments", work)
+        self._edit("set transmitter", "instruments", work, on_done=self._announce_version)
+
+    def _announce_version(self, record) -> None:
+        """After an instrument change: say when it made a new version that outdates results."""
+        outdated = self.outdated
+        if record is not None and getattr(record, "supersedes", "") and outdated:
+            self.message.emit(
+                "warn",
+                f"New instrument version {record.version}: {outdated.describe()} were solved "
+                "with the old one and are outdated. Re-solve them on the Instruments page.",
+            )
+
+    def resolve_outdated(self, on_done=None) -> None:
+        """Re-solve everything solved with a replaced instrument version (one logged, undoable
+        change), on a worker: raw events → postures → probe calibration → points → dockings."""
+        try:
+            project = self._require_project()
+        except FieldCalError as error:
+            self.failed.emit(error)
+            return
+        before = project.snapshot()
+
+        def done(outdated):
+            self._remember(before, "re-solve with new instruments")
+            self.calibration_draft = None
+            self.changed.emit("project")
+            self.message.emit("good", f"Re-solved with the new instruments: {outdated.describe()}.")
+            if on_done:
+                on_done(outdated)
+
+        self._solve(
+            "re-solving with the new instruments",
+            lambda ctx: project.resolve_with_current_instruments(),
+            done,
+        )
 
     def transmitter_file(self) -> TransmitterFile | None:
         """The project's transmitter as the tools take it (None without one)."""
@@ -494,6 +536,7 @@ class Session(QObject):
                 "choose transmitter channel",
                 "instruments",
                 lambda p: p.update_transmitter(existing.id, channel=int(channel)),
+                on_done=self._announce_version,
             )
 
     def set_array(self, array: ReceiverArray, receiver_ids) -> None:
@@ -503,16 +546,9 @@ class Session(QObject):
         def work(p: Project):
             if existing is None:
                 return p.add_array(array, ids)
-            if existing.probe_calibration is not None or existing.calibration_postures:
-                raise InputError(
-                    "The array's geometry cannot change under a probe calibration.",
-                    "Start the probe calibration over first (Probe calibration page).",
-                )
-            return p.replace_record(
-                "arrays", replace(existing, array=array, receiver_ids=ids), "edit receiver array"
-            )
+            return p.update_array(existing.id, array=array, receiver_ids=ids)
 
-        self._edit("edit receiver array", "instruments", work)
+        self._edit("edit receiver array", "instruments", work, on_done=self._announce_version)
 
     # ================================================================== probe calibration
     def add_calibration_posture(self, captured: CapturedPosture) -> None:

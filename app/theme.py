@@ -9,6 +9,7 @@ colour blindness and black-and-white printouts.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import pyqtgraph as pg
 from PySide6.QtGui import QColor, QFont, QPalette
@@ -72,6 +73,13 @@ THEMES = {t.name: t for t in (SUNLIGHT, STANDARD)}
 STATUS_SYMBOL = {"good": "✔", "warn": "⚠", "bad": "✖", "idle": "○"}
 
 
+ICONS = Path(__file__).resolve().parents[1] / "resources" / "icons"
+
+
+def _icon(name: str) -> str:
+    return (ICONS / name).as_posix()
+
+
 def stylesheet(t: Theme) -> str:
     b = t.border_width
     return f"""
@@ -119,6 +127,38 @@ def stylesheet(t: Theme) -> str:
     QProgressBar::chunk {{ background: {t.accent}; }}
     QStatusBar {{ border-top: {b}px solid {t.border}; }}
     QToolTip {{ color: {t.text}; background: #ffffe0; border: 1px solid {t.border}; }}
+    QCheckBox, QRadioButton {{ spacing: 10px; min-height: 34px; }}
+    QCheckBox::indicator, QRadioButton::indicator {{ width: 24px; height: 24px;
+        border: {b + 1}px solid {t.border}; background: {t.surface}; }}
+    QCheckBox::indicator {{ border-radius: 3px; }}
+    QCheckBox::indicator:checked {{ background: {t.accent}; border-color: {t.border};
+        image: url({_icon("check.svg")}); }}
+    QRadioButton::indicator {{ border-radius: {12 + b // 2}px; }}
+    QRadioButton::indicator:checked {{ background: qradialgradient(cx: 0.5, cy: 0.5,
+        radius: 0.5, fx: 0.5, fy: 0.5, stop: 0 {t.accent}, stop: 0.5 {t.accent},
+        stop: 0.56 {t.surface}, stop: 1 {t.surface}); }}
+    QCheckBox::indicator:disabled, QRadioButton::indicator:disabled {{ border-color: #8c8c8c; }}
+    QAbstractSpinBox {{ padding-right: 76px; }}
+    QAbstractSpinBox::up-button, QAbstractSpinBox::down-button {{ width: 34px;
+        subcontrol-origin: border; border-left: {b}px solid {t.border}; background: #e6e6e6; }}
+    QAbstractSpinBox::up-button {{ subcontrol-position: right; }}
+    QAbstractSpinBox::down-button {{ subcontrol-position: right; right: 36px; }}
+    QAbstractSpinBox::up-button:pressed, QAbstractSpinBox::down-button:pressed {{
+        background: #b8c4e0; }}
+    QAbstractSpinBox::up-arrow {{ image: url({_icon("step-up.svg")}); width: 16px;
+        height: 16px; }}
+    QAbstractSpinBox::down-arrow {{ image: url({_icon("step-down.svg")}); width: 16px;
+        height: 16px; }}
+    QAbstractSpinBox::up-arrow:disabled, QAbstractSpinBox::down-arrow:disabled {{
+        image: none; }}
+    QComboBox::drop-down {{ width: 34px; border-left: {b}px solid {t.border};
+        background: #e6e6e6; }}
+    QComboBox::down-arrow {{ image: url({_icon("combo-down.svg")}); width: 14px;
+        height: 10px; }}
+    QHeaderView:vertical {{ qproperty-defaultSectionSize: 40; }}
+    QTableView QComboBox, QTableView QLineEdit, QTableView QAbstractSpinBox {{
+        min-height: 0px; border-width: 1px; padding: 0px 4px; }}
+    QListWidget#StepNavigator::item {{ padding: 4px; }}
     """
 
 

@@ -28,6 +28,13 @@ class Page(QWidget):
         self.hint_label.setWordWrap(True)
         outer.addWidget(self.title_label)
         outer.addWidget(self.hint_label)
+        # Results of this step solved with a replaced instrument version (set by the main
+        # window for every page, so that no page can show old numbers as current).
+        self.outdated_label = QLabel()
+        self.outdated_label.setObjectName("Instruction")
+        self.outdated_label.setWordWrap(True)
+        self.outdated_label.setVisible(False)
+        outer.addWidget(self.outdated_label)
         self.body_widget = QWidget()
         self.body = QVBoxLayout(self.body_widget)
         self.body.setContentsMargins(0, 8, 0, 0)
@@ -41,6 +48,14 @@ class Page(QWidget):
 
     def set_instruction(self, text: str) -> None:
         self.hint_label.setText(text)
+
+    def show_outdated(self, text: str) -> None:
+        """``text``: what on this page is outdated, or "" when nothing is."""
+        from app.widgets.status import set_status
+
+        if text:
+            set_status(self.outdated_label, "warn", text)
+        self.outdated_label.setVisible(bool(text))
 
     def step_state(self) -> StepState:
         return StepState("todo", "")
@@ -60,6 +75,7 @@ class CapturePage(Page):
     def _connect_capture(self) -> None:
         self.panel.capture_requested.connect(self._capture)
         self.panel.cancel_requested.connect(self._cancel)
+        self.panel.keep_requested.connect(self._keep_interrupted)
         self.capture.progressed.connect(self._progress)
         self.capture.finished.connect(self._captured)
         self.capture.failed.connect(self._failed)
@@ -91,3 +107,13 @@ class CapturePage(Page):
     def _failed(self, error) -> None:
         if self._end_capture():
             self.panel.show_outcome("bad", str(error))
+            self.panel.offer_keep(self.capture.interrupted is not None)
+
+    def _keep_interrupted(self) -> None:
+        """The crew chose to keep an interrupted capture's events as a posture."""
+        self.panel.offer_keep(False)
+        if self.capture.interrupted is None:
+            return
+        self._capturing = True
+        self.panel.set_capturing(True)
+        self.capture.keep_interrupted()

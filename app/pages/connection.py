@@ -178,6 +178,27 @@ class ConnectionPage(Page):
     def show_state(self, status: str, headline: str, detail: str) -> None:
         set_status(self.banner, status, f"{headline}. {detail}".strip())
 
+    def set_link_state(self, state: LinkState, link_open: bool, simulator: bool) -> None:
+        """What the device says now. Without a working link nothing on this page may still
+        read as live: the receivers' rows and the statistics are cleared."""
+        self.state = state
+        if state not in (LinkState.CONNECTED, LinkState.SILENT):
+            self.last_summary = None
+            for r in range(self.table.rowCount()):
+                seen = self.table.item(r, 2)
+                if seen is not None:
+                    seen.setText("✖ no")
+                    seen.setForeground(Qt.GlobalColor.red)
+                for c in (3, 4):
+                    if self.table.item(r, c) is not None:
+                        self.table.item(r, c).setText("—")
+            self.stats.setText("No data: the receiver is not connected.")
+            self._quality.clear()
+        self.disconnect_button.setEnabled(link_open)
+        self.simulator_button.setText(
+            "Simulator running — restart it" if simulator else "Start simulator"
+        )
+
     def show_summary(self, summary: LinkSummary) -> None:
         self.last_summary = summary
         self.state = summary.state

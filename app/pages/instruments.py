@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from PySide6.QtCore import Signal
-from PySide6.QtWidgets import QTabWidget
+from PySide6.QtWidgets import QHBoxLayout, QLabel, QPushButton, QTabWidget
 
 from app.pages.base import Page
 from app.widgets.instrument_editors import ArrayEditor, TransmitterEditor
@@ -20,9 +20,25 @@ class InstrumentsPage(Page):
 
     transmitter_changed = Signal(object)  # core.instruments.files.TransmitterFile
     array_changed = Signal(object)  # core.instruments.array.ReceiverArray
+    resolve_requested = Signal()  # re-solve what old instrument versions gave
 
     def __init__(self, angle_unit: str = "deg", parent=None):
         super().__init__(parent)
+        # Which version is current and what a change does, said on the page.
+        versions = QHBoxLayout()
+        self.versions_label = QLabel()
+        self.versions_label.setWordWrap(True)
+        versions.addWidget(self.versions_label, 1)
+        self.resolve_button = QPushButton("Re-solve with the new instruments")
+        self.resolve_button.setObjectName("Primary")
+        self.resolve_button.setVisible(False)
+        versions.addWidget(self.resolve_button)
+        self.body.addLayout(versions)
+        self.resolve_button.clicked.connect(self.resolve_requested.emit)
+        self.lock_label = QLabel()
+        self.lock_label.setWordWrap(True)
+        self.lock_label.setVisible(False)
+        self.body.addWidget(self.lock_label)
         self.tabs = QTabWidget()
         self.body.addWidget(self.tabs, 1)
         self.transmitter_editor = TransmitterEditor(angle_unit)
@@ -35,6 +51,25 @@ class InstrumentsPage(Page):
         self.array_changed.connect(lambda *_: self._retitle())
         self.array_editor.table.itemChanged.connect(lambda *_: self._retitle())
         self._retitle()
+
+    def show_versions(self, text: str, outdated: str) -> None:
+        """``text``: the instruments' versions and what a change does; ``outdated``: what
+        old versions gave ("" when nothing)."""
+        from app.widgets.status import set_status
+
+        if outdated:
+            set_status(self.versions_label, "warn", f"{text} Outdated: {outdated}.")
+        else:
+            set_status(self.versions_label, "idle", text)
+        self.versions_label.setVisible(bool(text or outdated))
+        self.resolve_button.setVisible(bool(outdated))
+
+    def show_lock(self, text: str) -> None:
+        from app.widgets.status import set_status
+
+        if text:
+            set_status(self.lock_label, "warn", text)
+        self.lock_label.setVisible(bool(text))
 
     def _retitle(self) -> None:
         tx_ok = self.transmitter_editor.transmitter is not None

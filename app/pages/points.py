@@ -27,6 +27,9 @@ from core.units import format_length, format_length_with_sigma
 MIN_POINTS_FOR_DOCKING = 3
 
 
+NAME_FIRST = "Name the point first (or choose one under Point)."
+
+
 class PointsPage(CapturePage):
     title = "Point measurement"
     instruction = (
@@ -85,7 +88,7 @@ class PointsPage(CapturePage):
         estimate_layout.addWidget(self.estimate)
         estimate_layout.addWidget(self.consistency)
         right.addWidget(estimate_box)
-        table_box = QGroupBox("Self-verification (000 Table 4): deviations in mm")
+        table_box = QGroupBox("Self-verification (000 Table 4)")
         table_layout = QVBoxLayout(table_box)
         self.table = QTableWidget(0, 9)
         self.table.setHorizontalHeaderLabels(
@@ -172,7 +175,7 @@ class PointsPage(CapturePage):
         tx, array = self.session.transmitter, self.session.array
         point = self._point()
         if point is None:
-            self.panel.show_outcome("warn", "Name the point first (or choose one under Point).")
+            self.panel.show_outcome("warn", NAME_FIRST)
             return
         if channel is None or tx is None or array is None:
             self.panel.show_outcome("bad", why or "Enter the instruments first.")
@@ -219,6 +222,23 @@ class PointsPage(CapturePage):
     def _show_point(self) -> None:
         point = self._point()
         units = self.session.units
+        if point is not None and self.panel.outcome.text().endswith(NAME_FIRST):
+            # The point exists now: the warning no longer holds.
+            self.panel.show_outcome("idle", f"{point.name} chosen: put the tip on it, capture.")
+        unit = "m" if units.length == "m" else "mm"
+        self.table.setHorizontalHeaderLabels(
+            [
+                "Posture",
+                f"X ({unit})",
+                f"Y ({unit})",
+                f"Z ({unit})",
+                "ΔX (mm)",
+                "ΔY (mm)",
+                "ΔZ (mm)",
+                "ΔL (mm)",
+                "Test",
+            ]
+        )
         self.panel.capture_button.setText(
             f"Capture posture of {point.name}  [Space]" if point else "Capture posture  [Space]"
         )

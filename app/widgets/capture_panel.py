@@ -6,8 +6,7 @@ quality gates, and a line saying what happened last.
 
 from __future__ import annotations
 
-from PySide6.QtCore import Qt, Signal
-from PySide6.QtGui import QKeySequence, QShortcut
+from PySide6.QtCore import Signal
 from PySide6.QtWidgets import (
     QDoubleSpinBox,
     QGroupBox,
@@ -31,8 +30,12 @@ def gates_for_people(gates) -> list[Gate]:
 
 
 class CapturePanel(QWidget):
+    """Space and F5 are the main window's (they work from anywhere on the page and call
+    :meth:`press_capture`), so that no focused button or field swallows them."""
+
     capture_requested = Signal(float)  # duration in seconds
     cancel_requested = Signal()
+    keep_requested = Signal()  # keep an interrupted capture's events as a posture
 
     def __init__(self, parent=None):
         super().__init__(parent)
@@ -74,25 +77,38 @@ class CapturePanel(QWidget):
         self.outcome = QLabel()
         self.outcome.setWordWrap(True)
         layout.addWidget(self.outcome)
+        # Why capturing is not possible now, on the page (gloves cannot hover a tooltip).
+        self.why_not = QLabel()
+        self.why_not.setWordWrap(True)
+        self.why_not.setVisible(False)
+        layout.addWidget(self.why_not)
+        self.keep_button = QPushButton("Keep the interrupted capture as a posture")
+        self.keep_button.setVisible(False)
+        layout.addWidget(self.keep_button)
         self.capture_button.clicked.connect(
             lambda: self.capture_requested.emit(self.duration.value())
         )
         self.cancel_button.clicked.connect(self.cancel_requested.emit)
-        for key in (Qt.Key.Key_Space, Qt.Key.Key_F5):
-            shortcut = QShortcut(QKeySequence(key), self)
-            shortcut.setContext(Qt.ShortcutContext.WidgetWithChildrenShortcut)
-            shortcut.activated.connect(self._shortcut)
+        self.keep_button.clicked.connect(self.keep_requested.emit)
 
-    def _shortcut(self) -> None:
+    def press_capture(self) -> bool:
+        """Space or F5: capture, as the button would (False when it cannot now)."""
         if self.capture_button.isEnabled() and self.capture_button.isVisible():
             self.capture_button.click()
+            return True
+        return False
 
     def set_instruction(self, text: str) -> None:
         self.instruction.setText(text)
 
+    def offer_keep(self, offer: bool) -> None:
+        self.keep_button.setVisible(offer)
+
     def set_capturing(self, capturing: bool) -> None:
         self.capture_button.setEnabled(not capturing)
         self.cancel_button.setEnabled(capturing)
+        if capturing:
+            self.keep_button.setVisible(False)
         if capturing:
             self.progress.setValue(0)
             # The last posture's outcome would read as this one's.
@@ -104,8 +120,10 @@ class CapturePanel(QWidget):
     def set_ready(self, ready: bool, why: str = "") -> None:
         self.capture_button.setEnabled(ready)
         self.capture_button.setToolTip(why)
+        # Said on the page, and cleared the moment it no longer holds.
         if not ready and why:
-            set_status(self.outcome, "warn", why)
+            set_status(self.why_not, "warn", why)
+        self.why_not.setVisible(not ready and bool(why))
 
     def show_progress(self, elapsed: float, duration: float, gates) -> None:
         fraction = 0.0 if duration <= 0 else min(1.0, elapsed / duration)

@@ -35,6 +35,7 @@ class QuantityEdit(QLineEdit):
         self.decimals = decimals
         self.message_label = message_label
         self._value: float | None = None
+        self._shown = ""  # the text set_value showed: while it stands, _value is exact
         self.error: str = ""
         self.setMinimumWidth(120)
         self.editingFinished.connect(self._commit)
@@ -54,13 +55,13 @@ class QuantityEdit(QLineEdit):
         self._set_error("")
         if value is None or not math.isfinite(value):
             self.setText("")
-            return
-        if self.kind == "length":
+        elif self.kind == "length":
             self.setText(format_length(value, self.unit, self.decimals))
         elif self.kind == "angle":
             self.setText(format_angle(value, self.unit, self.decimals))
         else:
             self.setText(f"{value:.{self.decimals if self.decimals is not None else 6}f}")
+        self._shown = self.text()
 
     def parse(self) -> float:
         text = self.text()
@@ -79,6 +80,10 @@ class QuantityEdit(QLineEdit):
         return number
 
     def _commit(self) -> None:
+        if self._value is not None and self.text() == self._shown:
+            # Not edited (focus passed through, Enter on the shown text): the shown text is
+            # rounded, the value behind it is not — parsing it would change a stored value.
+            return
         try:
             value = self.parse()
         except FieldCalError as error:

@@ -43,6 +43,8 @@ from core.instruments.files import (
 from core.instruments.transmitter import Transmitter
 from core.units import format_angle, format_length
 
+EXACT_ROLE = Qt.ItemDataRole.UserRole + 1
+
 
 def _message_label() -> QLabel:
     label = QLabel()
@@ -450,7 +452,17 @@ class ArrayEditor(QWidget):
             if array is not None:
                 ids = list(receiver_ids) if receiver_ids is not None else list(range(len(array)))
                 for name, channel, p in zip(array.names, ids, array.positions, strict=True):
-                    self._append([name, str(channel), *(f"{v:.3f}" for v in p)])
+                    self._append(
+                        [
+                            name,
+                            str(channel),
+                            *(format_length(v, "mm", 3, with_unit=False) for v in p),
+                        ]
+                    )
+                    # The exact coordinates behind the rounded text: a cell nobody edited
+                    # gives back the stored value, not its rounding.
+                    for c, v in enumerate(p, start=2):
+                        self.table.item(self.table.rowCount() - 1, c).setData(EXACT_ROLE, float(v))
                 self.sigma.set_value(array.position_sigma)
         finally:
             self._updating = False
@@ -511,7 +523,7 @@ class ArrayEditor(QWidget):
         for r, (name, channel, *coords) in enumerate(self.rows(), start=1):
             label = f"row {r} ({name or 'unnamed'})"
             try:
-                values = [float(c.replace(",", ".").replace("−", "-")) for c in coords]
+                values = [self._coordinate(r - 1, c, text) for c, text in enumerate(coords, 2)]
                 if not all(math.isfinite(v) for v in values):
                     raise ValueError
             except ValueError:
@@ -546,6 +558,13 @@ class ArrayEditor(QWidget):
         self.drawing.set_array(array.positions, array.names)
         if emit:
             self.array_changed.emit(array)
+
+    def _coordinate(self, row: int, column: int, text: str) -> float:
+        item = self.table.item(row, column)
+        exact = item.data(EXACT_ROLE) if item is not None else None
+        if exact is not None and text == format_length(exact, "mm", 3, with_unit=False):
+            return float(exact)
+        return float(text.replace(",", ".").replace("−", "-"))
 
     def _fail(self, text: str) -> None:
         self.array = None

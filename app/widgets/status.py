@@ -17,7 +17,7 @@ from PySide6.QtWidgets import (
 from app.theme import STATUS_SYMBOL, current_theme
 
 GATE_WORDS = {"good": "PASS", "warn": "CHECK", "bad": "FAIL", "idle": "—"}
-STEP_SYMBOLS = {"done": "✔", "todo": "○", "blocked": "✖"}
+STEP_SYMBOLS = {"done": "✔", "todo": "○", "blocked": "✖", "outdated": "⚠"}
 
 
 def set_status(label: QLabel, status: str, text: str) -> None:
@@ -80,7 +80,7 @@ class QualityGatesPanel(QWidget):
 
 @dataclass(frozen=True)
 class StepState:
-    state: str  # "done", "todo", "blocked"
+    state: str  # "done", "todo", "blocked", "outdated" (solved with a replaced instrument)
     detail: str  # one line: what is done, what is next, or what blocks it
 
 
@@ -96,13 +96,15 @@ class StepNavigator(QListWidget):
         self.setSpacing(2)
         self.setMinimumWidth(230)
         self.setMaximumWidth(300)
-        # Long reasons are elided (the tooltip has them whole), never scrolled sideways.
+        # Long reasons wrap onto more lines (gloves cannot hover for a tooltip), never
+        # scroll sideways.
         self.setHorizontalScrollBarPolicy(Qt.ScrollBarPolicy.ScrollBarAlwaysOff)
-        self.setTextElideMode(Qt.TextElideMode.ElideRight)
+        self.setWordWrap(True)
+        self.setTextElideMode(Qt.TextElideMode.ElideNone)
         self.setFocusPolicy(Qt.FocusPolicy.StrongFocus)
         for k, title in enumerate(titles):
             item = QListWidgetItem(f"{k + 1}. {title}")
-            item.setSizeHint(QSize(240, 62))
+            item.setSizeHint(QSize(240, 84))
             self.addItem(item)
         self.states = [StepState("todo", "") for _ in titles]
         self.currentRowChanged.connect(self.step_selected.emit)
@@ -119,11 +121,13 @@ class StepNavigator(QListWidget):
             symbol = STEP_SYMBOLS.get(st.state, "○")
             current = k == self.currentRow()
             marker = "▶ " if current else ""
-            item.setText(f"{marker}{symbol} {k + 1}. {self.titles[k]}\n     {st.detail}")
+            item.setText(f"{marker}{symbol} {k + 1}. {self.titles[k]}\n{st.detail}")
             font = QFont(self.font())
             font.setBold(current)
             item.setFont(font)
-            color = {"done": theme.good, "blocked": theme.bad}.get(st.state, theme.text)
+            color = {"done": theme.good, "blocked": theme.bad, "outdated": theme.warn}.get(
+                st.state, theme.text
+            )
             item.setForeground(QColor(color))
             item.setToolTip(st.detail)
 

@@ -1,0 +1,71 @@
+"""The user guide (docs/user-guide.md) in a window of its own, offline.
+
+Qt renders the Markdown itself (QTextBrowser), with the guide's screenshots from
+docs/screenshots/. :meth:`GuideWindow.show_section` scrolls to a "## " heading, so that F1
+opens the part of the guide about the page the crew is on.
+"""
+
+from __future__ import annotations
+
+import pathlib
+
+from PySide6.QtCore import QUrl
+from PySide6.QtGui import QTextCursor
+from PySide6.QtWidgets import QMainWindow, QTextBrowser
+
+GUIDE = pathlib.Path(__file__).resolve().parents[2] / "docs" / "user-guide.md"
+
+
+class GuideWindow(QMainWindow):
+    def __init__(self, path: pathlib.Path = GUIDE, parent=None):
+        super().__init__(parent)
+        self.setWindowTitle("FieldCal — user guide")
+        self.browser = QTextBrowser()
+        self.browser.setOpenExternalLinks(False)
+        self.browser.setOpenLinks(True)
+        self.setCentralWidget(self.browser)
+        self.path = pathlib.Path(path)
+        # Relative image links (screenshots/…) resolve against the guide's folder.
+        self.browser.setSearchPaths([str(self.path.parent)])
+        self.browser.document().setBaseUrl(QUrl.fromLocalFile(str(self.path.parent) + "/"))
+        if self.path.exists():
+            self.browser.setMarkdown(self.path.read_text(encoding="utf-8"))
+        else:
+            self.browser.setPlainText(
+                f"The user guide is missing: {self.path} was not found.\n"
+                "Reinstall FieldCal, or read docs/user-guide.md in the source."
+            )
+
+    def headings(self) -> list[str]:
+        """The guide's section headings (level 2), in order."""
+        found = []
+        block = self.browser.document().begin()
+        while block.isValid():
+            if block.blockFormat().headingLevel() == 2:
+                found.append(block.text())
+            block = block.next()
+        return found
+
+    def show_section(self, heading_start: str) -> bool:
+        """Scroll so that the first level-2 heading starting with ``heading_start`` is at
+        the top; False when the guide has none."""
+        document = self.browser.document()
+        block = document.begin()
+        while block.isValid():
+            if block.blockFormat().headingLevel() == 2 and block.text().startswith(heading_start):
+                cursor = QTextCursor(block)
+                self.browser.setTextCursor(cursor)
+                top = document.documentLayout().blockBoundingRect(block).top()
+                self.browser.verticalScrollBar().setValue(int(top))
+                return True
+            block = block.next()
+        return False
+
+    @property
+    def top_heading(self) -> str:
+        """The heading at the top of the view (what F1 opened)."""
+        cursor = self.browser.cursorForPosition(self.browser.viewport().rect().topLeft())
+        block = cursor.block()
+        while block.isValid() and block.blockFormat().headingLevel() != 2:
+            block = block.previous()
+        return block.text() if block.isValid() else ""
