@@ -13,7 +13,7 @@ import contextlib
 import logging
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from PySide6.QtCore import QObject, QTimer, Signal
@@ -30,7 +30,9 @@ from core.hardware import (
     StateChanged,
     list_receivers,
 )
+from core.instruments.array import ReceiverArray
 from core.instruments.transmitter import TWO_PI
+from core.scenes.seed000 import demo_array_error
 from core.simulator import SimulatedDevice, demo_scene
 
 log = logging.getLogger(__name__)
@@ -165,6 +167,13 @@ class DeviceController(QObject):
         """The built-in simulated receiver (seed-000 scene) on a local TCP port."""
         self.disconnect()
         scene = demo_scene(transmitters, receivers, posture=posture)
+        # A real day: the real receivers sit off the array file's coordinates by the
+        # array's calibration error (one error, shared by every posture); the demo's array
+        # file states that σ (resources/instruments/seed000_array.json).
+        real = ReceiverArray(
+            scene.array.positions + demo_array_error(len(scene.array)), scene.array.names
+        )
+        scene = replace(scene, array=real)
         self.simulator = SimulatedDevice(scene, "tcp", keep_log=False, seed=2020, **faults).start()
         self.connect_url(self.simulator.url)
 

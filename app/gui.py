@@ -40,7 +40,9 @@ def prepare_demo(window) -> None:
         }
     )
     info = read_transmitter_file(RESOURCES / "instruments" / "seed000_transmitter.fctx.json")
-    array: ReceiverArray = read_array_file(RESOURCES / "instruments" / "seed000_array.csv")
+    # The array file with its calibration σ (0.1 mm per axis), which the simulated array
+    # really is off by: the demo's uncertainties are those of a real day.
+    array: ReceiverArray = read_array_file(RESOURCES / "instruments" / "seed000_array.json")
     session.set_transmitter(info, "factory file", "seed000_transmitter.fctx.json")
     session.set_array(array, tuple(range(len(array))))
     window.start_simulator(1, len(array))

@@ -38,7 +38,12 @@ from app.widgets.status import StepNavigator, StepState, set_status
 from core.hardware import LinkState
 from core.instruments.files import TransmitterFile
 from core.project.schema import program_version
-from core.scenes.seed000 import posture_on_point, seed000_nest_postures, seed000_site_points
+from core.scenes.seed000 import (
+    demo_points_truth,
+    posture_on_point,
+    seed000_nest_postures,
+    seed000_site_points,
+)
 
 STEPS = ("Project", "Instruments", "Receivers", "Probe calibration", "Points", "Docking", "Report")
 # The user guide's section for each page (F1): its "## " heading starts with these words.
@@ -69,8 +74,10 @@ class SimulatorPanel(QWidget):
         row.addWidget(title)
         self.target = QComboBox()
         self.target.addItem("Calibration nest", None)
-        ids, _, tx_points = seed000_site_points()
-        for point_id, p in zip(ids, tx_points, strict=True):
+        ids, _, _ = seed000_site_points()
+        # The probe goes on the real points; the control points' file is off by the total
+        # station's error, as on site.
+        for point_id, p in zip(ids, demo_points_truth(), strict=True):
             self.target.addItem(f"Point {point_id} (000 Table 6)", p)
         self.posture = QComboBox()
         for k in range(4):
@@ -202,6 +209,7 @@ class MainWindow(QMainWindow):
         # The link's state is the device's: every view follows it within LINK_SYNC_MS,
         # whatever path (a signal, a closed port, a dead simulator) changed it.
         self._link_key = None
+        self._link_words = ("idle", "Not connected", "")  # the device's last words on it
         self._link_timer = QTimer(self)
         self._link_timer.timeout.connect(self._sync_link)
         self._link_timer.start(LINK_SYNC_MS)
@@ -636,6 +644,7 @@ class MainWindow(QMainWindow):
         self._sync_link()
 
     def _device_state(self, status: str, headline: str, detail: str) -> None:
+        self._link_words = (status, headline, detail)
         self.connection_page.show_state(status, headline, detail)
         set_status(self.connection_status, status, f"Receiver: {headline.lower()}")
         if status == "bad":
@@ -652,14 +661,13 @@ class MainWindow(QMainWindow):
         key = (state, link_open, device.simulator is not None)
         if key == self._link_key:
             return
-        first = self._link_key is None
         self._link_key = key
         self.connection_page.set_link_state(state, link_open, device.simulator is not None)
-        if not first or not link_open:
-            status, headline = STATE_WORDS.get(state, ("idle", str(state)))
+        status, headline = STATE_WORDS.get(state, ("idle", str(state)))
+        if self._link_words[0] != "bad" or link_open:  # keep "Could not connect" and why
+            detail = self._link_words[2] if self._link_words[1] == headline else ""
+            self.connection_page.show_state(status, headline, detail)
             set_status(self.connection_status, status, f"Receiver: {headline.lower()}")
-            if not link_open:
-                self.connection_page.show_state("idle", "Not connected", "")
         self.simulator_dock.setVisible(link_open and device.simulator is not None)
         self._update_navigator()
 

@@ -620,7 +620,7 @@ class DockingPage(_Page):
             self.parameters.setRowCount(0)
             self.points.setRowCount(0)
             return
-        fill_table(self.parameters, self.parameter_rows(est), numeric=(1, 2))
+        fill_table(self.parameters, self.parameter_rows(est, self.angle_unit), numeric=(1, 2))
         p = est.points
         rows, status = [], []
         for k, name in enumerate(p.ids):
@@ -646,18 +646,22 @@ class DockingPage(_Page):
             flagged=[est.suspect == i for i in p.ids],
         )
 
+    angle_unit = "deg"  # set to the project's when a project is shown
+
     @staticmethod
-    def parameter_rows(est) -> list[list[str]]:
+    def parameter_rows(est, angle_unit: str = "deg") -> list[list[str]]:
         params = est.parameters()
         rows = []
+        symbol = {"deg": "°", "gon": "gon", "arcsec": "″"}[angle_unit]
+        decimals = {"deg": 6, "gon": 6, "arcsec": 2}[angle_unit]
         for name, unit, value, std in zip(
             params.names, params.units, params.values, params.std, strict=True
         ):
             if unit == "rad":
                 rows.append(
                     [
-                        f"{name} (°)",
-                        format_angle(value, "deg", 6, with_unit=False),
+                        f"{name} ({symbol})",
+                        format_angle(value, angle_unit, decimals, with_unit=False),
                         f"{std / ARCSEC:.2f}″",
                     ]
                 )
@@ -678,8 +682,8 @@ class DockingPage(_Page):
         self.resolve_requested.emit(DockingSettings(self.scale.currentData(), options))
 
     def show_comparison(self, estimate, settings: DockingSettings) -> None:
-        stored = self.parameter_rows(self.record.estimate)
-        again = self.parameter_rows(estimate)
+        stored = self.parameter_rows(self.record.estimate, self.angle_unit)
+        again = self.parameter_rows(estimate, self.angle_unit)
         rows = [
             [
                 "Settings",
@@ -986,6 +990,7 @@ class ReviewWindow(QMainWindow):
         s = review.summary
         units = self.units or s.metadata.display_units
         self.network_page.view.units = units
+        self.docking_page.angle_unit = units.angle  # the project's angle unit, as on its pages
         self.banner.setText(
             f"{BANNER} · {review.path.name} · saved {s.header.modified_utc} · nothing here "
             "changes the file"

@@ -63,12 +63,16 @@ class CapturePanel(QWidget):
         self.duration.setSuffix(" s")
         self.duration.setToolTip("003 §6: average at least 1–2 s for the angles to settle.")
         row.addWidget(self.duration)
+        row.addStretch(1)
+        layout.addLayout(row)
+        # The countdown on a row of its own: its words ("Hold still — 1.2 s to go") must
+        # never be cut off, whatever the page's width.
         self.progress = QProgressBar()
         self.progress.setRange(0, 1000)
         self.progress.setFormat("ready")
         self.progress.setValue(0)
-        row.addWidget(self.progress, 1)
-        layout.addLayout(row)
+        self.progress.setMinimumHeight(30)
+        layout.addWidget(self.progress)
         gates_box = QGroupBox("Live checks")
         gates_layout = QVBoxLayout(gates_box)
         self.gates = QualityGatesPanel()

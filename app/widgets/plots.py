@@ -160,7 +160,8 @@ class ResidualBars(QWidget):
         layout = QVBoxLayout(self)
         layout.setContentsMargins(0, 0, 0, 0)
         self.plot = _styled_plot(title)
-        self.plot.setLabel("left", unit)
+        self.plot.setLabel("left", "residual", units=unit)
+        self.plot.setLabel("bottom", "receiver (fan 1 left, fan 2 right)")
         # Residuals of a tenth of a second would otherwise read "″ (x0.001)" with bars of 100.
         self.plot.getAxis("left").enableAutoSIPrefix(False)
         layout.addWidget(self.plot)
@@ -230,7 +231,12 @@ class PlanView(QWidget):
         extent = max(
             np.ptp(east_m) if len(east_m) else 1.0, np.ptp(north_m) if len(north_m) else 1.0, 1.0
         )
-        biggest = np.nanmax(d) if len(d) and np.isfinite(d).any() and np.nanmax(d) > 0 else 1.0
+        # The exaggeration is taken over the docking points: an off or check point with a
+        # large residual (the reason it is off) must not shrink every other vector to nothing.
+        docking = np.array([r == "docking" for r in roles], bool)
+        scaled = d[docking] if docking.any() else d
+        scaled = scaled[np.isfinite(scaled)]
+        biggest = float(scaled.max()) if scaled.size and scaled.max() > 0 else 1.0
         # Largest vector drawn at about 15 % of the plot extent, at a round exaggeration
         # (1, 2 or 5 × 10^k) that the title states.
         raw = 0.15 * extent / biggest * 1000.0
@@ -262,7 +268,16 @@ class PlanView(QWidget):
             label = pg.TextItem(str(point_id), color=theme.text, anchor=(0, 1))
             label.setPos(east_m[k], north_m[k])
             self.plot.addItem(label)
-        self.plot.setTitle(f"{self.title}, vectors ×{nice:,.0f}")
+        self.exaggeration = nice
+        self.plot.setTitle(f"{self.title}: residual vectors drawn {exaggeration_text(nice)}")
+
+
+def exaggeration_text(factor: float) -> str:
+    """ "×2,000 (1 mm on the plot = 2 m)" — a factor as a person reads it, never "×0"."""
+    times = f"{factor:,.0f}" if factor >= 1 else f"{factor:.3g}"
+    metres = factor / 1000.0
+    per_mm = f"{metres:g} m" if metres >= 0.01 else f"{metres * 1000:g} mm"
+    return f"×{times} (1 mm of residual = {per_mm} on the plan)"
 
 
 class HeatMap(QWidget):
@@ -323,10 +338,16 @@ class ArrayDrawing(QWidget):
         super().__init__(parent)
         layout = QVBoxLayout(self)
         layout.setContentsMargins(0, 0, 0, 0)
-        self.top = _styled_plot("Array from above (x–y, mm)")
-        self.side = _styled_plot("Array from the side (x–z, mm)")
-        for plot in (self.top, self.side):
+        self.top = _styled_plot("From above (x–y)")
+        self.side = _styled_plot("From the side (x–z)")
+        for plot, vertical in ((self.top, "y"), (self.side, "z")):
             plot.setAspectLocked(True)
+            plot.setLabel("bottom", "x", units="mm")
+            plot.setLabel("left", vertical, units="mm")
+            for axis in ("bottom", "left"):
+                plot.getAxis(axis).enableAutoSIPrefix(False)
+            # Room around the receivers so that the outermost (P1) and its name fit.
+            plot.getViewBox().setDefaultPadding(0.18)
             layout.addWidget(plot)
 
     def set_array(self, positions: np.ndarray, names, highlight: int | None = None):

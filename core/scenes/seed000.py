@@ -368,3 +368,31 @@ def posture_on_point(point_tx: np.ndarray, posture: int) -> Pose:
     turn = np.arctan2(point_tx[1], point_tx[0]) - np.arctan2(nest[1], nest[0])
     base = seed000_postures()[posture].rotation
     return Pose(rot_z(turn) @ base, np.asarray(point_tx, dtype=float))
+
+
+# ---------------------------------------------------------------------------- a real day
+#: The demo's array calibration error, mm per axis (1σ): what a calibrated array's file is
+#: off by on site (0.05–0.1 mm). One error, drawn once, shared by every posture.
+DEMO_ARRAY_SIGMA_MM = 0.1
+#: The total station's error on the demo's control points, mm per axis (1σ).
+DEMO_TOTAL_STATION_SIGMA_MM = 1.0
+_DEMO_SEED = 2020
+
+
+def demo_array_error(receivers: int, sigma_mm: float = DEMO_ARRAY_SIGMA_MM) -> np.ndarray:
+    """(N, 3) mm: how far the demo's real receivers sit from where the array file says —
+    the calibration error a crew's array has. Seeded: the same array every demo."""
+    rng = np.random.default_rng([_DEMO_SEED, 1])
+    return rng.normal(scale=sigma_mm, size=(16, 3))[:receivers]
+
+
+def demo_points_truth(sigma_mm: float = DEMO_TOTAL_STATION_SIGMA_MM) -> np.ndarray:
+    """(11, 3) mm: where 000 Table 6's points really are in the transmitter frame of the
+    demo. The control points' file holds the total station's coordinates, each off by its
+    measuring error (``sigma_mm`` per axis): the demo's probe is put on the real points, so
+    that docking meets the total station's error as on site."""
+    _, site, _ = seed000_site_points()
+    rng = np.random.default_rng([_DEMO_SEED, 2])
+    # The file's coordinates are the true ones plus the total station's error.
+    true_site = site - rng.normal(scale=sigma_mm, size=site.shape)
+    return seed000_site_from_tx().inverse().apply(true_site)

@@ -33,7 +33,15 @@ def screenshot(tmp_path):
         folder = SCREENSHOTS if os.environ.get("FIELDCAL_SCREENSHOTS") == "1" else tmp_path
         folder.mkdir(parents=True, exist_ok=True)
         path = folder / f"{name}.png"
-        assert widget.grab().save(str(path)), f"could not save {path}"
+        picture = widget.grab()
+        assert picture.save(str(path)), f"could not save {path}"
+        # What was saved is the page as asked, and not blank: its size, and more than a
+        # handful of colours (text, borders, plots).
+        if size is not None:
+            assert (picture.width(), picture.height()) == tuple(size), (name, picture.size())
+        image = picture.toImage().scaled(160, 90)
+        colours = {image.pixel(x, y) for x in range(image.width()) for y in range(image.height())}
+        assert len(colours) > 8, f"{name}: the picture is blank"
         return path
 
     return save

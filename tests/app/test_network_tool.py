@@ -384,6 +384,8 @@ def test_screenshots(window, qtbot, screenshot):
     solved(qtbot, w)
     w.result_view.tabs.setCurrentIndex(1)
     screenshot(w, "network-tool-residuals")
+    assert w.result_view.tabs.currentWidget().isVisible()
+    assert w.result_view.tabs.tabText(1)  # the residuals' tab, named on screen
 
 
 def test_the_stored_result_goes_into_a_project_file_and_re_solves_the_same(window, qtbot, tmp_path):

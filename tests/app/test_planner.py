@@ -338,6 +338,8 @@ def test_screenshots(window, qtbot, screenshot):
     mapped(qtbot, w)
     w.ask_at_picture(9559.0, 1474.0)
     screenshot(w, "planner-map")
+    assert "mm" in w.answer_number.text()  # the answer shown, with its unit
+    assert w.answer_number.isVisible()
     w.tabs.setCurrentIndex(1)
     w.targets.targets.set_rows(
         [["N1", "9.559", "1.474", "-1.127"], ["N2", "5", "6", "-1.1"], ["N3", "-3", "8", "-1.1"]]

@@ -329,6 +329,8 @@ def test_a_project_open_for_editing_elsewhere_is_reported(window, qtbot, project
 def test_screenshots(window, qtbot, project_file, screenshot):
     review = opened(qtbot, window, project_file)
     screenshot(window, "review-overview")
+    assert "nothing here changes the file" in window.banner.text()
+    assert window.banner.isVisible()
     row = first_posture(review)
     window.select("posture", row.posture_id)
     qtbot.waitUntil(lambda: window.posture_page.posture is not None, timeout=10000)
@@ -342,3 +344,9 @@ def test_screenshots(window, qtbot, project_file, screenshot):
     screenshot(window, "review-posture-resolve")
     window.select("docking", review.summary.dockings[0].id)
     screenshot(window, "review-docking")
+    # The rotations in the project's angle unit, with that unit in their names.
+    unit = {"deg": "°", "gon": "gon", "arcsec": "″"}[review.summary.metadata.angle_unit]
+    table = window.docking_page.parameters
+    names = [table.item(r, 0).text() for r in range(table.rowCount())]
+    assert any(n.endswith(f"({unit})") for n in names), names
+    assert table.isVisible()

@@ -27,7 +27,7 @@ def set_up(qtbot, window, *, simulator=True):
     assert editors.transmitter_editor.import_file(
         str(RESOURCES / "instruments" / "seed000_transmitter.fctx.json")
     )
-    assert editors.array_editor.import_file(str(RESOURCES / "instruments" / "seed000_array.csv"))
+    assert editors.array_editor.import_file(str(RESOURCES / "instruments" / "seed000_array.json"))
     wait_idle(qtbot, window)
     if simulator:
         start_simulator(qtbot, window)

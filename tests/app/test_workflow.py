@@ -13,7 +13,7 @@ import pytest
 from PySide6.QtCore import Qt
 
 from core.project import ProjectReview
-from core.scenes.seed000 import seed000_site_points
+from core.scenes.seed000 import demo_points_truth, seed000_site_points
 from tests.app.main_window_fixtures import main_window, wait_idle  # noqa: F401 (a fixture)
 
 RESOURCES = pathlib.Path(__file__).resolve().parents[2] / "resources"
@@ -60,8 +60,10 @@ def test_the_whole_workflow_with_the_simulator(window, qtbot, tmp_path, screensh
     assert editors.transmitter_editor.import_file(
         str(RESOURCES / "instruments" / "seed000_transmitter.fctx.json")
     )
-    assert editors.array_editor.import_file(str(RESOURCES / "instruments" / "seed000_array.csv"))
+    # The array file with its calibration σ: the simulated array is off by that much.
+    assert editors.array_editor.import_file(str(RESOURCES / "instruments" / "seed000_array.json"))
     wait_idle(qtbot, window)
+    assert session.array.array.position_sigma == pytest.approx(0.1)
     assert session.transmitter.source == "factory file"
     assert session.array.receiver_ids == (0, 1, 2, 3, 4, 5)
     assert window.navigator.states[1].state == "done"
@@ -110,7 +112,8 @@ def test_the_whole_workflow_with_the_simulator(window, qtbot, tmp_path, screensh
     # 5. Points: four of 000 Table 6's points, two postures each.
     window.go_to(4)
     points_page = window.points_page
-    ids, _, tx_points = seed000_site_points()
+    ids, _, _ = seed000_site_points()
+    tx_points = demo_points_truth()  # where the simulator puts the probe
     for name in POINTS:
         points_page.name.setText(name)
         qtbot.mouseClick(points_page.add_button, Qt.MouseButton.LeftButton)
@@ -127,7 +130,7 @@ def test_the_whole_workflow_with_the_simulator(window, qtbot, tmp_path, screensh
         # probe tip's (a calibration error moves every point measured with the array).
         error = point.estimate.point - truth
         assert error @ np.linalg.solve(point.estimate.covariance, error) < 25.0
-        assert np.linalg.norm(error) < 0.5  # mm, at 9.7 m
+        assert np.linalg.norm(error) < 10.0  # mm, at 9.7 m: a real day's, 000 Table 4
     points_page.refresh()
     assert "X" in points_page.estimate.text()
     assert points_page.table.rowCount() == 3 + 2  # three postures, Average, Combined
