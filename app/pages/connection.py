@@ -194,6 +194,9 @@ class ConnectionPage(Page):
                         self.table.item(r, c).setText("—")
             self.stats.setText("No data: the receiver is not connected.")
             self._quality.clear()
+            # A restarted receiver (or simulator) starts a new trace, not a ramp from the
+            # last one's angles.
+            self.traces.clear()
         self.disconnect_button.setEnabled(link_open)
         self.simulator_button.setText(
             "Simulator running — restart it" if simulator else "Start simulator"

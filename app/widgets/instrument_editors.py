@@ -191,6 +191,15 @@ class TransmitterEditor(QWidget):
         self._describe(source)
         self.export_button.setEnabled(info is not None)
 
+    def set_angle_unit(self, unit: str) -> None:
+        """Show the angles in the project's unit (arc-seconds read as degrees here: an
+        inclination of 231 686″ helps nobody). The values behind the fields stay exact."""
+        self.angle_unit = "deg" if unit == "arcsec" else unit
+        for field in (self.phi1, self.phi2, self.theta_off, self.alpha0, self.alpha1, self.alpha2):
+            field.set_unit(self.angle_unit)
+        if self.transmitter is not None:
+            self.conversions.setText(self._conversions_text(self.transmitter))
+
     def _rotation_sign(self) -> int:
         return 1 if self.rotation.currentIndex() == 0 else -1
 

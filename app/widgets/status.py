@@ -51,6 +51,10 @@ class QualityGatesPanel(QWidget):
             header = QLabel(f"<b>{title}</b>")
             self.grid.addWidget(header, 0, col)
         self.rows: list[tuple[QLabel, QLabel, QLabel, QLabel]] = []
+        # What a failing check means and what to do, on the panel (not only in a tooltip).
+        self.detail = QLabel()
+        self.detail.setWordWrap(True)
+        self.detail.setVisible(False)
 
     def set_gates(self, gates: list[Gate]) -> None:
         while len(self.rows) < len(gates):
@@ -72,6 +76,11 @@ class QualityGatesPanel(QWidget):
             limit.setText(gate.threshold)
             set_status(verdict, gate.status, GATE_WORDS.get(gate.status, ""))
             verdict.setToolTip(gate.message)
+        failing = [g.message for g in gates if g.status in ("bad", "warn") and g.message]
+        self.grid.addWidget(self.detail, len(self.rows) + 1, 0, 1, 4)
+        if failing:
+            set_status(self.detail, "bad", " ".join(failing))
+        self.detail.setVisible(bool(failing))
 
     @property
     def all_passed(self) -> bool:
