@@ -262,6 +262,10 @@ class ConnectionPage(Page):
         )
 
     def step_state(self) -> StepState:
+        if self.state is LinkState.SILENT:
+            return StepState("todo", "the receiver is silent — check its power and cable")
+        if self.state is LinkState.DISCONNECTED:
+            return StepState("todo", "the port is gone — plug the receiver back in")
         if self.state not in (LinkState.CONNECTED, LinkState.SILENT):
             return StepState("todo", "connect the receiver or the simulator")
         n = self.visible_receivers()

@@ -68,7 +68,7 @@ class PointsPage(CapturePage):
         row = QHBoxLayout()
         self.body.addLayout(row, 1)
         left = QVBoxLayout()
-        row.addLayout(left, 1)
+        row.addLayout(left, 4)
         self.panel = CapturePanel()
         left.addWidget(self.panel)
         self.advice = QLabel()
@@ -77,7 +77,7 @@ class PointsPage(CapturePage):
         left.addStretch(1)
 
         right = QVBoxLayout()
-        row.addLayout(right, 1)
+        row.addLayout(right, 5)  # the Table 4 check needs its nine columns
         estimate_box = QGroupBox("The point in the transmitter frame")
         estimate_layout = QVBoxLayout(estimate_box)
         self.estimate = QLabel("—")

@@ -269,15 +269,16 @@ class PlanView(QWidget):
             label.setPos(east_m[k], north_m[k])
             self.plot.addItem(label)
         self.exaggeration = nice
-        self.plot.setTitle(f"{self.title}: residual vectors drawn {exaggeration_text(nice)}")
+        self.plot.setTitle(f"{self.title}, vectors {exaggeration_text(nice)}")
 
 
 def exaggeration_text(factor: float) -> str:
-    """ "×2,000 (1 mm on the plot = 2 m)" — a factor as a person reads it, never "×0"."""
+    """A factor as a person reads it (never "×0") and what a millimetre of residual
+    becomes on the plan: "×2,000 (1 mm → 2 m)"."""
     times = f"{factor:,.0f}" if factor >= 1 else f"{factor:.3g}"
     metres = factor / 1000.0
     per_mm = f"{metres:g} m" if metres >= 0.01 else f"{metres * 1000:g} mm"
-    return f"×{times} (1 mm of residual = {per_mm} on the plan)"
+    return f"×{times} (1 mm → {per_mm})"
 
 
 class HeatMap(QWidget):

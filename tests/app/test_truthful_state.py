@@ -231,3 +231,24 @@ def test_help_opens_the_guide_at_the_current_page_and_about_says_the_version(win
     assert guide.top_heading.startswith("4. Probe calibration")
     assert program_version() in window.about_text()
     guide.close()
+
+
+def test_a_port_that_goes_away_mid_capture_stops_it_and_says_so(window, qtbot):
+    set_up(qtbot, window)
+    page = window.probe_page
+    window.go_to(3)
+    page.panel.duration.setValue(20.0)
+    qtbot.waitUntil(page.panel.capture_button.isEnabled, timeout=5000)
+    qtbot.mouseClick(page.panel.capture_button, Qt.MouseButton.LeftButton)
+    qtbot.waitUntil(lambda: window.capture.capture is not None, timeout=5000)
+    qtbot.waitUntil(lambda: window.capture.capture.count > 0, timeout=10000)
+    window.device.simulator.unplug()  # the cable is pulled
+    # The link notices (socket closed, or silence after 3 s) and the capture stops with it,
+    # blaming the link — not the transmitter.
+    qtbot.waitUntil(lambda: window.capture.capture is None, timeout=10000)
+    outcome = page.panel.outcome.text()
+    assert "port is gone" in outcome or "went silent" in outcome, outcome
+    assert "transmitter is running" not in outcome
+    assert window.session.array.calibration_postures == ()
+    qtbot.waitUntil(lambda: window.navigator.states[2].state == "todo", timeout=5000)
+    window.device.simulator.plug()
