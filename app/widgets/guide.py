@@ -14,6 +14,7 @@ from PySide6.QtGui import QTextCursor
 from PySide6.QtWidgets import QMainWindow, QTextBrowser
 
 GUIDE = pathlib.Path(__file__).resolve().parents[2] / "docs" / "user-guide.md"
+IMAGE_WIDTH = 640  # px: the guide's screenshots, scaled to sit in a 900 px window
 
 
 class GuideWindow(QMainWindow):
@@ -30,11 +31,34 @@ class GuideWindow(QMainWindow):
         self.browser.document().setBaseUrl(QUrl.fromLocalFile(str(self.path.parent) + "/"))
         if self.path.exists():
             self.browser.setMarkdown(self.path.read_text(encoding="utf-8"))
+            self._fit_images(IMAGE_WIDTH)
         else:
             self.browser.setPlainText(
                 f"The user guide is missing: {self.path} was not found.\n"
                 "Reinstall FieldCal, or read docs/user-guide.md in the source."
             )
+
+    def _fit_images(self, width: int) -> None:
+        """Screenshots are 1366 px wide: shown at ``width``, so that the text beside them
+        fits the window without scrolling sideways."""
+        document = self.browser.document()
+        block = document.begin()
+        while block.isValid():
+            iterator = block.begin()
+            while not iterator.atEnd():
+                fragment = iterator.fragment()
+                if fragment.isValid() and fragment.charFormat().isImageFormat():
+                    image = fragment.charFormat().toImageFormat()
+                    image.setWidth(width)
+                    image.setHeight(width * 768 / 1366)
+                    cursor = QTextCursor(document)
+                    cursor.setPosition(fragment.position())
+                    cursor.setPosition(
+                        fragment.position() + fragment.length(), QTextCursor.MoveMode.KeepAnchor
+                    )
+                    cursor.setCharFormat(image)
+                iterator += 1
+            block = block.next()
 
     def headings(self) -> list[str]:
         """The guide's section headings (level 2), in order."""
