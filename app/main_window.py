@@ -377,8 +377,9 @@ class MainWindow(QMainWindow):
         texts = [""] * len(STEPS)
         if outdated:
             fix = "Re-solve them with the new instruments on the Instruments page."
-            texts[1] = f"Results solved with an old instrument version: {outdated.describe()}."
-            states[1] = StepState("outdated", f"⚠ new version: {outdated.describe()} outdated")
+            # The Instruments page says it beside its re-solve button; the navigator's line
+            # stays short enough to read whole.
+            states[1] = StepState("outdated", "⚠ new version — results outdated, re-solve")
             for step, count, what in (
                 (3, len(outdated.calibrations), "The probe calibration"),
                 (4, len(outdated.points), f"{len(outdated.points)} point(s)"),

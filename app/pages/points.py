@@ -88,7 +88,8 @@ class PointsPage(CapturePage):
         estimate_layout.addWidget(self.estimate)
         estimate_layout.addWidget(self.consistency)
         right.addWidget(estimate_box)
-        table_box = QGroupBox("Self-verification (000 Table 4)")
+        table_box = QGroupBox("Self-verification (000 Table 4): X, Y, Z in m; Δ in mm")
+        self.table_box = table_box
         table_layout = QVBoxLayout(table_box)
         self.table = QTableWidget(0, 9)
         self.table.setHorizontalHeaderLabels(
@@ -226,19 +227,8 @@ class PointsPage(CapturePage):
             # The point exists now: the warning no longer holds.
             self.panel.show_outcome("idle", f"{point.name} chosen: put the tip on it, capture.")
         unit = "m" if units.length == "m" else "mm"
-        self.table.setHorizontalHeaderLabels(
-            [
-                "Posture",
-                f"X ({unit})",
-                f"Y ({unit})",
-                f"Z ({unit})",
-                "ΔX (mm)",
-                "ΔY (mm)",
-                "ΔZ (mm)",
-                "ΔL (mm)",
-                "Test",
-            ]
-        )
+        # The units once, in the box's title: nine columns must fit beside the capture.
+        self.table_box.setTitle(f"Self-verification (000 Table 4): X, Y, Z in {unit}; Δ in mm")
         self.panel.capture_button.setText(
             f"Capture posture of {point.name}  [Space]" if point else "Capture posture  [Space]"
         )

@@ -137,7 +137,9 @@ def _measured_project():
     return _measured_project(np.random.default_rng(18))
 
 
-def test_an_instrument_edit_outdates_results_and_one_action_re_solves_them(window, qtbot):
+def test_an_instrument_edit_outdates_results_and_one_action_re_solves_them(
+    window, qtbot, screenshot
+):
     session = window.session
     window.new_project()
     wait_idle(qtbot, window)
@@ -161,6 +163,10 @@ def test_an_instrument_edit_outdates_results_and_one_action_re_solves_them(windo
     assert "outdated" in window.message_label.text()
     resolve = window.instruments_page.resolve_button
     assert not resolve.isHidden()
+    window.go_to(1)
+    screenshot(window, "instruments-outdated")  # the user guide shows it
+    assert resolve.isVisible()
+    assert "Outdated" in window.instruments_page.versions_label.text()
     qtbot.mouseClick(resolve, Qt.MouseButton.LeftButton)
     wait_idle(qtbot, window)
     assert not session.outdated
@@ -252,3 +258,14 @@ def test_a_port_that_goes_away_mid_capture_stops_it_and_says_so(window, qtbot):
     assert window.session.array.calibration_postures == ()
     qtbot.waitUntil(lambda: window.navigator.states[2].state == "todo", timeout=5000)
     window.device.simulator.plug()
+
+
+def test_saving_puts_the_file_in_the_recent_list_at_once(window, qtbot, tmp_path):
+    window.new_project()
+    wait_idle(qtbot, window)
+    path = tmp_path / "recent.fieldcal"
+    window.session.save(path)
+    wait_idle(qtbot, window)
+    recent = window.project_page.recent
+    assert recent.count() >= 1
+    assert recent.item(0).data(256) == str(path.absolute())
