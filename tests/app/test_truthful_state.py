@@ -269,3 +269,39 @@ def test_saving_puts_the_file_in_the_recent_list_at_once(window, qtbot, tmp_path
     recent = window.project_page.recent
     assert recent.count() >= 1
     assert recent.item(0).data(256) == str(path.absolute())
+
+
+def test_a_recovered_session_keeps_its_file_and_save_writes_back_there(window, qtbot, tmp_path):
+    from core.project import records, store
+    from core.project.recovery import RecoverySession
+    from tests.core.project.test_recovery import pretend_the_program_ended
+
+    # A project saved to its file, then edited in a session that crashed after an autosave.
+    path = tmp_path / "site.fieldcal"
+    saved = model.Project.new(records.Metadata("site, as saved"), user="tester")
+    store.create_project(path, saved).close()
+    crashed = RecoverySession.start(
+        window.session.recovery_root, project_path=path, project_name="site"
+    )
+    document = store.open_project(path, read_only=True)
+    edited = model.Project(document.project.state, user="tester")
+    document.close()
+    edited.set_metadata(project_name="site, edited before the crash")
+    crashed.autosave(edited.snapshot())
+    pretend_the_program_ended(crashed.directory)
+
+    window._offer_recovery()
+    assert window.project_page.recovery_box.isVisibleTo(window.project_page)
+    window._recover(str(crashed.directory))
+    wait_idle(qtbot, window)
+    session = window.session
+    assert session.recovered_path == path
+    assert str(path) in window.windowTitle()  # not "not saved yet" with no file
+    assert window.save()
+    wait_idle(qtbot, window)
+    assert session.path == path.absolute()
+    assert session.recovered_path is None
+    again = store.open_project(path, read_only=True)
+    assert again.project.state.metadata.project_name == "site, edited before the crash"
+    again.close()
+    assert not window.errors, window.errors
