@@ -269,7 +269,8 @@ class PlanView(QWidget):
             label.setPos(east_m[k], north_m[k])
             self.plot.addItem(label)
         self.exaggeration = nice
-        self.plot.setTitle(f"{self.title}, vectors {exaggeration_text(nice)}")
+        # Two lines: a plot beside a table is narrow, and the scale must be read whole.
+        self.plot.setTitle(f"{self.title}<br>vectors {exaggeration_text(nice)}")
 
 
 def exaggeration_text(factor: float) -> str:
