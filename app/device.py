@@ -13,7 +13,7 @@ import contextlib
 import logging
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from PySide6.QtCore import QObject, QTimer, Signal
@@ -30,7 +30,9 @@ from core.hardware import (
     StateChanged,
     list_receivers,
 )
+from core.instruments.array import ReceiverArray
 from core.instruments.transmitter import TWO_PI
+from core.scenes.seed000 import demo_array_error
 from core.simulator import SimulatedDevice, demo_scene
 
 log = logging.getLogger(__name__)
@@ -41,6 +43,13 @@ STATE_WORDS = {
     LinkState.SILENT: ("warn", "Connected, but the receiver is silent"),
     LinkState.DISCONNECTED: ("bad", "Disconnected — retrying"),
     LinkState.CLOSED: ("idle", "Not connected"),
+}
+
+
+USER_DISCONNECTED = "Disconnect was pressed"
+LOST_WORDS = {
+    LinkState.DISCONNECTED: "the receiver's port is gone (unplugged, or the cable moved)",
+    LinkState.SILENT: "the receiver went silent (no data from the port)",
 }
 
 
@@ -99,6 +108,9 @@ class DeviceController(QObject):
     live = Signal(object)  # LiveSample
     gap = Signal(float, float, str)  # host times and the reason
     error = Signal(object)  # a FieldCalError for the user
+    # The link stopped delivering: why, in the crew's words ("Disconnect was pressed", "the
+    # port is gone …", "the receiver went silent …"). A running capture stops on it.
+    link_lost = Signal(str)
 
     def __init__(self, parent=None, ui_hz: float = 10.0):
         super().__init__(parent)
@@ -155,15 +167,26 @@ class DeviceController(QObject):
         """The built-in simulated receiver (seed-000 scene) on a local TCP port."""
         self.disconnect()
         scene = demo_scene(transmitters, receivers, posture=posture)
+        # A real day: the real receivers sit off the array file's coordinates by the
+        # array's calibration error (one error, shared by every posture); the demo's array
+        # file states that σ (resources/instruments/seed000_array.json).
+        real = ReceiverArray(
+            scene.array.positions + demo_array_error(len(scene.array)), scene.array.names
+        )
+        scene = replace(scene, array=real)
         self.simulator = SimulatedDevice(scene, "tcp", keep_log=False, seed=2020, **faults).start()
         self.connect_url(self.simulator.url)
 
     def disconnect(self) -> None:
         """Close the port and stop the built-in simulator, if it runs."""
+        was_open = self.link is not None
         self._close_link()
         if self.simulator is not None:
             self.simulator.stop()
             self.simulator = None
+        if was_open:
+            self.link_lost.emit(USER_DISCONNECTED)
+            self.state_changed.emit("idle", "Not connected", "Disconnect was pressed.")
 
     def _close_link(self) -> None:
         self._stop.set()
@@ -229,6 +252,9 @@ class DeviceController(QObject):
                 self.last_state = item.state
                 status, headline = STATE_WORDS.get(item.state, ("idle", str(item.state)))
                 self.state_changed.emit(status, headline, item.detail)
+                reason = LOST_WORDS.get(item.state)
+                if reason is not None:
+                    self.link_lost.emit(f"{reason} ({item.detail})" if item.detail else reason)
             elif isinstance(item, MessageReceived):
                 pass  # status heartbeats show up in the statistics
 

@@ -178,6 +178,30 @@ class ConnectionPage(Page):
     def show_state(self, status: str, headline: str, detail: str) -> None:
         set_status(self.banner, status, f"{headline}. {detail}".strip())
 
+    def set_link_state(self, state: LinkState, link_open: bool, simulator: bool) -> None:
+        """What the device says now. Without a working link nothing on this page may still
+        read as live: the receivers' rows and the statistics are cleared."""
+        self.state = state
+        if state not in (LinkState.CONNECTED, LinkState.SILENT):
+            self.last_summary = None
+            for r in range(self.table.rowCount()):
+                seen = self.table.item(r, 2)
+                if seen is not None:
+                    seen.setText("✖ no")
+                    seen.setForeground(Qt.GlobalColor.red)
+                for c in (3, 4):
+                    if self.table.item(r, c) is not None:
+                        self.table.item(r, c).setText("—")
+            self.stats.setText("No data: the receiver is not connected.")
+            self._quality.clear()
+            # A restarted receiver (or simulator) starts a new trace, not a ramp from the
+            # last one's angles.
+            self.traces.clear()
+        self.disconnect_button.setEnabled(link_open)
+        self.simulator_button.setText(
+            "Simulator running — restart it" if simulator else "Start simulator"
+        )
+
     def show_summary(self, summary: LinkSummary) -> None:
         self.last_summary = summary
         self.state = summary.state
@@ -238,6 +262,10 @@ class ConnectionPage(Page):
         )
 
     def step_state(self) -> StepState:
+        if self.state is LinkState.SILENT:
+            return StepState("todo", "the receiver is silent — check its power and cable")
+        if self.state is LinkState.DISCONNECTED:
+            return StepState("todo", "the port is gone — plug the receiver back in")
         if self.state not in (LinkState.CONNECTED, LinkState.SILENT):
             return StepState("todo", "connect the receiver or the simulator")
         n = self.visible_receivers()

@@ -27,6 +27,9 @@ from core.units import format_length, format_length_with_sigma
 MIN_POINTS_FOR_DOCKING = 3
 
 
+NAME_FIRST = "Name the point first (or choose one under Point)."
+
+
 class PointsPage(CapturePage):
     title = "Point measurement"
     instruction = (
@@ -65,7 +68,7 @@ class PointsPage(CapturePage):
         row = QHBoxLayout()
         self.body.addLayout(row, 1)
         left = QVBoxLayout()
-        row.addLayout(left, 1)
+        row.addLayout(left, 4)
         self.panel = CapturePanel()
         left.addWidget(self.panel)
         self.advice = QLabel()
@@ -74,7 +77,7 @@ class PointsPage(CapturePage):
         left.addStretch(1)
 
         right = QVBoxLayout()
-        row.addLayout(right, 1)
+        row.addLayout(right, 5)  # the Table 4 check needs its nine columns
         estimate_box = QGroupBox("The point in the transmitter frame")
         estimate_layout = QVBoxLayout(estimate_box)
         self.estimate = QLabel("—")
@@ -85,7 +88,8 @@ class PointsPage(CapturePage):
         estimate_layout.addWidget(self.estimate)
         estimate_layout.addWidget(self.consistency)
         right.addWidget(estimate_box)
-        table_box = QGroupBox("Self-verification (000 Table 4): deviations in mm")
+        table_box = QGroupBox("Self-verification (000 Table 4): X, Y, Z in m; Δ in mm")
+        self.table_box = table_box
         table_layout = QVBoxLayout(table_box)
         self.table = QTableWidget(0, 9)
         self.table.setHorizontalHeaderLabels(
@@ -172,7 +176,7 @@ class PointsPage(CapturePage):
         tx, array = self.session.transmitter, self.session.array
         point = self._point()
         if point is None:
-            self.panel.show_outcome("warn", "Name the point first (or choose one under Point).")
+            self.panel.show_outcome("warn", NAME_FIRST)
             return
         if channel is None or tx is None or array is None:
             self.panel.show_outcome("bad", why or "Enter the instruments first.")
@@ -219,6 +223,12 @@ class PointsPage(CapturePage):
     def _show_point(self) -> None:
         point = self._point()
         units = self.session.units
+        if point is not None and self.panel.outcome.text().endswith(NAME_FIRST):
+            # The point exists now: the warning no longer holds.
+            self.panel.show_outcome("idle", f"{point.name} chosen: put the tip on it, capture.")
+        unit = "m" if units.length == "m" else "mm"
+        # The units once, in the box's title: nine columns must fit beside the capture.
+        self.table_box.setTitle(f"Self-verification (000 Table 4): X, Y, Z in {unit}; Δ in mm")
         self.panel.capture_button.setText(
             f"Capture posture of {point.name}  [Space]" if point else "Capture posture  [Space]"
         )

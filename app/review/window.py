@@ -181,6 +181,7 @@ class ReviewWindow(QMainWindow):
         s = review.summary
         units = self.units or s.metadata.display_units
         self.network_page.view.units = units
+        self.docking_page.angle_unit = units.angle  # the project's angle unit, as on its pages
         self.banner.setText(
             f"{BANNER} · {review.path.name} · saved {s.header.modified_utc} · nothing here "
             "changes the file"
