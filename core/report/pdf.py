@@ -1,0 +1,393 @@
+"""The report as PDF, drawn with reportlab (pure Python; no system library).
+
+A4 portrait, a header (project, site, file) and a footer (page n of m, the file's SHA-256,
+the time of the report) on every page; each section starts on a new page; figures are
+vector graphics (reportlab's own drawing), tables split across pages with their header
+repeated. The DejaVu Sans fonts shipped in ``resources/fonts`` carry Greek, the symbols
+(σ, Δ, ±, ″, χ²) and most scripts, so nothing depends on the fonts of the machine.
+
+User text arrives cleaned (:mod:`core.report.text`) and is escaped here for reportlab's
+XML-like paragraph markup, so a name like ``<b>`` or ``&amp;`` prints as typed.
+"""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+from xml.sax.saxutils import escape
+
+from reportlab.graphics.shapes import Circle as RLCircle
+from reportlab.graphics.shapes import Drawing, Group, PolyLine, String
+from reportlab.graphics.shapes import Polygon as RLPolygon
+from reportlab.lib import colors
+from reportlab.lib.enums import TA_LEFT
+from reportlab.lib.pagesizes import A4
+from reportlab.lib.styles import ParagraphStyle
+from reportlab.lib.units import mm
+from reportlab.pdfbase import pdfmetrics
+from reportlab.pdfbase.ttfonts import TTFont
+from reportlab.pdfgen import canvas as pdfcanvas
+from reportlab.platypus import (
+    CondPageBreak,
+    KeepTogether,
+    PageBreak,
+    Paragraph,
+    SimpleDocTemplate,
+    Spacer,
+    TableStyle,
+)
+from reportlab.platypus import Table as RLTable
+
+from core.errors import InputError
+from core.report import figures as fig
+from core.report.content import Report
+from core.report.layout import (
+    Fields,
+    FigureBlock,
+    Heading,
+    Para,
+    Signature,
+    Table,
+    VerdictBox,
+    report_sections,
+)
+from core.report.text import clean
+
+FONT_DIR = Path(__file__).resolve().parents[2] / "resources" / "fonts"
+FONT = "FieldCalSans"
+FONT_BOLD = "FieldCalSans-Bold"
+PAGE = A4
+MARGIN = 16 * mm
+FRAME_WIDTH = PAGE[0] - 2 * MARGIN
+
+
+def register_fonts() -> None:
+    if FONT in pdfmetrics.getRegisteredFontNames():
+        return
+    regular = FONT_DIR / "DejaVuSansCondensed.ttf"
+    bold = FONT_DIR / "DejaVuSansCondensed-Bold.ttf"
+    if not (regular.exists() and bold.exists()):
+        raise InputError(
+            f"The report fonts are missing from {FONT_DIR}.",
+            "Reinstall FieldCal: the installation is incomplete.",
+        )
+    pdfmetrics.registerFont(TTFont(FONT, str(regular)))
+    pdfmetrics.registerFont(TTFont(FONT_BOLD, str(bold)))
+    pdfmetrics.registerFontFamily(
+        FONT, normal=FONT, bold=FONT_BOLD, italic=FONT, boldItalic=FONT_BOLD
+    )
+
+
+def paragraph_text(text: str) -> str:
+    """Plain text as reportlab paragraph markup: &, <, > escaped, line breaks as <br/>."""
+    return escape(str(text)).replace("\n", "<br/>")
+
+
+def _styles() -> dict[str, ParagraphStyle]:
+    base = ParagraphStyle("body", fontName=FONT, fontSize=8.5, leading=11, alignment=TA_LEFT)
+    return {
+        "body": base,
+        "small": ParagraphStyle("small", base, fontSize=7.5, leading=9.5),
+        "code": ParagraphStyle(
+            "code",
+            base,
+            fontSize=7.5,
+            leading=9.5,
+            backColor=colors.HexColor("#f2f2f2"),
+            borderPadding=3,
+        ),
+        "fail": ParagraphStyle(
+            "fail", base, fontName=FONT_BOLD, textColor=colors.HexColor(fig.FAIL)
+        ),
+        "good": ParagraphStyle("good", base),
+        "cell": ParagraphStyle("cell", base, fontSize=7.5, leading=9),
+        "cellbold": ParagraphStyle("cellbold", base, fontName=FONT_BOLD, fontSize=7.5, leading=9),
+        "cellright": ParagraphStyle("cellright", base, fontSize=7.5, leading=9, alignment=2),
+        "head": ParagraphStyle("head", base, fontName=FONT_BOLD, fontSize=7.5, leading=9),
+        "h1": ParagraphStyle("h1", base, fontName=FONT_BOLD, fontSize=15, leading=19, spaceAfter=6),
+        "h2": ParagraphStyle("h2", base, fontName=FONT_BOLD, fontSize=13, leading=16, spaceAfter=6),
+        "h3": ParagraphStyle(
+            "h3", base, fontName=FONT_BOLD, fontSize=10, leading=13, spaceBefore=8, spaceAfter=3
+        ),
+        "caption": ParagraphStyle(
+            "caption", base, fontSize=7, leading=8.5, textColor=colors.HexColor("#333333")
+        ),
+        "verdict": ParagraphStyle("verdict", base, fontName=FONT_BOLD, fontSize=14, leading=18),
+    }
+
+
+class _NumberedCanvas(pdfcanvas.Canvas):
+    """Two passes in one: pages are kept until the end, then each is drawn with its header
+    and footer, knowing the page count ("page n of m")."""
+
+    def __init__(self, *args, decorate=None, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._pages = []
+        self._decorate = decorate
+
+    def showPage(self):  # noqa: N802 (reportlab's name)
+        self._pages.append(dict(self.__dict__))
+        self._startPage()
+
+    def save(self):
+        total = len(self._pages)
+        for state in self._pages:
+            self.__dict__.update(state)
+            self._decorate(self, self._pageNumber, total)
+            super().showPage()
+        super().save()
+
+
+def _fit(canvas, text: str, font: str, size: float, width: float) -> str:
+    """``text`` cut (with an ellipsis) to fit ``width`` points."""
+    if pdfmetrics.stringWidth(text, font, size) <= width:
+        return text
+    while text and pdfmetrics.stringWidth(text + "…", font, size) > width:
+        text = text[:-1]
+    return text + "…"
+
+
+def _decorator(report: Report):
+    h = report.header
+    left = (
+        " — ".join(x for x in (clean(h.project_name, 120), clean(h.site, 120)) if x)
+        or "FieldCal report"
+    )
+    right = clean(h.file_name, 120)
+    footer_left = (
+        f"SHA-256 {h.file_sha256[:16]}…  ·  report {h.generated_utc}  ·  "
+        f"FieldCal {h.fieldcal_version}"
+    )
+
+    def decorate(canvas, number: int, total: int) -> None:
+        width, height = PAGE
+        canvas.saveState()
+        canvas.setFont(FONT, 7.5)
+        y = height - MARGIN + 6 * mm
+        canvas.drawString(MARGIN, y, _fit(canvas, left, FONT, 7.5, FRAME_WIDTH * 0.62))
+        canvas.drawRightString(
+            width - MARGIN, y, _fit(canvas, right, FONT, 7.5, FRAME_WIDTH * 0.36)
+        )
+        canvas.setLineWidth(0.5)
+        canvas.line(MARGIN, y - 2.5, width - MARGIN, y - 2.5)
+        y = MARGIN - 8 * mm
+        canvas.line(MARGIN, y + 9, width - MARGIN, y + 9)
+        canvas.drawString(MARGIN, y, _fit(canvas, footer_left, FONT, 7.5, FRAME_WIDTH * 0.78))
+        canvas.setFont(FONT_BOLD, 8)
+        canvas.drawRightString(width - MARGIN, y, f"page {number} of {total}")
+        canvas.restoreState()
+
+    return decorate
+
+
+# ---------------------------------------------------------------------------- blocks
+def _para(text: str, style: ParagraphStyle) -> Paragraph:
+    return Paragraph(paragraph_text(text), style)
+
+
+def _fields(block: Fields, s) -> RLTable:
+    data = [[_para(k, s["head"]), _para(v, s["cell"])] for k, v in block.rows]
+    table = RLTable(data, colWidths=[FRAME_WIDTH * 0.3, FRAME_WIDTH * 0.7], hAlign="LEFT")
+    table.setStyle(
+        TableStyle(
+            [
+                ("VALIGN", (0, 0), (-1, -1), "TOP"),
+                ("LINEBELOW", (0, 0), (-1, -1), 0.25, colors.HexColor("#bbbbbb")),
+                ("TOPPADDING", (0, 0), (-1, -1), 1.5),
+                ("BOTTOMPADDING", (0, 0), (-1, -1), 1.5),
+            ]
+        )
+    )
+    return table
+
+
+def _table(block: Table, s) -> list:
+    n = len(block.header)
+    weights = block.widths or (1.0,) * n
+    total = sum(weights)
+    widths = [FRAME_WIDTH * w / total for w in weights]
+    data = [[_para(h, s["head"]) for h in block.header]]
+    styles = [
+        ("VALIGN", (0, 0), (-1, -1), "TOP"),
+        ("LINEBELOW", (0, 0), (-1, 0), 0.8, colors.black),
+        ("LINEBELOW", (0, 1), (-1, -1), 0.2, colors.HexColor("#bbbbbb")),
+        ("TOPPADDING", (0, 0), (-1, -1), 1.2),
+        ("BOTTOMPADDING", (0, 0), (-1, -1), 1.2),
+        ("LEFTPADDING", (0, 0), (-1, -1), 2.5),
+        ("RIGHTPADDING", (0, 0), (-1, -1), 2.5),
+    ]
+    for k, row in enumerate(block.rows, start=1):
+        mark = block.mark(k - 1)
+        cells = []
+        for c, value in enumerate(row):
+            style = s["cellbold"] if mark in ("bold", "fail") else s["cell"]
+            if block.align[c] == "r":
+                style = ParagraphStyle("r", style, alignment=2)
+            cells.append(_para(value, style))
+        data.append(cells)
+        if mark == "fail":
+            styles.append(("BACKGROUND", (0, k), (-1, k), colors.HexColor("#f8d7d7")))
+        elif mark == "muted":
+            styles.append(("TEXTCOLOR", (0, k), (-1, k), colors.HexColor("#666666")))
+        elif mark == "bold":
+            styles.append(("BACKGROUND", (0, k), (-1, k), colors.HexColor("#eeeeee")))
+    table = RLTable(data, colWidths=widths, repeatRows=1, hAlign="LEFT")
+    table.setStyle(TableStyle(styles))
+    out = [table]
+    if block.caption:
+        out.append(_para(block.caption, s["caption"]))
+    out.append(Spacer(1, 4))
+    return out
+
+
+def _verdict(block: VerdictBox, s) -> RLTable:
+    colour = colors.HexColor("#1b7a1b") if block.passed else colors.HexColor(fig.FAIL)
+    data = [[_para(block.headline, ParagraphStyle("v", s["verdict"], textColor=colour))]]
+    for severity, text in block.lines:
+        style = s["fail"] if severity == "fail" else s["body"]
+        data.append([_para(text, style)])
+    table = RLTable(data, colWidths=[FRAME_WIDTH], hAlign="LEFT")
+    table.setStyle(
+        TableStyle(
+            [
+                ("BOX", (0, 0), (-1, -1), 2.0, colour),
+                ("LINEBELOW", (0, 0), (-1, 0), 0.8, colour),
+                ("LEFTPADDING", (0, 0), (-1, -1), 6),
+                ("TOPPADDING", (0, 0), (-1, -1), 2),
+                ("BOTTOMPADDING", (0, 0), (-1, -1), 2),
+            ]
+        )
+    )
+    return table
+
+
+def _signature(block: Signature, s) -> RLTable:
+    rows = [[_para(label, s["head"]), ""] for label in block.fields]
+    heights = [22] * (len(rows) - 1) + [60]
+    table = RLTable(
+        rows, colWidths=[FRAME_WIDTH * 0.25, FRAME_WIDTH * 0.75], rowHeights=heights, hAlign="LEFT"
+    )
+    table.setStyle(
+        TableStyle(
+            [
+                ("BOX", (0, 0), (-1, -1), 1.0, colors.black),
+                ("INNERGRID", (0, 0), (-1, -1), 0.5, colors.black),
+                ("VALIGN", (0, 0), (-1, -1), "TOP"),
+            ]
+        )
+    )
+    return KeepTogether([Spacer(1, 8), _para("Inspection", s["h3"]), table])
+
+
+def drawing(figure: fig.Figure) -> Drawing:
+    """A report figure as a reportlab vector drawing."""
+    d = Drawing(figure.width, figure.height)
+    group = Group()
+    for item in figure.items:
+        if isinstance(item, fig.Line):
+            shape = PolyLine(
+                [v for p in item.points for v in p],
+                strokeColor=colors.HexColor(item.colour),
+                strokeWidth=item.width,
+            )
+            if item.dashed:
+                shape.strokeDashArray = [2, 2]
+        elif isinstance(item, fig.Circle):
+            shape = RLCircle(
+                item.x,
+                item.y,
+                item.r,
+                strokeColor=colors.HexColor(item.colour),
+                strokeWidth=item.width,
+                fillColor=colors.HexColor(item.fill) if item.fill else None,
+            )
+        elif isinstance(item, fig.Polygon):
+            shape = RLPolygon(
+                [v for p in item.points for v in p],
+                strokeColor=colors.HexColor(item.colour),
+                strokeWidth=item.width,
+                fillColor=colors.HexColor(item.fill) if item.fill else None,
+            )
+        elif isinstance(item, fig.Text):
+            shape = String(
+                item.x,
+                item.y,
+                item.text,
+                fontName=FONT_BOLD if item.bold else FONT,
+                fontSize=item.size,
+                fillColor=colors.HexColor(item.colour),
+                textAnchor=item.anchor,
+            )
+        else:
+            continue
+        group.add(shape)
+    d.add(group)
+    return d
+
+
+def _figure(block: FigureBlock, s) -> KeepTogether:
+    f = block.figure
+    return KeepTogether(
+        [_para(f.title, s["h3"]), drawing(f), _para(f.caption, s["caption"]), Spacer(1, 6)]
+    )
+
+
+def render_pdf(report: Report, path=None) -> bytes:
+    """The PDF's bytes; also written to ``path`` when given."""
+    register_fonts()
+    s = _styles()
+    story: list = []
+    for number, section in enumerate(report_sections(report)):
+        if number:
+            story.append(PageBreak())
+        story.append(_para(section.title, s["h1" if number == 0 else "h2"]))
+        for block in section.blocks:
+            if isinstance(block, Heading):
+                story.append(CondPageBreak(60))
+                story.append(_para(block.text, s["h3"]))
+            elif isinstance(block, Para):
+                story.append(_para(block.text, s.get(block.kind, s["body"])))
+                story.append(Spacer(1, 3))
+            elif isinstance(block, Fields):
+                story.append(_fields(block, s))
+                story.append(Spacer(1, 4))
+            elif isinstance(block, Table):
+                story.extend(_table(block, s))
+            elif isinstance(block, VerdictBox):
+                story.append(Spacer(1, 6))
+                story.append(_verdict(block, s))
+            elif isinstance(block, FigureBlock):
+                story.append(_figure(block, s))
+            elif isinstance(block, Signature):
+                story.append(_signature(block, s))
+    buffer = io.BytesIO()
+    h = report.header
+    doc = SimpleDocTemplate(
+        buffer,
+        pagesize=PAGE,
+        leftMargin=MARGIN,
+        rightMargin=MARGIN,
+        topMargin=MARGIN + 4 * mm,
+        bottomMargin=MARGIN + 2 * mm,
+        title=f"FieldCal report — {clean(h.project_name, 120)}",
+        author=clean(h.operator, 120),
+        subject=f"{clean(h.file_name, 120)} SHA-256 {h.file_sha256}",
+        creator=f"FieldCal {h.fieldcal_version}",
+        invariant=1,
+    )
+    decorate = _decorator(report)
+    doc.build(story, canvasmaker=lambda *a, **k: _NumberedCanvas(*a, decorate=decorate, **k))
+    data = buffer.getvalue()
+    if path is not None:
+        write_bytes(path, data)
+    return data
+
+
+def write_bytes(path, data: bytes) -> None:
+    try:
+        Path(path).write_bytes(data)
+    except OSError as error:
+        raise InputError(
+            f"Cannot write {path}: {error.strerror or error}.",
+            "Choose another folder or file name, or close the file if another program has it open.",
+        ) from None
