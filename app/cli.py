@@ -184,6 +184,52 @@ def _simulate_device(args: argparse.Namespace) -> int:
     return 0
 
 
+_REPORT_OUTPUTS = (
+    ("output", "pdf", "the PDF report"),
+    ("html", "html", "the same report as one HTML file"),
+    ("csv", "csv", "points in the site and transmitter frames with σ and 95 % radius"),
+    ("json", "json", "the transform with its covariance (docs/report-formats.md)"),
+    ("proj", "proj", "the transform as a PROJ pipeline string"),
+    ("gsi", "gsi", "site coordinates as Leica GSI-16 for stake-out"),
+    ("landxml", "landxml", "site coordinates as LandXML 1.2 CgPoints"),
+)
+
+
+def _report(args: argparse.Namespace) -> int:
+    from core.project.review import ProjectReview
+    from core.report import build_report, write_export
+
+    wanted = [(kind, getattr(args, dest)) for dest, kind, _ in _REPORT_OUTPUTS]
+    wanted = [(kind, path) for kind, path in wanted if path]
+    if not wanted:
+        print(
+            "fieldcal report: nothing to write; give -o REPORT.pdf and/or --html, --csv, "
+            "--json, --proj, --gsi, --landxml with a file name each.",
+            file=sys.stderr,
+        )
+        return 2
+    review = ProjectReview.open(args.project)
+    report = build_report(review, reproduce=args.reproduce)
+    if not report.accepted:
+        print(
+            f"fieldcal report: {review.path.name} has no accepted docking, so there is no "
+            "certified site frame to report. Open the project, accept a docking on the "
+            "Docking page, save, and run the report again.",
+            file=sys.stderr,
+        )
+        return 3
+    for kind, path in wanted:
+        written = write_export(kind, report, path)
+        print(f"{kind:>8}: {written}")
+    verdict = report.verdict
+    failing = sum(w.severity == "fail" for w in report.warnings)
+    print(
+        f"{review.path.name}: {verdict.headline}; check points {verdict.check_verdict}; "
+        f"{len(report.warnings)} warning(s), {failing} failing."
+    )
+    return 0
+
+
 def _gui(args: argparse.Namespace, demo: bool = False) -> int:
     from app.gui import run
 
@@ -276,6 +322,25 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--duration", type=float, default=0.0, help="stop after S seconds (0: never)")
     sim.add_argument("--report-every", type=float, default=5.0, help="seconds between status lines")
     sim.set_defaults(run=_simulate_device)
+
+    report = sub.add_parser(
+        "report",
+        help="write the control-point report and exports of a saved project (headless)",
+        description="Write the report (PDF, HTML) and the exports of a saved project, opened "
+        "read-only: no lock is taken and nothing in the project changes, so an office can run "
+        "it over many projects. Exits with 3 when the project has no accepted docking.",
+    )
+    report.add_argument("project", help="the project file (.fieldcal)")
+    for dest, _kind, text in _REPORT_OUTPUTS:
+        flag = ("-o", "--output") if dest == "output" else (f"--{dest}",)
+        report.add_argument(*flag, dest=dest, metavar="PATH", help=f"write {text}")
+    report.add_argument(
+        "--reproduce",
+        action="store_true",
+        help="also solve every stored result again from the raw events and warn where it "
+        "differs (slow on long captures)",
+    )
+    report.set_defaults(run=_report)
     return parser
 
 

@@ -96,8 +96,9 @@ def num(value, decimals: int = 1, signed: bool = False) -> str:
     value = float(value)
     if not math.isfinite(value):
         return DASH
+    value = round(value, decimals)
     if value == 0:
-        value = 0.0  # no "-0.0"
+        value = 0.0  # no "−0.0" for a value that rounds to zero
     text = f"{value:+.{decimals}f}" if signed else f"{value:.{decimals}f}"
     return text.replace("-", "−")
 
