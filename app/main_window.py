@@ -215,7 +215,7 @@ class MainWindow(QMainWindow):
         self.save_action = action(file_menu, "&Save", self.save, QKeySequence.StandardKey.Save)
         action(file_menu, "Save &as…", self.save_as, QKeySequence.StandardKey.SaveAs)
         file_menu.addSeparator()
-        action(file_menu, "E&xport site coordinates (CSV)…", self.report_page._export)
+        action(file_menu, "Make the &report…", self._make_report)
         file_menu.addSeparator()
         action(file_menu, "&Quit", self.close, QKeySequence.StandardKey.Quit)
         edit_menu = self.menuBar().addMenu("&Edit")
@@ -264,6 +264,10 @@ class MainWindow(QMainWindow):
         self.busy_label.setText(text if busy else "")
 
     # ------------------------------------------------------------------ navigation
+    def _make_report(self) -> None:
+        self.go_to(STEPS.index("Report"))
+        self.report_page.make_report()
+
     def go_to(self, index: int) -> None:
         self.stack.setCurrentIndex(index)
         if self.navigator.currentRow() != index:

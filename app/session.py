@@ -20,7 +20,7 @@ from PySide6.QtCore import QObject, QTimer, Signal
 
 from app.capture_flow import CapturedPosture
 from app.workers import IOThread, TaskRunner
-from core.docking.control_points import ControlPointSet, write_csv
+from core.docking.control_points import ControlPointSet
 from core.errors import FieldCalError, InputError
 from core.instruments.array import ReceiverArray
 from core.instruments.files import TransmitterFile
@@ -42,8 +42,10 @@ from core.project import (
     recover,
 )
 from core.project.model import Instrument
+from core.project.review import ProjectReview
 from core.project.solve import solve_point
 from core.project.store import PROJECT_SUFFIX
+from core.report import accepted_docking, build_report, write_export
 from core.station.postures import PostureSet
 from core.station.probe import ProbeCalibration, calibrate_probe
 from core.units import DisplayUnits
@@ -128,10 +130,7 @@ class Session(QObject):
     @property
     def accepted_docking(self):
         state = self.state
-        if not state:
-            return None
-        accepted = [d for d in state.dockings.values() if d.label == "accepted"]
-        return accepted[-1] if accepted else None
+        return accepted_docking(tuple(state.dockings.values())) if state else None
 
     # ================================================================== helpers
     def _require_project(self) -> Project:
@@ -723,19 +722,41 @@ class Session(QObject):
         coords, cov = estimate.apply_with_covariance(source.coordinates, source.covariance)
         return source.ids, coords, cov
 
-    def export_site_csv(self, path) -> int:
-        """Write the site-frame coordinates (P,N,E,Z in m) of every measured point."""
-        result = self.site_points()
-        if result is None:
-            raise InputError(
-                "There is no accepted docking yet.", "Dock to the control points first."
+    # ================================================================== report
+    def make_report(self, on_done, on_error=None) -> None:
+        """Build the report of the saved file, opened read-only, on the I/O thread (it
+        reads HDF5); ``on_done`` gets the :class:`core.report.Report`."""
+        path = self.path
+        if path is None:
+            (on_error or self.failed.emit)(
+                InputError(
+                    "The report is made from the saved project file, and there is none yet.",
+                    "Save the project first (File ▸ Save As).",
+                )
             )
-        ids, coords, cov = result
-        points = ControlPointSet(ids, coords, frame="site", covariance=cov)
-        write_csv(points, path)
-        if self.project is not None and not self.read_only:
-            self.project.log("export site coordinates", "", pathlib.Path(path).name)
-        return len(ids)
+            return
+        self._file_work(
+            "Making the report…", lambda: build_report(ProjectReview.open(path)), on_done, on_error
+        )
+
+    def export_report(self, report, kind: str, path, on_done, on_error=None) -> None:
+        """Write one export of ``report`` on a worker (rendering a PDF takes a while), and
+        log it in the project."""
+
+        def done(written):
+            if self.project is not None and not self.read_only:
+                self.project.log("export report", kind, pathlib.Path(written).name)
+                self.changed.emit("file")
+            on_done(written)
+
+        description = f"{kind} export"
+        done, fail = self._announce(description, done, on_error)
+        self.runner.submit(
+            lambda ctx: write_export(kind, report, path),
+            description=description,
+            on_done=done,
+            on_error=fail,
+        )
 
 
 def _settings(captured: CapturedPosture) -> SolveSettings:

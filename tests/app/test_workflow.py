@@ -5,13 +5,13 @@ postures each → import control points → dock → export → save → reopen 
 user sees is asserted at every step, and what lands in the file at the end.
 """
 
-import csv
 import pathlib
 
 import numpy as np
 import pytest
 from PySide6.QtCore import Qt
 
+from core.docking.control_points import read_control_points
 from core.project import ProjectReview
 from core.scenes.seed000 import seed000_site_points
 from tests.app.main_window_fixtures import main_window, wait_idle  # noqa: F401 (a fixture)
@@ -158,21 +158,36 @@ def test_the_whole_workflow_with_the_simulator(window, qtbot, tmp_path, screensh
     assert session.accepted_docking is not None
     assert window.navigator.states[5].state == "done"
 
-    # 7. Report: the site coordinates as CSV.
+    # 7. Report: saved first (the report names the file by its SHA-256), previewed, and
+    # exported as PDF and CSV off the GUI thread.
     window.go_to(6)
     report = window.report_page
+    report.open_written_pdf = False
     report.refresh()
     assert report.table.rowCount() == 4
-    exported = tmp_path / "site.csv"
-    report.export(str(exported))
-    rows = list(csv.reader(exported.read_text().splitlines()))
-    assert rows[0][0].startswith("P")
-    assert {r[0] for r in rows[1:]} == set(POINTS)
-    screenshot(window, "08-report")
-
-    # Save, then reopen the file for review: everything is there.
     path = tmp_path / "hall4.fieldcal"
     session.save(path)
+    wait_idle(qtbot, window)
+    qtbot.mouseClick(report.make_button, Qt.MouseButton.LeftButton)
+    qtbot.waitUntil(lambda: report.report is not None, timeout=20000)
+    assert report.report.accepted
+    assert "Final site coordinates" in report.preview.toPlainText()
+    assert all(b.isEnabled() for b in report.export_buttons.values())
+    exported = tmp_path / "site.csv"
+    report.export("csv", str(exported))
+    wait_idle(qtbot, window)
+    assert read_control_points(exported).ids == tuple(
+        report.report.site_points[k].name for k in range(4)
+    )
+    assert {p.name for p in report.report.site_points} == set(POINTS)
+    report.export("pdf", str(tmp_path / "hall4.pdf"))
+    wait_idle(qtbot, window)
+    assert (tmp_path / "hall4.pdf").read_bytes().startswith(b"%PDF")
+    assert report.last_export == str(tmp_path / "hall4.pdf")
+    screenshot(window, "08-report")
+
+    # Save again (the exports are logged), then reopen the file for review.
+    session.save()
     wait_idle(qtbot, window)
     assert path.exists()
     assert not session.project.dirty
@@ -187,7 +202,7 @@ def test_the_whole_workflow_with_the_simulator(window, qtbot, tmp_path, screensh
     assert summary.arrays[0].source == "calibrated"
     assert len(summary.dockings) == 1
     assert summary.control_points
-    assert {"calibrate probe", "export site coordinates"} <= {e.action for e in summary.log}
+    assert {"calibrate probe", "export report"} <= {e.action for e in summary.log}
     # Re-solving a stored posture from its raw events gives the stored result.
     first = summary.postures_of(summary.points[0].point_id)[0]
     stored = session.state.points[summary.points[0].point_id].postures[0]
