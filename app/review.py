@@ -15,8 +15,8 @@ import dataclasses
 from pathlib import Path
 
 import numpy as np
-from PySide6.QtCore import Qt, Signal
-from PySide6.QtGui import QKeySequence, QShortcut
+from PySide6.QtCore import Qt, QUrl, Signal
+from PySide6.QtGui import QDesktopServices, QKeySequence, QShortcut
 from PySide6.QtWidgets import (
     QCheckBox,
     QComboBox,
@@ -61,10 +61,21 @@ from core.project import (
 )
 from core.project.schema import posture_index
 from core.project.solve import PostureSolution, solve_docking, solve_posture
+from core.report import build_report, write_export
 from core.units import DisplayUnits, format_angle, format_length
 
 ARCSEC = np.pi / 648000.0
 BANNER = "Review — read-only"
+#: What the review exports, by file suffix: (export kind, file-dialog name).
+REPORT_FILES = {
+    ".pdf": ("pdf", "Report PDF"),
+    ".html": ("html", "Report HTML"),
+    ".csv": ("csv", "Points CSV"),
+    ".json": ("json", "Transform JSON"),
+    ".proj": ("proj", "Transform PROJ string"),
+    ".gsi": ("gsi", "Stake-out GSI-16"),
+    ".xml": ("landxml", "LandXML 1.2"),
+}
 #: Raw angle traces show at most this much of a posture (postures are a few seconds).
 TRACE_WINDOW_S = 120.0
 
@@ -893,8 +904,13 @@ class ReviewWindow(QMainWindow):
         self.open_button = QPushButton("Open another project… (Ctrl+O)")
         self.reload_button = QPushButton("Read again (F9)")
         self.reload_button.setToolTip("Open the saved version again (after someone saved it)")
+        self.report_button = QPushButton("Export report… (Ctrl+E)")
+        self.report_button.setToolTip("The control-point report and exports of this saved file")
+        for button in (self.open_button, self.reload_button, self.report_button):
+            button.setMinimumHeight(50)
         bar.addWidget(self.open_button)
         bar.addWidget(self.reload_button)
+        bar.addWidget(self.report_button)
         self.task = TaskPanel(self.runner)
         bar.addWidget(self.task, 1)
         outer.addLayout(bar)
@@ -936,12 +952,14 @@ class ReviewWindow(QMainWindow):
         self.tree.currentItemChanged.connect(lambda item, *_: self._selected(item))
         self.open_button.clicked.connect(self._choose_file)
         self.reload_button.clicked.connect(self.reload)
+        self.report_button.clicked.connect(self._choose_report_file)
         self.posture_page.resolve_requested.connect(self._resolve_posture)
         self.docking_page.resolve_requested.connect(self._resolve_docking)
         self.network_page.resolve_requested.connect(self._resolve_network)
         for keys, slot in (
             ("Ctrl+O", self._choose_file),
             ("F9", self.reload),
+            ("Ctrl+E", self._choose_report_file),
             ("F5", self._resolve_current),
             ("Escape", self.task.cancel),
         ):
@@ -949,6 +967,57 @@ class ReviewWindow(QMainWindow):
         polish(self)
         self.setStyleSheet(self.styleSheet() + REVIEW_STYLE)
         self.reload_button.setEnabled(False)
+        self.report_button.setEnabled(False)
+        self.last_export: Path | None = None
+        self.open_written_pdf = True
+
+    # ------------------------------------------------------------------ report
+    def _choose_report_file(self) -> None:
+        if self.review is None:
+            return
+        filters = ";;".join(f"{text} (*{suffix})" for suffix, (_, text) in REPORT_FILES.items())
+        stem = self.review.path.stem
+        path, _ = QFileDialog.getSaveFileName(self, "Export report", f"{stem}.pdf", filters)
+        if path:
+            self.export_report(path)
+
+    def export_report(self, path) -> None:
+        """Build the report of the file under review (I/O thread) and write the export its
+        suffix names (worker); the PDF opens when written."""
+        path = Path(path)
+        kind = REPORT_FILES.get(path.suffix.lower(), (None, ""))[0]
+        if kind is None:
+            show_error(
+                self,
+                InputError(
+                    f"FieldCal cannot export {path.suffix or 'a file without a suffix'}.",
+                    "Use " + ", ".join(REPORT_FILES) + ".",
+                ),
+                "Export report",
+            )
+            return
+        review = self.review
+        set_status(self.banner, "idle", f"{BANNER} · making the report of {review.path.name}…")
+
+        def written(result) -> None:
+            self.last_export = result
+            set_status(self.banner, "good", f"{BANNER} · wrote {result}")
+            if kind == "pdf" and self.open_written_pdf:
+                QDesktopServices.openUrl(QUrl.fromLocalFile(str(result)))
+
+        def built(report) -> None:
+            self.runner.submit(
+                lambda ctx: write_export(kind, report, path),
+                description=f"{kind} export",
+                on_done=written,
+                on_error=lambda error: show_error(self, error, "Export report"),
+            )
+
+        self.io.submit(
+            lambda: build_report(review),
+            on_done=built,
+            on_error=lambda error: show_error(self, error, "Export report"),
+        )
 
     # ------------------------------------------------------------------ opening
     def _choose_file(self) -> None:
@@ -997,6 +1066,7 @@ class ReviewWindow(QMainWindow):
             )
         self.lock_label.setVisible(s.locked_by is not None)
         self.reload_button.setEnabled(True)
+        self.report_button.setEnabled(True)
         self.overview.show_summary(review, units)
         self.log_page.show_log(s.log)
         self._fill_tree()
