@@ -94,6 +94,8 @@ def nice_exaggeration(extent_mm: float, largest_mm: float, share: float = 0.08) 
     if not (largest_mm > 0 and extent_mm > 0):
         return 1.0
     wanted = share * extent_mm / largest_mm
+    if wanted <= 1.0:
+        return 1.0  # points closer together than their errors: drawn true to scale
     step = nice_step(wanted)
     return step if step <= wanted * (1 + 1e-12) else step / (2.5 if str(step)[0] == "5" else 2)
 

@@ -185,19 +185,44 @@ def _para(text: str, style: ParagraphStyle) -> Paragraph:
     return Paragraph(paragraph_text(text), style)
 
 
+_CELL_SIZE = 7.5
+_PADDING = 2.5
+
+
+def _cell(text: str, width: float, style: ParagraphStyle, bold: bool = False):
+    """A table cell: the plain string when it fits on one line (reportlab draws those
+    without parsing markup, some fifty times faster), a wrapping Paragraph otherwise."""
+    font = FONT_BOLD if bold else FONT
+    if "\n" not in text and pdfmetrics.stringWidth(text, font, _CELL_SIZE) <= width - 2 * _PADDING:
+        return text
+    return _para(text, style)
+
+
+def _base_style(header: bool) -> list:
+    return [
+        ("FONT", (0, 0), (-1, -1), FONT, _CELL_SIZE, 9),
+        *([("FONT", (0, 0), (-1, 0), FONT_BOLD, _CELL_SIZE, 9)] if header else []),
+        ("VALIGN", (0, 0), (-1, -1), "TOP"),
+        ("TOPPADDING", (0, 0), (-1, -1), 1.2),
+        ("BOTTOMPADDING", (0, 0), (-1, -1), 1.2),
+        ("LEFTPADDING", (0, 0), (-1, -1), _PADDING),
+        ("RIGHTPADDING", (0, 0), (-1, -1), _PADDING),
+    ]
+
+
 def _fields(block: Fields, s) -> RLTable:
-    data = [[_para(k, s["head"]), _para(v, s["cell"])] for k, v in block.rows]
-    table = RLTable(data, colWidths=[FRAME_WIDTH * 0.3, FRAME_WIDTH * 0.7], hAlign="LEFT")
-    table.setStyle(
-        TableStyle(
-            [
-                ("VALIGN", (0, 0), (-1, -1), "TOP"),
-                ("LINEBELOW", (0, 0), (-1, -1), 0.25, colors.HexColor("#bbbbbb")),
-                ("TOPPADDING", (0, 0), (-1, -1), 1.5),
-                ("BOTTOMPADDING", (0, 0), (-1, -1), 1.5),
-            ]
-        )
-    )
+    widths = [FRAME_WIDTH * 0.3, FRAME_WIDTH * 0.7]
+    data = [
+        [_cell(k, widths[0], s["head"], True), _cell(v, widths[1], s["cell"])]
+        for k, v in block.rows
+    ]
+    table = RLTable(data, colWidths=widths, hAlign="LEFT")
+    styles = _base_style(False)
+    styles += [
+        ("FONT", (0, 0), (0, -1), FONT_BOLD, _CELL_SIZE, 9),
+        ("LINEBELOW", (0, 0), (-1, -1), 0.25, colors.HexColor("#bbbbbb")),
+    ]
+    table.setStyle(TableStyle(styles))
     return table
 
 
@@ -206,25 +231,30 @@ def _table(block: Table, s) -> list:
     weights = block.widths or (1.0,) * n
     total = sum(weights)
     widths = [FRAME_WIDTH * w / total for w in weights]
-    data = [[_para(h, s["head"]) for h in block.header]]
-    styles = [
-        ("VALIGN", (0, 0), (-1, -1), "TOP"),
+    right = [
+        ParagraphStyle("r", s["cell"], alignment=2),
+        ParagraphStyle("rb", s["cellbold"], alignment=2),
+    ]
+    data = [[_cell(h, widths[c], s["head"], True) for c, h in enumerate(block.header)]]
+    styles = _base_style(True)
+    styles += [
         ("LINEBELOW", (0, 0), (-1, 0), 0.8, colors.black),
         ("LINEBELOW", (0, 1), (-1, -1), 0.2, colors.HexColor("#bbbbbb")),
-        ("TOPPADDING", (0, 0), (-1, -1), 1.2),
-        ("BOTTOMPADDING", (0, 0), (-1, -1), 1.2),
-        ("LEFTPADDING", (0, 0), (-1, -1), 2.5),
-        ("RIGHTPADDING", (0, 0), (-1, -1), 2.5),
     ]
+    for c, align in enumerate(block.align):
+        if align == "r":
+            styles.append(("ALIGN", (c, 0), (c, -1), "RIGHT"))
     for k, row in enumerate(block.rows, start=1):
         mark = block.mark(k - 1)
+        bold = mark in ("bold", "fail")
         cells = []
         for c, value in enumerate(row):
-            style = s["cellbold"] if mark in ("bold", "fail") else s["cell"]
-            if block.align[c] == "r":
-                style = ParagraphStyle("r", style, alignment=2)
-            cells.append(_para(value, style))
+            left = s["cellbold"] if bold else s["cell"]
+            style = right[bold] if block.align[c] == "r" else left
+            cells.append(_cell(value, widths[c], style, bold))
         data.append(cells)
+        if bold:
+            styles.append(("FONT", (0, k), (-1, k), FONT_BOLD, _CELL_SIZE, 9))
         if mark == "fail":
             styles.append(("BACKGROUND", (0, k), (-1, k), colors.HexColor("#f8d7d7")))
         elif mark == "muted":
