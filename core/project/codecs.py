@@ -739,8 +739,17 @@ class Reader:
         """The value stored as child ``name`` of ``parent``; raises DecodeError if unreadable."""
         return self._child(parent.id, parent.name, name)
 
-    def read_node(self, node):
-        return self._node(node.id, node.name)
+    def read_node(self, node, *, without: tuple[str, ...] = ()):
+        """Decode ``node``. ``without`` names fields of the record itself that are not read
+        (they keep their defaults): a review lists 200 points' estimates without decoding
+        their 600 postures."""
+        if not without:
+            return self._node(node.id, node.name)
+        tag = self._tag(node.id, node.name)
+        if not isinstance(tag, dict) or "type" not in tag or tag.get("container") is not None:
+            return self._node(node.id, node.name)
+        pack = _PackedArrays(self, node.id, node.name)
+        return self._typed(node.id, node.name, tag, pack, "", frozenset(without))
 
     def read_mapping(self, group: h5py.Group, *, salvage: bool = False) -> dict:
         """A dict container. With ``salvage``, entries that fail are left out (and reported)
@@ -818,7 +827,9 @@ class Reader:
         self.problem(location, "has a damaged description")
         raise DecodeError
 
-    def _typed(self, oid, location: str, tag: dict, pack: _PackedArrays, prefix: str):
+    def _typed(
+        self, oid, location: str, tag: dict, pack: _PackedArrays, prefix: str, without=frozenset()
+    ):
         type_name = str(tag.get("type"))
         spec = self.registry.by_name(type_name)
         if spec is None:
@@ -846,6 +857,8 @@ class Reader:
         values = {}
         failed = False
         for name in spec.fields:
+            if name in without:
+                continue
             if name in scalars:
                 values[name] = _from_json(scalars[name])
                 continue

@@ -14,6 +14,7 @@ notices when somebody saved the file since it was opened.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -168,6 +169,29 @@ class ProjectReview:
         if not isinstance(point, model.MeasuredPoint):
             raise ProjectFileError(self.path, f"The project has no readable point {point_id}.")
         return point
+
+    def points(self) -> tuple[model.MeasuredPoint, ...]:
+        """Every measured point with its stored estimate, in one opening of the file and
+        *without its postures* (``postures`` is empty: the catalog lists them, and
+        :meth:`posture` reads one) — what a report of hundreds of points needs."""
+        if self._migrated is not None:
+            return tuple(
+                dataclasses.replace(p, postures=()) for p in self._migrated.state.points.values()
+            )
+        out = []
+        with self._file() as file:
+            reader = Reader(file, path=str(self.path))
+            for row in self.summary.points:
+                try:
+                    point = reader.read_node(file[f"/points/{row.point_id}"], without=("postures",))
+                except (DecodeError, KeyError, *H5_READ_ERRORS):
+                    point = None
+                if not isinstance(point, model.MeasuredPoint):
+                    raise ProjectFileError(
+                        self.path, f"The project has no readable point {row.point_id}."
+                    )
+                out.append(point)
+        return tuple(out)
 
     # ------------------------------------------------------------ re-solving
     def resolve_posture(

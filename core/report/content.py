@@ -368,15 +368,14 @@ def build_report(
 
     step(0.1, "measured points")
     points, estimates = [], {}
-    rows = summary.points
-    for k, row in enumerate(rows):
-        point = review.point(row.point_id)
-        info = _point(point, summary.postures_of(row.point_id), warnings)
+    stored = review.points()  # estimates only; the catalog lists the postures
+    for k, point in enumerate(stored):
+        info = _point(review, point, summary.postures_of(point.id), warnings)
         points.append(info)
         if isinstance(point.estimate, PostureSet):
             estimates[point.name] = (point.estimate, info.used_count)
         if k % 20 == 19:
-            step(0.1 + 0.6 * (k + 1) / len(rows), "measured points")
+            step(0.1 + 0.6 * (k + 1) / len(stored), "measured points")
 
     step(0.7, "docking")
     record = accepted_docking(summary.dockings)
@@ -566,7 +565,9 @@ def _array(record: model.ArrayRecord, warnings: list[ReportWarning]) -> ArrayInf
     )
 
 
-def _point(point: model.MeasuredPoint, catalog_rows, warnings: list[ReportWarning]) -> PointInfo:
+def _point(
+    review: ProjectReview, point: model.MeasuredPoint, catalog_rows, warnings: list[ReportWarning]
+) -> PointInfo:
     estimate = point.estimate if isinstance(point.estimate, PostureSet) else None
     table = estimate.verification_table() if estimate is not None else None
     suspect_label = (
@@ -575,12 +576,11 @@ def _point(point: model.MeasuredPoint, catalog_rows, warnings: list[ReportWarnin
         else None
     )
     postures = []
-    records = {p.id: p for p in point.postures}
     for row in catalog_rows:
-        posture = records.get(row.posture_id)
         label = row.label or row.posture_id
-        note = posture.notes if posture is not None else ""
         if row.excluded:
+            # Only an excluded posture's record is read: its notes may say why.
+            note = review.posture(row.posture_id).notes
             reason = "excluded by the operator" + (f": {note}" if note else "")
             warnings.append(
                 ReportWarning(

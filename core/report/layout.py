@@ -343,37 +343,25 @@ def _points(report: Report, f: Formats) -> Section:
     blocks: list = []
     for p in report.points:
         blocks.append(Heading(f"Point {name(p.name)}", 3))
-        rows = [("Record", p.id)]
+        # One paragraph per point (a table per point would cost more time than it helps).
+        parts = [p.id]
         if p.description:
-            rows.append(("Description", clean(p.description, 300)))
+            parts.append(clean(p.description, 300))
         if p.position is None:
-            rows.append(("Transmitter frame", "no estimate"))
+            parts.append("no estimate")
         else:
-            rows.append(("Transmitter frame X, Y, Z (mm)", _vector(p.position, p.std)))
-        excluded = [q for q in p.postures if not q.used]
-        rows.append(
-            ("Postures", f"{p.used_count} used, {len(excluded)} not used (of {len(p.postures)})")
-        )
-        blocks.append(Fields(tuple(rows)))
-        blocks.append(
-            Table(
-                ("Posture", "Used", "Events", "Receivers", "Captured (UTC)", "Remark"),
-                tuple(
-                    (
-                        name(q.label),
-                        _yes(q.used),
-                        str(q.events),
-                        str(q.receivers_used),
-                        q.captured_utc or DASH,
-                        clean(q.reason, 300),
-                    )
-                    for q in p.postures
-                ),
-                "llrrll",
-                tuple("muted" if not q.used else ("fail" if q.reason else "") for q in p.postures),
-                (1.3, 0.6, 0.8, 0.9, 2.0, 3.0),
+            parts.append(f"X, Y, Z (mm, transmitter frame) = {_vector(p.position, p.std)}")
+        used = [q for q in p.postures if q.used]
+        parts.append(
+            f"{len(used)} of {len(p.postures)} postures used: "
+            + ", ".join(
+                f"{name(q.label)} ({q.events} events, {q.receivers_used} receivers)" for q in used
             )
         )
+        blocks.append(Para(" · ".join(parts), "small"))
+        remarks = [f"{name(q.label)}: {clean(q.reason, 300)}" for q in p.postures if q.reason]
+        if remarks:
+            blocks.append(Para("Not used or noted — " + "; ".join(remarks) + ".", "fail"))
         t = p.table
         if t is not None:
             rows = []
@@ -404,16 +392,23 @@ def _points(report: Report, f: Formats) -> Section:
                     "lrrrrrrrrrr",
                     tuple(marks),
                     (1.4, 1.2, 1.2, 1.2, 0.8, 0.8, 0.8, 0.8, 0.7, 0.7, 0.7),
-                    caption=(
-                        f"Self-verification in the style of 000 Table 4 (mm, transmitter frame); "
-                        f"deviations from the {t.reference_label}. Average: mean coordinates and "
-                        "mean absolute deviations."
-                    ),
                 )
             )
             blocks.append(Para(t.consistency, "good" if p.consistent else "fail"))
     if not blocks:
         blocks.append(Para("The project holds no measured points.", "fail"))
+    else:
+        blocks.insert(
+            0,
+            Para(
+                "Per point: its transmitter-frame coordinates ± σ, the postures used, and the "
+                "self-verification table in the style of 000 Table 4 (mm, transmitter frame): "
+                "each posture's X, Y, Z, its deviations ΔX, ΔY, ΔZ, ΔL from the reference (the "
+                "true point when known, else the combined estimate) and its σ; Average: mean "
+                "coordinates and mean absolute deviations; Combined: covariance-weighted.",
+                "small",
+            ),
+        )
     return Section("points", "Measured points", tuple(blocks))
 
 

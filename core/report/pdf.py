@@ -29,6 +29,7 @@ from reportlab.pdfbase.ttfonts import TTFont
 from reportlab.pdfgen import canvas as pdfcanvas
 from reportlab.platypus import (
     CondPageBreak,
+    Flowable,
     KeepTogether,
     PageBreak,
     Paragraph,
@@ -261,13 +262,92 @@ def _table(block: Table, s) -> list:
             styles.append(("TEXTCOLOR", (0, k), (-1, k), colors.HexColor("#666666")))
         elif mark == "bold":
             styles.append(("BACKGROUND", (0, k), (-1, k), colors.HexColor("#eeeeee")))
-    table = RLTable(data, colWidths=widths, repeatRows=1, hAlign="LEFT")
-    table.setStyle(TableStyle(styles))
+    if all(isinstance(cell, str) for row in data for cell in row):
+        table = _FastTable(
+            data, widths, block.align, [""] + [block.mark(k) for k in range(len(block.rows))]
+        )
+    else:
+        table = RLTable(data, colWidths=widths, repeatRows=1, hAlign="LEFT")
+        table.setStyle(TableStyle(styles))
     out = [table]
     if block.caption:
         out.append(_para(block.caption, s["caption"]))
     out.append(Spacer(1, 4))
     return out
+
+
+_ROW_HEIGHT = 11.4
+_BACKGROUNDS = {"fail": colors.HexColor("#f8d7d7"), "bold": colors.HexColor("#eeeeee")}
+_RULE = colors.HexColor("#bbbbbb")
+_MUTED = colors.HexColor("#666666")
+
+
+class _FastTable(Flowable):
+    """A table of one-line cells drawn straight onto the canvas in one text object: the
+    same look as the styled reportlab Table, a fraction of its time (a report of 200 points
+    has 15,000 cells). Splits between rows and repeats its header row on the next page."""
+
+    def __init__(self, rows, widths, align, marks):
+        super().__init__()
+        self.rows, self.widths, self.align, self.marks = rows, widths, align, marks
+        self.hAlign = "LEFT"
+
+    def wrap(self, available_width, available_height):
+        self.width = sum(self.widths)
+        self.height = len(self.rows) * _ROW_HEIGHT
+        return self.width, self.height
+
+    def split(self, available_width, available_height):
+        fits = int(available_height // _ROW_HEIGHT) - 1  # data rows below the header
+        body = len(self.rows) - 1
+        if fits < 1 or body <= fits:
+            return [] if fits < 1 else [self]
+        head = [self.rows[0]], [self.marks[0]]
+        first = _FastTable(self.rows[: fits + 1], self.widths, self.align, self.marks[: fits + 1])
+        rest = _FastTable(
+            head[0] + self.rows[fits + 1 :],
+            self.widths,
+            self.align,
+            head[1] + self.marks[fits + 1 :],
+        )
+        return [first, rest]
+
+    def draw(self):
+        canvas = self.canv
+        top = self.height
+        for k, mark in enumerate(self.marks):
+            if mark in _BACKGROUNDS:
+                canvas.setFillColor(_BACKGROUNDS[mark])
+                canvas.rect(
+                    0, top - (k + 1) * _ROW_HEIGHT, self.width, _ROW_HEIGHT, stroke=0, fill=1
+                )
+        canvas.setStrokeColor(colors.black)
+        canvas.setLineWidth(0.8)
+        canvas.line(0, top - _ROW_HEIGHT, self.width, top - _ROW_HEIGHT)
+        canvas.setStrokeColor(_RULE)
+        canvas.setLineWidth(0.2)
+        for k in range(2, len(self.rows) + 1):
+            y = top - k * _ROW_HEIGHT
+            canvas.line(0, y, self.width, y)
+        text = canvas.beginText()
+        edges = [0.0]
+        for w in self.widths:
+            edges.append(edges[-1] + w)
+        for k, (row, mark) in enumerate(zip(self.rows, self.marks, strict=True)):
+            font = FONT_BOLD if k == 0 or mark in ("bold", "fail") else FONT
+            text.setFont(font, _CELL_SIZE)
+            text.setFillColor(_MUTED if mark == "muted" else colors.black)
+            baseline = top - k * _ROW_HEIGHT - 1.2 - _CELL_SIZE
+            for c, cell in enumerate(row):
+                if not cell:
+                    continue
+                if self.align[c] == "r":
+                    x = edges[c + 1] - _PADDING - pdfmetrics.stringWidth(cell, font, _CELL_SIZE)
+                else:
+                    x = edges[c] + _PADDING
+                text.setTextOrigin(x, baseline)
+                text.textOut(cell)
+        canvas.drawText(text)
 
 
 def _verdict(block: VerdictBox, s) -> RLTable:

@@ -246,3 +246,17 @@ def test_clean_removes_controls_and_bidi_overrides_and_cuts():
     assert clean("x" * 50, 10) == "x" * 9 + "…"
     assert clean("line 1\r\n\r\nline 2", keep_lines=True) == "line 1\nline 2"
     assert paragraph_text('<font size="40">&amp;') == '&lt;font size="40"&gt;&amp;amp;'
+
+
+def test_the_review_reads_every_estimate_without_decoding_postures(troubled):
+    from tests.core.project.fixtures import assert_same
+
+    review = ProjectReview.open(troubled)
+    points = review.points()
+    assert [p.name for p in points] == ["N1", "N2"]
+    for point in points:
+        full = review.point(point.id)
+        assert point.postures == ()
+        assert len(full.postures) == 3
+        assert_same(point.estimate, full.estimate)
+        assert point.description == full.description
