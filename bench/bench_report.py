@@ -14,6 +14,7 @@ maximum resident set. Target (issue 19): the whole report under 3 s, memory boun
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import pathlib
 import platform
@@ -129,26 +130,25 @@ def measure(path: pathlib.Path, out: pathlib.Path, repeat: int) -> dict:
     from core.report.html import render_html
     from core.report.pdf import render_pdf
 
-    stages = {
-        "open + build report": lambda: build_report(ProjectReview.open(path)),
-    }
-    times: dict[str, list[float]] = {
-        k: [] for k in ("open + build report", "PDF", "HTML", "exports (5)", "total")
-    }
-    report = None
+    stages = ("open + build report", "PDF", "HTML", "exports (5)", "total")
+    wall: dict[str, list[float]] = {k: [] for k in stages}
+    cpu: dict[str, list[float]] = {k: [] for k in stages}
     for _ in range(repeat):
-        t0 = time.perf_counter()
-        report = stages["open + build report"]()
-        t1 = time.perf_counter()
+        marks = [(time.perf_counter(), time.process_time())]
+        report = build_report(ProjectReview.open(path))
+        marks.append((time.perf_counter(), time.process_time()))
         pdf = render_pdf(report)
-        t2 = time.perf_counter()
+        marks.append((time.perf_counter(), time.process_time()))
         html = render_html(report)
-        t3 = time.perf_counter()
+        marks.append((time.perf_counter(), time.process_time()))
         for kind in ("csv", "json", "proj", "gsi", "landxml"):
             export_text(kind, report)
-        t4 = time.perf_counter()
-        for key, value in zip(times, (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t4 - t0), strict=True):
-            times[key].append(value)
+        marks.append((time.perf_counter(), time.process_time()))
+        spans = [(b[0] - a[0], b[1] - a[1]) for a, b in itertools.pairwise(marks)]
+        spans.append((marks[-1][0] - marks[0][0], marks[-1][1] - marks[0][1]))
+        for key, (w, c) in zip(stages, spans, strict=True):
+            wall[key].append(w)
+            cpu[key].append(c)
     tracemalloc.start()
     report = build_report(ProjectReview.open(path))
     render_pdf(report)
@@ -156,7 +156,9 @@ def measure(path: pathlib.Path, out: pathlib.Path, repeat: int) -> dict:
     _, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
     return {
-        "seconds": {k: statistics.median(v) for k, v in times.items()},
+        "seconds": {k: statistics.median(v) for k, v in wall.items()},
+        "cpu_seconds": {k: statistics.median(v) for k, v in cpu.items()},
+        "load_average": list(__import__("os").getloadavg()),
         "pdf_pages": pdf.count(b"/Type /Page\n") or pdf.count(b"/Type /Page"),
         "pdf_bytes": len(pdf),
         "html_bytes": len(html.encode()),
@@ -196,9 +198,9 @@ def main() -> int:
         f"project: {args.points} points × 3 postures, {events:,} raw events, "
         f"{size / 1e6:.1f} MB file (built and saved in {built:.0f} s)"
     )
-    print(f"{'stage':<24}{'median s':>10}")
+    print(f"{'stage':<24}{'wall s':>10}{'CPU s':>10}   (medians of {args.repeat})")
     for key, value in result["seconds"].items():
-        print(f"{key:<24}{value:>10.3f}")
+        print(f"{key:<24}{value:>10.3f}{result['cpu_seconds'][key]:>10.3f}")
     print(
         f"PDF: {result['pdf_pages']} pages, {result['pdf_bytes'] / 1e6:.2f} MB; "
         f"HTML {result['html_bytes'] / 1e6:.2f} MB; {result['warnings']} warnings"
@@ -207,7 +209,10 @@ def main() -> int:
         f"peak memory: tracemalloc {result['tracemalloc_peak_mb']:.0f} MB (Python allocations), "
         f"max RSS {result['max_rss_mb']:.0f} MB (whole process)"
     )
-    print(f"target: total < 3 s → {'met' if result['seconds']['total'] < 3 else 'NOT met'}")
+    load = ", ".join(f"{v:.1f}" for v in result["load_average"])
+    print(f"host load average during the run: {load} (on {__import__('os').cpu_count()} cores)")
+    met = result["seconds"]["total"] < 3
+    print(f"target: total < 3 s wall → {'met' if met else 'NOT met'} on this host")
     results = ROOT / "bench" / "results"
     results.mkdir(exist_ok=True)
     (results / "report.json").write_text(

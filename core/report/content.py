@@ -586,7 +586,7 @@ def _point(
                 ReportWarning(
                     "excluded posture",
                     f"{point.name} / {label}",
-                    f"Posture {label} of point {point.name} was left out of its estimate "
+                    f"Point {point.name}: posture “{label}” was left out of its estimate "
                     f"({reason}).",
                     "note",
                 )
@@ -597,7 +597,7 @@ def _point(
                 ReportWarning(
                     "posture not solved",
                     f"{point.name} / {label}",
-                    f"Posture {label} of point {point.name} has no solution and is not used.",
+                    f"Point {point.name}: posture “{label}” has no solution and is not used.",
                     "warning",
                 )
             )

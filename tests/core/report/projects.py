@@ -9,6 +9,7 @@ import numpy as np
 
 from core.docking.control_points import ControlPointSet
 from core.project import model, store
+from core.project.solve import solve_point
 from core.scenes.seed000 import SEED000_TABLE6_RTS, seed000_site_from_tx
 from tests.core.project.fixtures import build_project
 
@@ -99,6 +100,7 @@ def troubled_project(path, rng=None):
     project = build_project(rng, points=2, postures=3)
     n1 = next(p for p in project.state.points.values() if p.name == "N1")
     project.set_posture_excluded(n1.id, n1.postures[1].id, True)
+    project.set_point_estimate(n1.id, solve_point(project.state, n1.id))  # as the GUI does
     site_from_tx = seed000_site_from_tx()
     ids = tuple(f"CP{k}" for k in range(1, 9))
     tx_points = np.column_stack(

@@ -260,3 +260,22 @@ def test_the_review_reads_every_estimate_without_decoding_postures(troubled):
         assert len(full.postures) == 3
         assert_same(point.estimate, full.estimate)
         assert point.description == full.description
+
+
+def test_with_reproduce_a_stored_result_that_does_not_solve_again_is_a_failure(tmp_path):
+    import h5py
+
+    from tests.core.project.fixtures import edit_pack
+
+    path = troubled_project(tmp_path / "day.fieldcal")
+    report = build_report(ProjectReview.open(path), reproduce=True, now=NOW)
+    assert not [w for w in report.warnings if w.kind == "not reproducible"]
+    with h5py.File(path, "r+") as file:
+        node = file["/points/point-0001/postures/0"]
+        stored = node.attrs["fieldcal.arrays"]["resection/translation"].copy()
+        edit_pack(node, "resection/translation", stored + 5.0)  # 5 mm off, as damage would
+    report = build_report(ProjectReview.open(path), reproduce=True, now=NOW)
+    failures = [w for w in report.warnings if w.kind == "not reproducible"]
+    assert failures
+    assert all(w.severity == "fail" for w in failures)
+    assert report.warnings[0].kind == "not reproducible" or report.warnings[0].severity == "fail"
