@@ -29,6 +29,7 @@ bench: $(STAMP)
 # The GUI tests again, saving what they render to docs/screenshots/ (1366 × 768).
 screenshots: $(STAMP)
 	FIELDCAL_SCREENSHOTS=1 QT_QPA_PLATFORM=offscreen $(BIN)/python -m pytest -q tests/app
+	$(BIN)/python docs/screenshots/report_pages.py  # needs pdftoppm (poppler-utils)
 
 clean:
 	rm -rf $(VENV) build *.egg-info

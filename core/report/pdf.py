@@ -16,6 +16,7 @@ import io
 from pathlib import Path
 from xml.sax.saxutils import escape
 
+from bidi import get_display
 from reportlab.graphics.shapes import Circle as RLCircle
 from reportlab.graphics.shapes import Drawing, Group, PolyLine, String
 from reportlab.graphics.shapes import Polygon as RLPolygon
@@ -52,7 +53,7 @@ from core.report.layout import (
     VerdictBox,
     report_sections,
 )
-from core.report.text import clean
+from core.report.text import clean, has_right_to_left
 
 FONT_DIR = Path(__file__).resolve().parents[2] / "resources" / "fonts"
 FONT = "FieldCalSans"
@@ -79,9 +80,20 @@ def register_fonts() -> None:
     )
 
 
+def visual(text: str) -> str:
+    """Text in the order its glyphs are drawn: right-to-left runs (Hebrew, Arabic) reversed
+    by the Unicode bidirectional algorithm (python-bidi), each line on its own — a PDF
+    draws glyphs left to right as given. Letters are not shaped: Arabic shows its isolated
+    forms."""
+    if not has_right_to_left(text):
+        return text
+    return "\n".join(get_display(line) for line in text.split("\n"))
+
+
 def paragraph_text(text: str) -> str:
-    """Plain text as reportlab paragraph markup: &, <, > escaped, line breaks as <br/>."""
-    return escape(str(text)).replace("\n", "<br/>")
+    """Plain text as reportlab paragraph markup: in visual order, &, <, > escaped, line
+    breaks as <br/>."""
+    return escape(visual(str(text))).replace("\n", "<br/>")
 
 
 def _styles() -> dict[str, ParagraphStyle]:
@@ -150,11 +162,11 @@ def _fit(canvas, text: str, font: str, size: float, width: float) -> str:
 
 def _decorator(report: Report):
     h = report.header
-    left = (
+    left = visual(
         " — ".join(x for x in (clean(h.project_name, 120), clean(h.site, 120)) if x)
         or "FieldCal report"
     )
-    right = clean(h.file_name, 120)
+    right = visual(clean(h.file_name, 120))
     footer_left = (
         f"SHA-256 {h.file_sha256[:16]}…  ·  report {h.generated_utc}  ·  "
         f"FieldCal {h.fieldcal_version}"
@@ -195,7 +207,7 @@ def _cell(text: str, width: float, style: ParagraphStyle, bold: bool = False):
     without parsing markup, some fifty times faster), a wrapping Paragraph otherwise."""
     font = FONT_BOLD if bold else FONT
     if "\n" not in text and pdfmetrics.stringWidth(text, font, _CELL_SIZE) <= width - 2 * _PADDING:
-        return text
+        return visual(text)
     return _para(text, style)
 
 
@@ -422,7 +434,7 @@ def drawing(figure: fig.Figure) -> Drawing:
             shape = String(
                 item.x,
                 item.y,
-                item.text,
+                visual(item.text),
                 fontName=FONT_BOLD if item.bold else FONT,
                 fontSize=item.size,
                 fillColor=colors.HexColor(item.colour),

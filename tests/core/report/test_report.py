@@ -279,3 +279,13 @@ def test_with_reproduce_a_stored_result_that_does_not_solve_again_is_a_failure(t
     assert failures
     assert all(w.severity == "fail" for w in failures)
     assert report.warnings[0].kind == "not reproducible" or report.warnings[0].severity == "fail"
+
+
+def test_right_to_left_text_is_drawn_in_visual_order():
+    from core.report.pdf import visual
+
+    assert visual("נקודה שלום 7") == "7 םולש הדוקנ"
+    assert visual("Point נקודה-2 ok") == "Point 2-הדוקנ ok"
+    assert visual("P001 <b>") == "P001 <b>"
+    # Brackets in a right-to-left run are mirrored, and still escaped.
+    assert paragraph_text("נקודה <1>") == "&gt;1&lt; הדוקנ"
