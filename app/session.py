@@ -46,6 +46,7 @@ from core.project.review import ProjectReview
 from core.project.solve import solve_point
 from core.project.store import PROJECT_SUFFIX
 from core.report import accepted_docking, build_report, write_export
+from core.report.content import site_points
 from core.station.postures import PostureSet
 from core.station.probe import ProbeCalibration, calibrate_probe
 from core.units import DisplayUnits
@@ -712,15 +713,17 @@ class Session(QObject):
         self._edit("accept docking", "docking", work)
 
     def site_points(self):
-        """Measured points transformed to the site frame by the accepted docking:
-        (ids, coordinates (N, 3) mm, covariances (N, 3, 3))."""
-        docking = self.accepted_docking
-        source = self.measured_points()
-        if docking is None or source is None:
+        """The measured points in the site frame of the accepted docking, as the report
+        states them (:func:`core.report.content.site_points`), or None."""
+        state, docking = self.state, self.accepted_docking
+        if state is None or docking is None:
             return None
-        estimate = docking.estimate
-        coords, cov = estimate.apply_with_covariance(source.coordinates, source.covariance)
-        return source.ids, coords, cov
+        estimates = {
+            pt.name: (pt.estimate, len(pt.included))
+            for pt in state.points.values()
+            if isinstance(pt.estimate, PostureSet)
+        }
+        return site_points(docking.estimate, estimates) or None
 
     # ================================================================== report
     def make_report(self, on_done, on_error=None) -> None:

@@ -8,13 +8,11 @@ Reading and rendering run off the GUI thread (the session's I/O thread and task 
 
 from __future__ import annotations
 
-import numpy as np
 from PySide6.QtCore import QUrl
 from PySide6.QtGui import QDesktopServices
 from PySide6.QtWidgets import (
     QFileDialog,
     QGridLayout,
-    QHBoxLayout,
     QHeaderView,
     QLabel,
     QPushButton,
@@ -26,7 +24,6 @@ from PySide6.QtWidgets import (
 from app.pages.base import Page
 from app.widgets.status import StepState, set_status
 from core.report.html import render_html
-from core.uncertainty.coverage import radial_quantile
 from core.units import format_length
 
 #: Export kinds with their button text, file filter and default suffix.
@@ -77,21 +74,20 @@ class ReportPage(Page):
         self.table.horizontalHeader().setSectionResizeMode(QHeaderView.ResizeMode.Stretch)
         self.table.verticalHeader().setVisible(False)
         self.table.setEditTriggers(QTableWidget.EditTrigger.NoEditTriggers)
-        self.table.setMaximumHeight(180)
+        self.table.setMaximumHeight(150)
         self.body.addWidget(self.table)
-        top = QHBoxLayout()
+        self.preview = QTextBrowser()
+        self.preview.setOpenLinks(False)
+        self.preview.setMinimumHeight(100)
+        self.body.addWidget(self.preview, 1)
+        # Two rows of buttons at most, so that the page fits 1366 × 768 with the preview.
+        grid = QGridLayout()
         self.make_button = QPushButton("Save and make the report")
         self.make_button.setObjectName("Primary")
         self.make_button.setMinimumHeight(BUTTON_HEIGHT)
-        top.addWidget(self.make_button)
-        top.addStretch(1)
-        self.body.addLayout(top)
-        self.preview = QTextBrowser()
-        self.preview.setOpenLinks(False)
-        self.body.addWidget(self.preview, 1)
-        grid = QGridLayout()
+        grid.addWidget(self.make_button, 0, 0)
         self.export_buttons: dict[str, QPushButton] = {}
-        for k, (kind, text, _, _) in enumerate(EXPORTS):
+        for k, (kind, text, _, _) in enumerate(EXPORTS, start=1):
             button = QPushButton(text)
             button.setMinimumHeight(BUTTON_HEIGHT)
             button.clicked.connect(lambda _=False, kind=kind: self.choose_export(kind))
@@ -211,23 +207,20 @@ class ReportPage(Page):
                     "made without one, but it is not certified.",
                 )
             return
-        ids, coords, cov = result
-        postures = {p.name: len(p.included) for p in state.points.values()}
-        self.table.setRowCount(len(ids))
-        radius = radial_quantile(cov)  # the sphere that holds the true point with 95 %
-        for r, point_id in enumerate(ids):
-            east, north, height = coords[r]
-            std = np.sqrt(np.diag(cov[r]))
+        self.table.setRowCount(len(result))
+        for r, p in enumerate(result):
+            east, north, height = p.site
+            std = p.site_std
             cells = (
-                point_id,
+                p.name,
                 format_length(north, "m", 4, with_unit=False),
                 format_length(east, "m", 4, with_unit=False),
                 format_length(height, "m", 4, with_unit=False),
                 f"{std[1]:.2f}",
                 f"{std[0]:.2f}",
                 f"{std[2]:.2f}",
-                f"{radius[r]:.2f}",
-                str(postures.get(point_id, "")),
+                f"{p.radius95:.2f}",
+                str(p.postures),
             )
             for c, text in enumerate(cells):
                 self.table.setItem(r, c, QTableWidgetItem(text))
@@ -236,7 +229,7 @@ class ReportPage(Page):
             set_status(
                 self.status,
                 "idle",
-                f"{len(ids)} points in the site frame (docking {docking.id}). Press “Save and "
+                f"{len(result)} points in the site frame (docking {docking.id}). Press “Save and "
                 "make the report” to preview and export the report.",
             )
 

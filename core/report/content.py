@@ -398,7 +398,7 @@ def build_report(
         control = {c.id: c for c in summary.control_points}.get(record.control_points_id)
         judgement = judge_checks(record.estimate.check, rule)
         docking = _docking(record, control, judgement, accepted, warnings)
-    site_points = _site_points(record.estimate if record else None, estimates)
+    site = site_points(record.estimate if record else None, estimates)
 
     for problem in summary.problems:
         warnings.append(
@@ -424,7 +424,7 @@ def build_report(
     step(0.95, "verdict")
     verdict = _verdict(accepted, docking, judgement, rule, warnings)
     step(1.0, "done")
-    return Report(header, verdict, transmitters, arrays, tuple(points), docking, site_points, rule)
+    return Report(header, verdict, transmitters, arrays, tuple(points), docking, site, rule)
 
 
 def _header(review: ProjectReview, now: datetime) -> Header:
@@ -810,8 +810,9 @@ def _docking(
     )
 
 
-def _site_points(estimate, estimates: dict) -> tuple[SitePoint, ...]:
-    """Every measured point with an estimate, in the site frame when there is a docking.
+def site_points(estimate, estimates: dict) -> tuple[SitePoint, ...]:
+    """The measured points in the site frame of a docking ``estimate``: ``estimates`` maps
+    point names to (PostureSet, postures used). Empty without a docking or points.
 
     The quoted covariance is the posture set's conservative one (inflated when its postures
     scatter more than predicted, never deflated) with the transform's propagated.

@@ -39,6 +39,12 @@ def test_the_report_page_previews_and_exports_every_format(opened, qtbot, tmp_pa
     assert "rejected point" in preview
     assert "check point beyond tolerance" in preview
     assert "warning(s)" in page.status.text()
+    # The live table and the report state the same site coordinates and uncertainties.
+    page.refresh()
+    for r, p in enumerate(page.report.site_points):
+        assert page.table.item(r, 0).text() == p.name
+        assert page.table.item(r, 7).text() == f"{p.radius95:.2f}"
+        assert page.table.item(r, 4).text() == f"{p.site_std[1]:.2f}"
     for kind, button in page.export_buttons.items():
         assert button.isEnabled(), kind
         assert button.height() >= 50, kind
