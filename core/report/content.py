@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import hashlib
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
 
@@ -305,7 +305,6 @@ class Report:
     site_points: tuple[SitePoint, ...]
     tolerance: CheckTolerance
     probability: float = PROBABILITY
-    extra: dict = field(default_factory=dict)
 
     @property
     def warnings(self) -> tuple[ReportWarning, ...]:
