@@ -190,10 +190,35 @@ def _gui(args: argparse.Namespace, demo: bool = False) -> int:
     return run(demo=demo)
 
 
+class _VersionAction(argparse.Action):
+    """``--version``: the version is read only when asked (it imports the project package)."""
+
+    def __init__(self, option_strings, dest=argparse.SUPPRESS, **kwargs):
+        super().__init__(option_strings, dest, nargs=0, default=argparse.SUPPRESS, **kwargs)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        from core.project.schema import program_version
+
+        parser.exit(message=f"fieldcal {program_version()}\n")
+
+
+def _self_test(args: argparse.Namespace) -> int:
+    from app.self_test import run
+
+    return run()
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="fieldcal",
         description="Field calibration of rotary-laser (wMPS / iGPS) transmitters.",
+    )
+    parser.add_argument("--version", action=_VersionAction, help="print the version and exit")
+    parser.add_argument(
+        "--self-test",
+        action="store_true",
+        help="check this installation: open the window offscreen, calibrate, dock, save and "
+        "re-read a project with the built-in simulator, print each check; exit 0 if all pass",
     )
     sub = parser.add_subparsers(dest="command")
     gui = sub.add_parser("gui", help="open the desktop application (the default)")
@@ -281,6 +306,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if args.self_test:
+        return _self_test(args)
     if args.command is None:
         args.run = _gui
     try:

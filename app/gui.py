@@ -5,7 +5,19 @@ from __future__ import annotations
 import pathlib
 import sys
 
+# In the frozen build app/ sits in the bundle's folder next to resources/, as in the source tree.
 RESOURCES = pathlib.Path(__file__).resolve().parents[1] / "resources"
+ICONS = RESOURCES / "icons"
+
+
+def application_icon():
+    """The FieldCal icon in every size rendered to resources/icons (PNG: no SVG plugin needed)."""
+    from PySide6.QtGui import QIcon
+
+    icon = QIcon()
+    for png in sorted(ICONS.glob("fieldcal-*.png")):
+        icon.addFile(str(png))
+    return icon
 
 
 def build_app(argv=None):
@@ -13,10 +25,13 @@ def build_app(argv=None):
 
     from app.errors import configure_logging, install_excepthook
     from app.theme import apply_theme
+    from core.project.schema import program_version
 
     app = QApplication.instance() or QApplication(list(argv or sys.argv))
     app.setApplicationName("FieldCal")
     app.setOrganizationName("FieldCal")
+    app.setApplicationVersion(program_version())
+    app.setWindowIcon(application_icon())
     configure_logging()
     install_excepthook()
     apply_theme(app, "sunlight")

@@ -35,11 +35,21 @@ from app.session import PROJECT_SUFFIX, Session, metadata_as_dict
 from app.theme import apply_theme
 from app.widgets.status import StepNavigator, StepState, set_status
 from core.instruments.files import TransmitterFile
+from core.project.schema import program_version
 from core.scenes.seed000 import posture_on_point, seed000_nest_postures, seed000_site_points
 
 STEPS = ("Project", "Instruments", "Receivers", "Probe calibration", "Points", "Docking", "Report")
 MESSAGE_FADE_MS = 15_000
 FILE_FILTER = f"FieldCal project (*{PROJECT_SUFFIX});;All files (*)"
+
+
+def about_text() -> str:
+    """Help → About: the version comes from the installed package's metadata (pyproject.toml)."""
+    return (
+        f"FieldCal {program_version()} — field calibration of rotary-laser positioning systems.\n"
+        "Single-station resection with a receiver array (Xiong & Bai 2020), networks "
+        "(Hao et al. 2021), angle uncertainty (Muelaner et al. 2009)."
+    )
 
 
 class SimulatorPanel(QWidget):
@@ -245,9 +255,7 @@ class MainWindow(QMainWindow):
         QMessageBox.about(
             self,
             "FieldCal",
-            "FieldCal — field calibration of rotary-laser positioning systems.\n"
-            "Single-station resection with a receiver array (Xiong & Bai 2020), networks "
-            "(Hao et al. 2021), angle uncertainty (Muelaner et al. 2009).",
+            about_text(),
         )
 
     def _message(self, status: str, text: str) -> None:
