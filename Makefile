@@ -4,8 +4,9 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-stamp
+INSTALLER_STAMP := $(VENV)/.installer-stamp
 
-.PHONY: demo test lint bench screenshots clean
+.PHONY: demo test lint bench screenshots installer clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -30,5 +31,14 @@ bench: $(STAMP)
 screenshots: $(STAMP)
 	FIELDCAL_SCREENSHOTS=1 QT_QPA_PLATFORM=offscreen $(BIN)/python -m pytest -q tests/app
 
+# PyInstaller (the `installer` extra) only for this target, never for the program itself.
+$(INSTALLER_STAMP): $(STAMP)
+	$(BIN)/python -m pip install --quiet -e '.[test,installer]'
+	touch $(INSTALLER_STAMP)
+
+# The frozen one-folder build in dist/fieldcal/, its .tar.gz and the .deb (installer/README.md).
+installer: $(INSTALLER_STAMP)
+	$(BIN)/python installer/build.py
+
 clean:
-	rm -rf $(VENV) build *.egg-info
+	rm -rf $(VENV) build dist *.egg-info

@@ -187,7 +187,7 @@ def _simulate_device(args: argparse.Namespace) -> int:
 def _gui(args: argparse.Namespace, demo: bool = False) -> int:
     from app.gui import run
 
-    return run(demo=demo)
+    return run(demo=demo, project=getattr(args, "project", None))
 
 
 class _VersionAction(argparse.Action):
@@ -199,7 +199,8 @@ class _VersionAction(argparse.Action):
     def __call__(self, parser, namespace, values, option_string=None):
         from core.project.schema import program_version
 
-        parser.exit(message=f"fieldcal {program_version()}\n")
+        print(f"fieldcal {program_version()}")
+        parser.exit()
 
 
 def _self_test(args: argparse.Namespace) -> int:
@@ -222,6 +223,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command")
     gui = sub.add_parser("gui", help="open the desktop application (the default)")
+    gui.add_argument(
+        "project",
+        nargs="?",
+        help="a .fieldcal project to open (what the desktop's file association passes)",
+    )
     gui.set_defaults(run=_gui)
     demo = sub.add_parser(
         "demo",

@@ -62,7 +62,7 @@ def prepare_demo(window) -> None:
     window.go_to(2)
 
 
-def run(*, demo: bool = False, argv=None) -> int:
+def run(*, demo: bool = False, project: str | None = None, argv=None) -> int:
     app = build_app(argv)
     from app.main_window import MainWindow
     from app.session import Session
@@ -71,4 +71,6 @@ def run(*, demo: bool = False, argv=None) -> int:
     window.show()
     if demo:
         prepare_demo(window)
+    elif project:
+        window.open_project(str(pathlib.Path(project).resolve()))
     return app.exec()

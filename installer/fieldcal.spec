@@ -94,6 +94,9 @@ UNUSED_QT_PLUGIN_FOLDERS = {"egldeviceintegrations", "generic"}
 UNUSED_QT_PLUGINS = {
     "qeglfs", "qlinuxfb", "qvnc", "qvkkhrdisplay", "qminimalegl",
     "qtiff", "qwebp", "qjpeg", "qgif", "qtga", "qicns", "qwbmp",
+    # The GTK theme plugin would load the laptop's GTK 3 against the build machine's cairo
+    # and pango copied into the folder; FieldCal draws its own theme (app/theme.py).
+    "qgtk3",
 }  # fmt: skip
 UNUSED_QT_LIBRARIES = {
     "Qt6EglFSDeviceIntegration", "Qt6EglFsKmsGbmSupport", "Qt6EglFsKmsSupport", "Qt6Network",
@@ -113,9 +116,46 @@ def unused_qt_file(dest):
     return stem in UNUSED_QT_LIBRARIES
 
 
+def without_orphans(binaries):
+    """The binaries less the shared libraries that only the removed plugins needed (the
+    analysis collected them as those plugins' dependencies). Python extensions, Qt plugins
+    and the Python library are what the program loads; a library stays if one of them needs
+    it, directly or through others (ldd's closure)."""
+    from PyInstaller.depend.bindepend import get_imports
+
+    def is_root(dest, kind):
+        return kind == "EXTENSION" or "plugins" in pathlib.PurePath(dest).parts or (
+            pathlib.PurePath(dest).name.startswith("libpython")
+        )
+
+    needed = set()
+    for dest, src, kind in binaries:
+        if kind != "SYMLINK" and is_root(dest, kind):
+            needed.update(pathlib.PurePath(name).name for name, _path in get_imports(src))
+    return [
+        (dest, src, kind)
+        for dest, src, kind in binaries
+        if is_root(dest, kind) or pathlib.PurePath(dest).name in needed
+    ]
+
+
+def without_dangling_symlinks(toc, targets):
+    """PyInstaller links Qt's libraries into the top folder; a link stays with its target."""
+    return [
+        (dest, src, kind)
+        for dest, src, kind in toc
+        if kind != "SYMLINK" or str(pathlib.PurePath(dest).parent / src) in targets
+    ]
+
+
 if os.environ.get("FIELDCAL_FREEZE_ALL_QT") != "1":
     a.binaries = [entry for entry in a.binaries if not unused_qt_file(entry[0])]
     a.datas = [entry for entry in a.datas if not unused_qt_file(entry[0])]
+    if sys.platform.startswith("linux"):
+        a.binaries = without_orphans(a.binaries)
+    targets = {dest for dest, _src, kind in a.binaries + a.datas if kind != "SYMLINK"}
+    a.binaries = without_dangling_symlinks(a.binaries, targets)
+    a.datas = without_dangling_symlinks(a.datas, targets)
 
 # No strip: the wheels' libraries patched by auditwheel (numpy's OpenBLAS) no longer load
 # when stripped ("ELF load command address/offset not page-aligned"). installer/build.py
