@@ -6,7 +6,8 @@
    build copies that metadata: it is where --version, About and project files read it).
 2. Freezes the program with PyInstaller and installer/fieldcal.spec into dist/fieldcal/
    (PyInstaller's work files in build/pyinstaller/ make a second build incremental).
-3. On Linux: strips the debug information off the Python library, then writes
+3. On Linux: strips the debug information off the Python library, checks that every library
+   in the folder finds the libraries it links to, then writes
    dist/fieldcal-<version>-linux-<machine>.tar.gz and dist/fieldcal_<version>_<arch>.deb.
    On Windows: compiles installer/fieldcal.iss with Inno Setup when ISCC is found.
 4. Prints the sizes: the folder, the packages, and the compression libraries' share.
@@ -83,6 +84,42 @@ def freeze() -> None:
             path.unlink()
 
 
+#: Libraries the folder may leave to the laptop: PyInstaller never bundles the C library, the
+#: GL / EGL front ends, libxcb and Wayland's (they must match the machine's drivers and
+#: compositor). The .deb depends on (or recommends) their packages: installer/debian.py.
+SYSTEM_LIBRARIES = ("libwayland-",)
+
+
+def check_libraries() -> None:
+    """Every library and plugin in the folder finds what it links to, in the folder or on
+    this machine. A Qt library missing on the build machine (libxcb-cursor0, …) would be
+    missing in the folder as well, and Qt would fail to start on X11 at a crew's laptop."""
+    ldd = shutil.which("ldd")
+    if ldd is None:
+        print("  ldd not found: the folder's libraries are not checked")
+        return
+    internal = FOLDER / "_internal"
+    search = [internal, internal / "PySide6" / "Qt" / "lib"]
+    env = {**os.environ, "LD_LIBRARY_PATH": os.pathsep.join(map(str, search))}
+    missing: dict[str, set[str]] = {}
+    for path in [FOLDER / "fieldcal", *internal.rglob("*.so*")]:
+        if path.is_symlink() or not path.is_file():
+            continue
+        result = subprocess.run([ldd, str(path)], capture_output=True, text=True, env=env)
+        for line in result.stdout.splitlines():
+            name, _, where = line.strip().partition(" => ")
+            if where == "not found" and not name.startswith(SYSTEM_LIBRARIES):
+                missing.setdefault(name, set()).add(str(path.relative_to(FOLDER)))
+    if missing:
+        lines = [f"  {name}, needed by {', '.join(sorted(u)[:3])}" for name, u in missing.items()]
+        raise SystemExit(
+            "The frozen folder lacks libraries that this machine does not have either:\n"
+            + "\n".join(lines)
+            + "\nInstall their packages on the build machine (installer/README.md) and build "
+            "again."
+        )
+
+
 def strip_python_library() -> None:
     """pyenv and other source builds of Python keep debug information in libpython and the
     standard library's extensions (libpython 23 MB → 6 MB). Only these: the wheels' own
@@ -150,6 +187,7 @@ def main(argv: list[str] | None = None) -> int:
     outputs: list[pathlib.Path] = []
     if sys.platform.startswith("linux"):
         strip_python_library()
+        check_libraries()
     print(f"  frozen in {time.monotonic() - started:.0f} s", flush=True)
     if not args.no_packages:
         if sys.platform.startswith("linux"):
