@@ -332,6 +332,7 @@ class SelfTest:
 
     def project_file(self) -> str:
         from core.project import ProjectReview
+        from core.project.schema import program_version
 
         session = self.window.session
         path = self.folder / "self-test.fieldcal"
@@ -347,9 +348,12 @@ class SelfTest:
             raise CheckFailed(f"read back points {names} and {len(summary.dockings)} docking(s)")
         if summary.arrays[0].probe_calibration is None:
             raise CheckFailed("the probe calibration is missing from the saved file")
+        written_by = summary.header.program_version
+        if written_by != program_version():
+            raise CheckFailed(f"the file says FieldCal {written_by}, not {program_version()}")
         return (
             f"{path.stat().st_size} bytes, {len(summary.postures)} postures, "
-            f"{len(names)} points and the docking read back"
+            f"{len(names)} points and the docking read back, written by FieldCal {written_by}"
         )
 
     # ---------------------------------------------------------------- helpers

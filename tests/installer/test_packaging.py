@@ -3,6 +3,7 @@ MIME type, the Inno Setup script, the spec's Qt excludes, the icons, the .deb la
 with dpkg-deb around a stand-in folder) and the one version everything reports."""
 
 import configparser
+import importlib.util
 import os
 import pathlib
 import re
@@ -16,11 +17,23 @@ import xml.etree.ElementTree as ET
 import pytest
 
 from app.session import PROJECT_SUFFIX
-from installer import debian
 from tests.architecture.test_core_has_no_qt import imported_modules
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 INSTALLER = ROOT / "installer"
+
+
+def _load(name: str):
+    """installer/ is not a package (and "installer" is also a PyPI name): load by path."""
+    spec = importlib.util.spec_from_file_location(
+        f"fieldcal_installer_{name}", INSTALLER / f"{name}.py"
+    )
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+debian = _load("debian")
 MIME_NS = "{http://www.freedesktop.org/standards/shared-mime-info}"
 
 
