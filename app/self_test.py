@@ -21,6 +21,7 @@ import os
 import pathlib
 import sys
 import tempfile
+import threading
 import time
 import traceback
 from collections.abc import Callable
@@ -200,8 +201,10 @@ class SelfTest:
         from app.gui import build_app
 
         self.app = build_app(["fieldcal", "--self-test"])
-        # A failure inside a slot is collected and fails the check, not shown in a box.
+        # A failure inside a slot or a thread is collected and fails the check, not shown in
+        # a box or lost on a console.
         sys.excepthook = lambda kind, value, tb: self.shown_errors.append(value)
+        threading.excepthook = lambda hook_args: self.shown_errors.append(hook_args.exc_value)
         theme = self.app.property("fieldcal_theme")
         if theme != "sunlight":
             raise CheckFailed(f"the field theme is not applied (theme: {theme!r})")

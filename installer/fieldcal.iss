@@ -1,4 +1,4 @@
-; Inno Setup 6 script: FieldCal for Windows, from the one-folder build of fieldcal.spec.
+; Inno Setup 6.3 or later (for "x64compatible"): FieldCal for Windows, from fieldcal.spec's folder.
 ;
 ;   python installer\build.py --no-packages      (makes dist\fieldcal\)
 ;   iscc /DAppVersion=<version from pyproject.toml> installer\fieldcal.iss
