@@ -61,6 +61,16 @@ MESSAGE_FADE_MS = 15_000
 FILE_FILTER = f"FieldCal project (*{PROJECT_SUFFIX});;All files (*)"
 
 
+def about_text() -> str:
+    """Help → About: the version comes from the installed package's metadata (pyproject.toml)."""
+    return (
+        f"FieldCal {program_version()} — field calibration of rotary-laser positioning systems.\n"
+        "Single-station resection with a receiver array (Xiong & Bai 2020), networks "
+        "(Hao et al. 2021), angle uncertainty (Muelaner et al. 2009).\n"
+        "The user guide is under Help → User guide (F1 opens the current page's part)."
+    )
+
+
 class SimulatorPanel(QWidget):
     """Demo only: move the simulated array, as a crew would carry the real one."""
 
@@ -309,16 +319,8 @@ class MainWindow(QMainWindow):
 
         apply_theme(QApplication.instance(), name)
 
-    def about_text(self) -> str:
-        return (
-            f"FieldCal {program_version()} — field calibration of rotary-laser positioning "
-            "systems.\nSingle-station resection with a receiver array (Xiong & Bai 2020), "
-            "networks (Hao et al. 2021), angle uncertainty (Muelaner et al. 2009).\n"
-            "The user guide is under Help → User guide (F1 opens the current page's part)."
-        )
-
     def _about(self) -> None:
-        QMessageBox.about(self, f"FieldCal {program_version()}", self.about_text())
+        QMessageBox.about(self, f"FieldCal {program_version()}", about_text())
 
     def open_guide(self, section: str = ""):
         """The user guide, offline, in its own window (at ``section`` if given)."""

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from PySide6.QtCore import Qt
 
+from app.main_window import about_text
 from core.instruments.files import TransmitterFile
 from core.project import model
 from tests.app.main_window_fixtures import main_window, wait_idle  # noqa: F401 (a fixture)
@@ -235,7 +236,7 @@ def test_help_opens_the_guide_at_the_current_page_and_about_says_the_version(win
     qtbot.waitUntil(guide.isVisible, timeout=2000)
     assert any(h.startswith("4. Probe calibration") for h in guide.headings())
     assert guide.top_heading.startswith("4. Probe calibration")
-    assert program_version() in window.about_text()
+    assert program_version() in about_text()
     guide.close()
 
 
