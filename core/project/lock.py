@@ -27,7 +27,7 @@ import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from core.project.errors import ProjectLockedError
+from core.project.errors import LockUnavailableError, ProjectLockedError, describe_write_failure
 
 LOCK_SUFFIX = ".lock"
 # A lock file that is empty or unreadable is being written right now — unless it is older
@@ -131,13 +131,22 @@ class ProjectLock:
                 with contextlib.suppress(FileNotFoundError):
                     os.remove(path)
                 continue
-            except PermissionError:
-                # A read-only folder or medium: nobody can save here, so nobody can conflict.
-                raise
-            with os.fdopen(fd, "w", encoding="utf-8") as f:
-                json.dump(asdict(me), f, indent=1)
-                f.flush()
-                os.fsync(f.fileno())
+            except OSError as error:
+                # A read-only folder or medium, a full disk: nobody can save here, so
+                # nobody can conflict; the caller opens read-only or refuses the save.
+                raise _unavailable(project_path, error) from error
+            try:
+                with os.fdopen(fd, "w", encoding="utf-8") as f:
+                    json.dump(asdict(me), f, indent=1)
+                    f.flush()
+                    os.fsync(f.fileno())
+            except OSError as error:
+                # A full disk creates the (empty) file and then refuses its content. An
+                # empty lock reads as "being opened right now" for the next ten seconds, so
+                # it must not stay.
+                with contextlib.suppress(OSError):
+                    os.remove(path)
+                raise _unavailable(project_path, error) from error
             return cls(project_path, me, broke)
         raise _locked(project_path, read_owner(project_path))
 
@@ -152,7 +161,8 @@ class ProjectLock:
 
     def release(self) -> None:
         if self.held():
-            with contextlib.suppress(FileNotFoundError):
+            # A medium that became read-only keeps the file; nothing else can be done.
+            with contextlib.suppress(OSError):
                 os.remove(self.path)
 
     def __enter__(self):
@@ -167,6 +177,17 @@ def _younger_than(path: Path, seconds: float) -> bool:
         return time.time() - path.stat().st_mtime < seconds
     except FileNotFoundError:
         return False
+
+
+def _unavailable(project_path, error: OSError) -> LockUnavailableError:
+    reason, hint = describe_write_failure(error)
+    folder = Path(project_path).absolute().parent
+    return LockUnavailableError(
+        project_path,
+        f"Cannot create the lock file of {Path(project_path).name} in {folder}: {reason}.",
+        hint,
+        cause=reason,
+    )
 
 
 def _locked(project_path, owner: LockOwner | None) -> ProjectLockedError:

@@ -36,8 +36,10 @@ import h5py
 from core.project import model, schema
 from core.project.chunks import ChunkEncodingError
 from core.project.codecs import H5_READ_ERRORS, Reader, WriteOptions, Writer
+from core.capture.events import SWEEP_EVENT_DTYPE
 from core.project.errors import (
     CorruptProjectError,
+    LockUnavailableError,
     NewerSchemaError,
     NotAProjectError,
     Problem,
@@ -45,9 +47,11 @@ from core.project.errors import (
     ProjectNotFoundError,
     ProjectSaveError,
     ReadOnlyProjectError,
+    describe_write_failure,
+    is_hdf5_write_failure,
 )
 from core.project.lock import ProjectLock, pid_alive
-from core.project.rawevents import EVENTS_GROUP, BlockWriter, InFile
+from core.project.rawevents import EVENTS_GROUP, BlockWriter, InFile, InMemory
 
 PROJECT_SUFFIX = ".fieldcal"
 BACKUP_SUFFIX = ".bak"
@@ -128,21 +132,12 @@ def write_project_file(
             f"Cannot save {path.name}: the folder {folder} does not exist.",
             "Choose an existing folder.",
         )
+    check_free_space(state, path, events_mode)
     remove_stale_temporaries(path)
     started = time.perf_counter()
     temp = temporary_name(path)
     try:
-        with h5py.File(temp, "x", libver=schema.LIBVER, locking=False) as f:
-            writer = Writer(f, options=options or WriteOptions())
-            events = writer.raw_events = BlockWriter(writer, events_mode)
-            try:
-                # The new raw events are encoded in worker threads while the records are
-                # written, then their chunks go in.
-                events.begin(state.raw_event_blocks().values())
-                schema.write_state(writer, state, role, model.utc_now())
-                events.finish()
-            finally:
-                events.close()
+        events = _write_temporary(temp, state, role, options or WriteOptions(), events_mode)
         _fsync_path(temp)
         _verify(temp, state, events, verify)
         kept = None
@@ -154,7 +149,7 @@ def write_project_file(
     except BaseException as error:
         with contextlib.suppress(OSError):
             temp.unlink()
-        if isinstance(error, OSError):
+        if is_hdf5_write_failure(error):
             raise _save_error(path, error) from error
         if isinstance(error, ChunkEncodingError):
             raise ProjectSaveError(
@@ -175,6 +170,144 @@ def write_project_file(
         time.perf_counter() - started,
         verify,
     )
+
+
+def _write_temporary(
+    temp: Path, state: model.ProjectState, role: str, options: WriteOptions, events_mode: str
+) -> BlockWriter:
+    """Write the whole project into ``temp``, its disk space reserved beforehand.
+
+    HDF5 cannot recover from a write that fails half-way: the objects whose closing failed
+    stay open inside the library, and it crashes the program when it exits (issue 21). So
+    the space is taken before HDF5 writes anything — the empty file is extended to the
+    expected size with ``posix_fallocate``, and a full disk is refused right there — and
+    HDF5 then writes into blocks that are already the file's (it cuts the file back to
+    what it used when it closes it).
+    """
+    with h5py.File(temp, "x", libver=schema.LIBVER, locking=False):
+        pass
+    reserve_space(temp, expected_save_bytes(state, events_mode))
+    file = h5py.File(temp, "r+", libver=schema.LIBVER, locking=False)
+    try:
+        writer = Writer(file, options=options)
+        events = writer.raw_events = BlockWriter(writer, events_mode)
+        try:
+            # The new raw events are encoded in worker threads while the records are
+            # written, then their chunks go in.
+            events.begin(state.raw_event_blocks().values())
+            schema.write_state(writer, state, role, model.utc_now())
+            events.finish()
+        finally:
+            events.close()
+        file.close()
+    except BaseException:
+        abandon_file(file, temp)
+        raise
+    return events
+
+
+def reserve_space(path: Path, size: int) -> None:
+    """Give ``path`` ``size`` bytes of disk blocks now (raises OSError ENOSPC when the disk
+    has not that much); where the system or file system cannot (Windows, some shares),
+    the free-space check before the save is the only guard."""
+    if not hasattr(os, "posix_fallocate") or size <= 0:
+        return
+    fd = os.open(path, os.O_RDWR)
+    try:
+        os.posix_fallocate(fd, 0, size)
+    except OSError as error:
+        if error.errno in (errno.EOPNOTSUPP, errno.ENOSYS, errno.EINVAL):
+            return
+        raise
+    finally:
+        os.close(fd)
+
+
+def abandon_file(file: h5py.File, path: Path) -> None:
+    """Close a file whose write failed for another reason than space (the space was
+    reserved): its blocks go back to the file system first, so that the metadata HDF5
+    still writes while closing has room. The caller deletes the file."""
+    with contextlib.suppress(OSError):
+        os.truncate(path, 0)
+    with contextlib.suppress(*H5_READ_ERRORS):
+        file.close()
+
+
+#: Free space a save keeps in hand beyond its estimate: the estimate is of the data, and a
+#: file system needs room for its own bookkeeping (and HDF5 for free-space fragments).
+SAVE_MARGIN_BYTES = 1024 * 1024
+SAVE_MARGIN_FRACTION = 0.10
+# What the records of a project take in a file, besides raw events: measured on the test
+# projects (a posture with its averaged angles and resection ≈ 6 KiB, a header and catalog
+# ≈ 40 KiB), rounded up.
+_RECORD_BASE_BYTES = 64 * 1024
+_RECORD_BYTES = 8 * 1024
+_LOG_ENTRY_BYTES = 256
+
+
+def expected_save_bytes(state: model.ProjectState, events_mode: str = "embed") -> int:
+    """An upper estimate of the size of the file a save of ``state`` writes.
+
+    Raw events already in a project file are copied compressed, so they count at their
+    stored size; new events (memory, spool) count uncompressed, as compression cannot be
+    known before it ran — the estimate is an upper bound, never an under-estimate. An
+    autosave (``events_mode="reference"``) only refers to events on disk.
+    """
+    records = sum(len(getattr(state, name)) for name in model.COLLECTIONS)
+    postures = len(state.raw_event_blocks())
+    total = _RECORD_BASE_BYTES + _RECORD_BYTES * (records + postures)
+    total += _LOG_ENTRY_BYTES * len(state.log)
+    itemsize = SWEEP_EVENT_DTYPE.itemsize
+    stored = _stored_sizes(state)
+    for block_id, raw in state.raw_event_blocks().items():
+        if isinstance(raw.location, InMemory):
+            total += raw.count * itemsize
+        elif events_mode == "embed":
+            total += stored.get(block_id, raw.count * itemsize)
+    return int(total)
+
+
+def _stored_sizes(state: model.ProjectState) -> dict[str, int]:
+    """The stored (compressed) size of each raw-event block that is in a project file."""
+    by_file: dict[str, list] = {}
+    for block_id, raw in state.raw_event_blocks().items():
+        if isinstance(raw.location, InFile):
+            by_file.setdefault(raw.location.path, []).append((block_id, raw.location.dataset))
+    sizes = {}
+    for source, blocks in by_file.items():
+        try:
+            with h5py.File(source, "r", locking=False) as f:
+                for block_id, dataset in blocks:
+                    sizes[block_id] = f[dataset].id.get_storage_size()
+        except H5_READ_ERRORS:
+            continue  # counted uncompressed; the save itself will say what is wrong
+    return sizes
+
+
+def check_free_space(state: model.ProjectState, path: Path, events_mode: str = "embed") -> None:
+    """Refuse a save early, before anything is written, when the disk holding ``path`` has
+    less free space than the save needs (the estimate plus a margin)."""
+    needed = expected_save_bytes(state, events_mode)
+    needed += int(needed * SAVE_MARGIN_FRACTION) + SAVE_MARGIN_BYTES
+    try:
+        usage = shutil.disk_usage(path.parent)
+    except OSError:
+        return  # cannot be asked here (some shares): the save reports a full disk itself
+    if usage.free < needed:
+        raise ProjectSaveError(
+            path,
+            f"{path.name} was not saved: it needs about {_size_text(needed)} of free space "
+            f"in {path.parent}, which has {_size_text(usage.free)} free. The file on disk "
+            "is unchanged.",
+            "Free some space on that drive, or use Save As to save to another drive.",
+        )
+
+
+def _size_text(count: int) -> str:
+    for unit, size in (("GB", 1e9), ("MB", 1e6), ("kB", 1e3)):
+        if count >= size:
+            return f"{count / size:.1f} {unit}"
+    return f"{count} bytes"
 
 
 def _verify(temp: Path, state: model.ProjectState, events: BlockWriter, level: str) -> None:
@@ -292,24 +425,13 @@ def remove_stale_temporaries(path) -> list[Path]:
     return removed
 
 
-def _save_error(path: Path, error: OSError) -> ProjectSaveError:
-    reason = {
-        errno.ENOSPC: ("the disk is full", "Free some space or save to another disk."),
-        errno.EACCES: ("permission was denied", "Save to a folder you may write to."),
-        errno.EROFS: ("the disk is read-only", "Save to another disk."),
-        errno.EDQUOT: ("your disk quota is used up", "Free some space or save elsewhere."),
-    }.get(error.errno)
-    if reason is None and isinstance(error, PermissionError):
-        reason = (
-            "another program has the file open or permission was denied",
-            "Close other programs that use the file, or save under another name.",
-        )
-    if reason is None:
-        reason = (str(error), "Save again, or save to another disk.")
+def _save_error(path: Path, error: BaseException) -> ProjectSaveError:
+    reason, hint = describe_write_failure(error)
     return ProjectSaveError(
         path,
-        f"{path.name} could not be saved: {reason[0]}. The file on disk is unchanged.",
-        reason[1],
+        f"{path.name} could not be saved in {path.parent}: {reason}. The file on disk is "
+        "unchanged.",
+        hint,
     )
 
 
@@ -523,7 +645,15 @@ class ProjectDocument:
         self._refuse_newer(path)
         if self.path is not None and path == self.path:
             return self.save(snapshot, **options)
-        lock = ProjectLock.acquire(path)
+        try:
+            lock = ProjectLock.acquire(path)
+        except LockUnavailableError as error:
+            raise ProjectSaveError(
+                path,
+                f"{path.name} cannot be saved in {path.parent}: {error.cause}. Nothing was "
+                "written.",
+                error.hint,
+            ) from error
         try:
             report = self._write(path, snapshot, backup_path(path), options)
         except BaseException:
@@ -602,8 +732,8 @@ def open_project(
         sniff(path)
         try:
             lock = ProjectLock.acquire(path, force=force_lock)
-        except OSError as error:  # a read-only medium or folder: nobody can save here
-            cannot_lock = f"its folder cannot be written to ({error.strerror or error})"
+        except LockUnavailableError as error:  # a read-only medium or folder, a full disk
+            cannot_lock = f"its folder cannot be written to ({error.cause})"
     try:
         loaded = read_project_file(path)
         if loaded.errors and not (read_only and allow_problems):
