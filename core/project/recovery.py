@@ -29,7 +29,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from core.project import model, store
-from core.project.errors import Problem, RecoveryError
+from core.project.errors import Problem, RecoveryError, describe_write_failure
 from core.project.lock import LockOwner, current_owner, is_stale
 from core.project.rawevents import RawEvents
 from core.project.spool import EventSpool, SpoolBlock, scan
@@ -61,13 +61,26 @@ class RecoverySession:
     @classmethod
     def start(cls, root, *, project_path=None, project_name: str = "") -> RecoverySession:
         root = Path(root)
-        root.mkdir(parents=True, exist_ok=True)
         directory = root / f"session-{uuid.uuid4().hex[:12]}"
-        directory.mkdir()
-        spool = EventSpool.create(directory / SPOOL_FILE)
-        info = SessionInfo(current_owner(), str(project_path or ""), project_name, "", -1)
-        session = cls(directory, spool, info)
-        session._write_info()
+        spool = None
+        try:
+            root.mkdir(parents=True, exist_ok=True)
+            directory.mkdir()
+            spool = EventSpool.create(directory / SPOOL_FILE)
+            info = SessionInfo(current_owner(), str(project_path or ""), project_name, "", -1)
+            session = cls(directory, spool, info)
+            session._write_info()
+        except OSError as error:
+            if spool is not None:
+                spool.close()
+            shutil.rmtree(directory, ignore_errors=True)
+            reason, _ = describe_write_failure(error)
+            raise RecoveryError(
+                directory,
+                f"The recovery folder cannot be made in {root}: {reason}. Without it, raw "
+                "events are not kept safe while capturing.",
+                f"Make {root} writable, or free some space on its drive.",
+            ) from error
         return session
 
     @property

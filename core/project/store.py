@@ -287,6 +287,8 @@ def _stored_sizes(state: model.ProjectState) -> dict[str, int]:
 def check_free_space(state: model.ProjectState, path: Path, events_mode: str = "embed") -> None:
     """Refuse a save early, before anything is written, when the disk holding ``path`` has
     less free space than the save needs (the estimate plus a margin)."""
+    if _read_only_medium(path.parent):
+        raise _save_error(path, OSError(errno.EROFS, os.strerror(errno.EROFS)))
     needed = expected_save_bytes(state, events_mode)
     needed += int(needed * SAVE_MARGIN_FRACTION) + SAVE_MARGIN_BYTES
     try:
@@ -301,6 +303,17 @@ def check_free_space(state: model.ProjectState, path: Path, events_mode: str = "
             "is unchanged.",
             "Free some space on that drive, or use Save As to save to another drive.",
         )
+
+
+def _read_only_medium(folder: Path) -> bool:
+    """Whether the file system holding ``folder`` is mounted read-only (a write-protected
+    card, an ISO image): full free space is reported there, but nothing can be written."""
+    if not hasattr(os, "statvfs"):
+        return False
+    try:
+        return bool(os.statvfs(folder).f_flag & os.ST_RDONLY)
+    except OSError:
+        return False
 
 
 def _size_text(count: int) -> str:
