@@ -33,10 +33,10 @@ from pathlib import Path
 
 import h5py
 
+from core.capture.events import SWEEP_EVENT_DTYPE
 from core.project import model, schema
 from core.project.chunks import ChunkEncodingError
 from core.project.codecs import H5_READ_ERRORS, Reader, WriteOptions, Writer
-from core.capture.events import SWEEP_EVENT_DTYPE
 from core.project.errors import (
     CorruptProjectError,
     LockUnavailableError,

@@ -47,12 +47,14 @@ def _unmount(folder: pathlib.Path) -> None:
 
 
 @pytest.fixture
-def small_disk(tmp_path, request):
+def small_disk(tmp_path):
     """A 400 kB tmpfs: room for one small project and a little more."""
     folder = tmp_path / f"disk-{uuid.uuid4().hex[:6]}"
-    request.addfinalizer(lambda: _unmount(folder))
-    _mount("size=400k,mode=0777", folder)
-    return folder
+    try:
+        _mount("size=400k,mode=0777", folder)
+        yield folder
+    finally:
+        _unmount(folder)
 
 
 def remount_read_only(folder: pathlib.Path) -> None:
@@ -112,10 +114,12 @@ def test_a_save_onto_a_full_disk_is_refused_and_the_program_exits_cleanly(small_
         timeout=300,
     )
     assert child.returncode == 0, f"exit {child.returncode}\n{child.stdout}\n{child.stderr}"
-    assert "Can't close" not in child.stderr and "Traceback" not in child.stderr, child.stderr
+    assert "Can't close" not in child.stderr, child.stderr
+    assert "Traceback" not in child.stderr, child.stderr
     out = child.stdout
     if guard == "check":
-        assert "needs about" in out and "of free space" in out and str(small_disk) in out
+        assert "needs about" in out
+        assert f"of free space in {small_disk}" in out
     else:
         assert "the disk is full" in out
     assert "another drive" in out
@@ -125,11 +129,15 @@ def test_a_save_onto_a_full_disk_is_refused_and_the_program_exits_cleanly(small_
 
 
 def test_a_lock_that_cannot_be_written_on_a_full_disk_is_not_left_behind(small_disk):
-    with open(small_disk / "filler", "wb") as f:
-        with pytest.raises(OSError) as full:
-            f.write(b"\0" * 1_000_000)
-            f.flush()
-    assert full.value.errno == errno.ENOSPC
+    failure = None
+    with open(small_disk / "filler", "wb", buffering=0) as f:
+        for _ in range(100):  # 100 × 10 kB: more than the disk holds
+            try:
+                f.write(b"\0" * 10_000)
+            except OSError as error:
+                failure = error.errno
+                break
+    assert failure == errno.ENOSPC
     path = small_disk / "new.fieldcal"
     project = build_project(np.random.default_rng(3), points=1, postures=1, revolutions=5)
     with pytest.raises(ProjectSaveError) as info:
@@ -199,7 +207,8 @@ def test_new_project_onto_a_read_only_medium_is_a_project_error(read_only_disk):
     project = build_project(np.random.default_rng(6), points=1, postures=1, revolutions=5)
     with pytest.raises(ProjectSaveError) as info:
         store.create_project(folder / "new.fieldcal", project)
-    assert "read-only" in info.value.message and str(folder) in info.value.message
+    assert "the disk is read-only" in info.value.message
+    assert str(folder) in info.value.message
     assert "another drive" in info.value.hint
 
 
