@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import os
 import pathlib
-import re
+from collections import Counter
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -22,75 +22,28 @@ import numpy as np
 from core.errors import InputError
 from core.formats import delimited as text_format
 from core.formats import gsi
+from core.formats.report import ImportIssue, ImportReport
+from core.formats.text import TextLines, decode, read_text_file, split_lines
 
-Severity = Literal["error", "warning", "note"]
+__all__ = [
+    "ControlPointSet",
+    "ImportIssue",
+    "ImportReport",
+    "PointMatch",
+    "decode",
+    "match",
+    "normalized_id",
+    "parse_control_points",
+    "read_control_points",
+    "write_csv",
+    "write_gsi",
+]
 
 # Two records of one ID closer than this are the same point written twice.
 _SAME_POINT_MM = 0.5
 # Site coordinates beyond this (20 000 km) are millimetres read as metres.
 _IMPLAUSIBLE_MM = 2e10
 _MAX_FILE_BYTES = 50 * 1024 * 1024
-
-
-@dataclass(frozen=True)
-class ImportIssue:
-    """One line that was not imported as it stood.
-
-    ``severity``: "error" — the line was not imported; "warning" — imported, but check it;
-    "note" — a line that holds no control point (e.g. a GSI measurement block) was skipped.
-    """
-
-    line: int
-    reason: str
-    text: str = ""
-    severity: Severity = "error"
-
-    def __str__(self) -> str:
-        where = f"line {self.line}" if self.line else "file"
-        return f"{where}: {self.reason}"
-
-
-@dataclass(frozen=True, eq=False)
-class ImportReport:
-    """What an import did: the layout used, what was assumed, and every problem line."""
-
-    source: str
-    format: str
-    lines: int
-    imported: int
-    issues: tuple[ImportIssue, ...] = ()
-    delimiter: str | None = None
-    decimal: str | None = None
-    order: str | None = None
-    unit: str | None = None
-    assumed: tuple[str, ...] = ()
-    header_lines: int = 0
-    comment_lines: int = 0
-    blank_lines: int = 0
-
-    @property
-    def errors(self) -> tuple[ImportIssue, ...]:
-        return tuple(i for i in self.issues if i.severity == "error")
-
-    @property
-    def warnings(self) -> tuple[ImportIssue, ...]:
-        return tuple(i for i in self.issues if i.severity == "warning")
-
-    @property
-    def clean(self) -> bool:
-        return not self.errors and not self.warnings
-
-    def summary(self) -> str:
-        parts = [
-            f"{self.imported} point(s) imported from {self.source or 'the text'} ({self.format})"
-        ]
-        if self.errors:
-            parts.append(f"{len(self.errors)} line(s) not imported")
-        if self.warnings:
-            parts.append(f"{len(self.warnings)} warning(s)")
-        if self.assumed:
-            parts.append("; ".join(self.assumed))
-        return ", ".join(parts) + "."
 
 
 @dataclass(frozen=True, eq=False)
@@ -119,7 +72,8 @@ class ControlPointSet:
             raise InputError(f"{n} point IDs were given for {len(xyz)} coordinate rows.")
         if not np.all(np.isfinite(xyz)):
             raise InputError("Control-point coordinates contain NaN or infinity.")
-        duplicates = sorted({i for i in ids if ids.count(i) > 1})
+        # Counted in one pass: ``ids.count`` per ID made an import of 10⁵ points take hours.
+        duplicates = sorted(i for i, n in Counter(ids).items() if n > 1)
         if duplicates:
             raise InputError(f"Duplicate point IDs: {', '.join(duplicates)}.")
         if any(not i for i in ids):
@@ -140,17 +94,19 @@ class ControlPointSet:
         object.__setattr__(self, "codes", codes)
         object.__setattr__(self, "lines", lines)
         object.__setattr__(self, "covariance", cov)
+        # Row of each ID, for lookups in constant time (matching sets of 10⁵ points).
+        object.__setattr__(self, "_rows", {i: k for k, i in enumerate(ids)})
 
     def __len__(self) -> int:
         return len(self.ids)
 
     def __contains__(self, point_id) -> bool:
-        return str(point_id) in self.ids
+        return str(point_id) in self._rows
 
     def index(self, point_id) -> int:
         try:
-            return self.ids.index(str(point_id))
-        except ValueError:
+            return self._rows[str(point_id)]
+        except KeyError:
             raise InputError(f"No control point named {point_id!r}.") from None
 
     def point(self, point_id) -> np.ndarray:
@@ -202,7 +158,7 @@ def normalized_id(point_id: str) -> str:
 def match(first: ControlPointSet, second: ControlPointSet) -> PointMatch:
     """Pair the points of two sets by ID: exact IDs first, then normalized ones where that
     pairing is unambiguous."""
-    pairs = {i: second.ids.index(i) for i in first.ids if i in second}
+    pairs = {i: second.index(i) for i in first.ids if i in second}
     left = [i for i in first.ids if i not in pairs]
     used = set(pairs.values())
     free = {}
@@ -234,25 +190,6 @@ def match(first: ControlPointSet, second: ControlPointSet) -> PointMatch:
 
 
 # ---------------------------------------------------------------------------- reading
-def decode(data: bytes) -> str:
-    """Text of a control-point file: UTF-8 (with or without BOM), UTF-16 with BOM, or a
-    Windows code page; raises InputError for binary data."""
-    if data.startswith((b"\xff\xfe", b"\xfe\xff")):
-        try:
-            return data.decode("utf-16")
-        except UnicodeDecodeError:
-            raise InputError("The file claims to be UTF-16 but is not readable as such.") from None
-    if b"\x00" in data[:4096]:
-        raise InputError(
-            "This is not a text file (it contains binary data).",
-            "Export the control points from the instrument as CSV, TXT or GSI.",
-        )
-    try:
-        return data.decode("utf-8-sig")
-    except UnicodeDecodeError:
-        return data.decode("cp1252", errors="replace")
-
-
 def read_control_points(
     path: str | os.PathLike,
     *,
@@ -262,17 +199,10 @@ def read_control_points(
     decimal: str | None = None,
     unit: str | None = None,
 ) -> ControlPointSet:
-    """Read a control-point file; see :func:`parse_control_points` for the options."""
+    """Read a control-point file; see :func:`parse_control_points` for the options. A pipe,
+    a device or a file over 50 MB is refused before it is read."""
     p = pathlib.Path(path)
-    try:
-        if p.stat().st_size > _MAX_FILE_BYTES:
-            raise InputError(f"{p.name} is larger than 50 MB; that is no control-point file.")
-        data = p.read_bytes()
-    except OSError as error:
-        raise InputError(
-            f"Cannot read {p}: {error.strerror or error}.",
-            "Check the path and that the file is not open elsewhere.",
-        ) from None
+    data = read_text_file(p, max_bytes=_MAX_FILE_BYTES, what="control points")
     return parse_control_points(
         data,
         source=p.name,
@@ -282,6 +212,17 @@ def read_control_points(
         decimal=decimal,
         unit=unit,
     )
+
+
+@dataclass
+class _Parsed:
+    """What one reader (GSI or delimited text) made of the content lines."""
+
+    records: list  # (line, id, (E, N, H) mm, code)
+    format_name: str
+    layout: text_format.Layout | None = None
+    units_seen: frozenset = frozenset()
+    header_lines: int = 0
 
 
 def parse_control_points(
@@ -304,117 +245,25 @@ def parse_control_points(
         unit: "m", "mm", "cm", "ft" or "usft" for delimited text; default from the header
             ("E [m]") or a comment ("# units: mm"), else metres. GSI words carry their own.
 
-    Raises InputError when not a single point could be imported (listing why); otherwise
-    every skipped line is in ``result.report``.
+    Raises InputError when not a single point could be imported (listing why), or for a
+    line far too long to be data; otherwise every skipped line is in ``result.report``.
     """
     text = decode(content) if isinstance(content, bytes) else str(content)
-    raw_lines = text.splitlines()
-    numbered = list(enumerate(raw_lines, start=1))
-    issues: list[ImportIssue] = []
-    blank = comments = headers = 0
-    content_lines = []
-    for number, line in numbered:
-        if not line.strip():
-            blank += 1
-        elif text_format.is_comment(line):
-            comments += 1
-        elif re.search(r"[\x00-\x08\x0b-\x1f\x7f\ufffd]", line):
-            issues.append(ImportIssue(number, "unreadable characters (binary data?)", _clip(line)))
-        else:
-            content_lines.append((number, line))
-    if format == "auto":
-        gsi_lines = sum(gsi.looks_like_gsi(t) for _, t in content_lines)
-        format = "gsi" if content_lines and gsi_lines * 2 > len(content_lines) else "csv"
-    if format not in ("csv", "gsi"):
-        raise InputError(f"Unknown control-point format {format!r}.", "Use 'csv', 'gsi' or 'auto'.")
-
-    records = []  # (line, id, (E, N, H) mm, code)
-    layout = None
+    lines = split_lines(text, source=source)
+    issues = [
+        ImportIssue(number, "unreadable characters (binary data?)", _clip(line))
+        for number, line in lines.unreadable
+    ]
+    format = _choose_format(lines, format)
     if format == "gsi":
-        lengths, units_seen = set(), set()
-        for number, line in content_lines:
-            if not gsi.looks_like_gsi(line):
-                issues.append(ImportIssue(number, "not a GSI block", _clip(line)))
-                continue
-            try:
-                record = gsi.parse_block(line)
-            except gsi.GsiLineError as error:
-                issues.append(
-                    ImportIssue(
-                        number, error.reason, _clip(line), "note" if error.skip_note else "error"
-                    )
-                )
-                continue
-            lengths.add(record.word_length)
-            units_seen |= record.units
-            feet = {"1", "7"} & record.units
-            if feet and record.units - {"1", "7"}:
-                issues.append(
-                    ImportIssue(
-                        number, "mixes feet and metres in one block", _clip(line), "warning"
-                    )
-                )
-            records.append((number, record.point_id, record.easting_northing_height, record.code))
-        format_name = "GSI-" + "/".join(str(n) for n in sorted(lengths)) if lengths else "GSI"
+        parsed = _read_gsi(lines, issues)
     else:
-        layout = text_format.detect_layout(
-            numbered, delimiter=delimiter, decimal=decimal, order=order, unit=unit
-        )
-        started = False
-        for number, line in content_lines:
-            try:
-                record = text_format.parse_line(number, line, layout)
-            except ValueError as error:
-                if not started and not _has_numbers(line, layout):
-                    headers += 1
-                    issues.append(
-                        ImportIssue(number, "header line (not data)", _clip(line), "note")
-                    )
-                else:
-                    issues.append(ImportIssue(number, str(error), _clip(line)))
-                continue
-            started = True
-            v = record.values_mm
-            enh = (v.get("E", v.get("X")), v.get("N", v.get("Y")), v["Z"])
-            if record.unit_warning:
-                issues.append(ImportIssue(number, record.unit_warning, _clip(line), "warning"))
-            records.append((number, record.point_id, enh, record.code))
-        # Text lines before the first data line are headers (reported as notes); a line
-        # with numbers in it is bad data wherever it is.
-        format_name = f"text, {text_format.DELIMITERS[layout.delimiter]}-separated"
-
-    points, duplicate_issues = _resolve_duplicates(records)
+        parsed = _read_text(text, lines, issues, delimiter, decimal, order, unit)
+    points, duplicate_issues = _resolve_duplicates(parsed.records)
     issues.extend(duplicate_issues)
-    for number, pid, enh, _ in points:
-        if np.abs(enh).max() > _IMPLAUSIBLE_MM:
-            issues.append(
-                ImportIssue(
-                    number,
-                    f"point {pid} lies more than 20 000 km away: millimetres read as metres?",
-                    "",
-                    "warning",
-                )
-            )
+    issues.extend(_implausible(points))
     issues.sort(key=lambda i: i.line)
-    report = ImportReport(
-        source=source,
-        format=format_name,
-        lines=len(raw_lines),
-        imported=len(points),
-        issues=tuple(issues),
-        delimiter=None if layout is None else layout.delimiter,
-        decimal=None if layout is None else layout.decimal,
-        order=None if layout is None else layout.order,
-        unit=(
-            ", ".join(gsi.UNIT_NAMES[u] for u in sorted(units_seen)) or None
-            if layout is None
-            else layout.unit
-        ),
-        assumed=() if layout is None else layout.assumed,
-        header_lines=headers,
-        comment_lines=comments,
-        blank_lines=blank,
-    )
+    report = _report(source, lines, parsed, len(points), issues)
     if not points:
         listed = "; ".join(str(i) for i in issues[:5]) or "the file is empty"
         raise InputError(
@@ -431,10 +280,123 @@ def parse_control_points(
     )
 
 
+def _choose_format(lines: TextLines, format: str) -> str:
+    if format == "auto":
+        gsi_lines = sum(gsi.looks_like_gsi(t) for _, t in lines.content)
+        return "gsi" if lines.content and gsi_lines * 2 > len(lines.content) else "csv"
+    if format not in ("csv", "gsi"):
+        raise InputError(f"Unknown control-point format {format!r}.", "Use 'csv', 'gsi' or 'auto'.")
+    return format
+
+
+def _read_gsi(lines: TextLines, issues: list[ImportIssue]) -> _Parsed:
+    """The points of GSI blocks; other lines are issues."""
+    records, lengths, units_seen = [], set(), set()
+    for number, line in lines.content:
+        if not gsi.looks_like_gsi(line):
+            issues.append(ImportIssue(number, "not a GSI block", _clip(line)))
+            continue
+        try:
+            record = gsi.parse_block(line)
+        except gsi.GsiLineError as error:
+            severity = "note" if error.skip_note else "error"
+            issues.append(ImportIssue(number, error.reason, _clip(line), severity))
+            continue
+        lengths.add(record.word_length)
+        units_seen |= record.units
+        feet = {"1", "7"} & record.units
+        if feet and record.units - {"1", "7"}:
+            issues.append(
+                ImportIssue(number, "mixes feet and metres in one block", _clip(line), "warning")
+            )
+        records.append((number, record.point_id, record.easting_northing_height, record.code))
+    format_name = "GSI-" + "/".join(str(n) for n in sorted(lengths)) if lengths else "GSI"
+    return _Parsed(records, format_name, units_seen=frozenset(units_seen))
+
+
+def _read_text(text, lines: TextLines, issues, delimiter, decimal, order, unit) -> _Parsed:
+    """The points of delimited text. Text lines before the first data line are headers
+    (reported as notes); a line with numbers in it is bad data wherever it is."""
+    numbered = list(enumerate(text.splitlines(), start=1))
+    layout = text_format.detect_layout(
+        numbered, delimiter=delimiter, decimal=decimal, order=order, unit=unit
+    )
+    records, headers, started = [], 0, False
+    columns = ", ".join(layout.order.removesuffix("D"))
+    for number, line in lines.content:
+        try:
+            record = text_format.parse_line(number, line, layout)
+        except ValueError as error:
+            if not started and not _has_numbers(line, layout):
+                headers += 1
+                issues.append(ImportIssue(number, "header line (not data)", _clip(line), "note"))
+            else:
+                issues.append(ImportIssue(number, str(error), _clip(line)))
+            continue
+        started = True
+        v = record.values_mm
+        enh = (v.get("E", v.get("X")), v.get("N", v.get("Y")), v["Z"])
+        if record.unit_warning:
+            issues.append(ImportIssue(number, record.unit_warning, _clip(line), "warning"))
+        if record.surplus_fields:
+            issues.append(
+                ImportIssue(
+                    number,
+                    f"{record.surplus_fields} more field(s) than {columns} and a code: "
+                    f"read together as the code {record.code!r}",
+                    _clip(line),
+                    "warning",
+                )
+            )
+        records.append((number, record.point_id, enh, record.code))
+    format_name = f"text, {text_format.DELIMITERS[layout.delimiter]}-separated"
+    return _Parsed(records, format_name, layout=layout, header_lines=headers)
+
+
+def _implausible(points) -> list[ImportIssue]:
+    return [
+        ImportIssue(
+            number,
+            f"point {pid} lies more than 20 000 km away: millimetres read as metres?",
+            "",
+            "warning",
+        )
+        for number, pid, enh, _ in points
+        if np.abs(enh).max() > _IMPLAUSIBLE_MM
+    ]
+
+
+def _report(source: str, lines: TextLines, parsed: _Parsed, imported: int, issues) -> ImportReport:
+    layout = parsed.layout
+    if layout is None:
+        unit = ", ".join(gsi.UNIT_NAMES[u] for u in sorted(parsed.units_seen)) or None
+    else:
+        unit = layout.unit
+    return ImportReport(
+        source=source,
+        format=parsed.format_name,
+        lines=lines.count,
+        imported=imported,
+        issues=tuple(issues),
+        delimiter=None if layout is None else layout.delimiter,
+        decimal=None if layout is None else layout.decimal,
+        order=None if layout is None else layout.order,
+        unit=unit,
+        assumed=() if layout is None else layout.assumed,
+        header_lines=parsed.header_lines,
+        comment_lines=len(lines.comments),
+        blank_lines=lines.blank,
+    )
+
+
 def _has_numbers(line: str, layout) -> bool:
     """Whether a line has any number where coordinates belong (then it is bad data, not a
     header)."""
-    for f in text_format.split_fields(line, layout.delimiter)[1:4]:
+    try:
+        fields = text_format.split_fields(line, layout.delimiter)
+    except ValueError:
+        return False
+    for f in fields[1:4]:
         try:
             text_format.parse_number(f, layout.decimal)
             return True
@@ -494,10 +456,9 @@ def write_csv(
     header: bool = True,
 ) -> str:
     """Points as delimited text (default P, N, E, Z in metres to 0.1 mm); also written to
-    ``path`` when given. Returns the text."""
-    import csv
-    import io
-
+    ``path`` when given. Returns the text. IDs and codes are quoted, so that every ID reads
+    back exactly (one that begins with ``#`` is no comment, one with a comma no two fields).
+    """
     if decimals is None:
         decimals = {"mm": 1, "cm": 2, "m": 4, "ft": 4, "usft": 4}.get(unit, 4)
     rows = text_format.format_rows(
@@ -510,9 +471,8 @@ def write_csv(
         delimiter=delimiter,
         header=header,
     )
-    buffer = io.StringIO()
-    csv.writer(buffer, delimiter=delimiter, lineterminator="\r\n").writerows(rows)
-    text = buffer.getvalue()
+    lines = text_format.format_lines(rows, delimiter, header=header)
+    text = "".join(line + "\r\n" for line in lines)
     if path is not None:
         _write(path, text)
     return text

@@ -7,22 +7,47 @@ lines. What is not stated is detected where that is safe, and the import report 
 was assumed. Every line that cannot be read comes back with its line number and the reason.
 
 Site axes: x = East, y = North, z = height (right-handed). ``P,X,Y,Z`` files are taken as
-(x, y, z) as they stand.
+(x, y, z) as they stand. Files, lines, fields and sniffing are :mod:`core.formats.text`'s,
+shared with every other delimited import.
 """
 
 from __future__ import annotations
 
-import csv
 import re
 from dataclasses import dataclass
 
 from core.errors import InputError
+from core.formats.text import (
+    COMMENT_PREFIXES,
+    DELIMITERS,
+    format_line,
+    is_comment,
+    parse_number,
+    sniff_decimal,
+    sniff_delimiter,
+    split_fields,
+    split_unit_suffix,
+    stated_unit,
+)
+
+__all__ = [
+    "COMMENT_PREFIXES",
+    "DELIMITERS",
+    "UNITS_MM",
+    "Layout",
+    "TextRecord",
+    "detect_layout",
+    "format_lines",
+    "format_rows",
+    "is_comment",
+    "normalize_order",
+    "parse_line",
+    "parse_number",
+    "split_fields",
+]
 
 #: Millimetres per unit.
 UNITS_MM = {"mm": 1.0, "cm": 10.0, "m": 1000.0, "ft": 304.8, "usft": 1200000.0 / 3937.0}
-DELIMITERS = {";": "semicolon", "\t": "tab", ",": "comma", "|": "bar", " ": "blank"}
-COMMENT_PREFIXES = ("#", "//", "!", "%")
-_MISSING = {"", "-", "*", "na", "n/a", "nan", "null", "none", "?"}
 
 _HEADER_NAMES = {
     "P": {
@@ -64,10 +89,8 @@ _HEADER_NAMES = {
     "D": {"d", "code", "desc", "description", "remark", "comment", "attr", "attribute"},
 }
 _UNIT_IN_NAME = re.compile(r"^(.*?)[\s_]*[\[(]\s*(mm|cm|m|ft|usft)\s*[\])]$", re.IGNORECASE)
-_UNIT_STATEMENT = re.compile(r"\bunits?\s*[:=]?\s*(mm|cm|m|ft|usft)\b", re.IGNORECASE)
-_DECIMAL_COMMA = re.compile(r"^[+-]?(\d{1,3}(\.\d{3})+|\d+),\d+$")
-_DECIMAL_POINT = re.compile(r"^[+-]?(\d{1,3}([,'’]\d{3})+|\d+)\.\d+$")
-_THOUSANDS = re.compile(r"^[+-]?\d{1,3}([,'’]\d{3})+(\.\d+)?$")
+_INTEGER = re.compile(r"^[+-]?\d+$")
+_DIGITS = re.compile(r"^\d+$")
 
 
 def normalize_order(order: str) -> str:
@@ -100,43 +123,8 @@ class TextRecord:
     values_mm: dict  # axis letter → mm
     code: str
     unit_warning: str = ""
-
-
-def split_fields(line: str, delimiter: str) -> list[str]:
-    if delimiter == " ":
-        return line.split()
-    return [f.strip() for f in next(csv.reader([line], delimiter=delimiter))]
-
-
-def is_comment(line: str) -> bool:
-    return line.lstrip().startswith(COMMENT_PREFIXES)
-
-
-def parse_number(text: str, decimal: str) -> float:
-    """A coordinate field as a float; raises ValueError with a reason."""
-    t = text.strip().replace("\u2212", "-")
-    if t.lower() in _MISSING:
-        raise ValueError("missing")
-    if decimal == "," and "," in t:
-        if "." in t:  # 1.234,5: dots are thousands separators
-            t = t.replace(".", "")
-        t = t.replace(",", ".")
-    elif _THOUSANDS.match(t):
-        t = re.sub(r"[,'’]", "", t)
-    elif decimal == "." and _DECIMAL_COMMA.match(t):
-        raise ValueError(f"'{text}' has a decimal comma in a file that uses decimal points")
-    try:
-        value = float(t)
-    except ValueError:
-        raise ValueError(f"'{text}' is not a number") from None
-    if value != value or value in (float("inf"), float("-inf")):
-        raise ValueError(f"'{text}' is not a finite number")
-    return value
-
-
-def _split_unit_suffix(text: str) -> tuple[str, str | None]:
-    m = re.fullmatch(r"(.*?\d)\s*(mm|cm|m|ft)", text.strip(), re.IGNORECASE)
-    return (m.group(1), m.group(2).lower()) if m else (text, None)
+    #: Fields beyond the coordinates and one code (joined into the code).
+    surplus_fields: int = 0
 
 
 def _header_columns(fields: list[str]) -> tuple[str | None, str | None]:
@@ -159,47 +147,27 @@ def _header_columns(fields: list[str]) -> tuple[str | None, str | None]:
         return None, None
 
 
-def _numeric_score(lines, delimiter: str) -> int:
-    score = 0
-    for _, text in lines:
-        fields = split_fields(text, delimiter)
-        if len(fields) < 4:
-            continue
-        good = 0
-        for f in fields[1:4]:
-            try:
-                parse_number(_split_unit_suffix(f)[0], ",")
-                good += 1
-            except ValueError:
-                pass
-        score += 2 if good == 3 and len(fields) <= 6 else int(good == 3)
-    return score
-
-
 def detect_layout(lines, *, delimiter=None, decimal=None, order=None, unit=None) -> Layout:
     """Work out the layout from the content lines [(line number, text)], honouring what the
     caller chose. Raises InputError only for contradictory choices."""
     assumed = []
     content = [(n, t) for n, t in lines if t.strip() and not is_comment(t)]
     if delimiter is None:
-        scores = {d: _numeric_score(content[:200], d) for d in DELIMITERS}
-        delimiter = max(scores, key=scores.get) if max(scores.values()) > 0 else ","
+        delimiter = sniff_delimiter(content[:200], slice(1, 4), min_fields=4, usual_fields=6)
     elif delimiter not in DELIMITERS:
         raise InputError(
             f"Unsupported delimiter {delimiter!r}.", "Use ',', ';', tab, '|' or ' ' (any blanks)."
         )
     header_order = header_unit = None
     for _, text in content[:5]:
-        o, u = _header_columns(split_fields(text, delimiter))
+        try:
+            o, u = _header_columns(split_fields(text, delimiter))
+        except ValueError:
+            continue
         if o:
             header_order, header_unit = o, u
             break
-    stated_unit = None
-    for _, text in lines[:50]:
-        m = _UNIT_STATEMENT.search(text) if is_comment(text) else None
-        if m:
-            stated_unit = m.group(1).lower()
-            break
+    comment_unit = stated_unit(lines[:50])
     if order is None:
         order = header_order
         if order is None:
@@ -207,51 +175,53 @@ def detect_layout(lines, *, delimiter=None, decimal=None, order=None, unit=None)
             assumed.append("column order not stated: P, N, E, Z assumed")
     order = normalize_order(order)
     if unit is None:
-        unit = header_unit or stated_unit
+        unit = header_unit or comment_unit
         if unit is None:
             unit = "m"
             assumed.append("unit not stated: metres assumed")
     elif unit not in UNITS_MM:
         raise InputError(f"Unknown unit {unit!r}.", f"Use one of {', '.join(UNITS_MM)}.")
     if decimal is None:
-        decimal = "."
-        if delimiter != ",":
-            commas = dots = 0
-            for _, text in content[:200]:
-                for f in split_fields(text, delimiter)[1:4]:
-                    commas += bool(_DECIMAL_COMMA.match(f.strip()))
-                    dots += bool(_DECIMAL_POINT.match(f.strip()))
-            if commas > dots:
-                decimal = ","
+        decimal = sniff_decimal(content[:200], delimiter, slice(1, 4))
     elif decimal not in (".", ","):
         raise InputError(f"Unsupported decimal mark {decimal!r}.", "Use '.' or ','.")
     return Layout(delimiter, decimal, order, unit, tuple(assumed))
 
 
+_AXIS_NAMES = {"P": "point ID", "N": "North", "E": "East", "Z": "height", "X": "X", "Y": "Y"}
+
+
 def parse_line(number: int, text: str, layout: Layout) -> TextRecord:
-    """One data line; raises ValueError with the reason when it cannot be read."""
+    """One data line; raises ValueError with the reason when it cannot be read.
+
+    Fields after the coordinates are the point's code. More of them than one code in a
+    comma-separated line with a decimal point is refused when a coordinate and the field
+    after it could be one number written with a decimal comma (``A,1,5,104.0,10.05``: N is
+    1 or 1.5): reading on would shift every coordinate without a word.
+    """
     fields = split_fields(text, layout.delimiter)
     letters = layout.order
     needed = len(letters.removesuffix("D"))
-    names = {"P": "point ID", "N": "North", "E": "East", "Z": "height", "X": "X", "Y": "Y"}
     if len(fields) < needed:
         listed = ", ".join(letters[:needed])
         raise ValueError(f"{len(fields)} field(s) where {needed} ({listed}) are needed")
-    point_id = fields[letters.index("P")].strip().strip('"')
+    point_id = fields[letters.index("P")]
     if not point_id:
         raise ValueError("no point ID")
+    if len(fields) > needed and layout.delimiter == "," and layout.decimal == ".":
+        _refuse_split_decimal_comma(fields, needed)
     values, problems, units = {}, [], set()
     for position, letter in enumerate(letters[:needed]):
         if letter == "P":
             continue
-        raw, suffix = _split_unit_suffix(fields[position])
+        raw, suffix = split_unit_suffix(fields[position])
         try:
             value = parse_number(raw, layout.decimal)
         except ValueError as error:
             problems.append(
-                f"{names[letter]} {error}"
+                f"{_AXIS_NAMES[letter]} {error}"
                 if str(error) != "missing"
-                else f"{names[letter]} is missing"
+                else f"{_AXIS_NAMES[letter]} is missing"
             )
             continue
         unit = suffix or layout.unit
@@ -262,7 +232,20 @@ def parse_line(number: int, text: str, layout: Layout) -> TextRecord:
     extra = fields[needed:]
     code = layout.delimiter.join(extra).strip() if layout.delimiter != " " else " ".join(extra)
     warning = f"mixed units on one line ({', '.join(sorted(units))})" if len(units) > 1 else ""
-    return TextRecord(number, point_id, values, code, warning)
+    # A blank-separated code may hold blanks; any other delimiter in a code was not quoted.
+    surplus = len(extra) - 1 if layout.delimiter != " " and len(extra) > 1 else 0
+    return TextRecord(number, point_id, values, code, warning, surplus)
+
+
+def _refuse_split_decimal_comma(fields: list[str], needed: int) -> None:
+    for position in range(1, needed):
+        whole, after = fields[position], fields[position + 1]
+        if _INTEGER.match(whole) and _DIGITS.match(after):
+            raise ValueError(
+                f"'{whole},{after}' may be one number with a decimal comma, split in two by "
+                "the commas between the fields: the coordinates of this line cannot be told "
+                "apart. Quote such numbers, or export with semicolons or tabs"
+            )
 
 
 def format_rows(
@@ -276,7 +259,8 @@ def format_rows(
     delimiter: str,
     header: bool,
 ) -> list[list[str]]:
-    """Rows (lists of fields) for a delimited file, in ``order`` and ``unit``."""
+    """Rows (lists of fields) for a delimited file, in ``order`` and ``unit``; write them
+    with :func:`format_lines`, which quotes the IDs and codes."""
     order = normalize_order(order)
     if unit not in UNITS_MM:
         raise InputError(f"Unknown unit {unit!r}.", f"Use one of {', '.join(UNITS_MM)}.")
@@ -299,3 +283,16 @@ def format_rows(
         row = [pid if c == "P" else f"{enh[axis[c]] * factor:.{decimals}f}" for c in letters]
         rows.append(row + ([code] if with_codes else []))
     return rows
+
+
+def format_lines(rows: list[list[str]], delimiter: str, *, header: bool) -> list[str]:
+    """The lines of :func:`format_rows`' rows: each point's ID and code quoted (a comment
+    mark, a quote or the delimiter in them reads back as it was), numbers bare."""
+    lines = []
+    for k, row in enumerate(rows):
+        if header and k == 0:
+            lines.append(format_line(row, delimiter))
+        else:
+            # Every order starts with P; a fifth field is the code.
+            lines.append(format_line(row, delimiter, quoted={0, 4} if len(row) > 4 else {0}))
+    return lines

@@ -30,15 +30,26 @@ from itertools import combinations
 
 import numpy as np
 
-from core.docking.control_points import ImportIssue, ImportReport, decode
 from core.errors import InputError
-from core.formats.delimited import DELIMITERS, UNITS_MM, is_comment, parse_number, split_fields
+from core.formats.delimited import UNITS_MM
+from core.formats.report import ImportIssue, ImportReport
+from core.formats.text import (
+    DELIMITERS,
+    decode,
+    parse_number,
+    read_text_file,
+    sniff_decimal,
+    sniff_delimiter,
+    split_fields,
+    split_lines,
+    stated_unit,
+)
 from core.network.model import DistanceConstraint
 
 _MAX_FILE_BYTES = 10 * 1024 * 1024
 _UNIT_IN_HEADER = re.compile(r"[\[(]\s*(mm|cm|m|ft|usft)\s*[\])]", re.IGNORECASE)
-_UNIT_STATEMENT = re.compile(r"\bunits?\s*[:=]?\s*(mm|cm|m|ft|usft)\b", re.IGNORECASE)
-_DECIMAL_COMMA = re.compile(r"^[+-]?\d+,\d+$")
+# A data line: from, to, distance and an optional σ.
+_DISTANCE_FIELDS = {"numeric": slice(2, 3), "min_fields": 3, "max_fields": 4}
 
 
 @dataclass(frozen=True, eq=False)
@@ -88,34 +99,12 @@ def distances_from_geometry(points, sigma: float = 0.0) -> tuple[DistanceConstra
     return tuple(out)
 
 
-def _number_fields(fields: list[str], decimal: str) -> bool:
+def _number_fields(line: str, delimiter: str, decimal: str) -> bool:
     try:
-        parse_number(fields[2], decimal)
+        parse_number(split_fields(line, delimiter)[2], decimal)
     except (ValueError, IndexError):
         return False
     return True
-
-
-def _delimiter(lines: list[str]) -> str:
-    """The delimiter that gives the most lines of the form ``name name number``."""
-    scores = {}
-    for d in DELIMITERS:
-        scores[d] = sum(
-            3 <= len(f := split_fields(t, d)) <= 4 and _number_fields(f, ",") for t in lines
-        )
-    best = max(scores, key=scores.get)
-    return best if scores[best] > 0 else ","
-
-
-def _decimal(lines: list[str], delimiter: str) -> str:
-    if delimiter == ",":
-        return "."
-    commas = sum(
-        bool(_DECIMAL_COMMA.match(f.strip()))
-        for t in lines
-        for f in split_fields(t, delimiter)[2:4]
-    )
-    return "," if commas * 2 > len(lines) else "."
 
 
 def parse_known_distances(
@@ -147,27 +136,19 @@ def parse_known_distances(
         ) from None
     names = [str(n) for n in receiver_names]
     lookup = _name_lookup(names)
-    raw = text.splitlines()
-    issues: list[ImportIssue] = []
-    content_lines, blank, comments = [], 0, 0
-    stated = None
-    for number, line in enumerate(raw, start=1):
-        if not line.strip():
-            blank += 1
-        elif is_comment(line):
-            comments += 1
-            found = _UNIT_STATEMENT.search(line)
-            stated = stated or (found.group(1).lower() if found else None)
-        elif re.search(r"[\x00-\x08\x0b-\x1f\x7f\ufffd]", line):
-            issues.append(ImportIssue(number, "unreadable characters (binary data?)", line[:120]))
-        else:
-            content_lines.append((number, line))
-    delimiter = _delimiter([t for _, t in content_lines[:200]])
-    decimal = _decimal([t for _, t in content_lines[:200]], delimiter)
+    lines = split_lines(text, source=source)
+    issues = [
+        ImportIssue(number, "unreadable characters (binary data?)", line[:120])
+        for number, line in lines.unreadable
+    ]
+    content_lines = list(lines.content)
+    stated = stated_unit(lines.comments)
+    delimiter = sniff_delimiter(content_lines[:200], **_DISTANCE_FIELDS)
+    decimal = sniff_decimal(content_lines[:200], delimiter, slice(2, 4))
     assumed = []
     header_unit = None
     headers = 0
-    if content_lines and not _number_fields(split_fields(content_lines[0][1], delimiter), decimal):
+    if content_lines and not _number_fields(content_lines[0][1], delimiter, decimal):
         number, line = content_lines.pop(0)
         headers = 1
         found = _UNIT_IN_HEADER.search(line)
@@ -212,7 +193,7 @@ def parse_known_distances(
     report = ImportReport(
         source=source,
         format=f"text, {DELIMITERS[delimiter]}-separated",
-        lines=len(raw),
+        lines=lines.count,
         imported=len(distances),
         issues=tuple(sorted(issues, key=lambda issue: issue.line)),
         delimiter=delimiter,
@@ -221,8 +202,8 @@ def parse_known_distances(
         unit=unit,
         assumed=tuple(assumed),
         header_lines=headers,
-        comment_lines=comments,
-        blank_lines=blank,
+        comment_lines=len(lines.comments),
+        blank_lines=lines.blank,
     )
     if not distances:
         listed = "; ".join(str(i) for i in report.issues if i.severity != "note")
@@ -235,17 +216,10 @@ def parse_known_distances(
 
 
 def read_known_distances(path: str | os.PathLike, receiver_names, **options) -> DistanceImport:
-    """Read a file of known distances; see :func:`parse_known_distances`."""
+    """Read a file of known distances; see :func:`parse_known_distances`. A pipe, a device
+    or a file over 10 MB is refused before it is read."""
     p = pathlib.Path(path)
-    try:
-        if p.stat().st_size > _MAX_FILE_BYTES:
-            raise InputError(f"{p.name} is larger than 10 MB; that is no file of distances.")
-        data = p.read_bytes()
-    except OSError as error:
-        raise InputError(
-            f"Cannot read {p}: {error.strerror or error}.",
-            "Check the path and that the file is not open elsewhere.",
-        ) from None
+    data = read_text_file(p, max_bytes=_MAX_FILE_BYTES, what="known distances")
     return parse_known_distances(data, receiver_names, source=p.name, **options)
 
 
@@ -278,7 +252,7 @@ def _resolve(name: str, lookup: dict[str, int], names: list[str]) -> int:
 
 
 def _parse_line(line, delimiter, decimal, lookup, names):
-    fields = split_fields(line, delimiter)
+    fields = split_fields(line, delimiter)  # a ValueError is the line's reason
     if len(fields) < 3:
         raise ValueError(f"{len(fields)} field(s) where 3 (from, to, distance) are needed")
     if len(fields) > 4:

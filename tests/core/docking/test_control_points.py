@@ -266,10 +266,11 @@ def test_written_files_in_the_known_layouts(tmp_path):
         ("A1", "7"), [[104000.0, 101000.0, 10050.0], [-1.2, 2.0, -3.46]], codes=("pin", "")
     )
     csv_text = write_csv(points, tmp_path / "out.csv")
+    # IDs and codes are quoted, so that any ID reads back as it was (issue 21).
     assert csv_text.splitlines() == [
         "P,N [m],E [m],Z [m],Code",
-        "A1,101.0000,104.0000,10.0500,pin",
-        "7,0.0020,-0.0012,-0.0035,",
+        '"A1",101.0000,104.0000,10.0500,"pin"',
+        '"7",0.0020,-0.0012,-0.0035,""',
     ]
     assert (tmp_path / "out.csv").read_bytes().count(b"\r\n") == 3
     gsi_text = write_gsi(points, tmp_path / "out.gsi")
