@@ -354,6 +354,9 @@ def _read_text(text, lines: TextLines, issues, delimiter, decimal, order, unit) 
 
 
 def _implausible(points) -> list[ImportIssue]:
+    if not points:
+        return []
+    far = np.abs(np.array([p[2] for p in points], dtype=float)).max(axis=1) > _IMPLAUSIBLE_MM
     return [
         ImportIssue(
             number,
@@ -361,8 +364,8 @@ def _implausible(points) -> list[ImportIssue]:
             "",
             "warning",
         )
-        for number, pid, enh, _ in points
-        if np.abs(enh).max() > _IMPLAUSIBLE_MM
+        for (number, pid, _, _), is_far in zip(points, far, strict=True)
+        if is_far
     ]
 
 

@@ -290,8 +290,9 @@ def format_lines(rows: list[list[str]], delimiter: str, *, header: bool) -> list
     mark, a quote or the delimiter in them reads back as it was), numbers bare."""
     lines = []
     for k, row in enumerate(rows):
-        if header and k == 0:
-            lines.append(format_line(row, delimiter))
+        if header and k == 0:  # labels are quoted only where they hold the delimiter
+            spaced = {i for i, label in enumerate(row) if delimiter in label}
+            lines.append(format_line(row, delimiter, quoted=spaced))
         else:
             # Every order starts with P; a fifth field is the code.
             lines.append(format_line(row, delimiter, quoted={0, 4} if len(row) > 4 else {0}))

@@ -35,6 +35,9 @@ _UNIT_STATEMENT = re.compile(r"\bunits?\s*[:=]?\s*(mm|cm|m|ft|usft)\b", re.IGNOR
 DECIMAL_COMMA = re.compile(r"^[+-]?(\d{1,3}(\.\d{3})+|\d+),\d+$")
 DECIMAL_POINT = re.compile(r"^[+-]?(\d{1,3}([,'’]\d{3})+|\d+)\.\d+$")
 _THOUSANDS = re.compile(r"^[+-]?\d{1,3}([,'’]\d{3})+(\.\d+)?$")
+# Characters that make a number more than a plain float literal (separators, marks).
+_NOT_PLAIN = re.compile(r"[,'’]")
+_UNIT_SUFFIX = re.compile(r"(.*?\d)\s*(mm|cm|m|ft)", re.IGNORECASE)
 _UNREADABLE = re.compile(r"[\x00-\x08\x0b-\x1f\x7f\ufffd]")
 # A blank-separated field: quoted (a doubled quote inside stands for one) or non-blanks.
 _BLANK_FIELD = re.compile(r'"((?:[^"]|"")*)"|(\S+)')
@@ -179,6 +182,8 @@ def parse_number(text: str, decimal: str) -> float:
     t = text.strip().replace("\u2212", "-")
     if t.lower() in _MISSING:
         raise ValueError("missing")
+    if not _NOT_PLAIN.search(t):  # the common case, 1234.5678: no separators to sort out
+        return _finite(_plain(t, text), text)
     if decimal == "," and "," in t:
         if "." in t:  # 1.234,5: dots are thousands separators
             t = t.replace(".", "")
@@ -187,10 +192,17 @@ def parse_number(text: str, decimal: str) -> float:
         t = re.sub(r"[,'’]", "", t)
     elif decimal == "." and DECIMAL_COMMA.match(t):
         raise ValueError(f"'{text}' has a decimal comma in a file that uses decimal points")
+    return _finite(_plain(t, text), text)
+
+
+def _plain(t: str, text: str) -> float:
     try:
-        value = float(t)
+        return float(t)
     except ValueError:
         raise ValueError(f"'{text}' is not a number") from None
+
+
+def _finite(value: float, text: str) -> float:
     if value != value or value in (float("inf"), float("-inf")):
         raise ValueError(f"'{text}' is not a finite number")
     return value
@@ -198,7 +210,9 @@ def parse_number(text: str, decimal: str) -> float:
 
 def split_unit_suffix(text: str) -> tuple[str, str | None]:
     """``"104.2m"`` → ``("104.2", "m")``; text without a unit comes back with None."""
-    m = re.fullmatch(r"(.*?\d)\s*(mm|cm|m|ft)", text.strip(), re.IGNORECASE)
+    if text[-1:].isdigit():  # the common case: no unit
+        return text, None
+    m = _UNIT_SUFFIX.fullmatch(text.strip())
     return (m.group(1), m.group(2).lower()) if m else (text, None)
 
 

@@ -1,5 +1,6 @@
 """Control-point import/export: field-file quirks, every bad line reported, round trips."""
 
+import os
 import pathlib
 
 import numpy as np
@@ -324,3 +325,112 @@ def test_point_sets_validate_and_transform_with_covariance():
     assert np.allclose(moved.coordinates, h.apply(pts.coordinates))
     assert np.allclose(moved.covariance[0], np.diag([4.0, 1.0, 9.0]))  # axes turned by 90°
     assert moved.subset(["B"]).ids == ("B",)
+
+
+# ---------------------------------------------------------------- faults at the edges (issue 21)
+# Printable IDs of any kind: comment marks, quotes, every delimiter, blanks, other scripts.
+# Line and paragraph separators and control characters are not printable; the import
+# refuses U+FFFD (the mark of undecodable bytes) as unreadable.
+any_printable_id = st.text(
+    alphabet=st.characters(
+        blacklist_categories=("Cc", "Cs", "Co", "Cn", "Zl", "Zp"), blacklist_characters="\ufffd"
+    ),
+    min_size=1,
+    max_size=10,
+).filter(lambda s: s.strip() != "")
+edge_ids = st.sampled_from(
+    ["#1", "//2", "!3", "%4", '"q"', "a,b", "a;b", "a b", " x ", "'", '"', "P", "N [m]", "1,5"]
+)
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    st.lists(st.one_of(any_printable_id, edge_ids), min_size=1, max_size=8),
+    st.sampled_from([",", ";", "\t", " ", "|"]),
+    st.sampled_from(["PNEZ", "PENZ", "PXYZ"]),
+    st.booleans(),
+)
+def test_every_printable_id_round_trips_exactly(ids, delimiter, order, with_codes):
+    ids = list(dict.fromkeys(i.strip() for i in ids))  # a set holds stripped, unique IDs
+    xyz = np.arange(len(ids) * 3, dtype=float).reshape(-1, 3) * 1234.5 + 0.5
+    codes = tuple(f"#c {k};" for k in range(len(ids))) if with_codes else ()
+    points = ControlPointSet(tuple(ids), xyz, codes=codes)
+    text = write_csv(points, order=order, delimiter=delimiter)
+    back = parse_control_points(text, format="csv", delimiter=delimiter)
+    assert back.ids == points.ids
+    assert back.codes == points.codes
+    assert np.allclose(back.coordinates, xyz, atol=0.05)
+    assert not back.report.errors
+    assert back.report.comment_lines == 0
+
+
+def test_ids_that_look_like_comments_or_quotes_are_not_lost():
+    points = ControlPointSet(("#1", "//2", "!3", "%4", '"q"'), np.ones((5, 3)) * 1000.0)
+    back = parse_control_points(write_csv(points))
+    assert back.ids == points.ids
+    assert back.report.clean
+
+
+def test_a_decimal_comma_split_by_the_commas_of_the_file_is_an_error_with_its_line():
+    text = "A,1.5,5.25,104.0\nB,1,5,104.0,10.05\nC,2.5,6.5,105.0\n"
+    points = parse_control_points(text)
+    assert points.ids == ("A", "C")
+    (error,) = points.report.errors
+    assert error.line == 2
+    assert "'1,5' may be one number with a decimal comma" in error.reason
+    # With only such lines, nothing is imported, and the line is named.
+    with pytest.raises(InputError, match="line 1: '1,5' may be one number"):
+        parse_control_points("A,1,5,104.0,10.05\n")
+    # A code after decimal-point coordinates is no decimal comma.
+    fine = parse_control_points("A,1.0,5.0,104.0,10\n")
+    assert fine.codes == ("10",)
+    assert fine.report.clean
+
+
+def test_a_line_with_more_fields_than_its_columns_is_reported():
+    points = parse_control_points("P,N,E,Z,Code\nA,1.5,2.5,3.5,pin\nB,1.5,2.5,3.5,pin,red,7\n")
+    assert points.ids == ("A", "B")
+    (warning,) = points.report.warnings
+    assert warning.line == 3
+    assert "2 more field(s) than P, N, E, Z and a code" in warning.reason
+    assert points.codes == ("pin", "pin,red,7")
+
+
+def test_a_pipe_is_refused_before_it_is_opened(tmp_path):
+    fifo = tmp_path / "points.csv"
+    os.mkfifo(fifo)  # opening it for reading would block until a writer comes: never
+    with pytest.raises(InputError, match="pipe"):
+        read_control_points(fifo)
+    with pytest.raises(InputError, match="folder"):
+        read_control_points(tmp_path)
+    if pathlib.Path("/dev/zero").exists():
+        with pytest.raises(InputError, match="device"):
+            read_control_points("/dev/zero")  # a device that never ends
+
+
+def test_a_file_over_50_mb_is_refused_unread(tmp_path):
+    big = tmp_path / "scan.csv"
+    with open(big, "wb") as f:
+        f.truncate(50 * 1024 * 1024 + 1)
+    with pytest.raises(InputError, match="larger than 50 MB"):
+        read_control_points(big)
+
+
+def test_a_field_over_128_kb_is_an_input_error_with_its_line_number(tmp_path):
+    path = tmp_path / "points.csv"
+    path.write_text("A,1.0,2.0,3.0\nB,1.0,2.0,3.0," + "x" * 200_000 + "\n", encoding="utf-8")
+    with pytest.raises(InputError, match=r"Line 2 of points\.csv is 200,014 characters"):
+        read_control_points(path)
+    # One quoted field that never closes is one field of the whole rest of the file.
+    with pytest.raises(InputError, match="Line 2"):
+        parse_control_points('A,1.0,2.0,3.0\n"B' + "y" * 140_000 + ",1,2,3\n")
+
+
+def test_duplicate_ids_of_a_large_set_are_found_and_named():
+    ids = (*(f"P{k}" for k in range(50_000)), "P17", "P4242")
+    with pytest.raises(InputError, match="Duplicate point IDs: P17, P4242"):
+        ControlPointSet(ids, np.zeros((len(ids), 3)))
+    points = ControlPointSet(ids[:50_000], np.zeros((50_000, 3)))
+    assert points.index("P49999") == 49_999
+    assert "P0" in points
+    assert "Q" not in points
