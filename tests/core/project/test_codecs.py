@@ -8,12 +8,12 @@ from dataclasses import dataclass, field
 import h5py
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
 from core.capture.events import SWEEP_EVENT_DTYPE, EventBlock
-from core.errors import InputError
+from core.errors import GeometryError, InputError
 from core.instruments.array import ReceiverArray
 from core.instruments.transmitter import Transmitter
 from core.project import model
@@ -319,12 +319,13 @@ def test_any_transmitter_round_trips_and_predicts_the_same(
     st.floats(0, 1),
 )
 def test_any_valid_receiver_array_round_trips(positions, sigma):
+    # Degenerate geometry is refused by the array itself, with a core error (InputError,
+    # GeometryError; any other exception fails the test); such examples are not counted.
     try:
         array = ReceiverArray(positions, position_sigma=sigma)
-    except InputError:
-        return
-    except Exception:  # degenerate geometry is refused by the array itself
-        return
+    except (InputError, GeometryError):
+        array = None
+    assume(array is not None)
     assert_same(array, roundtrip(array, REGISTRY))
 
 
