@@ -323,8 +323,8 @@ def read_metadata(reader: Reader) -> model.Metadata | None:
                 values[name] = decode_text(_text(file.attrs[name]))
             else:
                 reader.problem(f"/@{name}", "is missing", "warning")
-        if reader.has_member(file, "instruments"):
-            values["instruments"] = reader.read_member(file, "instruments")
+        # Always written (an empty table too): missing, it was deleted, not defaulted.
+        values["instruments"] = reader.read_member(file, "instruments")
     except DecodeError:
         pass
     except H5_READ_ERRORS as error:

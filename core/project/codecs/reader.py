@@ -16,6 +16,7 @@ import h5py
 import numpy as np
 
 from core.errors import FieldCalError
+from core.project.codecs.checks import check_fields
 from core.project.codecs.packing import _PackedArrays
 from core.project.codecs.registry import REGISTRY, Registry, TypeSpec, _column_kind
 from core.project.codecs.values import (
@@ -173,7 +174,10 @@ class Reader:
             except H5_READ_ERRORS as error:
                 raise self._fail(location, error) from None
         arrays, packed, inline = _nested_parts(tag)
-        if arrays is None:
+        # The children the writer made (files before issue 21 do not list them: a missing
+        # optional child there is a field added later, with its default).
+        written = tag.get("children", [])
+        if arrays is None or not isinstance(written, list):
             self.problem(location, "has a damaged description")
             raise DecodeError
         values = {}
@@ -204,7 +208,7 @@ class Reader:
             except H5_READ_ERRORS as error:
                 raise self._fail(location, error) from None
             if not present:
-                if name not in spec.optional and version == spec.version:
+                if name in written or (name not in spec.optional and version == spec.version):
                     self.problem(_join(location, name), "is missing")
                     failed = True
                 continue
@@ -221,6 +225,11 @@ class Reader:
         try:
             for v in range(version, spec.version):
                 values = spec.upgrades[v](dict(values))
+            problems = check_fields(spec.cls, values, spec.shapes)
+            if problems:
+                for name, message in problems:
+                    self.problem(_join(location, name), message)
+                raise DecodeError
             return spec.cls(**values)
         except FieldCalError as error:
             self.problem(location, f"holds an invalid {spec.name}: {error.message}")
@@ -360,7 +369,8 @@ class Reader:
             raise DecodeError
         version = self._version(location, tag, spec)
         length = tag.get("length")
-        if not isinstance(length, int):
+        written = tag.get("columns", [])  # listed since issue 21
+        if not isinstance(length, int) or not isinstance(written, list):
             self.problem(location, "is a table with a damaged description")
             raise DecodeError
         hints = typing.get_type_hints(spec.cls)
@@ -373,7 +383,7 @@ class Reader:
             except H5_READ_ERRORS as error:
                 raise self._fail(location, error) from None
             if not present:
-                if name in spec.optional:
+                if name in spec.optional and name not in written:
                     continue
                 self.problem(column_path, "is missing")
                 raise DecodeError

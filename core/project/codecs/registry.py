@@ -23,6 +23,8 @@ class TypeSpec:
     table: bool
     write: Callable | None = None
     read: Callable | None = None
+    #: Declared array shapes, checked on reading (see :mod:`core.project.codecs.checks`).
+    shapes: Mapping[str, tuple] = dataclasses.field(default_factory=dict)
 
 
 class Registry:
@@ -42,6 +44,7 @@ class Registry:
         table: bool = False,
         write: Callable | None = None,
         read: Callable | None = None,
+        shapes: Mapping[str, tuple] | None = None,
     ) -> TypeSpec:
         """Allow ``cls`` in project files under the stored type ``name`` at ``version``.
 
@@ -49,7 +52,9 @@ class Registry:
         ``table=True`` (fields all str/int/float/bool) stores tuples of it column-wise.
         ``write(writer, parent, name, value)`` / ``read(reader, oid, location, version,
         fields)`` (``oid`` a low-level h5py identifier) replace the generic form (used for
-        raw events, which are streamed).
+        raw events, which are streamed). ``shapes[field]`` is the shape of an array field,
+        checked on reading: ints are fixed lengths, names lengths that must agree across the
+        record's fields (``{"residuals": ("n", 2), "used": ("n",)}``).
         """
         if not dataclasses.is_dataclass(cls):
             raise TypeError(f"{cls.__name__} is not a dataclass")
@@ -73,6 +78,9 @@ class Registry:
                     raise TypeError(
                         f"table type {cls.__name__}: field {f.name!r} must be str/int/float/bool"
                     )
+        unknown = set(shapes or {}) - {f.name for f in init_fields}
+        if unknown:
+            raise ValueError(f"{name}: shapes of unknown fields {sorted(unknown)}")
         missing = [v for v in range(1, version) if v not in (upgrades or {})]
         if missing and upgrades is not None:
             raise ValueError(f"{name}: no upgrade from version(s) {missing}")
@@ -86,6 +94,7 @@ class Registry:
             table,
             write,
             read,
+            dict(shapes or {}),
         )
         self._by_class[cls] = spec
         self._by_name[name] = spec

@@ -133,7 +133,7 @@ class Writer:
         """The description of a record. With ``group`` (the record's own HDF5 group), what
         does not fit the description is written into it; without (a record described inside
         another's), None if anything would need an object of its own."""
-        scalars, packed, inline, separate = {}, [], {}, []
+        scalars, packed, inline, separate, children = {}, [], {}, [], []
         for name in spec.fields:
             item = getattr(value, name)
             if is_scalar(item):
@@ -151,6 +151,7 @@ class Writer:
                 separate.append(name)
             else:
                 self.write(group, name, item)
+                children.append(name)
         tag = {"type": spec.name, "version": spec.version, "fields": scalars}
         if packed:
             tag["packed"] = packed
@@ -158,6 +159,8 @@ class Writer:
             tag["inline"] = inline
         if separate:
             tag["arrays"] = separate
+        if children:  # listed, so that a child deleted by another tool is noticed
+            tag["children"] = children
         return tag
 
     def _nested(self, item, pack: _Pack, key: str, *, measure: bool = False):
@@ -356,10 +359,9 @@ class Writer:
         for name in spec.fields:
             kind = _column_kind(hints[name])
             self._write_column(group, name, [getattr(r, name) for r in rows], kind)
-        self.tag(
-            group,
-            {"container": "table", "type": spec.name, "version": spec.version, "length": len(rows)},
-        )
+        tag = {"container": "table", "type": spec.name, "version": spec.version}
+        # The columns are listed, so that one deleted by another tool is noticed.
+        self.tag(group, {**tag, "length": len(rows), "columns": list(spec.fields)})
 
     def _write_column(self, parent, name: str, column: list, kind: type):
         if kind is str:

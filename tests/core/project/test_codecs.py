@@ -158,6 +158,7 @@ def test_large_arrays_are_compressed_and_checksummed_small_ones_packed_in_the_he
             "version": 1,
             "fields": {},
             "packed": ["right"],
+            "children": ["left"],  # listed, so that a deleted child is noticed (issue 21)
         }
         dset_big = f["x/left"]
         assert dset_big.compression == "gzip"
