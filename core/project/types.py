@@ -24,15 +24,47 @@ from core.station.postures import PostureSet
 from core.station.probe import ProbeCalibration
 from core.station.resection import ResectionResult
 
+# Array shapes as the types document them; checked when a file is read (a reshaped array
+# is a problem at open, not a crash in a later computation). "n": receivers, "m": postures.
+_PER_RECEIVER_ANGLES = ("n", 2)
+RESECTION_SHAPES = {
+    "rotation": (3, 3),
+    "translation": (3,),
+    "covariance": (6, 6),
+    "covariance_apriori": (6, 6),
+    "residuals": _PER_RECEIVER_ANGLES,
+    "residuals_mm": _PER_RECEIVER_ANGLES,
+    "normalized_residuals": _PER_RECEIVER_ANGLES,
+    "gross_errors": ("n",),
+    "used": ("n",),
+    "sigma": _PER_RECEIVER_ANGLES,
+}
+AVERAGED_SHAPES = {
+    **dict.fromkeys(
+        ("angles", "std", "standard_errors", "used", "rejected", "missing", "drift"),
+        _PER_RECEIVER_ANGLES,
+    ),
+    "drift_standard_errors": _PER_RECEIVER_ANGLES,
+    "usable": ("n",),
+    "longest_blocked_s": ("n",),
+}
+PROBE_SHAPES = {
+    "offset": (3,),
+    "pivot": (3,),
+    "covariance": (6, 6),
+    "residuals": ("m", 3),
+    "residual_norms": ("m",),
+}
+
 # Foundation types (core/).
 register(Transmitter, "fieldcal.Transmitter", 1)
 register(ReceiverArray, "fieldcal.ReceiverArray", 1)
-register(ResectionResult, "fieldcal.ResectionResult", 1)
+register(ResectionResult, "fieldcal.ResectionResult", 1, shapes=RESECTION_SHAPES)
 register(EventBlock, "fieldcal.EventBlock", 1)
 
 # Measurement workflow (issue 3: core/capture/, core/station/probe.py, core/station/postures.py).
-register(AveragedAngles, "fieldcal.AveragedAngles", 1)
-register(ProbeCalibration, "fieldcal.ProbeCalibration", 1)
+register(AveragedAngles, "fieldcal.AveragedAngles", 1, shapes=AVERAGED_SHAPES)
+register(ProbeCalibration, "fieldcal.ProbeCalibration", 1, shapes=PROBE_SHAPES)
 register(PostureSet, "fieldcal.PostureSet", 1)
 
 # Total-station docking (issue 4: core/docking/control_points.py, core/docking/estimate.py).

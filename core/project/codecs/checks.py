@@ -10,7 +10,7 @@ says about itself:
   bools), ``int`` ints, ``str`` text, ``tuple[X, ...]`` tuples of X, ``dict[str, X]``
   mappings, ``np.ndarray`` arrays, a registered dataclass an instance of it, ``X | None``
   either; annotations it cannot judge (``Any``, type variables) let any value through;
-* **finite covariances**: an array field named ``covariance`` or ``…_covariance`` must be
+* **finite covariances**: an array field named ``covariance…`` or ``…_covariance(s)`` must be
   finite (a NaN there makes every uncertainty derived from it NaN) and square in its last
   two axes;
 * **shapes**, where the registration gives them (``shapes={"sigma": ("n", 2)}``): an int is
@@ -152,7 +152,9 @@ def _describe(value) -> str:
 
 # ---------------------------------------------------------------------------- arrays
 def _is_covariance(name: str) -> bool:
-    return name == "covariance" or name.endswith("_covariance") or name.startswith("covariance_")
+    """``covariance``, ``covariance_apriori``, ``station_covariance(s)``: one matrix or a
+    stack of them."""
+    return name.startswith("covariance") or name.endswith(("_covariance", "_covariances"))
 
 
 def _covariance_problem(value: np.ndarray) -> str:

@@ -167,8 +167,11 @@ class Reader:
             if oid is None:
                 self.problem(location, f"has a damaged description ({spec.name} described inline)")
                 raise DecodeError
+            fields = _from_json(scalars)
+            if version == spec.version:  # a type that reads itself: its tag is checked here
+                self._check(location, spec, {k: v for k, v in fields.items() if k in spec.fields})
             try:
-                return spec.read(self, oid, location, version, _from_json(scalars))
+                return spec.read(self, oid, location, version, fields)
             except DecodeError:
                 raise
             except H5_READ_ERRORS as error:
@@ -225,17 +228,21 @@ class Reader:
         try:
             for v in range(version, spec.version):
                 values = spec.upgrades[v](dict(values))
-            problems = check_fields(spec.cls, values, spec.shapes)
-            if problems:
-                for name, message in problems:
-                    self.problem(_join(location, name), message)
-                raise DecodeError
+            self._check(location, spec, values)
             return spec.cls(**values)
         except FieldCalError as error:
             self.problem(location, f"holds an invalid {spec.name}: {error.message}")
         except (TypeError, ValueError, KeyError, AttributeError) as error:
             self.problem(location, f"holds an incomplete or invalid {spec.name} ({error})")
         raise DecodeError
+
+    def _check(self, location: str, spec: TypeSpec, values: dict) -> None:
+        """Report every field that is not what the type declares (:mod:`.checks`)."""
+        problems = check_fields(spec.cls, values, spec.shapes)
+        for name, message in problems:
+            self.problem(_join(location, name), message)
+        if problems:
+            raise DecodeError
 
     def _version(self, location: str, tag: dict, spec: TypeSpec) -> int:
         version = tag.get("version", 1)
