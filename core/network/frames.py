@@ -135,7 +135,6 @@ def parse_known_distances(
             "Choose a text file of known distances (CSV or TXT: from, to, distance).",
         ) from None
     names = [str(n) for n in receiver_names]
-    lookup = _name_lookup(names)
     lines = split_lines(text, source=source)
     issues = [
         ImportIssue(number, "unreadable characters (binary data?)", line[:120])
@@ -165,31 +164,10 @@ def parse_known_distances(
     if not (sigma_default > 0):
         raise InputError("The default sigma of a distance must be positive (mm).")
 
-    distances, pairs, seen = [], [], {}
-    for number, line in content_lines:
-        try:
-            i, j, distance, sigma = _parse_line(line, delimiter, decimal, lookup, names)
-        except ValueError as error:
-            issues.append(ImportIssue(number, str(error), line[:120]))
-            continue
-        key = frozenset((i, j))
-        if key in seen:
-            issues.append(
-                ImportIssue(
-                    number,
-                    f"{names[i]}–{names[j]} is already given on line {seen[key]}",
-                    line[:120],
-                )
-            )
-            continue
-        seen[key] = number
-        scale = UNITS_MM[unit]
-        distances.append(
-            DistanceConstraint(
-                i, j, distance * scale, sigma_default if sigma is None else sigma * scale
-            )
-        )
-        pairs.append((names[i], names[j]))
+    scale = UNITS_MM[unit]
+    distances, pairs = _read_distances(
+        content_lines, delimiter, decimal, names, scale, sigma_default, issues
+    )
     report = ImportReport(
         source=source,
         format=f"text, {DELIMITERS[delimiter]}-separated",
@@ -213,6 +191,37 @@ def parse_known_distances(
             "Each line needs two receiver names and a distance: “R1, R2, 400.00”.",
         )
     return DistanceImport(tuple(distances), tuple(pairs), report)
+
+
+def _read_distances(content_lines, delimiter, decimal, names, scale, sigma_default, issues):
+    """The distances of the data lines, in mm; bad lines and repeated pairs go to
+    ``issues``."""
+    lookup = _name_lookup(names)
+    distances, pairs, seen = [], [], {}
+    for number, line in content_lines:
+        try:
+            i, j, distance, sigma = _parse_line(line, delimiter, decimal, lookup, names)
+        except ValueError as error:
+            issues.append(ImportIssue(number, str(error), line[:120]))
+            continue
+        key = frozenset((i, j))
+        if key in seen:
+            issues.append(
+                ImportIssue(
+                    number,
+                    f"{names[i]}–{names[j]} is already given on line {seen[key]}",
+                    line[:120],
+                )
+            )
+            continue
+        seen[key] = number
+        distances.append(
+            DistanceConstraint(
+                i, j, distance * scale, sigma_default if sigma is None else sigma * scale
+            )
+        )
+        pairs.append((names[i], names[j]))
+    return distances, pairs
 
 
 def read_known_distances(path: str | os.PathLike, receiver_names, **options) -> DistanceImport:

@@ -2,8 +2,12 @@
 
 Saving never modifies the project file in place. :func:`write_project_file`
 
-1. writes the whole project into a temporary file in the same folder (so the final rename
-   stays on one file system), streaming raw events chunk by chunk;
+0. refuses a read-only disk, or one with less free space than the save needs (an upper
+   estimate plus a margin), saying how much is needed and where; then reserves that space
+   for a temporary file (HDF5 cannot recover from a write that fails half-way on a full
+   disk: it keeps objects open and crashes the program at exit);
+1. writes the whole project into that temporary file in the same folder (so the final
+   rename stays on one file system), streaming raw events chunk by chunk;
 2. flushes it to the disk (``fsync``);
 3. reopens it from the disk and checks it: header, every record, the catalog, and every raw
    event block written in this save (compared with the CRC-32 of what was written);
@@ -132,12 +136,12 @@ def write_project_file(
             f"Cannot save {path.name}: the folder {folder} does not exist.",
             "Choose an existing folder.",
         )
-    check_free_space(state, path, events_mode)
+    needed = check_free_space(state, path, events_mode)
     remove_stale_temporaries(path)
     started = time.perf_counter()
     temp = temporary_name(path)
     try:
-        events = _write_temporary(temp, state, role, options or WriteOptions(), events_mode)
+        events = _write_temporary(temp, state, role, options or WriteOptions(), events_mode, needed)
         _fsync_path(temp)
         _verify(temp, state, events, verify)
         kept = None
@@ -173,7 +177,12 @@ def write_project_file(
 
 
 def _write_temporary(
-    temp: Path, state: model.ProjectState, role: str, options: WriteOptions, events_mode: str
+    temp: Path,
+    state: model.ProjectState,
+    role: str,
+    options: WriteOptions,
+    events_mode: str,
+    reserve: int,
 ) -> BlockWriter:
     """Write the whole project into ``temp``, its disk space reserved beforehand.
 
@@ -186,7 +195,7 @@ def _write_temporary(
     """
     with h5py.File(temp, "x", libver=schema.LIBVER, locking=False):
         pass
-    reserve_space(temp, expected_save_bytes(state, events_mode))
+    reserve_space(temp, reserve)
     file = h5py.File(temp, "r+", libver=schema.LIBVER, locking=False)
     try:
         writer = Writer(file, options=options)
@@ -284,9 +293,10 @@ def _stored_sizes(state: model.ProjectState) -> dict[str, int]:
     return sizes
 
 
-def check_free_space(state: model.ProjectState, path: Path, events_mode: str = "embed") -> None:
-    """Refuse a save early, before anything is written, when the disk holding ``path`` has
-    less free space than the save needs (the estimate plus a margin)."""
+def check_free_space(state: model.ProjectState, path: Path, events_mode: str = "embed") -> int:
+    """Refuse a save early, before anything is written, when the disk holding ``path`` is
+    read-only or has less free space than the save needs (the estimate plus a margin).
+    Returns the bytes needed (what the save then reserves)."""
     if _read_only_medium(path.parent):
         raise _save_error(path, OSError(errno.EROFS, os.strerror(errno.EROFS)))
     needed = expected_save_bytes(state, events_mode)
@@ -294,7 +304,7 @@ def check_free_space(state: model.ProjectState, path: Path, events_mode: str = "
     try:
         usage = shutil.disk_usage(path.parent)
     except OSError:
-        return  # cannot be asked here (some shares): the save reports a full disk itself
+        return needed  # cannot be asked here (some shares): the save reports a full disk
     if usage.free < needed:
         raise ProjectSaveError(
             path,
@@ -303,6 +313,7 @@ def check_free_space(state: model.ProjectState, path: Path, events_mode: str = "
             "is unchanged.",
             "Free some space on that drive, or use Save As to save to another drive.",
         )
+    return needed
 
 
 def _read_only_medium(folder: Path) -> bool:
@@ -707,6 +718,37 @@ class ProjectDocument:
         self.close()
 
 
+def _read_only_reason_and_notices(
+    path: Path, loaded: LoadedFile, read_only: bool, cannot_lock: str | None
+) -> tuple[str | None, list[str]]:
+    """Why a document opens read-only (None: it does not), and what the crew is told."""
+    header = loaded.header
+    reason, notices = None, []
+    if header.newer_than_supported:
+        newer = header.schema_version
+        reason = f"written in the newer project format {newer}"
+        notices.append(
+            f"{path.name} was written by FieldCal {header.program_version} in a newer "
+            f"format ({newer}); it is open read-only and cannot be saved with this version."
+        )
+    elif read_only:
+        reason = "opened for review"
+    elif cannot_lock is not None:
+        reason = cannot_lock
+        notices.append(
+            f"{path.name} is open read-only: {cannot_lock}. Use Save As to keep your "
+            "changes elsewhere."
+        )
+    if loaded.migrated_from is not None:
+        notices.append(
+            f"{path.name} is in the older project format {loaded.migrated_from}; it was "
+            f"upgraded to format {schema.SCHEMA_VERSION} in memory. The file itself is "
+            "unchanged until you save; the original is then kept as "
+            f"{migration_backup_path(path, loaded.migrated_from).name}."
+        )
+    return reason, notices
+
+
 def create_project(path, project: model.Project, **options) -> ProjectDocument:
     """Save a new project to ``path`` for the first time and keep it open for editing."""
     path = Path(path).absolute()
@@ -756,34 +798,11 @@ def open_project(
                 _backup_hint(path) + " Or open it read-only to salvage what is readable.",
                 loaded.errors,
             )
-        header = loaded.header
-        reason = None
-        notices = []
-        newer = header.schema_version if header.newer_than_supported else None
-        if newer is not None:
-            reason = f"written in the newer project format {newer}"
-            notices.append(
-                f"{path.name} was written by FieldCal {header.program_version} in a newer "
-                f"format ({newer}); it is open read-only and cannot be saved with this version."
-            )
-            if lock is not None:
-                lock.release()
-                lock = None
-        elif read_only:
-            reason = "opened for review"
-        elif cannot_lock is not None:
-            reason = cannot_lock
-            notices.append(
-                f"{path.name} is open read-only: {cannot_lock}. Use Save As to keep your "
-                "changes elsewhere."
-            )
-        if loaded.migrated_from is not None:
-            notices.append(
-                f"{path.name} is in the older project format {loaded.migrated_from}; it was "
-                f"upgraded to format {schema.SCHEMA_VERSION} in memory. The file itself is "
-                "unchanged until you save; the original is then kept as "
-                f"{migration_backup_path(path, loaded.migrated_from).name}."
-            )
+        newer = loaded.header.schema_version if loaded.header.newer_than_supported else None
+        if newer is not None and lock is not None:
+            lock.release()  # a newer format is never written: nobody needs the lock
+            lock = None
+        reason, notices = _read_only_reason_and_notices(path, loaded, read_only, cannot_lock)
         if lock is not None and lock.broke is not None:
             notices.append(f"Took over a stale lock of {lock.broke.describe()}.")
         warnings = [p for p in loaded.problems if p.severity != "error"]

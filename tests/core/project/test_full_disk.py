@@ -86,8 +86,8 @@ with open(path, "rb") as f:
 usage = os.statvfs(folder)
 with open(os.path.join(folder, "filler"), "wb") as f:
     f.write(b"\0" * max(0, usage.f_bavail * usage.f_frsize - free))
-if guard == "reserve":
-    store.check_free_space = lambda *args: None
+if guard == "reserve":  # the check passes whatever is free; the reservation stays
+    store.check_free_space = lambda state, path, mode: store.expected_save_bytes(state, mode)
 document.project.set_metadata(notes="after the disk filled up")
 try:
     document.save()
