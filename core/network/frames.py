@@ -145,14 +145,7 @@ def parse_known_distances(
     delimiter = sniff_delimiter(content_lines[:200], **_DISTANCE_FIELDS)
     decimal = sniff_decimal(content_lines[:200], delimiter, slice(2, 4))
     assumed = []
-    header_unit = None
-    headers = 0
-    if content_lines and not _number_fields(content_lines[0][1], delimiter, decimal):
-        number, line = content_lines.pop(0)
-        headers = 1
-        found = _UNIT_IN_HEADER.search(line)
-        header_unit = found.group(1).lower() if found else None
-        issues.append(ImportIssue(number, "header line (not data)", line[:120], "note"))
+    headers, header_unit = _take_header(content_lines, delimiter, decimal, issues)
     if unit is None:
         unit = header_unit or stated
         if unit is None:
@@ -191,6 +184,17 @@ def parse_known_distances(
             "Each line needs two receiver names and a distance: “R1, R2, 400.00”.",
         )
     return DistanceImport(tuple(distances), tuple(pairs), report)
+
+
+def _take_header(content_lines: list, delimiter: str, decimal: str, issues: list):
+    """Remove a first line without a distance (a header) from ``content_lines``: (1 and
+    the unit it names, or None) — or (0, None) when the first line is data."""
+    if not content_lines or _number_fields(content_lines[0][1], delimiter, decimal):
+        return 0, None
+    number, line = content_lines.pop(0)
+    found = _UNIT_IN_HEADER.search(line)
+    issues.append(ImportIssue(number, "header line (not data)", line[:120], "note"))
+    return 1, found.group(1).lower() if found else None
 
 
 def _read_distances(content_lines, delimiter, decimal, names, scale, sigma_default, issues):
