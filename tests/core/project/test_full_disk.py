@@ -259,3 +259,21 @@ def test_a_medium_that_turns_read_only_while_the_project_is_open(small_disk):
         store.SAVE_MARGIN_BYTES = margin
     assert path.read_bytes() == before
     assert os.path.exists(lock_path(path))  # it stays; it is stale once this process ends
+
+
+def test_the_space_estimate_is_an_upper_bound_of_what_a_save_writes(tmp_path):
+    project = build_project(np.random.default_rng(9), points=2, postures=2)
+    path = tmp_path / "p.fieldcal"
+    first_estimate = store.expected_save_bytes(project.snapshot())
+    document = store.create_project(path, project)
+    assert path.stat().st_size <= first_estimate
+    # Saved again, its events are copied compressed from the file and count as stored.
+    document.project.set_metadata(notes="again")
+    second_estimate = store.expected_save_bytes(document.project.snapshot())
+    document.save()
+    assert path.stat().st_size <= second_estimate < first_estimate
+    # An autosave only refers to events on disk.
+    state = document.project.snapshot()
+    assert store.expected_save_bytes(state, "reference") < second_estimate
+    document.close()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["p.fieldcal", "p.fieldcal.bak"]
