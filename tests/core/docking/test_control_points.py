@@ -396,6 +396,7 @@ def test_a_line_with_more_fields_than_its_columns_is_reported():
     assert points.codes == ("pin", "pin,red,7")
 
 
+@pytest.mark.skipif(not hasattr(os, "mkfifo"), reason="no named pipes here")
 def test_a_pipe_is_refused_before_it_is_opened(tmp_path):
     fifo = tmp_path / "points.csv"
     os.mkfifo(fifo)  # opening it for reading would block until a writer comes: never

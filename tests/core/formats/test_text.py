@@ -59,6 +59,7 @@ def test_the_sniffers_serve_both_line_shapes():
     assert text.sniff_decimal(points, ",", slice(1, 4)) == "."  # commas separate: points
 
 
+@pytest.mark.skipif(not hasattr(os, "mkfifo"), reason="no named pipes here")
 def test_files_that_are_no_files_are_refused_for_distances_too(tmp_path):
     fifo = tmp_path / "bars.csv"
     os.mkfifo(fifo)
