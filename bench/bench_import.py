@@ -8,7 +8,8 @@ scanner export by mistake (1.3 M points, under the 50 MB limit) costs seconds, n
 Each size is a comma-separated file with a header, P, N, E, Z in metres to 0.1 mm and a code,
 written with :func:`core.docking.control_points.write_csv` and read back from disk with
 :func:`core.docking.control_points.read_control_points` (sniffing, parsing, duplicate check,
-report). The median of a few runs is reported; 10⁶ points runs once.
+report). The median of a few runs is reported, as wall-clock time and as the process's CPU
+time (less disturbed by other work on a shared machine); 10⁶ points runs once.
 """
 
 from __future__ import annotations
@@ -57,28 +58,33 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         for n in sizes:
             path = points_file(pathlib.Path(tmp), n, rng)
-            times = []
+            times, cpu = [], []
             for _ in range(RUNS[n]):
-                started = time.perf_counter()
+                started, started_cpu = time.perf_counter(), time.process_time()
                 points = read_control_points(path)
                 times.append(time.perf_counter() - started)
+                cpu.append(time.process_time() - started_cpu)
                 assert len(points) == n
                 assert not points.report.errors
             seconds = statistics.median(times)
+            cpu_seconds = statistics.median(cpu)
             rows.append(
                 {
                     "points": n,
                     "file_mb": path.stat().st_size / 1e6,
                     "seconds": seconds,
                     "us_per_point": seconds / n * 1e6,
+                    "cpu_seconds": cpu_seconds,
+                    "cpu_us_per_point": cpu_seconds / n * 1e6,
                     "runs": RUNS[n],
                 }
             )
-    print(f"{'points':>10} {'file':>9} {'time':>9} {'per point':>11}  runs")
+    print(f"{'points':>10} {'file':>9} {'time':>9} {'per point':>11} {'CPU':>9} {'per point':>11}")
     for r in rows:
         print(
             f"{r['points']:>10,} {r['file_mb']:>6.1f} MB {r['seconds']:>7.2f} s "
-            f"{r['us_per_point']:>8.2f} µs  {r['runs']}"
+            f"{r['us_per_point']:>8.2f} µs {r['cpu_seconds']:>7.2f} s "
+            f"{r['cpu_us_per_point']:>8.2f} µs"
         )
     out = ROOT / "bench" / "results" / "import.json"
     out.write_text(
