@@ -24,6 +24,7 @@ thread: the GUI calls it from its one I/O thread.
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import errno
 import glob
 import os
@@ -217,19 +218,41 @@ def _write_temporary(
 
 def reserve_space(path: Path, size: int) -> None:
     """Give ``path`` ``size`` bytes of disk blocks now (raises OSError ENOSPC when the disk
-    has not that much); where the system or file system cannot (Windows, some shares),
-    the free-space check before the save is the only guard."""
-    if not hasattr(os, "posix_fallocate") or size <= 0:
+    has not that much). Where the system or file system cannot (Windows, macOS, some
+    shares), the free-space check before the save is the only guard."""
+    if size <= 0 or _fallocate is None:
         return
     fd = os.open(path, os.O_RDWR)
     try:
-        os.posix_fallocate(fd, 0, size)
+        _fallocate(fd, size)
     except OSError as error:
-        if error.errno in (errno.EOPNOTSUPP, errno.ENOSYS, errno.EINVAL):
-            return
-        raise
+        if error.errno not in (errno.EOPNOTSUPP, errno.ENOSYS, errno.EINVAL):
+            raise
     finally:
         os.close(fd)
+
+
+def _linux_fallocate():
+    """The fallocate(2) system call: unlike glibc's ``posix_fallocate`` it never emulates
+    an unsupported file system by writing a byte into every block (slow on a share); it
+    says EOPNOTSUPP instead."""
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        call = libc.fallocate
+    except (OSError, AttributeError):
+        return None
+    call.argtypes = (ctypes.c_int, ctypes.c_int, ctypes.c_int64, ctypes.c_int64)
+    call.restype = ctypes.c_int
+
+    def fallocate(fd: int, size: int) -> None:
+        if call(fd, 0, 0, size) != 0:
+            number = ctypes.get_errno()
+            raise OSError(number, os.strerror(number))
+
+    return fallocate
+
+
+_fallocate = _linux_fallocate() if sys.platform.startswith("linux") else None
 
 
 def abandon_file(file: h5py.File, path: Path) -> None:
