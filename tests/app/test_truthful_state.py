@@ -10,7 +10,7 @@ from PySide6.QtCore import Qt
 
 from app.main_window import about_text
 from core.instruments.files import TransmitterFile
-from core.project import model
+from core.project import model, records
 from tests.app.main_window_fixtures import main_window, wait_idle  # noqa: F401 (a fixture)
 
 RESOURCES = pathlib.Path(__file__).resolve().parents[2] / "resources"
@@ -273,7 +273,7 @@ def test_saving_puts_the_file_in_the_recent_list_at_once(window, qtbot, tmp_path
 
 
 def test_a_recovered_session_keeps_its_file_and_save_writes_back_there(window, qtbot, tmp_path):
-    from core.project import records, store
+    from core.project import model, store
     from core.project.recovery import RecoverySession
     from tests.core.project.test_recovery import pretend_the_program_ended
 
