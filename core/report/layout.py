@@ -420,23 +420,36 @@ def _docking(report: Report, f: Formats) -> Section:
             "Docking",
             (Para("The project holds no docking: there is no site frame.", "fail"),),
         )
-    blocks: list = [
-        Fields(
+    blocks: list = [_docking_fields(d)]
+    blocks += _transform_blocks(d, f)
+    blocks += _residual_blocks(d)
+    blocks += _check_blocks(report, d)
+    blocks += _statistics_blocks(d)
+    return Section("docking", "Docking", tuple(blocks))
+
+
+def _docking_fields(d) -> Fields:
+    """What was docked to what, and how."""
+    return Fields(
+        (
+            ("Docking", f"{d.id}" + (f" ({clean(d.label, 60)})" if d.label else "")),
+            ("Accepted", _yes(d.accepted)),
+            ("Solved (UTC)", d.solved_utc or DASH),
             (
-                ("Docking", f"{d.id}" + (f" ({clean(d.label, 60)})" if d.label else "")),
-                ("Accepted", _yes(d.accepted)),
-                ("Solved (UTC)", d.solved_utc or DASH),
-                (
-                    "Control points",
-                    (clean(d.control_points_file, 200) or DASH)
-                    + (f", SHA-256 {d.control_points_sha256}" if d.control_points_sha256 else ""),
-                ),
-                ("Scale", d.scale_setting),
-                ("Estimate", "robust (IGG reweighting)" if d.robust else "least squares"),
-                ("Model", "X_site = t + (1 + dS) · R · X_tx, site axes E, N, Z"),
-            )
+                "Control points",
+                (clean(d.control_points_file, 200) or DASH)
+                + (f", SHA-256 {d.control_points_sha256}" if d.control_points_sha256 else ""),
+            ),
+            ("Scale", d.scale_setting),
+            ("Estimate", "robust (IGG reweighting)" if d.robust else "least squares"),
+            ("Model", "X_site = t + (1 + dS) · R · X_tx, site axes E, N, Z"),
         )
-    ]
+    )
+
+
+def _transform_blocks(d, f: Formats) -> list:
+    """The seven parameters in both rotation conventions, their correlation, PROJ."""
+    blocks: list = []
     pv, cf = d.parameters["position_vector"], d.parameters["coordinate_frame"]
     rows = []
     for k, label in enumerate(pv.names):
@@ -480,6 +493,12 @@ def _docking(report: Report, f: Formats) -> Section:
     )
     blocks.append(Heading("PROJ pipeline", 3))
     blocks.append(Para(d.proj, "code"))
+    return blocks
+
+
+def _residual_blocks(d) -> list:
+    """The docking points' residuals, w-tests, MDBs and weights."""
+    blocks: list = []
     blocks.append(Heading("Docking residuals", 3))
     residual_rows, marks = [], []
     for r in d.points:
@@ -522,6 +541,12 @@ def _docking(report: Report, f: Formats) -> Section:
             ),
         )
     )
+    return blocks
+
+
+def _check_blocks(report: Report, d) -> list:
+    """The check points in 000 Table 6's layout, with their tolerance and verdict."""
+    blocks: list = []
     blocks.append(Heading("Check points (000 Table 6)", 3))
     if d.checks:
         check_rows = [
@@ -555,6 +580,12 @@ def _docking(report: Report, f: Formats) -> Section:
         )
     else:
         blocks.append(Para("No check points: nothing tests the transform independently.", "fail"))
+    return blocks
+
+
+def _statistics_blocks(d) -> list:
+    """σ̂0², the global test, suspects, rejections, leave-one-out and the solver's notes."""
+    blocks: list = []
     blocks.append(Heading("Statistics", 3))
     global_text = (
         DASH
@@ -602,7 +633,7 @@ def _docking(report: Report, f: Formats) -> Section:
         blocks.append(Heading("Solver notes", 3))
         for note in d.notes:
             blocks.append(Para(clean(note, 600), "small"))
-    return Section("docking", "Docking", tuple(blocks))
+    return blocks
 
 
 def _figures(report: Report) -> Section:
