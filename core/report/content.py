@@ -648,6 +648,55 @@ def _docking(
     corr = parameters["position_vector"].correlation
     scale_free = "scale" in est.estimated
     scale_corr = corr[6, 3:6] if corr is not None and scale_free else np.full(3, np.nan)
+    rows, rejected = _docking_point_rows(est, warnings)
+    checks = _check_rows(est, judgement, warnings)
+    _docking_test_warnings(record, est, warnings)
+    loo, most = _leave_one_out_rows(est)
+    critical = est.critical_value
+    scale = record.settings.scale
+    scale_setting = (
+        "estimated"
+        if scale is True
+        else ("held at 1" if scale is False else f"held at {float(scale):.9g}")
+    )
+    return DockingInfo(
+        id=record.id,
+        label=record.label,
+        accepted=accepted,
+        solved_utc=record.solved_utc,
+        control_points_file=control.source_file if control is not None else "",
+        control_points_sha256=control.source_sha256 if control is not None else "",
+        scale_setting=scale_setting,
+        parameters=parameters,
+        scale_rotation_correlation=scale_corr,
+        rotation_matrix=np.array(est.rotation),
+        translation=np.array(est.translation),
+        scale=float(est.scale),
+        covariance=None if est.covariance is None else np.array(est.covariance),
+        proj=est.to_proj("position_vector", pipeline=True),
+        points=tuple(rows),
+        checks=tuple(checks),
+        check_mean=np.array(est.check.mean),
+        check_rms=np.array(est.check.rms),
+        check_max=np.array(est.check.max_abs),
+        variance_factor=float(est.variance_factor),
+        redundancy=int(est.redundancy),
+        chi2=float(est.chi2),
+        global_test_p=float(est.global_test_p),
+        alpha=float(est.alpha),
+        critical_value=float(critical),
+        suspect=est.suspect,
+        leave_one_out=loo,
+        most_influential=most,
+        rejected=tuple(rejected),
+        robust=bool(est.robust),
+        notes=tuple(est.notes),
+    )
+
+
+def _docking_point_rows(est, warnings: list[ReportWarning]):
+    """Each point's residual, w-test, MDB and weight; a warning per rejected, left-out or
+    flagged point. Returns (rows, rejected ids)."""
     table = est.points
     critical = est.critical_value
     rows = []
@@ -706,6 +755,12 @@ def _docking(
                     "warning",
                 )
             )
+    return rows, rejected
+
+
+def _check_rows(est, judgement: CheckJudgement, warnings: list[ReportWarning]) -> list:
+    """Each check point's 000 Table 6 row with its tolerance and verdict; a warning for
+    each one beyond its tolerance."""
     checks = []
     verdicts = judgement.point_verdicts()
     for k, point_id in enumerate(est.check.ids):
@@ -733,6 +788,12 @@ def _docking(
                     "fail",
                 )
             )
+    return checks
+
+
+def _docking_test_warnings(record, est, warnings: list[ReportWarning]) -> None:
+    """Warnings for a docking without check points, a failed global test, and the solver's
+    own notes."""
     if not est.check.ids:
         warnings.append(
             ReportWarning(
@@ -754,6 +815,10 @@ def _docking(
         )
     for note in est.notes:
         warnings.append(ReportWarning("solver note", record.id, note, "note"))
+
+
+def _leave_one_out_rows(est):
+    """(rows of the leave-one-out view, the most influential point) — empty without it."""
     loo = ()
     most = None
     if est.leave_one_out is not None:
@@ -768,45 +833,7 @@ def _docking(
             for k, i in enumerate(view.ids)
         )
         most = view.most_influential
-    scale = record.settings.scale
-    scale_setting = (
-        "estimated"
-        if scale is True
-        else ("held at 1" if scale is False else f"held at {float(scale):.9g}")
-    )
-    return DockingInfo(
-        id=record.id,
-        label=record.label,
-        accepted=accepted,
-        solved_utc=record.solved_utc,
-        control_points_file=control.source_file if control is not None else "",
-        control_points_sha256=control.source_sha256 if control is not None else "",
-        scale_setting=scale_setting,
-        parameters=parameters,
-        scale_rotation_correlation=scale_corr,
-        rotation_matrix=np.array(est.rotation),
-        translation=np.array(est.translation),
-        scale=float(est.scale),
-        covariance=None if est.covariance is None else np.array(est.covariance),
-        proj=est.to_proj("position_vector", pipeline=True),
-        points=tuple(rows),
-        checks=tuple(checks),
-        check_mean=np.array(est.check.mean),
-        check_rms=np.array(est.check.rms),
-        check_max=np.array(est.check.max_abs),
-        variance_factor=float(est.variance_factor),
-        redundancy=int(est.redundancy),
-        chi2=float(est.chi2),
-        global_test_p=float(est.global_test_p),
-        alpha=float(est.alpha),
-        critical_value=float(critical),
-        suspect=est.suspect,
-        leave_one_out=loo,
-        most_influential=most,
-        rejected=tuple(rejected),
-        robust=bool(est.robust),
-        notes=tuple(est.notes),
-    )
+    return loo, most
 
 
 def site_points(estimate, estimates: dict) -> tuple[SitePoint, ...]:
