@@ -128,6 +128,9 @@ class SimulatorPanel(QWidget):
 
 class MainWindow(QMainWindow):
     def __init__(self, session: Session, device: DeviceController | None = None, parent=None):
+        """Builds the main window: navigator, pages, menus, status bar and simulator bar, in the
+        order the crew reads it, top to bottom. It is long because a layout is: splitting it
+        would scatter one screen over many methods."""
         super().__init__(parent)
         self.session = session
         self.device = device or DeviceController(self)

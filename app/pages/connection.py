@@ -44,6 +44,8 @@ class ConnectionPage(Page):
     station_changed = Signal(int)  # transmitter ID of the station being calibrated
 
     def __init__(self, parent=None):
+        """Builds the Receivers page in the order the crew reads it, top to bottom. It is long
+        because a layout is: splitting it would scatter one screen over many methods."""
         super().__init__(parent)
         self.receiver_names: list[str] = []
         self.receiver_ids: list[int] = []

@@ -47,6 +47,8 @@ class ProjectPage(Page):
     units_changed = Signal(object)  # DisplayUnits
 
     def __init__(self, parent=None):
+        """Builds the Project page in the order the crew reads it, top to bottom. It is long
+        because a layout is: splitting it would scatter one screen over many methods."""
         super().__init__(parent, scroll=True)
         self.has_project = False
         self.recovery_box = QGroupBox("Unsaved work was found")

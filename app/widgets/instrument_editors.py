@@ -62,6 +62,8 @@ class TransmitterEditor(QWidget):
     TABS = ("Plane normals (000)", "Inclinations (001)", "Angles α (003)")
 
     def __init__(self, angle_unit: str = "deg", parent=None):
+        """Builds the transmitter editor in the order the crew reads it, top to bottom. It is long
+        because a layout is: splitting it would scatter one screen over many methods."""
         super().__init__(parent)
         self.angle_unit = "deg" if angle_unit == "arcsec" else angle_unit
         self.info: TransmitterFile | None = None
