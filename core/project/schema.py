@@ -36,6 +36,7 @@ from core.project.codecs import (
     write_text_attribute,
 )
 from core.project.errors import (
+    CorruptProjectError,
     NewerSchemaError,
     NotAProjectError,
     Problem,
@@ -171,8 +172,6 @@ def read_header(file: h5py.File, path) -> FileHeader:
             int(values["revision"]),
         )
     except (*H5_READ_ERRORS, KeyError) as error:
-        from core.project.errors import CorruptProjectError
-
         raise CorruptProjectError(
             path,
             f"The header of {path.name} is incomplete or damaged ({error}).",

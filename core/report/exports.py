@@ -31,6 +31,8 @@ from core.docking.control_points import ControlPointSet, write_gsi
 from core.docking.transform import CONVENTIONS, PARAMETER_NAMES, PARAMETER_UNITS, Helmert
 from core.errors import InputError
 from core.report.content import Report
+from core.report.html import render_html
+from core.report.pdf import render_pdf
 from core.report.text import clean
 
 TRANSFORM_FORMAT = "fieldcal.transform"
@@ -289,8 +291,6 @@ def landxml(report: Report) -> str:
 
 def export_text(kind: str, report: Report) -> str:
     """The text of one export kind of :data:`EXPORT_KINDS` (not "pdf")."""
-    from core.report.html import render_html
-
     makers = {
         "html": render_html,
         "csv": points_csv,
@@ -308,8 +308,6 @@ def write_export(kind: str, report: Report, path) -> Path:
     """Write one export (PDF included) to ``path``; returns the path."""
     path = Path(path)
     if kind == "pdf":
-        from core.report.pdf import render_pdf
-
         render_pdf(report, path)
         return path
     text = export_text(kind, report)

@@ -14,9 +14,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from core.capture.events import FLAG_PLANE1_MISSING, FLAG_PLANE2_MISSING, MISSING_TICK, empty_events
+from core.docking.transform import Helmert
 from core.geometry.rotations import project_to_rotation
 from core.instruments.array import ReceiverArray
-from core.instruments.transmitter import Transmitter
+from core.instruments.transmitter import Transmitter, rot_z
 
 # 000 Table 1: plane parameters of the verification transmitter (d in mm).
 SEED000_PLANES = {
@@ -257,13 +259,6 @@ def simulate_sweep_events(
             that consecutive calls chain into one stream (the device simulator does this).
     Returns a structured array of ``SWEEP_EVENT_DTYPE``, ordered by revolution.
     """
-    from core.capture.events import (
-        FLAG_PLANE1_MISSING,
-        FLAG_PLANE2_MISSING,
-        MISSING_TICK,
-        empty_events,
-    )
-
     P = np.asarray(points_tx, dtype=float).reshape(-1, 3)
     n = len(P)
     ids = np.arange(n) if receiver_ids is None else np.asarray(receiver_ids)
@@ -342,8 +337,6 @@ SEED000_TABLE6_RTS = (
 
 def seed000_site_from_tx():
     """000 Table 5 as a :class:`core.docking.transform.Helmert` (``site_from_tx``)."""
-    from core.docking.transform import Helmert
-
     t = SEED000_TABLE5
     return Helmert.from_parameters(
         t["translation_mm"], t["angles_rad"], (t["scale"] - 1.0) * 1e6, convention="position_vector"
@@ -362,8 +355,6 @@ def posture_on_point(point_tx: np.ndarray, posture: int) -> Pose:
     """A posture of the seed-000 array with its probe on ``point_tx``: 000 Table 3's rotation
     ``posture`` (0–3), turned about the transmitter's axis so that the array faces the
     transmitter as it did on the nest point."""
-    from core.instruments.transmitter import rot_z
-
     nest = np.array(SEED000_TABLE4_AVERAGE)
     turn = np.arctan2(point_tx[1], point_tx[0]) - np.arctan2(nest[1], nest[0])
     base = seed000_postures()[posture].rotation

@@ -30,6 +30,7 @@ from core.uncertainty.angles import (
     DEFAULT_TRIALS,
     AngleModelInputs,
     angle_uncertainty,
+    gum_angles,
     monte_carlo_angles,
 )
 
@@ -303,8 +304,6 @@ def convergence_study(
     rng=0,
 ) -> ConvergenceStudy:
     """003 Fig 3: how the Monte Carlo standard uncertainty settles with the trials."""
-    from core.uncertainty.angles import gum_angles
-
     inputs = AngleModelInputs() if inputs is None else inputs
     gen = _generator(rng)
     counts = np.asarray(trial_counts, dtype=int).ravel()
