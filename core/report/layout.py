@@ -226,113 +226,131 @@ def _subject(w) -> str:
 def _instruments(report: Report, f: Formats) -> Section:
     blocks: list = []
     for t in report.transmitters:
-        blocks.append(Heading(f"Transmitter {name(t.serial or t.name or t.id)}", 3))
-        blocks.append(
-            Fields(
-                (
-                    ("Record", t.id),
-                    ("Name", clean(t.name, 200) or DASH),
-                    ("Serial", name(t.serial)),
-                    (
-                        "Parameters from",
-                        t.source + (f": {clean(t.source_file, 200)}" if t.source_file else ""),
-                    ),
-                    ("SHA-256 of that file", t.source_sha256 or DASH),
-                    ("Optical channel", str(t.channel)),
-                    (
-                        "Head turns",
-                        "counter-clockwise seen from +Z"
-                        if t.rotation_sign == 1
-                        else "clockwise seen from +Z",
-                    ),
-                    ("Parametrization", t.parametrization),
-                )
-            )
-        )
-        rows = []
-        for p in t.parameters:
-            if p.unit == "rad":
-                rows.append(
-                    (p.name, f.angle_value(p.value), num(p.std / ARCSEC, 2), f.angle_symbol)
-                )
-            elif p.unit == "mm":
-                rows.append((p.name, num(p.value, 4), num(p.std, 4), "mm"))
-            else:
-                rows.append((p.name, num(p.value, 9), num(p.std, 9), DASH))
-        blocks.append(
-            Table(
-                ("Parameter", "Value", "σ (angles in ″)", "Unit"),
-                tuple(rows),
-                "lrrl",
-                caption="σ: the uncertainty that came with the parameters (— where none did).",
-            )
-        )
-        if t.notes:
-            blocks.append(Para(clean(t.notes), "small"))
+        blocks += _transmitter_blocks(t, f)
     for a in report.arrays:
-        blocks.append(Heading(f"Receiver array {name(a.serial or a.id)}", 3))
-        blocks.append(
-            Fields(
-                (
-                    ("Record", a.id),
-                    (
-                        "Geometry from",
-                        a.source + (f": {clean(a.source_file, 200)}" if a.source_file else ""),
-                    ),
-                    (
-                        "Calibration σ of each receiver",
-                        f"{num(a.position_sigma, 3)} mm per coordinate",
-                    ),
-                    ("Receivers", str(len(a.receivers))),
-                )
-            )
-        )
-        blocks.append(
-            Table(
-                ("Receiver", "ID", "x (mm)", "y (mm)", "z (mm)"),
-                tuple(
-                    (name(r.name), str(r.receiver_id), *(num(v, 3) for v in r.position))
-                    for r in a.receivers
-                ),
-                "lrrrr",
-                caption="Positions in the array frame (probe tip at the origin once calibrated).",
-            )
-        )
-        p = a.probe
-        if p is None:
-            blocks.append(Para("No probe calibration is stored for this array.", "fail"))
-            continue
-        blocks.append(Heading("Probe calibration", 3))
-        blocks.append(
-            Fields(
-                (
-                    ("Tip in the array frame (mm)", _vector(p.offset, p.offset_std)),
-                    ("Nest in the transmitter frame (mm)", _vector(p.pivot, p.pivot_std)),
-                    ("RMS of the posture residuals", f"{num(p.rms_mm, 3)} mm"),
-                )
-            )
-        )
-        blocks.append(
-            Table(
-                ("Posture", "rX (mm)", "rY (mm)", "rZ (mm)", "|r| (mm)", ""),
-                tuple(
-                    (
-                        name(label),
-                        *(num(v, 3, True) for v in p.residuals[k]),
-                        num(p.residual_norms[k], 3),
-                        "disagrees" if label == p.suspect else "",
-                    )
-                    for k, label in enumerate(p.posture_labels)
-                ),
-                "lrrrrl",
-                tuple("fail" if label == p.suspect else "" for label in p.posture_labels),
-                caption="Residuals R_i p + T_i − q per posture, transmitter frame.",
-            )
-        )
-        blocks.append(Para(p.verdict, "good" if p.consistent else "fail"))
+        blocks += _array_blocks(a)
+        blocks += _probe_blocks(a.probe)
     if not blocks:
         blocks.append(Para("The project holds no instruments.", "fail"))
     return Section("instruments", "Instruments", tuple(blocks))
+
+
+def _transmitter_blocks(t, f: Formats) -> list:
+    """A transmitter: where its parameters came from, and the parameters ± σ."""
+    blocks: list = []
+    blocks.append(Heading(f"Transmitter {name(t.serial or t.name or t.id)}", 3))
+    blocks.append(
+        Fields(
+            (
+                ("Record", t.id),
+                ("Name", clean(t.name, 200) or DASH),
+                ("Serial", name(t.serial)),
+                (
+                    "Parameters from",
+                    t.source + (f": {clean(t.source_file, 200)}" if t.source_file else ""),
+                ),
+                ("SHA-256 of that file", t.source_sha256 or DASH),
+                ("Optical channel", str(t.channel)),
+                (
+                    "Head turns",
+                    "counter-clockwise seen from +Z"
+                    if t.rotation_sign == 1
+                    else "clockwise seen from +Z",
+                ),
+                ("Parametrization", t.parametrization),
+            )
+        )
+    )
+    rows = []
+    for p in t.parameters:
+        if p.unit == "rad":
+            rows.append((p.name, f.angle_value(p.value), num(p.std / ARCSEC, 2), f.angle_symbol))
+        elif p.unit == "mm":
+            rows.append((p.name, num(p.value, 4), num(p.std, 4), "mm"))
+        else:
+            rows.append((p.name, num(p.value, 9), num(p.std, 9), DASH))
+    blocks.append(
+        Table(
+            ("Parameter", "Value", "σ (angles in ″)", "Unit"),
+            tuple(rows),
+            "lrrl",
+            caption="σ: the uncertainty that came with the parameters (— where none did).",
+        )
+    )
+    if t.notes:
+        blocks.append(Para(clean(t.notes), "small"))
+    return blocks
+
+
+def _array_blocks(a) -> list:
+    """A receiver array: where its geometry came from, its calibration σ, the receivers."""
+    blocks: list = []
+    blocks.append(Heading(f"Receiver array {name(a.serial or a.id)}", 3))
+    blocks.append(
+        Fields(
+            (
+                ("Record", a.id),
+                (
+                    "Geometry from",
+                    a.source + (f": {clean(a.source_file, 200)}" if a.source_file else ""),
+                ),
+                (
+                    "Calibration σ of each receiver",
+                    f"{num(a.position_sigma, 3)} mm per coordinate",
+                ),
+                ("Receivers", str(len(a.receivers))),
+            )
+        )
+    )
+    blocks.append(
+        Table(
+            ("Receiver", "ID", "x (mm)", "y (mm)", "z (mm)"),
+            tuple(
+                (name(r.name), str(r.receiver_id), *(num(v, 3) for v in r.position))
+                for r in a.receivers
+            ),
+            "lrrrr",
+            caption="Positions in the array frame (probe tip at the origin once calibrated).",
+        )
+    )
+    return blocks
+
+
+def _probe_blocks(p) -> list:
+    """A probe calibration: tip and nest ± σ, residuals per posture, the verdict."""
+    blocks: list = []
+    if p is None:
+        blocks.append(Para("No probe calibration is stored for this array.", "fail"))
+        return blocks
+    blocks.append(Heading("Probe calibration", 3))
+    blocks.append(
+        Fields(
+            (
+                ("Tip in the array frame (mm)", _vector(p.offset, p.offset_std)),
+                ("Nest in the transmitter frame (mm)", _vector(p.pivot, p.pivot_std)),
+                ("RMS of the posture residuals", f"{num(p.rms_mm, 3)} mm"),
+            )
+        )
+    )
+    blocks.append(
+        Table(
+            ("Posture", "rX (mm)", "rY (mm)", "rZ (mm)", "|r| (mm)", ""),
+            tuple(
+                (
+                    name(label),
+                    *(num(v, 3, True) for v in p.residuals[k]),
+                    num(p.residual_norms[k], 3),
+                    "disagrees" if label == p.suspect else "",
+                )
+                for k, label in enumerate(p.posture_labels)
+            ),
+            "lrrrrl",
+            tuple("fail" if label == p.suspect else "" for label in p.posture_labels),
+            caption="Residuals R_i p + T_i − q per posture, transmitter frame.",
+        )
+    )
+    blocks.append(Para(p.verdict, "good" if p.consistent else "fail"))
+    return blocks
 
 
 def _vector(values, sigmas) -> str:
