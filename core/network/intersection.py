@@ -491,6 +491,11 @@ def intersect(
             "Intersection needs at least two stations; one transmitter gives only a line.",
             "Add a second transmitter that sees the receivers.",
         )
+    if M == 0:
+        raise InputError(
+            f"angles hold no points (shape {np.shape(angles)}): nothing to intersect.",
+            "Pass at least one receiver's scan angles from each station.",
+        )
     blocks = [slice(i, min(i + _BLOCK_POINTS, M)) for i in range(0, M, _BLOCK_POINTS)]
     sigma0 = 1.0
     if weight_fn is not None and scale == "mad":

@@ -387,8 +387,11 @@ def combine_postures(
     (every posture scatters more than its covariance explains — typically an array
     calibration error that was not modelled, 000 §4.2.1) and ``systematic`` is set instead.
     """
-    if not 0.0 < alpha < 0.5:
-        raise InputError("alpha must lie between 0 and 0.5.")
+    if not (isinstance(alpha, int | float) and 0.0 < alpha < 0.5):
+        raise InputError(
+            f"alpha, the significance level of the tests, must lie in (0, 0.5); got {alpha!r}.",
+            f"The default is {DEFAULT_ALPHA:g}.",
+        )
     if len(postures) == 0:
         raise TooFewObservationsError(
             "A posture set needs at least one posture.", "Capture a posture first."

@@ -41,6 +41,11 @@ from core.station.postures import (
 )
 from core.station.resection import ResectionResult
 
+#: Largest plausible distance of a posture's probe from the transmitter, mm (10 km). A
+#: rotary-laser transmitter reaches tens of metres; a translation beyond this is a unit or
+#: file error, and the solve would fail later with a misleading geometry message.
+MAX_TRANSLATION_MM = 1e7
+
 #: Largest accepted condition number of the unweighted design [R_i  −I]. It grows as
 #: ≈ 2 / (rotation spread in rad): 50 is about 2.3° of spread about the weakest axis.
 DEFAULT_MAX_CONDITION = 50.0
@@ -157,6 +162,36 @@ def _spread(rotations: np.ndarray) -> tuple[float, np.ndarray]:
     return float(np.sqrt(max(values[0], 0.0))), vectors[:, 0]
 
 
+def _check_arguments(min_postures, max_condition, alpha, max_iterations) -> None:
+    """Refuse settings the solve cannot honour, naming the argument (not a NumPy error
+    later, nor a test that silently never rejects)."""
+    if not _is_integer(min_postures) or min_postures < 3:
+        raise InputError(
+            f"min_postures must be an integer of at least 3; got {min_postures!r}.",
+            "Three postures fix the tip; use 4 or more to check it.",
+        )
+    if not _is_integer(max_iterations) or max_iterations < 1:
+        raise InputError(
+            f"max_iterations must be a positive integer; got {max_iterations!r}.",
+            "The weighted solve needs at least one iteration; 20 is the default.",
+        )
+    if not (isinstance(max_condition, int | float) and max_condition >= 1):
+        raise InputError(
+            f"max_condition must be a number of at least 1; got {max_condition!r}.",
+            f"The default is {DEFAULT_MAX_CONDITION:g}.",
+        )
+    if not (isinstance(alpha, int | float) and 0.0 < alpha < 0.5):
+        raise InputError(
+            f"alpha, the significance level of the tests, must lie in (0, 0.5); got {alpha!r}.",
+            f"The default is {DEFAULT_ALPHA:g}; a NaN or out-of-range alpha would switch the "
+            "tests off.",
+        )
+
+
+def _is_integer(value) -> bool:
+    return isinstance(value, int | np.integer) and not isinstance(value, bool)
+
+
 def calibrate_probe(
     postures: Sequence[ResectionResult],
     *,
@@ -190,8 +225,7 @@ def calibrate_probe(
         max_condition: refuse postures whose design is worse conditioned than this.
         alpha: significance level of the fit test and the local posture tests.
     """
-    if min_postures < 3:
-        raise InputError("min_postures must be at least 3: fewer postures cannot fix the tip.")
+    _check_arguments(min_postures, max_condition, alpha, max_iterations)
     postures = list(postures)
     if not all(isinstance(p, ResectionResult) for p in postures):
         raise InputError("calibrate_probe() takes a list of resection results.")
@@ -207,6 +241,14 @@ def calibrate_probe(
     Sigma = np.array([getattr(p, block) for p in postures])
     if not (np.all(np.isfinite(R)) and np.all(np.isfinite(T)) and np.all(np.isfinite(Sigma))):
         raise InputError("A posture's pose or covariance contains NaN or infinity.")
+    distance = np.linalg.norm(T, axis=1)
+    if np.any(distance > MAX_TRANSLATION_MM):
+        worst = int(np.argmax(distance))
+        raise InputError(
+            f"postures[{worst}].translation puts the probe {distance[worst] / 1e6:.3g} km from "
+            f"the transmitter; at most {MAX_TRANSLATION_MM / 1e6:g} km is plausible.",
+            "Translations are in millimetres: check the units of the resection inputs.",
+        )
 
     if (tx is None) != (array is None):
         raise InputError("Give both the transmitter and the array, or neither.")

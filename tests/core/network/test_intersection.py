@@ -363,6 +363,13 @@ def test_bad_input_is_refused_readably():
         predict_covariance(stations, np.array([[np.nan, 0, 0]]))
 
 
+@pytest.mark.parametrize("shape", [(2, 0, 2), (2, 0, 5, 2), (2, 4, 0, 2)])
+def test_zero_points_are_refused_naming_the_angles(shape):
+    """Issue 21 finding 7: zero points raised IndexError."""
+    with pytest.raises(InputError, match="angles hold no points"):
+        intersect(table_i_stations(), np.zeros(shape))
+
+
 def test_long_batches_are_solved_in_blocks_with_the_same_result(monkeypatch):
     from core.network import intersection
 

@@ -232,6 +232,53 @@ def test_too_few_postures_and_bad_input(scene):
         calibrate_probe([r.translation for r in results])
 
 
+@pytest.mark.parametrize(
+    ("argument", "value"),
+    [
+        ("max_iterations", 0),
+        ("max_iterations", -3),
+        ("max_iterations", 2.5),
+        ("max_iterations", True),
+        ("min_postures", 3.5),
+        ("max_condition", float("nan")),
+        ("max_condition", "50"),
+        ("alpha", float("nan")),
+        ("alpha", 0.0),
+        ("alpha", 0.7),
+        ("alpha", "0.01"),
+    ],
+)
+def test_bad_settings_are_refused_naming_the_argument(scene, argument, value):
+    """Issue 21 finding 7: max_iterations=0 raised UnboundLocalError, alpha=nan silently
+    switched the posture tests off."""
+    tx, measured, _, _, _, postures = scene
+    results = solve(tx, measured, postures, np.random.default_rng(9))
+    with pytest.raises(InputError, match=argument):
+        calibrate_probe(results, **{argument: value})
+
+
+def test_absurd_translations_are_refused_as_such_not_as_bad_geometry(scene):
+    """Issue 21 finding 7: 1e9 mm translations made the solve report too few receivers."""
+    import dataclasses
+
+    tx, measured, _, _, _, postures = scene
+    results = solve(tx, measured, postures, np.random.default_rng(9))
+    far = [dataclasses.replace(r, translation=r.translation * 1e6) for r in results]
+    for kwargs in ({}, {"tx": tx, "array": measured}):
+        with pytest.raises(InputError, match=r"postures\[\d\]\.translation .* km"):
+            calibrate_probe(far, **kwargs)
+
+
+@pytest.mark.parametrize("alpha", [float("nan"), -0.1, 0.5, "0.01"])
+def test_combine_postures_refuses_an_alpha_that_would_switch_its_test_off(scene, alpha):
+    from core.station.postures import combine_postures
+
+    tx, measured, _, _, _, postures = scene
+    results = solve(tx, measured, postures, np.random.default_rng(9))
+    with pytest.raises(InputError, match="alpha"):
+        combine_postures(results, alpha=alpha)
+
+
 # ---------------------------------------------------------------- the advisor, probe target
 @pytest.mark.slow
 def test_advisor_predicts_the_probe_offset_scatter(scene):
