@@ -13,6 +13,7 @@ from core.hardware.errors import (
 )
 from core.hardware.parser import ParseResult, StreamParser
 from core.hardware.transport import (
+    DeviceRestarted,
     EventBatch,
     LinkGap,
     LinkState,
@@ -26,6 +27,7 @@ from core.hardware.transport import (
 
 __all__ = [
     "CommandRejectedError",
+    "DeviceRestarted",
     "DeviceTimeoutError",
     "EventBatch",
     "HardwareError",

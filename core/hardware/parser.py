@@ -109,16 +109,21 @@ class StreamParser:
         bytes after its start are searched again for complete frames."""
         return self._scan(host_time, final=True)
 
-    def reset(self) -> None:
-        """Forget the buffered partial frame (the port was closed and opened again); it is
-        counted as truncated and its bytes as skipped. Counters are kept."""
-        if self._buffer:
-            self._bytes_skipped += len(self._buffer)
-            if self._buffer.find(p.SYNC) >= 0:
-                self._rejections["truncated"] += 1
-            self._buffer.clear()
+    def reset(self, host_time: float = 0.0) -> ParseResult:
+        """The port was closed: what is buffered will never be completed. As in
+        :meth:`flush`, a frame still incomplete is counted as truncated and the complete
+        frames queued behind its start are returned (``host_time`` stamps their events);
+        the buffer is then empty. Counters are kept, and so is the last sequence number, so
+        that a sender that restarted while the port was closed is still counted as a
+        restart when its frames arrive on the reopened port."""
+        result = self._scan(host_time, final=True)
         self._awaiting = 0
-        self._last_sequence = None
+        return result
+
+    @property
+    def sequence_restarts(self) -> int:
+        """How often the sender's numbering jumped back (cheaper than :meth:`statistics`)."""
+        return self._sequence_restarts
 
     def statistics(self) -> ParserStatistics:
         return ParserStatistics(

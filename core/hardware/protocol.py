@@ -42,7 +42,9 @@ from core.capture.events import (
 from core.errors import InputError
 
 PROTOCOL_VERSION = 1  # the major version, in every frame header
-PROTOCOL_MINOR = 0  # in DEVICE_INFO; a minor version only adds types and trailing fields
+PROTOCOL_MINOR = 1  # in DEVICE_INFO; a minor version only adds types and trailing fields
+#: The first minor version whose DEVICE_INFO carries the boot counter.
+BOOT_COUNT_MINOR = 1
 
 SYNC = b"\xa5\x5a"
 HEADER = struct.Struct("<2sBBHH")  # sync, version, type, sequence, length
@@ -112,7 +114,12 @@ class ProtocolError(InputError):
 # ---------------------------------------------------------------------------- messages
 @dataclass(frozen=True)
 class DeviceInfo:
-    """Hello / device information: what the front end is and how it counts time."""
+    """Hello / device information: what the front end is and how it counts time.
+
+    ``boot_count`` (protocol 1.1) counts the front end's power-ons and restarts; a host that
+    sees it change knows that the device's clock, revolution counters and frame numbers
+    started again. None from a 1.0 front end, which does not send it.
+    """
 
     model: str
     firmware: str
@@ -125,6 +132,7 @@ class DeviceInfo:
     capabilities: int = 0
     protocol_major: int = PROTOCOL_VERSION
     protocol_minor: int = PROTOCOL_MINOR
+    boot_count: int | None = None
 
     @property
     def is_simulator(self) -> bool:
@@ -238,10 +246,36 @@ _ERROR = struct.Struct("<HB")
 _ACK = struct.Struct("<HBBq")
 _RATE = struct.Struct("<f")
 _POSTURE = struct.Struct("<6d")
+_BOOT_COUNT = struct.Struct("<I")
 
 
 def encode_payload(message: Message) -> tuple[int, bytes]:
-    """(type, payload) of a message other than sweep events."""
+    """(type, payload) of a message other than sweep events.
+
+    Raises :class:`ProtocolError` for a value its field cannot carry (a text where a
+    number belongs, a rate beyond the f32 range, a posture of other than 3 + 3 numbers);
+    NaN and negative values are carried, for the device to refuse.
+    """
+    try:
+        return _encode_payload(message)
+    except (struct.error, OverflowError, TypeError) as error:
+        if isinstance(message, SetRate):
+            what = f"SET_RATE report_hz={message.report_hz!r}"
+        elif isinstance(message, SetPosture):
+            what = (
+                f"SIM_SET_POSTURE rotation_vector={message.rotation_vector!r}, "
+                f"translation={message.translation!r}"
+            )
+        else:
+            what = type(message).__name__
+        raise ProtocolError(
+            f"{what} cannot be sent: {error}.",
+            "Rates are one number in Hz; a posture is three rotation-vector components (rad) "
+            "and three translations (mm).",
+        ) from None
+
+
+def _encode_payload(message: Message) -> tuple[int, bytes]:
     match message:
         case DeviceInfo():
             head = _INFO.pack(
@@ -257,6 +291,8 @@ def encode_payload(message: Message) -> tuple[int, bytes]:
             tail = b"".join(
                 _pack_string(s) for s in (message.model, message.firmware, message.serial_number)
             )
+            if message.boot_count is not None:  # protocol 1.1: appended after the strings
+                tail += _BOOT_COUNT.pack(message.boot_count % 2**32)
             return MessageType.DEVICE_INFO, head + tail
         case Status():
             head = _STATUS.pack(
@@ -286,8 +322,12 @@ def encode_payload(message: Message) -> tuple[int, bytes]:
         case Command():
             return message.type, b""
         case SetRate():
+            if isinstance(message.report_hz, bool | str | bytes):
+                raise TypeError(f"report_hz must be a number, not {type(message.report_hz)}")
             return MessageType.SET_RATE, _RATE.pack(message.report_hz)
         case SetPosture():
+            if len(message.rotation_vector) != 3 or len(message.translation) != 3:
+                raise TypeError("a posture takes 3 rotation-vector and 3 translation values")
             return MessageType.SIM_SET_POSTURE, _POSTURE.pack(
                 *message.rotation_vector, *message.translation
             )
@@ -321,9 +361,12 @@ def decode_payload(message_type: int, payload: bytes) -> Message:
         )
         model, at = _unpack_string(payload, _INFO.size)
         firmware, at = _unpack_string(payload, at)
-        serial, _ = _unpack_string(payload, at)
+        serial, at = _unpack_string(payload, at)
         if not (math.isfinite(tick_hz) and tick_hz > 0):
             raise ValueError("tick rate must be positive")
+        boot_count = None
+        if (major, minor) >= (PROTOCOL_VERSION, BOOT_COUNT_MINOR) and len(payload) >= at + 4:
+            (boot_count,) = _BOOT_COUNT.unpack_from(payload, at)
         return DeviceInfo(
             model,
             firmware,
@@ -336,6 +379,7 @@ def decode_payload(message_type: int, payload: bytes) -> Message:
             caps,
             major,
             minor,
+            boot_count,
         )
     if message_type == MessageType.STATUS:
         device_time, streaming, sent, dropped, report_hz, count = _STATUS.unpack_from(payload)

@@ -24,17 +24,27 @@ from __future__ import annotations
 
 import contextlib
 import enum
+import math
 import threading
 import time
 from collections import deque
 from dataclasses import dataclass, field
+from urllib.parse import urlsplit
 
 import numpy as np
 import serial
 
+from core.errors import InputError
 from core.hardware import protocol as p
 from core.hardware.errors import CommandRejectedError, DeviceTimeoutError, PortUnavailableError
 from core.hardware.parser import StreamParser
+
+#: Highest report rate the host asks for, Hz: far above any head (wMPS heads turn at 30–60
+#: Hz); SET_RATE only ever decimates.
+MAX_REPORT_HZ = 10_000.0
+
+#: URL schemes whose address must be ``HOST:PORT``.
+_NETWORK_SCHEMES = ("socket", "rfc2217")
 
 
 class LinkState(enum.Enum):
@@ -71,6 +81,17 @@ class LinkGap:
     start: float
     end: float
     reason: str
+
+
+@dataclass(frozen=True)
+class DeviceRestarted:
+    """The receiver restarted (its boot counter changed, or its frame numbering began
+    again): its clock and revolution counters start over, so events before and after this
+    item must never be averaged together. Queued before the first events of the new boot."""
+
+    host_time: float
+    detail: str
+    boot_count: int | None = None
 
 
 @dataclass(frozen=True)
@@ -114,6 +135,8 @@ class LinkStatistics:
     commands_sent: int
     command_timeouts: int
     device_info: p.DeviceInfo | None = None
+    device_restarts: int = 0  # restarts seen (boot counter or frame numbering)
+    identity_failures: int = 0  # reopened ports on which the same receiver did not answer
     last_status: p.Status | None = None
 
 
@@ -136,6 +159,11 @@ class ReceiverLink:
         silence_timeout_s: no byte for this long (the device sends STATUS every second)
             means the line is dead even though the port is open (an RS-422 cable pulled
             behind a USB adapter): the link reports SILENT and pokes the device.
+        identify_timeout_s: after reopening a lost port, how long the device has to
+            answer QUERY_INFO as the receiver it was (model and serial number) before the
+            port is closed again. Until it has, nothing read from the port is passed on and
+            no command but QUERY_INFO is written: a pty number can be reused by an
+            unrelated terminal, a COM port by another device.
         rate_window_s: window of the events-per-second statistics.
         clock: host clock for ``host_time`` stamps (UNIX seconds).
     """
@@ -149,6 +177,7 @@ class ReceiverLink:
         reconnect: ReconnectPolicy = ReconnectPolicy(),
         read_timeout: float = 0.05,
         silence_timeout_s: float = 3.0,
+        identify_timeout_s: float = 1.0,
         rate_window_s: float = 2.0,
         clock=time.time,
         serial_options: dict | None = None,
@@ -159,6 +188,7 @@ class ReceiverLink:
         self.reconnect_policy = reconnect
         self.read_timeout = read_timeout
         self.silence_timeout_s = silence_timeout_s
+        self.identify_timeout_s = identify_timeout_s
         self.rate_window_s = rate_window_s
         self._clock = clock
         self._serial_options = dict(serial_options or {})
@@ -195,12 +225,21 @@ class ReceiverLink:
         self._overflow: list | None = None  # [start, end, events] dropped for the consumer
         self._last_rx = self._clock()
         self._rates: deque = deque()  # (host_time, channel keys, counts)
+        # A reopened port is on probation until the same receiver answers: the deadline,
+        # and what was read meanwhile (held back, passed on only if it is that receiver).
+        self._identify_deadline: float | None = None
+        self._held: list = []
+        self._identity_failures = 0
+        self._refused = False
+        self._device_restarts = 0
+        self._sequence_restarts_seen = 0
 
     # ------------------------------------------------------------------ lifecycle
     def open(self, *, wait_s: float | None = 3.0) -> ReceiverLink:
         """Start the reader thread; with ``wait_s``, wait until the device has identified
         itself (DEVICE_INFO) and raise if it does not within that time."""
         if self._thread is None:
+            _check_url(self.url)
             self._stop.clear()
             self._thread = threading.Thread(target=self._run, name="fieldcal-link", daemon=True)
             self._thread.start()
@@ -347,14 +386,21 @@ class ReceiverLink:
         return self.command(p.Command(p.MessageType.STOP_STREAMING), **kwargs)
 
     def set_rate(self, report_hz: float, **kwargs) -> p.Ack:
-        ack = self.command(p.SetRate(report_hz), **kwargs)
-        self._want_rate = report_hz
+        """Report at most ``report_hz`` revolutions per second per transmitter (0: all)."""
+        rate = _real(report_hz, "report_hz")
+        if not 0.0 <= rate <= MAX_REPORT_HZ:
+            raise InputError(
+                f"report_hz must lie between 0 and {MAX_REPORT_HZ:g} Hz; got {report_hz!r}.",
+                "0 reports every revolution; a positive rate decimates by whole revolutions.",
+            )
+        ack = self.command(p.SetRate(rate), **kwargs)
+        self._want_rate = rate
         return ack
 
     def set_posture(self, rotation_vector, translation, **kwargs) -> p.Ack:
         """Simulator only: move the simulated array (world_from_array, rad and mm)."""
-        rotvec = tuple(float(v) for v in rotation_vector)
-        shift = tuple(float(v) for v in translation)
+        rotvec = _vector3(rotation_vector, "rotation_vector")
+        shift = _vector3(translation, "translation")
         return self.command(p.SetPosture(rotvec, shift), **kwargs)
 
     # ------------------------------------------------------------------ statistics
@@ -400,10 +446,23 @@ class ReceiverLink:
                 command_timeouts=self._command_timeouts,
                 device_info=self._device_info,
                 last_status=status,
+                device_restarts=self._device_restarts,
+                identity_failures=self._identity_failures,
             )
 
     # ------------------------------------------------------------------ reader thread
     def _run(self) -> None:
+        try:
+            self._read_until_stopped()
+        except Exception as error:  # a bug must not leave a link that looks alive
+            self._close_port()
+            with self._lock:
+                self._set_state(
+                    LinkState.DISCONNECTED, f"the link's reader stopped: {error!r}", self._clock()
+                )
+            raise
+
+    def _read_until_stopped(self) -> None:
         attempt = 0
         while not self._stop.is_set():
             if self._port is None:
@@ -423,10 +482,21 @@ class ReceiverLink:
                 continue
             now = self._clock()
             if data:
-                attempt = 0  # only data proves the connection good
+                if self._identify_deadline is None:
+                    attempt = 0  # only data from the known receiver proves the connection good
                 self._received(data, now)
-            elif now - self._last_rx > self.silence_timeout_s:
+            elif self._identify_deadline is None and now - self._last_rx > self.silence_timeout_s:
                 self._silent(now)
+            if self._identify_deadline is not None and now > self._identify_deadline:
+                self._refuse_port(
+                    f"the reopened port {self.url} did not answer as the receiver "
+                    f"{self._identity_text(self._device_info)} within "
+                    f"{self.identify_timeout_s:g} s"
+                )
+            if self._port is None and self._refused:  # back off before the next reopen
+                self._refused = False
+                self._stop.wait(self.reconnect_policy.delay(attempt))
+                attempt += 1
 
     def _connect(self) -> bool:
         try:
@@ -436,7 +506,7 @@ class ReceiverLink:
                 timeout=self.read_timeout,
                 **self._serial_options,
             )
-        except (serial.SerialException, OSError, ValueError) as error:
+        except Exception as error:  # pyserial raises many types for a bad URL or port
             with self._lock:
                 self._connect_failures += 1
                 state = LinkState.CONNECTING if self._connects == 0 else LinkState.DISCONNECTED
@@ -446,24 +516,68 @@ class ReceiverLink:
         now = self._clock()
         with self._write_lock:
             self._port = port
-        self._connected.set()
         with self._lock:
             if self._connects:
                 self._reconnects += 1
             self._connects += 1
             self._last_rx = now
-            self._set_state(LinkState.CONNECTED, f"port {self.url} open", now)
-        self._restore(port)
+            if self._device_info is None:
+                self._set_state(LinkState.CONNECTED, f"port {self.url} open", now)
+            else:  # a reopened port: the same receiver must answer before anything counts
+                self._identify_deadline = now + self.identify_timeout_s
+                self._held = []
+                self._detail = f"port {self.url} reopened; checking which device answers"
+        if self._identify_deadline is None:
+            self._connected.set()
+            self._restore(port)
+        else:
+            self._write_frames(port, [p.Command(p.MessageType.QUERY_INFO)])
         return True
 
-    def _restore(self, port) -> None:
+    @staticmethod
+    def _identity_text(info: p.DeviceInfo | None) -> str:
+        return "?" if info is None else f"{info.model!r}, serial number {info.serial_number!r}"
+
+    def _refuse_port(self, reason: str) -> None:
+        """Close a reopened port on which the known receiver did not answer; retry later."""
+        self._identify_deadline = None
+        self._held = []
+        self._refused = True
+        self._close_port()
+        self._parser.reset()
+        with self._lock:
+            self._identity_failures += 1
+            self._set_state(LinkState.DISCONNECTED, reason, self._clock())
+
+    def _confirm_identity(self, info: p.DeviceInfo, now: float) -> bool:
+        """A DEVICE_INFO arrived on a reopened port: is it the receiver we had?"""
+        known = self._device_info
+        if (info.model, info.serial_number) != (known.model, known.serial_number):
+            self._refuse_port(
+                f"another device answers on {self.url} ({self._identity_text(info)}; the "
+                f"receiver was {self._identity_text(known)}): pick its port again"
+            )
+            return False
+        self._identify_deadline = None
+        self._connected.set()
+        with self._lock:
+            self._set_state(LinkState.CONNECTED, f"port {self.url} open, receiver confirmed", now)
+        self._restore(self._port, query=False)
+        return True
+
+    def _restore(self, port, *, query: bool = True) -> None:
         """Identify the device and re-apply what the host asked for; ACKs are not awaited
         here (the reader thread is the one that would receive them)."""
-        frames = [p.Command(p.MessageType.QUERY_INFO)]
+        frames = [p.Command(p.MessageType.QUERY_INFO)] if query else []
         if self._want_rate is not None:
             frames.append(p.SetRate(self._want_rate))
         if self._want_streaming:
             frames.append(p.Command(p.MessageType.START_STREAMING))
+        self._write_frames(port, frames)
+
+    def _write_frames(self, port, frames) -> None:
+        if port is None:
+            return
         with self._write_lock:
             try:
                 for message in frames:
@@ -500,7 +614,11 @@ class ReceiverLink:
     def _lost(self, reason: str) -> None:
         self._close_port()
         now = self._clock()
-        self._parser.reset()  # a frame cut by the loss is counted as truncated
+        # A frame cut by the loss is counted as truncated; complete frames queued behind
+        # its start still count, received when the last bytes were.
+        rescued = self._parser.reset(self._last_rx)
+        if rescued:
+            self._deliver(rescued, self._last_rx)
         with self._lock:
             if self._gap_start is None:
                 self._gap_start = self._last_rx
@@ -525,6 +643,19 @@ class ReceiverLink:
 
     def _received(self, data: bytes, now: float) -> None:
         result = self._parser.feed(data, host_time=now)
+        if self._identify_deadline is not None:
+            self._last_rx = now
+            self._held.append(result)
+            info = next((m for m in result.messages if isinstance(m, p.DeviceInfo)), None)
+            if info is None or not self._confirm_identity(info, now):
+                return
+            held, self._held = self._held, []
+            for each in held:
+                self._pass_on(each, now)
+            return
+        self._pass_on(result, now)
+
+    def _pass_on(self, result, now: float) -> None:
         with self._lock:
             self._last_rx = now
             if self._state is not LinkState.CONNECTED:
@@ -532,15 +663,49 @@ class ReceiverLink:
             if result and self._gap_start is not None:
                 self._record_gap(LinkGap(self._gap_start, now, self._gap_reason))
                 self._gap_start = None
+        self._deliver(result, now)
+
+    def _deliver(self, result, now: float) -> None:
+        """Queue what one parse yielded, in order, and act on restarts it shows."""
+        restarts = self._parser.sequence_restarts
+        numbering_restarted = restarts != self._sequence_restarts_seen
+        self._sequence_restarts_seen = restarts
         # Events first: an ACK then guarantees that everything the device sent before it is
         # already in the queue (the parser returns one chunk's events together).
         if len(result.events):
             self._put_events(result.events, now)
+        info = next((m for m in result.messages if isinstance(m, p.DeviceInfo)), None)
+        if numbering_restarted and info is None:
+            if self._device_info is not None and self._device_info.boot_count is not None:
+                # The boot counter decides: ask for it (a lost hello, or a duplicate frame).
+                self._write_frames(self._port, [p.Command(p.MessageType.QUERY_INFO)])
+            elif self._device_info is not None:
+                self._restarted(now, "the receiver's frame numbering began again", None)
         for message in result.messages:
-            self._dispatch(message, now)
+            self._dispatch(message, now, numbering_restarted)
 
-    def _dispatch(self, message, now: float) -> None:
+    def _restarted(self, now: float, detail: str, boot_count: int | None) -> None:
+        """Report a restart, then ask the receiver again for what the host had asked for
+        (a restarted front end is not streaming)."""
+        with self._lock:
+            self._device_restarts += 1
+        self._put(DeviceRestarted(now, detail, boot_count))
+        self._restore(self._port, query=False)
+
+    def _dispatch(self, message, now: float, numbering_restarted: bool = False) -> None:
         if isinstance(message, p.DeviceInfo):
+            known = self._device_info
+            if known is not None:
+                if known.boot_count is not None and message.boot_count is not None:
+                    if message.boot_count != known.boot_count:
+                        self._restarted(
+                            now,
+                            f"the receiver restarted (boot {known.boot_count} → "
+                            f"{message.boot_count})",
+                            message.boot_count,
+                        )
+                elif numbering_restarted:
+                    self._restarted(now, "the receiver's frame numbering began again", None)
             self._device_info = message
             self._info_event.set()
         elif isinstance(message, p.Status):
@@ -599,6 +764,52 @@ class ReceiverLink:
             self._put(StateChanged(state, detail, now))
 
 
+def _check_url(url) -> None:
+    """Refuse, in the crew's words, a port address pyserial would refuse in its own."""
+    if not isinstance(url, str) or not url.strip():
+        raise PortUnavailableError(
+            f"The receiver port must be a text such as COM3, /dev/ttyACM0 or "
+            f"socket://127.0.0.1:7777; got {url!r}.",
+            "Pick the port from the list of receivers.",
+        )
+    scheme = url.split("://", 1)[0].lower() if "://" in url else ""
+    if scheme not in _NETWORK_SCHEMES:
+        return
+    parts = urlsplit(url)
+    try:
+        port = parts.port
+    except ValueError:
+        port = -1
+    else:
+        if port is None:
+            port = 0
+    if not parts.hostname or not 1 <= port <= 65535:
+        raise PortUnavailableError(
+            f"The receiver address {url} needs a host and a port number from 1 to 65535, "
+            f"as in {scheme}://127.0.0.1:7777.",
+            "Copy the address the simulator or the network adapter prints.",
+        )
+
+
+def _real(value, name: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
+        raise InputError(f"{name} must be a number; got {value!r}.")
+    number = float(value)
+    if not math.isfinite(number):
+        raise InputError(f"{name} must be finite; got {value!r}.")
+    return number
+
+
+def _vector3(values, name: str) -> tuple[float, float, float]:
+    try:
+        items = list(values)
+    except TypeError:
+        items = None
+    if items is None or len(items) != 3:
+        raise InputError(f"{name} must be three numbers; got {values!r}.")
+    return tuple(_real(v, f"{name}[{k}]") for k, v in enumerate(items))
+
+
 def feed_capture(
     link: ReceiverLink,
     capture,
@@ -610,7 +821,9 @@ def feed_capture(
     """Move what the link receives into a posture capture until it is complete.
 
     ``capture`` is a :class:`core.capture.PostureCapture` (anything with ``add``,
-    ``note_gap`` and ``is_complete``): events go to ``add``, gaps to ``note_gap``. Events
+    ``note_gap``, ``note_restart`` and ``is_complete``): events go to ``add``, gaps to
+    ``note_gap``, device restarts to ``note_restart`` (the capture then never averages
+    events from before and after the restart together). Events
     whose strobe is before ``since_ticks`` (e.g. an ACK's ``device_time`` after the array
     was moved) belong to the previous posture and are left out. Stops when ``until()``
     (default: ``capture.is_complete``, checked after each batch of events) is true or after
@@ -634,6 +847,9 @@ def feed_capture(
                     break
         elif isinstance(item, LinkGap):
             capture.note_gap(item.start, item.end)
+            others.append(item)
+        elif isinstance(item, DeviceRestarted):
+            capture.note_restart(item.host_time)
             others.append(item)
         elif item is not None:
             others.append(item)

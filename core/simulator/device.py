@@ -187,6 +187,8 @@ class SimulatedDevice:
         fifo_bytes: the output FIFO; beyond it blocks are dropped and counted.
         keep_log: keep every event sent, dropped or corrupted, for tests to compare with
             (about 60 bytes per event: switch it off for long runs, as the CLI does).
+        boot_count: the front end's boot counter at start (DEVICE_INFO, protocol 1.1);
+            :meth:`restart` adds one.
     """
 
     def __init__(
@@ -206,6 +208,7 @@ class SimulatedDevice:
         serial_number: str = "SIM-0001",
         keep_log: bool = True,
         start_s: float = 1.0,
+        boot_count: int = 1,
     ):
         if endpoint == "pty":
             endpoint = PtyEndpoint()
@@ -231,6 +234,7 @@ class SimulatedDevice:
             channels=max(16, len(scene.array)),
             max_transmitters=8,
             capabilities=p.CAPABILITY_SIMULATOR | p.CAPABILITY_SET_POSTURE,
+            boot_count=int(boot_count),
         )
         scene_rng, fault_rng = np.random.default_rng(seed).spawn(2)
         self._rng = scene_rng
@@ -332,6 +336,35 @@ class SimulatedDevice:
         with self._lock:
             self.unplug()
             self._replug_at = time.monotonic() + seconds
+
+    def restart(self) -> None:
+        """Power-cycle the front end on the same line: its clock starts again at
+        ``start_s``, every head's revolution counter at 0 and its frame numbering at 0; it
+        stops streaming, forgets the report rate, empties its FIFO, counts one more boot
+        and sends its hello. The scene and the array's posture stay as they are."""
+        with self._lock:
+            self.info = replace(self.info, boot_count=(self.info.boot_count or 0) + 1)
+            self._t_boot = time.monotonic()
+            n = len(self.scene.array)
+            self._heads = [
+                _Head(t, 0, self._start_s, np.full(n, np.nan)) for t in self.scene.transmitters
+            ]
+            posture = self.posture_at(math.inf)
+            self._postures = [(-math.inf, posture)]
+            self._streaming = False
+            self._report_hz = 0.0
+            self._sequence = 0
+            self._out.clear()
+            self._in_flight.clear()
+            self._written = self._queued = 0
+            self._pending.clear()
+            self._parser = StreamParser()
+            self._next_block_s = self._next_status_s = self._start_s
+            self._queue_message(self.info)
+
+    @property
+    def boot_count(self) -> int:
+        return self.info.boot_count
 
     def statistics(self) -> DeviceStatistics:
         with self._lock:

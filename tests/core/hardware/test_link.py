@@ -2,6 +2,7 @@
 thread, statistics, faults, back-pressure, reconnects and port discovery."""
 
 import contextlib
+import math
 import socket
 import subprocess
 import sys
@@ -11,6 +12,7 @@ import time
 import numpy as np
 import pytest
 import serial
+from hypothesis import strategies as st
 from serial.rfc2217 import PortManager
 from serial.tools.list_ports_common import ListPortInfo
 
@@ -21,6 +23,7 @@ from core.hardware.discovery import Match, classify, identify, list_receivers
 from core.hardware.errors import CommandRejectedError, DeviceTimeoutError, PortUnavailableError
 from core.hardware.parser import StreamParser
 from core.hardware.transport import (
+    DeviceRestarted,
     EventBatch,
     LinkGap,
     LinkState,
@@ -408,8 +411,9 @@ def test_a_device_that_does_not_answer_times_out_and_the_silence_is_reported():
 
 def test_refused_command_raises_with_the_devices_answer(pty_device):
     with ReceiverLink(pty_device.url) as link:
+        # set_rate() refuses -5 itself; the raw command reaches the device, which refuses it.
         with pytest.raises(CommandRejectedError, match="bad argument") as info:
-            link.set_rate(-5.0)
+            link.command(p.SetRate(-5.0))
         assert info.value.ack.result == p.AckResult.BAD_ARGUMENT
         assert link.query_status().streaming is False
 
@@ -753,3 +757,280 @@ def test_a_port_that_opens_but_fails_every_read_is_retried_with_back_off(monkeyp
     assert np.all(np.diff(opened) >= 0.04)
     assert stats.state is LinkState.DISCONNECTED
     assert "Input/output error" in stats.detail
+
+
+# ---------------------------------------------------------------- issue 21: restarts, identity
+def collect_until(link, predicate, timeout=8.0):
+    """Items from the link until ``predicate(items)`` holds (or the time is up)."""
+    items = []
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and not predicate(items):
+        item = link.get(timeout=0.05)
+        if item is not None:
+            items.append(item)
+    return items
+
+
+def test_a_device_restart_is_reported_before_the_new_boots_events_and_streaming_resumes():
+    """Issue 21 finding 6: after a restart revolution numbers and times repeated, and
+    nothing said so."""
+    with SimulatedDevice(demo_scene(1, 6), "tcp", seed=4, speed=2.0) as device:
+        link = ReceiverLink(device.url, reconnect=FAST_RETRY).open()
+        assert link.device_info.boot_count == 1
+        link.set_rate(25.0)
+        link.start_streaming()
+        before = collect_until(
+            link, lambda items: sum(isinstance(i, EventBatch) for i in items) > 20
+        )
+        device.restart()
+        after = collect_until(
+            link,
+            lambda items: (
+                any(isinstance(i, DeviceRestarted) for i in items)
+                and sum(isinstance(i, EventBatch) for i in items) > 20
+            ),
+        )
+        stats = link.statistics()
+        link.close()
+    restart_at = next(k for k, i in enumerate(after) if isinstance(i, DeviceRestarted))
+    restart = after[restart_at]
+    assert restart.boot_count == 2
+    assert "boot 1 → 2" in restart.detail
+    old = np.concatenate(
+        [i.events for i in before + after[:restart_at] if isinstance(i, EventBatch)]
+    )
+    new = np.concatenate([i.events for i in after[restart_at:] if isinstance(i, EventBatch)])
+    # The new boot's clock and counters began again: its events repeat the old keys' range.
+    assert new["revolution"].min() < old["revolution"].min()
+    assert new["t0"].max() < old["t0"].max()
+    # The link asked the restarted device again for the rate and the stream.
+    assert new["revolution"].min() <= 2
+    assert np.all(np.diff(np.unique(new["revolution"])) == 2)
+    assert stats.device_restarts == 1
+    assert stats.device_info.boot_count == 2
+
+
+class StrangerOnThePort:
+    """What gets a dead simulator's port: a program that reads and never answers (a shell on
+    a reused /dev/pts/N), counting the bytes it receives."""
+
+    def __init__(self, port):
+        self.listener = socket.socket()
+        self.listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        self.listener.bind(("127.0.0.1", port))
+        self.listener.listen(8)
+        self.listener.settimeout(0.05)
+        self.received = bytearray()
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._serve, daemon=True)
+        self.thread.start()
+
+    def _serve(self):
+        while not self.stop.is_set():
+            try:
+                connection, _ = self.listener.accept()
+            except OSError:
+                continue
+            with connection:
+                connection.settimeout(0.05)
+                while not self.stop.is_set():
+                    try:
+                        data = connection.recv(4096)
+                    except TimeoutError:
+                        continue
+                    except OSError:
+                        break
+                    if not data:
+                        break
+                    self.received += data
+
+    def close(self):
+        self.stop.set()
+        self.thread.join()
+        self.listener.close()
+
+
+@pytest.mark.parametrize("successor", ["stranger", "another receiver"])
+def test_a_reopened_port_counts_only_when_the_same_receiver_answers(successor):
+    """Issue 21 finding 6: the link reopened a dead simulator's old port, sent an unrelated
+    terminal protocol frames and called itself connected."""
+    with SimulatedDevice(demo_scene(1, 6), "tcp", seed=2, speed=2.0) as device:
+        url, port = device.url, device.endpoint.port
+        link = ReceiverLink(url, reconnect=FAST_RETRY, identify_timeout_s=0.3).open()
+        link.start_streaming()
+        collect_until(link, lambda items: any(isinstance(i, EventBatch) for i in items))
+    if successor == "stranger":
+        other = StrangerOnThePort(port)
+    else:
+        other = SimulatedDevice(demo_scene(1, 6), "tcp", tcp_port=port, serial_number="SIM-0002")
+        other.start()
+    try:
+        items = collect_until(link, lambda items: link.statistics().identity_failures >= 2)
+        stats = link.statistics()
+    finally:
+        link.close()
+        (other.close if successor == "stranger" else other.stop)()
+    assert stats.identity_failures >= 2
+    assert not any(isinstance(i, EventBatch) for i in items[1:])
+    states = [i.state for i in items if isinstance(i, StateChanged)]
+    assert LinkState.CONNECTED not in states[1:]
+    assert stats.state is LinkState.DISCONNECTED
+    if successor == "stranger":
+        assert "did not answer as the receiver" in stats.detail
+        # It only ever got the question "who are you?", never a command.
+        frames = StreamParser().feed(bytes(other.received)).messages
+        assert frames
+        assert set(frames) == {p.Command(p.MessageType.QUERY_INFO)}
+    else:
+        assert "another device answers" in stats.detail
+        assert "SIM-0002" in stats.detail
+
+
+def test_the_same_receiver_on_the_reopened_port_is_confirmed_and_streams_again():
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    with SimulatedDevice(demo_scene(1, 6), "tcp", tcp_port=port, seed=2) as device:
+        link = ReceiverLink(device.url, reconnect=FAST_RETRY, identify_timeout_s=0.5).open()
+        link.start_streaming()
+        collect_until(link, lambda items: any(isinstance(i, EventBatch) for i in items))
+        device.pull_cable(0.3)
+        items = collect_until(
+            link,
+            lambda items: (
+                any(isinstance(i, LinkGap) for i in items)
+                and any(isinstance(i, EventBatch) for i in items)
+            ),
+        )
+        stats = link.statistics()
+        link.close()
+    states = [i.state for i in items if isinstance(i, StateChanged)]
+    assert states[-1] is LinkState.CONNECTED
+    assert stats.identity_failures == 0
+    assert stats.device_restarts == 0
+    assert "receiver confirmed" in stats.detail or stats.detail == "data flowing again"
+
+
+def test_feed_capture_tells_the_capture_about_a_restart():
+    class Capture(RecordingCapture):
+        def __init__(self):
+            super().__init__(wanted=10**9)
+            self.restarts = []
+
+        def note_restart(self, host_time):
+            self.restarts.append((host_time, sum(map(len, self.chunks))))
+
+    with SimulatedDevice(demo_scene(1, 6), "tcp", seed=8, speed=2.0) as device:
+        link = ReceiverLink(device.url).open()
+        link.start_streaming()
+        threading.Timer(0.3, device.restart).start()
+        capture = Capture()
+        others = feed_capture(
+            link,
+            capture,
+            timeout_s=10.0,
+            until=lambda: bool(capture.restarts) and len(capture.chunks) > 40,
+        )
+        link.close()
+    ((restart_time, events_before),) = capture.restarts
+    assert any(isinstance(o, DeviceRestarted) for o in others)
+    before = np.concatenate(capture.chunks)[:events_before]
+    after = np.concatenate(capture.chunks)[events_before:]
+    assert before["host_time"].max() <= restart_time <= after["host_time"].min()
+    assert after["t0"].max() < before["t0"].max()
+
+
+# ---------------------------------------------------------------- issue 21: arguments
+RATE_VALUES = st.one_of(
+    st.floats(),
+    st.integers(-(2**70), 2**70),
+    st.text(max_size=4),
+    st.binary(max_size=4),
+    st.booleans(),
+    st.none(),
+    st.lists(st.floats(0, 10), max_size=2),
+)
+
+
+def test_set_rate_and_set_posture_arguments_are_checked_at_the_boundary():
+    """Issue 21 finding 8: set_rate(1e40) raised OverflowError, set_rate("10") and a short
+    posture struct.error. Every value is either sent and acknowledged or refused with an
+    InputError that names the argument."""
+    from hypothesis import given, settings
+    from hypothesis import strategies as hst
+
+    from core.errors import InputError
+
+    with SimulatedDevice(demo_scene(1, 6), "tcp", seed=1) as device:
+        link = ReceiverLink(device.url).open()
+
+        @settings(max_examples=150, deadline=None)
+        @given(RATE_VALUES)
+        def rate(value):
+            plausible = (
+                isinstance(value, int | float)
+                and not isinstance(value, bool)
+                and math.isfinite(value)
+                and 0 <= value <= 10_000
+            )
+            if plausible:
+                assert link.set_rate(value).ok
+            else:
+                with pytest.raises(InputError, match="report_hz"):
+                    link.set_rate(value)
+
+        @settings(max_examples=150, deadline=None)
+        @given(
+            hst.lists(hst.one_of(hst.floats(-4, 4), hst.text(max_size=2)), max_size=4),
+            hst.lists(hst.floats(), max_size=4),
+        )
+        def posture(rotvec, translation):
+            ok = (
+                len(rotvec) == len(translation) == 3
+                and all(isinstance(v, float) for v in rotvec)
+                and all(np.isfinite(translation))
+            )
+            if ok:
+                assert link.set_posture(rotvec, translation).ok
+            else:
+                with pytest.raises(InputError, match=r"rotation_vector|translation"):
+                    link.set_posture(rotvec, translation)
+
+        try:
+            rate()
+            posture()
+            assert link.statistics().state is LinkState.CONNECTED
+        finally:
+            link.close()
+
+
+@pytest.mark.parametrize(
+    "url",
+    [
+        b"socket://127.0.0.1:7777",
+        "",
+        None,
+        "socket://127.0.0.1:99999",
+        "socket://127.0.0.1",
+        "socket://:7777",
+        "rfc2217://localhost:0",
+        "socket://127.0.0.1:port",
+    ],
+)
+def test_a_bad_port_address_is_refused_in_the_crews_words(url):
+    """Issue 21 finding 8: a bytes URL killed the reader thread (then open() said "no
+    answer"); socket://…:99999 and socket://127.0.0.1 gave pyserial's internal text."""
+    link = ReceiverLink(url)
+    with pytest.raises(PortUnavailableError, match=r"a text such as|host and a port number"):
+        link.open(wait_s=0.5)
+    assert link._thread is None  # refused before any reader thread started
+
+
+def test_a_reader_that_fails_unexpectedly_says_so(monkeypatch):
+    def broken(url, **kwargs):
+        raise AttributeError("'bytes' object has no attribute 'lower'")
+
+    monkeypatch.setattr("serial.serial_for_url", broken)
+    link = ReceiverLink("/dev/ttyWhatever", reconnect=FAST_RETRY)
+    with pytest.raises(PortUnavailableError, match="has no attribute 'lower'"):
+        link.open(wait_s=0.3)

@@ -181,6 +181,39 @@ def test_reset_drops_a_partial_frame_and_counts_it():
     assert_accounted(parser)
 
 
+def test_reset_keeps_complete_frames_queued_behind_a_partial_header():
+    """Issue 21 finding 6: reset() dropped the complete frames behind a cut frame's header,
+    where flush() keeps them."""
+    events = make_events(np.random.default_rng(4), 5, missing=0.0)
+    block, _ = p.encode_sweep_blocks(events, 1)
+    # The intact header of a 2 KiB block whose rest never came: it covers what follows.
+    cut = frame_with(mtype=p.MessageType.SWEEP_BLOCK, length=2000)[: p.HEADER_SIZE + 5]
+    parser = StreamParser()
+    assert not parser.feed(cut + GOOD + block)  # held: the cut frame's length covers them
+    result = parser.reset(host_time=7.0)
+    assert result.messages == (STATUS,)
+    np.testing.assert_array_equal(result.events, stamped(events, 7.0))
+    stats = parser.statistics()
+    assert stats.rejections["truncated"] == 1
+    assert stats.bytes_pending == 0
+    assert_accounted(parser)
+
+
+def test_a_sender_that_restarted_while_the_port_was_closed_is_counted():
+    """Issue 21 finding 6: the restart counter stayed at 0 because reset() forgot the last
+    sequence number."""
+    parser = StreamParser()
+    parser.feed(b"".join(p.encode_message(STATUS, s) for s in (100, 101, 102)))
+    parser.reset()
+    parser.feed(b"".join(p.encode_message(STATUS, s) for s in (0, 1)))  # the device rebooted
+    assert parser.statistics().sequence_restarts == parser.sequence_restarts == 1
+    assert parser.statistics().frames_lost == 0
+    parser.reset()
+    parser.feed(p.encode_message(STATUS, 9))  # a link loss without a restart: frames lost
+    assert parser.sequence_restarts == 1
+    assert parser.statistics().frames_lost == 7
+
+
 def test_unknown_type_is_counted_and_passed_on_for_an_answer():
     frame = frame_with(mtype=0x7E, payload=b"future")
     _, rejected = rejections_of(frame + GOOD)

@@ -3,6 +3,7 @@ trips of every message."""
 
 import pathlib
 import re
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -152,10 +153,53 @@ def test_every_message_round_trips(message, sequence):
 
 
 def test_trailing_fields_of_a_later_minor_version_are_ignored():
-    info = p.DeviceInfo("FC-R16", "2.1.0", "FCR001234", 100e6, 16, 8)
+    info = p.DeviceInfo("FC-R16", "2.1.0", "FCR001234", 100e6, 16, 8, boot_count=7)
     mtype, payload = p.encode_payload(info)
     frame = p.encode_frame(mtype, payload + b"\x01\x02new fields", 0)
     assert StreamParser().feed(frame).messages == (info,)
+
+
+def test_the_boot_counter_of_protocol_1_1_and_a_1_0_hello_without_it():
+    """Issue 21 finding 6: DEVICE_INFO 1.1 appends a u32 boot counter after the strings; a
+    1.0 hello (no counter, or trailing bytes a 1.0 device never meant as one) reads as None."""
+    info = p.DeviceInfo("FC-R16", "2.1.0", "FCR001234", 100e6, 16, 8, boot_count=2**32 - 1)
+    mtype, payload = p.encode_payload(info)
+    assert payload[-4:] == b"\xff\xff\xff\xff"
+    assert StreamParser().feed(p.encode_frame(mtype, payload, 0)).messages == (info,)
+    old = replace(info, protocol_minor=0, boot_count=None)
+    mtype, payload = p.encode_payload(old)
+    assert len(payload) == len(p.encode_payload(info)[1]) - 4
+    assert StreamParser().feed(p.encode_frame(mtype, payload, 0)).messages == (old,)
+    extra = p.encode_frame(mtype, payload + b"\x05\x00\x00\x00", 0)
+    assert StreamParser().feed(extra).messages[0].boot_count is None
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    st.one_of(
+        st.floats(allow_nan=False, allow_infinity=False).filter(lambda x: abs(x) > 3.5e38),
+        st.text(max_size=5),
+        st.binary(max_size=5),
+        st.booleans(),
+        st.none(),
+        st.lists(st.floats(), max_size=3),
+    )
+)
+def test_a_rate_the_wire_cannot_carry_is_a_protocol_error(value):
+    """Issue 21 finding 8: SET_RATE 1e40 raised OverflowError, "10" struct.error."""
+    with pytest.raises(p.ProtocolError, match="report_hz"):
+        p.encode_payload(p.SetRate(value))
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.floats(), max_size=6), st.lists(st.floats(), max_size=6))
+def test_a_posture_of_the_wrong_length_is_a_protocol_error(rotvec, translation):
+    message = p.SetPosture(tuple(rotvec), tuple(translation))
+    if len(rotvec) == len(translation) == 3:
+        assert StreamParser().feed(p.encode_message(message, 0)).messages[0] is not None
+    else:
+        with pytest.raises(p.ProtocolError, match="posture"):
+            p.encode_payload(message)
 
 
 def test_encoder_refuses_what_the_wire_cannot_carry():
