@@ -155,6 +155,7 @@ def _simulate_device(args: argparse.Namespace) -> int:
     )
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    failed = False
     with device:
         print(
             f"FieldCal simulated receiver: {args.transmitters} transmitter(s) × "
@@ -166,22 +167,35 @@ def _simulate_device(args: argparse.Namespace) -> int:
         print(f"    ReceiverLink({device.url!r}).open()")
         print("  Ctrl-C stops the device.", flush=True)
         started = time.monotonic()
+        end = started + args.duration if args.duration else float("inf")
+        next_report = started + args.report_every
         try:
-            while not stop.wait(args.report_every):
-                s = device.statistics()
-                print(
-                    f"  {time.monotonic() - started:7.1f} s  host "
-                    f"{'attached' if s.host_attached else 'not attached'}, "
-                    f"{s.commands} commands, {s.events_sent} events sent, "
-                    f"{s.events_dropped} dropped",
-                    flush=True,
-                )
-                if args.duration and time.monotonic() - started >= args.duration:
+            # Wake at least every 0.2 s: the deadline, SIGTERM and a failed device loop are
+            # noticed at once, whatever the report interval.
+            while not stop.wait(max(0.0, min(0.2, next_report - time.monotonic()))):
+                now = time.monotonic()
+                if not device.running:
+                    print(f"fieldcal: the simulator stopped: {device.failure!r}", file=sys.stderr)
+                    failed = True
                     break
+                if now >= end:
+                    break
+                if now >= next_report:
+                    next_report += args.report_every * max(
+                        1, (now - next_report) // args.report_every + 1
+                    )
+                    s = device.statistics()
+                    print(
+                        f"  {now - started:7.1f} s  host "
+                        f"{'attached' if s.host_attached else 'not attached'}, "
+                        f"{s.commands} commands, {s.events_sent} events sent, "
+                        f"{s.events_dropped} dropped",
+                        flush=True,
+                    )
         except KeyboardInterrupt:
             pass
     print("  device stopped.", flush=True)
-    return 0
+    return 1 if failed else 0
 
 
 def _gui(args: argparse.Namespace, demo: bool = False) -> int:
@@ -247,34 +261,119 @@ def build_parser() -> argparse.ArgumentParser:
         "simulate-device",
         help="run a simulated receiver on a pseudo-terminal or a TCP port on 127.0.0.1",
         description="A simulated receiver front end speaking the receiver protocol "
-        "(docs/receiver-protocol.md) from the seed-000 scene. It prints the port to open.",
+        "(docs/receiver-protocol.md) from the seed-000 scene. It prints the port to open, "
+        "and stops after --duration, on Ctrl-C or on SIGTERM.",
     )
+    from core.simulator.device import LIMITS, Limit
+
+    def ranged(limit: Limit, kind=float, scale: float = 1.0):
+        """An argparse type accepting ``kind`` values whose ``value * scale`` lies in
+        ``limit`` (so --jitter-ns is checked against the core's limit in seconds)."""
+
+        def parse(text: str):
+            try:
+                value = kind(text)
+            except ValueError:
+                raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+            low, high = limit.low / scale, limit.high / scale
+            if not low <= value <= high:  # NaN fails too
+                raise argparse.ArgumentTypeError(f"{text} is outside {low:g} to {high:g}")
+            return value
+
+        return parse
+
+    def shown(limit: Limit, kind, scale: float = 1.0, unit: str | None = None) -> str:
+        unit = limit.unit if unit is None else unit
+        low, high = limit.low / scale, limit.high / scale
+        text = f"{int(low)} to {int(high)}" if kind is int else f"{low:g} to {high:g}"
+        return text + (f" {unit}" if unit else "")
+
+    probability = LIMITS["probability"]
+    options = [
+        (
+            "--tcp",
+            LIMITS["tcp_port"],
+            int,
+            1.0,
+            None,
+            "PORT",
+            "listen on 127.0.0.1:PORT (0: any free port) instead of a pseudo-terminal",
+        ),
+        ("--transmitters", LIMITS["transmitters"], int, 1.0, 1, None, "transmitters"),
+        ("--receivers", LIMITS["receivers"], int, 1.0, 6, None, "receivers (000 Table 2: 6)"),
+        ("--rate", LIMITS["rate_hz"], float, 1.0, 50.0, None, "head rotation rate"),
+        ("--seed", Limit(0, 2**32 - 1), int, 1.0, 2020, None, "random seed"),
+        ("--tick-hz", LIMITS["tick_hz"], float, 1.0, 100e6, None, "front-end clock"),
+        (
+            "--jitter-ns",
+            LIMITS["timing_jitter_s"],
+            float,
+            1e-9,
+            10.0,
+            None,
+            "timing jitter of every pulse (1σ)",
+        ),
+        ("--dropout", probability, float, 1.0, 0.0, None, "probability a fan is missed"),
+        (
+            "--gross-errors",
+            probability,
+            float,
+            1.0,
+            0.0,
+            None,
+            "probability of a reflection (2 µs)",
+        ),
+        (
+            "--garbage",
+            probability,
+            float,
+            1.0,
+            0.0,
+            None,
+            "probability of junk bytes before a block",
+        ),
+        (
+            "--corrupt",
+            probability,
+            float,
+            1.0,
+            0.0,
+            None,
+            "probability a block is damaged in transit",
+        ),
+        ("--speed", LIMITS["speed"], float, 1.0, 1.0, None, "simulated seconds per second"),
+        (
+            "--duration",
+            Limit(0.0, 1e7, "s"),
+            float,
+            1.0,
+            0.0,
+            "S",
+            "stop after S seconds (0: run until Ctrl-C or SIGTERM)",
+        ),
+        (
+            "--report-every",
+            Limit(0.1, 3600.0, "s"),
+            float,
+            1.0,
+            5.0,
+            "S",
+            "seconds between status lines",
+        ),
+    ]
+    for flag, limit, kind, scale, default, metavar, text in options:
+        unit = "ns" if flag == "--jitter-ns" else None
+        default_text = "" if default is None else f", default {default:g}"
+        sim.add_argument(
+            flag,
+            type=ranged(limit, kind, scale),
+            default=default,
+            metavar=metavar,
+            help=f"{text} [{shown(limit, kind, scale, unit)}{default_text}]",
+        )
     sim.add_argument(
-        "--tcp",
-        type=int,
-        metavar="PORT",
-        help="listen on 127.0.0.1:PORT (0: any free port) instead of a pseudo-terminal",
+        "--posture", type=int, default=0, choices=range(4), help="000 Table 3 row [0 to 3]"
     )
-    sim.add_argument("--transmitters", type=int, default=1, help="1 to 8 (default 1)")
-    sim.add_argument("--receivers", type=int, default=6, help="3 to 16 (default 6, 000 Table 2)")
-    sim.add_argument("--rate", type=float, default=50.0, help="head rotation rate, Hz")
-    sim.add_argument("--posture", type=int, default=0, choices=range(4), help="000 Table 3 row")
-    sim.add_argument("--seed", type=int, default=2020, help="random seed (default 2020)")
-    sim.add_argument("--tick-hz", type=float, default=100e6, help="front-end clock, Hz")
-    sim.add_argument("--jitter-ns", type=float, default=10.0, help="timing jitter, ns (1σ)")
-    sim.add_argument("--dropout", type=float, default=0.0, help="probability a fan is missed")
-    sim.add_argument(
-        "--gross-errors", type=float, default=0.0, help="probability of a reflection (2 µs)"
-    )
-    sim.add_argument(
-        "--garbage", type=float, default=0.0, help="probability of junk bytes before a block"
-    )
-    sim.add_argument(
-        "--corrupt", type=float, default=0.0, help="probability a block is damaged in transit"
-    )
-    sim.add_argument("--speed", type=float, default=1.0, help="simulated seconds per second")
-    sim.add_argument("--duration", type=float, default=0.0, help="stop after S seconds (0: never)")
-    sim.add_argument("--report-every", type=float, default=5.0, help="seconds between status lines")
     sim.set_defaults(run=_simulate_device)
     return parser
 

@@ -42,7 +42,57 @@ from core.scenes.seed000 import (
 )
 from core.simulator.pty_bridge import PtyEndpoint, TcpEndpoint
 
-SIMULATOR_VERSION = "1.0"
+SIMULATOR_VERSION = "1.1"  # 1.1: DEVICE_INFO carries the boot counter; restart()
+
+
+@dataclass(frozen=True)
+class Limit:
+    """The accepted range of one simulator setting, shown in ``simulate-device --help``."""
+
+    low: float
+    high: float
+    unit: str = ""
+    why: str = ""
+
+    def check(self, value, name: str) -> float:
+        """``value`` as a float, or an InputError that names ``name`` and the range."""
+        try:
+            number = math.nan if isinstance(value, bool | str | bytes) else float(value)
+        except (TypeError, ValueError):
+            number = math.nan
+        if not self.low <= number <= self.high:  # NaN fails too
+            raise InputError(
+                f"{name} must lie between {self.text()}; got {value!r}.",
+                self.why or None,
+            )
+        return number
+
+    def text(self) -> str:
+        unit = f" {self.unit}" if self.unit else ""
+        return f"{self.low:g} and {self.high:g}{unit}"
+
+
+#: What the simulator accepts. Outside these it would not look like a real day (and
+#: beyond some it cannot run: a period must fit the wire's 2³¹-tick offsets, a speed-up
+#: must leave the thread time to listen for commands).
+LIMITS = {
+    "transmitters": Limit(1, 8, "", "The front end tells 8 transmitters apart."),
+    "receivers": Limit(3, 16, "", "The demo array has 3 to 16 receivers."),
+    "rate_hz": Limit(1.0, 200.0, "Hz", "wMPS/iGPS heads turn at about 30 to 60 Hz."),
+    # Heads of a demo scene turn up to 2.1 % faster than its rate, so that they drift apart.
+    "period_s": Limit(1 / 250, 1.0, "s", "wMPS/iGPS heads turn at about 30 to 60 Hz."),
+    "tick_hz": Limit(1e6, 1e9, "Hz", "Front-end clocks run at 10 to 100 MHz."),
+    "timing_jitter_s": Limit(0.0, 1e-4, "s", "003 Table 1 gives 10 ns."),
+    "probability": Limit(0.0, 1.0),
+    "speed": Limit(0.01, 100.0, "× real time", "Tests run the clock a few times faster."),
+    "tcp_port": Limit(0, 65535, "", "0 picks a free port."),
+    "block_interval_s": Limit(1e-3, 1.0, "s", "Real front ends send a block every 10 ms."),
+    "status_interval_s": Limit(0.05, 60.0, "s", "Real front ends send STATUS every second."),
+}
+
+#: Revolutions one head may simulate per step of the device loop: the loop returns to
+#: commands, stop requests and the line at least this often however far behind it is.
+_MAX_REVOLUTIONS_PER_STEP = 25
 
 
 @dataclass(frozen=True)
@@ -125,6 +175,10 @@ def demo_scene(
     rates so their sweeps do not stay in step."""
     if not 1 <= transmitters <= 8:
         raise InputError(f"The demo scene has 1 to 8 transmitters, not {transmitters}.")
+    rate_hz = LIMITS["rate_hz"].check(rate_hz, "rate_hz")
+    timing_jitter_s = LIMITS["timing_jitter_s"].check(timing_jitter_s, "timing_jitter_s")
+    dropout = LIMITS["probability"].check(dropout, "dropout")
+    gross_error_rate = LIMITS["probability"].check(gross_error_rate, "gross_error_rate")
     nest, postures = seed000_nest_postures()
     model = seed000_transmitter()
     towards_tx0 = -nest
@@ -210,12 +264,23 @@ class SimulatedDevice:
         start_s: float = 1.0,
         boot_count: int = 1,
     ):
+        if not (speed > 0 and tick_hz > 0 and block_interval_s > 0):
+            raise InputError("speed, tick_hz and block_interval_s must be positive.")
+        speed = LIMITS["speed"].check(speed, "speed")
+        tick_hz = LIMITS["tick_hz"].check(tick_hz, "tick_hz")
+        block_interval_s = LIMITS["block_interval_s"].check(block_interval_s, "block_interval_s")
+        status_interval_s = LIMITS["status_interval_s"].check(
+            status_interval_s, "status_interval_s"
+        )
+        garbage_rate = LIMITS["probability"].check(garbage_rate, "garbage_rate")
+        corrupt_rate = LIMITS["probability"].check(corrupt_rate, "corrupt_rate")
+        for spec in scene.transmitters:
+            LIMITS["period_s"].check(spec.period_s, f"transmitter {spec.transmitter_id}'s period")
+        LIMITS["timing_jitter_s"].check(scene.timing_jitter_s, "timing_jitter_s")
         if endpoint == "pty":
             endpoint = PtyEndpoint()
         elif endpoint == "tcp":
-            endpoint = TcpEndpoint(tcp_port)
-        if not (speed > 0 and tick_hz > 0 and block_interval_s > 0):
-            raise InputError("speed, tick_hz and block_interval_s must be positive.")
+            endpoint = TcpEndpoint(int(LIMITS["tcp_port"].check(tcp_port, "tcp_port")))
         self.endpoint = endpoint
         self.scene = scene
         self.tick_hz = float(tick_hz)
@@ -272,6 +337,7 @@ class SimulatedDevice:
         self._replug_at: float | None = None
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
+        self.failure: BaseException | None = None  # why the device loop stopped, if it did
         self._t_boot = time.monotonic()
         self._queue_message(self.info)  # the hello, held until a host attaches
 
@@ -393,7 +459,18 @@ class SimulatedDevice:
             return _concatenate(self._log_corrupted)
 
     # ------------------------------------------------------------------ the loop
+    @property
+    def running(self) -> bool:
+        """True while the device loop runs (False after stop() or a failure)."""
+        return self._thread is not None and self._thread.is_alive()
+
     def _run(self) -> None:
+        try:
+            self._loop()
+        except Exception as error:  # kept for the owner to report (see ``running``)
+            self.failure = error
+
+    def _loop(self) -> None:
         while not self._stop.is_set():
             with self._lock:
                 self._step()
@@ -439,7 +516,7 @@ class SimulatedDevice:
         scene = self.scene
         for head in self._heads:
             spec = head.spec
-            while True:
+            for _ in range(_MAX_REVOLUTIONS_PER_STEP):
                 elapsed = head.start_s - self._start_s
                 period = spec.period_s * (1.0 + spec.drift_ppm_per_s * 1e-6 * elapsed)
                 if head.start_s + period > now:

@@ -1,11 +1,17 @@
 """The device simulator's scene and timing: chained revolutions, demo geometry, drift, the
 FIFO that overflows, and the heartbeat."""
 
+import math
+import signal
+import subprocess
+import sys
 import time
 
 import numpy as np
 import pytest
 import serial
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from core.errors import InputError
 from core.hardware import protocol as p
@@ -142,3 +148,152 @@ def test_full_fifo_drops_whole_blocks_and_says_so():
     assert len(dropped) == stats.events_dropped
     sent_keys = set(device.sent_events()[["revolution", "receiver"]].tolist())
     assert not sent_keys & set(dropped[["revolution", "receiver"]].tolist())
+
+
+# ---------------------------------------------------------------- issue 21: arguments
+SIMULATOR_OPTIONS = {
+    # flag: (core limit, scale from the flag's unit to the core's)
+    "--tcp": ("tcp_port", 1.0),
+    "--transmitters": ("transmitters", 1.0),
+    "--receivers": ("receivers", 1.0),
+    "--rate": ("rate_hz", 1.0),
+    "--tick-hz": ("tick_hz", 1.0),
+    "--jitter-ns": ("timing_jitter_s", 1e-9),
+    "--dropout": ("probability", 1.0),
+    "--gross-errors": ("probability", 1.0),
+    "--garbage": ("probability", 1.0),
+    "--corrupt": ("probability", 1.0),
+    "--speed": ("speed", 1.0),
+}
+
+
+def test_every_simulator_option_shows_its_range_in_the_help():
+    from app.cli import build_parser
+
+    sim = build_parser()._subparsers._group_actions[0].choices["simulate-device"]
+    for action in sim._actions:
+        if action.option_strings and action.dest != "help":
+            assert " to " in action.help, action.option_strings
+            assert action.help.rstrip().endswith("]"), action.option_strings
+
+
+@settings(max_examples=400, deadline=None)
+@given(
+    st.sampled_from([*SIMULATOR_OPTIONS, "--duration", "--report-every", "--seed"]),
+    st.one_of(
+        st.floats(),
+        st.integers(-(2**66), 2**66),
+        st.sampled_from(["nan", "inf", "-inf", "1e6", "-50", "0", "", "ten", "1e400"]),
+    ),
+)
+def test_simulator_options_outside_their_range_are_refused_by_the_command_line(flag, value):
+    """Issue 21 finding 9: --rate -50/inf/1e6 and --speed 1e6 spun at 100 % CPU, --rate 0
+    raised ZeroDivisionError, --tcp 99999 OverflowError, --report-every 0 flooded the
+    terminal; NaN or absurd values killed the simulator thread."""
+    from app.cli import build_parser
+    from core.simulator.device import LIMITS
+
+    text = str(value)
+    parser = build_parser()
+    try:
+        args = parser.parse_args(["simulate-device", flag, text])
+    except SystemExit as exit_:
+        refused = exit_.code
+    else:
+        refused = None
+    if refused is not None:
+        assert refused == 2
+        return
+    parsed = getattr(args, flag[2:].replace("-", "_"))
+    assert math.isfinite(parsed)
+    if flag in SIMULATOR_OPTIONS:
+        name, scale = SIMULATOR_OPTIONS[flag]
+        assert LIMITS[name].check(parsed * scale, name) == pytest.approx(parsed * scale)
+    elif flag == "--duration":
+        assert 0 <= parsed <= 1e7
+    elif flag == "--report-every":
+        assert 0.1 <= parsed <= 3600
+    else:
+        assert 0 <= parsed < 2**32
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "name"),
+    [
+        ({"rate_hz": 0.0}, "rate_hz"),
+        ({"rate_hz": float("nan")}, "rate_hz"),
+        ({"rate_hz": -50.0}, "rate_hz"),
+        ({"timing_jitter_s": 1.0}, "timing_jitter_s"),
+        ({"dropout": 1.5}, "dropout"),
+        ({"gross_error_rate": -0.1}, "gross_error_rate"),
+    ],
+)
+def test_demo_scene_refuses_settings_outside_their_range(kwargs, name):
+    with pytest.raises(InputError, match=name):
+        demo_scene(1, 6, **kwargs)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "name"),
+    [
+        ({"speed": 1e6}, "speed"),
+        ({"speed": float("nan")}, "speed"),
+        ({"tick_hz": 1e12}, "tick_hz"),
+        ({"tcp_port": 99999}, "tcp_port"),
+        ({"garbage_rate": 2.0}, "garbage_rate"),
+        ({"corrupt_rate": float("nan")}, "corrupt_rate"),
+        ({"status_interval_s": 0.0}, "status_interval_s"),
+    ],
+)
+def test_simulated_device_refuses_settings_outside_their_range(kwargs, name):
+    with pytest.raises(InputError, match=name):
+        SimulatedDevice(demo_scene(1, 6), "tcp", **kwargs)
+
+
+def test_a_failed_device_loop_is_visible_to_its_owner(monkeypatch):
+    import core.simulator.device as device_module
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("the scene cannot be simulated")
+
+    monkeypatch.setattr(device_module, "simulate_sweep_events", broken)
+    device = SimulatedDevice(demo_scene(1, 6), "tcp").start()
+    try:
+        device._thread.join(timeout=30)
+        assert not device.running
+        assert "cannot be simulated" in str(device.failure)
+    finally:
+        device.stop()
+
+
+def run_simulator(*options):
+    return subprocess.Popen(
+        [sys.executable, "-m", "app.cli", "simulate-device", "--tcp", "0", *options],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+
+
+# The heaviest scene the options allow: the device loop then cannot keep up with its clock,
+# and must still hear the deadline and SIGTERM.
+HEAVIEST = ["--rate", "200", "--speed", "100", "--transmitters", "8", "--receivers", "16"]
+
+
+def test_the_simulator_stops_after_its_duration_however_heavy_the_scene():
+    process = run_simulator(*HEAVIEST, "--duration", "1", "--report-every", "3600")
+    out, err = process.communicate(timeout=120)  # a hang guard, not a performance limit
+    assert process.returncode == 0, err
+    assert "device stopped" in out
+
+
+def test_the_simulator_stops_on_sigterm_however_heavy_the_scene():
+    process = run_simulator(*HEAVIEST)
+    for line in process.stdout:
+        if "Ctrl-C" in line:
+            break
+    time.sleep(0.5)
+    process.send_signal(signal.SIGTERM)
+    out, err = process.communicate(timeout=120)  # a hang guard, not a performance limit
+    assert process.returncode == 0, err
+    assert "device stopped" in out
