@@ -1,13 +1,12 @@
 """From sweep events to averaged scan angles: :mod:`core.capture.events` (the record),
-:mod:`core.capture.averaging` (averaging and the live posture capture) and
+:mod:`core.capture.results` (what a capture yields), :mod:`core.capture.clock` (the head's
+revolution clock), :mod:`core.capture.averaging` and :mod:`core.capture.blocks` (averaging,
+block by block), :mod:`core.capture.live` (the live posture capture) and
 :mod:`core.capture.gates` (the quality gates the crew sees)."""
 
 from core.capture.averaging import (
     DEFAULT_DURATION_S,
     DEFAULT_REJECT_FLAGS,
-    REJECTION_REASONS,
-    AveragedAngles,
-    PostureCapture,
     as_sweep_events,
     average_sweeps,
 )
@@ -31,6 +30,8 @@ from core.capture.gates import (
     QualityGate,
     evaluate_gates,
 )
+from core.capture.live import PostureCapture
+from core.capture.results import REJECTION_REASONS, AveragedAngles
 
 __all__ = [
     "DEFAULT_DURATION_S",

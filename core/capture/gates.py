@@ -1,6 +1,6 @@
 """Quality gates of a posture capture: what the crew sees live while holding the array.
 
-Four checks on an :class:`~core.capture.averaging.AveragedAngles` — every receiver visible,
+Four checks on an :class:`~core.capture.results.AveragedAngles` — every receiver visible,
 the angle scatter of one revolution below a limit, the array held still (no drift of any
 angle across the window beyond noise), and no data gaps — each with its value, its limit,
 whether it passes, and a message that says what was found and what to do.
@@ -10,14 +10,11 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
 
+from core.capture.results import AveragedAngles
 from core.errors import InputError
-
-if TYPE_CHECKING:
-    from core.capture.averaging import AveragedAngles
 
 #: Default limit of the quality gate on the scatter of one revolution's angle: 2.5e-5 rad ≈ 5″,
 #: several times what a steady transmitter gives (≈ 1″ at 10 ns timing jitter and 50 Hz).
