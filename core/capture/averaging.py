@@ -322,7 +322,7 @@ def average_sweeps(
     noted = [check_gap(a, b) for a, b in noted_gaps]
     transmitter_id = int(transmitter_id)
     screened = screen(events, ids, transmitter_id, options)
-    blocks = []
+    blocks = {}
     if len(screened):
         reference = int(screened.columns["revolution"][0])
         offsets, lowest = block_layout(screened.columns["revolution"], reference)
@@ -330,7 +330,7 @@ def average_sweeps(
         index = (offsets - lowest) // BLOCK_REVOLUTIONS
         for block in np.unique(index):
             part = screened.take(index == block)
-            blocks.append(average_block(part, ids, transmitter_id, tick_hz, options, anchor))
+            blocks[int(block)] = average_block(part, ids, transmitter_id, tick_hz, options, anchor)
     return combine_blocks(
         blocks, screened.counts, screened.rejected, noted, ids, transmitter_id, tick_hz, options
     )

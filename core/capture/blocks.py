@@ -15,7 +15,6 @@ level of one revolution in a block, far below the statistical scatter of γ1 its
 
 from __future__ import annotations
 
-import itertools
 import math
 from dataclasses import dataclass, replace
 
@@ -143,45 +142,117 @@ def empty_result(ids, transmitter_id, tick_hz, options, counts, rejected, gaps) 
     )
 
 
+_PAIR_FIELDS = ("used", "seen", "mean_angle", "m2", "sum_k", "sum_kk", "sum_kx", "lag1", "pairs")
+_ROW_FIELDS = ("first_seen", "last_seen", "inner_absence")
+_SCALAR_FIELDS = (
+    "k_first",
+    "k_last",
+    "columns",
+    "period_ticks",
+    "drift_ppm_per_s",
+    "start_s",
+    "host_first",
+    "host_last",
+)
+_REASONS = tuple(REJECTION_REASONS)
+
+
+class BlockTable:
+    """Every block's sums side by side, one row per block (row = block number, so rows are
+    in revolution order): combining reads whole columns, never loops over blocks, so its
+    cost hardly grows with the capture. A live capture updates the rows of the blocks it
+    re-averages; a capture averaged at once fills every row; both combine alike."""
+
+    def __init__(self, receivers: int):
+        self.n = receivers
+        self.size = 0
+        self.averages: list[BlockAverage | None] = []
+        self._allocate(16)
+
+    def _allocate(self, capacity: int) -> None:
+        old = getattr(self, "_arrays", None)
+        n = self.n
+        arrays = {name: np.zeros((capacity, n, 2)) for name in _PAIR_FIELDS}
+        arrays.update({name: np.zeros((capacity, n)) for name in _ROW_FIELDS})
+        arrays.update({name: np.zeros(capacity) for name in _SCALAR_FIELDS})
+        arrays["rejected"] = np.zeros((capacity, n, 2), dtype=np.int64)
+        arrays["events_per_row"] = np.zeros((capacity, n), dtype=np.int64)
+        arrays["counts"] = np.zeros((capacity, len(_REASONS)), dtype=np.int64)
+        arrays["filled"] = np.zeros(capacity, dtype=bool)
+        arrays["fitted"] = np.zeros(capacity, dtype=bool)
+        if old is not None:
+            for name, array in old.items():
+                arrays[name][: len(array)] = array
+        self._arrays = arrays
+        self.averages += [None] * (capacity - len(self.averages))
+
+    def __getattr__(self, name):
+        arrays = self.__dict__.get("_arrays")
+        if arrays is not None and name in arrays:
+            return arrays[name][: self.size]
+        raise AttributeError(name)
+
+    def set(self, row: int, block: BlockAverage) -> None:
+        """Put (or replace) the block in ``row`` (≥ 0)."""
+        if row >= len(self.averages):
+            self._allocate(max(2 * len(self.averages), row + 1))
+        self.size = max(self.size, row + 1)
+        a = self._arrays
+        a["filled"][row] = True
+        a["rejected"][row] = block.rejected
+        a["events_per_row"][row] = block.events_per_row
+        a["counts"][row] = [block.counts.get(reason, 0) for reason in _REASONS]
+        stats = block.stats
+        a["fitted"][row] = stats is not None
+        if stats is not None:
+            for name in _PAIR_FIELDS + _ROW_FIELDS + _SCALAR_FIELDS:
+                a[name][row] = getattr(stats, name)
+        self.averages[row] = block
+
+
 def combine_blocks(
     blocks, screen_counts, screen_rejected, noted_gaps, ids, transmitter_id, tick_hz, options
 ) -> AveragedAngles:
-    """One capture's result from its blocks (in any order) and the screening's counts.
+    """One capture's result from its blocks (``{row: BlockAverage}`` or a
+    :class:`BlockTable`) and the screening's counts.
 
     Blocks whose clock does not continue the capture's (see :func:`_on_the_clock`) are
     refused whole, their events counted as strobe outliers: a block holds only its own
     events, so junk with a wrong revolution number can form a block of its own, which the
     robust fit of a real block would have rejected.
     """
+    table = blocks
+    if not isinstance(blocks, BlockTable):
+        table = BlockTable(len(ids))
+        for row, block in blocks.items():
+            table.set(row, block)
+    fitted = np.flatnonzero(table.filled & table.fitted)
+    accepted = _on_the_clock(table, fitted, tick_hz)
+    refused = np.setdiff1d(fitted, accepted)
+    counted = np.setdiff1d(np.flatnonzero(table.filled), refused)
     counts = dict.fromkeys(REJECTION_REASONS, 0)
-    rejected = screen_rejected.copy()
     for reason, count in screen_counts.items():
         counts[reason] += count
-    with_data = sorted((b for b in blocks if b.stats is not None), key=lambda b: b.stats.k_first)
-    accepted = _on_the_clock(with_data, tick_hz)
-    for block in blocks:
-        if block.stats is None or id(block) in accepted:
-            for reason, count in block.counts.items():
-                counts[reason] += count
-            rejected += block.rejected
-        else:
-            counts["strobe_outlier"] += int(block.events_per_row.sum())
-            rejected += block.events_per_row[:, None]
-    with_data = [b for b in with_data if id(b) in accepted]
+    for reason, count in zip(_REASONS, table.counts[counted].sum(axis=0).tolist(), strict=True):
+        counts[reason] += count
+    counts["strobe_outlier"] += int(table.events_per_row[refused].sum())
+    rejected = (
+        screen_rejected
+        + table.rejected[counted].sum(axis=0)
+        + table.events_per_row[refused].sum(axis=0)[:, None]
+    )
     noted = list(noted_gaps)
-    if not with_data:
+    if len(accepted) == 0:
         return empty_result(ids, transmitter_id, tick_hz, options, counts, rejected, noted)
-    if len(with_data) == 1:
-        own = with_data[0].averaged
+    if len(accepted) == 1:
+        own = table.averages[int(accepted[0])].averaged
         return replace(
             own,
             rejections=counts,
             rejected=freeze(rejected),
             gaps=merge_intervals(noted + list(own.gaps)),
         )
-    return _combine(
-        [b.stats for b in with_data], counts, rejected, noted, ids, transmitter_id, tick_hz, options
-    )
+    return _combine(table, accepted, counts, rejected, noted, ids, transmitter_id, tick_hz, options)
 
 
 #: A block continues the capture's clock when its first strobe lies within this share of a
@@ -190,61 +261,76 @@ def combine_blocks(
 CLOCK_TOLERANCE_PERIODS = 0.25
 
 
-def _on_the_clock(blocks, tick_hz: float) -> set:
-    """The ids of the blocks that continue one clock: from the block with the most angles
-    outward, each block's first strobe predicted from the last block accepted."""
-    if not blocks:
-        return set()
-    sizes = [int(b.stats.used.sum()) for b in blocks]
-    start = int(np.argmax(sizes))
-    accepted = {id(blocks[start])}
-    for neighbours in (blocks[start + 1 :], blocks[:start][::-1]):
-        last = blocks[start].stats
-        for block in neighbours:
-            s = block.stats
-            period = last.period_ticks / tick_hz
-            predicted = last.start_s + (s.k_first - last.k_first) * period
-            same_head = abs(s.period_ticks / last.period_ticks - 1.0) < 0.01
-            if same_head and abs(s.start_s - predicted) <= CLOCK_TOLERANCE_PERIODS * period:
-                accepted.add(id(block))
-                last = s
-    return accepted
+def _continues(table, known: int, other: int, tick_hz: float) -> bool:
+    """Does block ``other`` lie on the clock of block ``known``?"""
+    period = table.period_ticks[known] / tick_hz
+    predicted = table.start_s[known] + (table.k_first[other] - table.k_first[known]) * period
+    same_head = abs(table.period_ticks[other] / table.period_ticks[known] - 1.0) < 0.01
+    return bool(
+        same_head and abs(table.start_s[other] - predicted) <= CLOCK_TOLERANCE_PERIODS * period
+    )
 
 
-def _stack(stats, name: str) -> np.ndarray:
-    return np.stack([getattr(s, name) for s in stats])
+def _on_the_clock(table: BlockTable, rows: np.ndarray, tick_hz: float) -> np.ndarray:
+    """The rows (of ``rows``, ascending) whose blocks continue one clock: from the block
+    with the most angles outward, each block judged by the last block accepted. When every
+    block continues its neighbour's clock — a capture without junk blocks — that is known
+    from whole columns at once."""
+    if len(rows) <= 1:
+        return rows
+    start = int(np.argmax(table.used[rows].sum(axis=(1, 2))))
+    period = table.period_ticks[rows] / tick_hz
+    k, t0 = table.k_first[rows], table.start_s[rows]
+    ratio = table.period_ticks[rows][1:] / table.period_ticks[rows][:-1]
+    step = np.diff(k)
+    forward = (np.abs(ratio - 1) < 0.01) & (
+        np.abs(t0[1:] - (t0[:-1] + step * period[:-1])) <= CLOCK_TOLERANCE_PERIODS * period[:-1]
+    )
+    backward = (np.abs(1 / ratio - 1) < 0.01) & (
+        np.abs(t0[:-1] - (t0[1:] - step * period[1:])) <= CLOCK_TOLERANCE_PERIODS * period[1:]
+    )
+    pairs = np.arange(len(rows) - 1)
+    if np.all(np.where(pairs >= start, forward, backward)):
+        return rows
+    accepted = [int(rows[start])]
+    for neighbours in (rows[start + 1 :], rows[:start][::-1]):
+        last = int(rows[start])
+        for row in neighbours.tolist():
+            if _continues(table, last, row, tick_hz):
+                accepted.append(row)
+                last = row
+    return np.array(sorted(accepted), dtype=np.int64)
 
 
-def _combine(stats, counts, rejected, noted, ids, transmitter_id, tick_hz, options):
-    """The sums of several blocks (ascending) as one result. The arrays are stacked in block
-    order and summed by numpy, so a live capture and a capture averaged at once, which hold
-    the same blocks, get the same digits."""
-    kmin, kmax = stats[0].k_first, max(s.k_last for s in stats)
+def _combine(table, rows, counts, rejected, noted, ids, transmitter_id, tick_hz, options):
+    """The sums of several blocks (ascending rows) as one result. A live capture and a
+    capture averaged at once hold the same rows, so they get the same digits."""
+    k_first, k_last = table.k_first[rows], table.k_last[rows]
+    kmin, kmax = int(k_first[0]), int(k_last.max())
     K = kmax - kmin + 1
-    spans = np.array([s.revolutions for s in stats], dtype=float)
-    period_ticks = float((spans * [s.period_ticks for s in stats]).sum() / spans.sum())
-    drift_ppm = float((spans * [s.drift_ppm_per_s for s in stats]).sum() / spans.sum())
-    used_b = _stack(stats, "used")
-    used = used_b.sum(axis=0)
+    spans = k_last - k_first + 1
+    period_ticks = float((spans * table.period_ticks[rows]).sum() / spans.sum())
+    drift_ppm = float((spans * table.drift_ppm_per_s[rows]).sum() / spans.sum())
+    used_b = table.used[rows]
+    used = used_b.sum(axis=0).astype(np.int64)
     safe_used = np.maximum(used, 1)
     # A common reference: the circular mean of the block means, weighted by their counts.
-    means = np.nan_to_num(_stack(stats, "mean_angle"))
+    means = np.nan_to_num(table.mean_angle[rows])
     reference = np.arctan2((used_b * np.sin(means)).sum(0), (used_b * np.cos(means)).sum(0))
     d = np.where(used_b > 0, wrap_angle(means - reference), 0.0)
     mu = (used_b * d).sum(0) / safe_used
-    m2 = (_stack(stats, "m2") + used_b * (d - mu) ** 2).sum(0)
+    m2 = (table.m2[rows] + used_b * (d - mu) ** 2).sum(0)
     quantum = TWO_PI / period_ticks
     variance = m2 / np.maximum(used - 1, 1)
     std = np.where(used >= 2, np.maximum(np.sqrt(variance), quantum / math.sqrt(6.0)), np.nan)
-    pairs = _stack(stats, "pairs").sum(0)
-    gamma1 = _stack(stats, "lag1").sum(0) / np.maximum(pairs, 1)
+    pairs = table.pairs[rows].sum(0)
+    gamma1 = table.lag1[rows].sum(0) / np.maximum(pairs, 1)
     mean_variance = (std**2 * used + 2.0 * np.maximum(gamma1, 0.0) * pairs) / safe_used**2
     needed = max(options.min_revolutions, math.ceil(options.min_coverage * K))
     fan_ok = used >= needed
     angles = np.where(fan_ok, np.mod(reference + mu, TWO_PI), np.nan)
-    drift, drift_se = _combined_drift(
-        stats, used_b, d, mu, m2, used, safe_used, K, mean_variance, std
-    )
+    sums = (table.sum_k[rows], table.sum_kk[rows], table.sum_kx[rows])
+    drift, drift_se = _combined_drift(sums, d, mu, m2, used, safe_used, K, mean_variance, std)
     period_s = period_ticks / tick_hz
     return AveragedAngles(
         receiver_ids=tuple(int(i) for i in ids),
@@ -255,31 +341,31 @@ def _combine(stats, counts, rejected, noted, ids, transmitter_id, tick_hz, optio
         standard_errors=freeze(np.sqrt(mean_variance)),
         used=freeze(used),
         rejected=freeze(rejected),
-        missing=freeze(K - _stack(stats, "seen").sum(0)),
+        missing=freeze(K - table.seen[rows].sum(0).astype(np.int64)),
         usable=freeze(fan_ok.all(axis=1)),
         rejections=counts,
-        gaps=merge_intervals(noted + _gaps(stats, options.gap_revolutions)),
+        gaps=merge_intervals(noted + _gaps(table, rows, options.gap_revolutions)),
         period_s=period_s,
         drift_ppm_per_s=drift_ppm,
         drift=freeze(drift),
         drift_standard_errors=freeze(drift_se),
-        longest_blocked_s=freeze(_longest_absence(stats, kmin, kmax) * period_s),
+        longest_blocked_s=freeze(_longest_absence(table, rows, kmin, kmax) * period_s),
         revolutions=K,
-        missing_revolutions=K - sum(s.columns for s in stats),
-        start_s=stats[0].start_s,
+        missing_revolutions=K - int(table.columns[rows].sum()),
+        start_s=float(table.start_s[rows[0]]),
         duration_s=K * period_s,
         period_source=options.period_source,
     )
 
 
-def _combined_drift(stats, used_b, d, mu, m2, used, safe_used, K, mean_variance, std):
+def _combined_drift(sums, d, mu, m2, used, safe_used, K, mean_variance, std):
     """The straight-line fit of each angle against its revolution over all blocks, from
     the blocks' sums (angles x = block mean offset d + centred value): the same estimate as
     :func:`core.capture.averaging._drift` over one window."""
-    sum_k = _stack(stats, "sum_k")
+    sum_k, sum_kk, sum_kx = sums
     Sk = sum_k.sum(0)
-    Skk = _stack(stats, "sum_kk").sum(0)
-    Skx = (_stack(stats, "sum_kx") + d * sum_k).sum(0) - mu * Sk
+    Skk = sum_kk.sum(0)
+    Skx = (sum_kx + d * sum_k).sum(0) - mu * Sk
     kbar = Sk / safe_used
     sxx = Skk - safe_used * kbar**2
     fit_ok = (used >= 3) & (sxx > 0)
@@ -292,23 +378,22 @@ def _combined_drift(stats, used_b, d, mu, m2, used, safe_used, K, mean_variance,
     return drift, np.where(fit_ok, np.sqrt(slope_var) * K, np.nan)
 
 
-def _gaps(stats, gap_revolutions: int) -> list:
-    found = [gap for s in stats for gap in s.gaps]
-    for before, after in itertools.pairwise(stats):
-        apart = after.k_first - before.k_last - 1 >= gap_revolutions
-        if apart and np.isfinite(before.host_last) and np.isfinite(after.host_first):
-            found.append((before.host_last, after.host_first))
+def _gaps(table, rows, gap_revolutions: int) -> list:
+    found = [gap for row in rows.tolist() for gap in table.averages[row].stats.gaps]
+    apart = table.k_first[rows][1:] - table.k_last[rows][:-1] - 1 >= gap_revolutions
+    before, after = table.host_last[rows][:-1], table.host_first[rows][1:]
+    for i in np.flatnonzero(apart & np.isfinite(before) & np.isfinite(after)).tolist():
+        found.append((float(before[i]), float(after[i])))
     return found
 
 
-def _longest_absence(stats, kmin: int, kmax: int) -> np.ndarray:
+def _longest_absence(table, rows, kmin: int, kmax: int) -> np.ndarray:
     """Per receiver, the longest run of the window's revolutions without a report: inside
     a block, or from one block's last report to a later block's first."""
-    first = _stack(stats, "first_seen")
-    last = _stack(stats, "last_seen")
-    starts = np.array([s.k_first for s in stats])[:, None]
-    seen = first >= starts  # the receiver reported in that block
-    longest = np.where(seen, _stack(stats, "inner_absence"), 0).max(axis=0)
+    first = table.first_seen[rows]
+    last = table.last_seen[rows]
+    seen = first >= table.k_first[rows][:, None]  # the receiver reported in that block
+    longest = np.where(seen, table.inner_absence[rows], 0).max(axis=0)
     last_filled = np.where(seen, last, kmin - 1)
     previous = np.maximum.accumulate(last_filled, axis=0)
     before = np.vstack([np.full((1, first.shape[1]), kmin - 1), previous[:-1]])

@@ -83,6 +83,15 @@ def evaluate_gates(
     labels = list(names) if names is not None else [f"receiver {i}" for i in averaged.receiver_ids]
     if len(labels) != len(averaged.receiver_ids):
         raise InputError(f"{len(labels)} names for {len(averaged.receiver_ids)} receivers.")
+    return (
+        _visible_gate(averaged, labels),
+        _scatter_gate(averaged, labels, scatter_limit_rad),
+        _still_gate(averaged, labels, still_limit_rad),
+        _continuous_gate(averaged),
+    )
+
+
+def _visible_gate(averaged: AveragedAngles, labels: list[str]) -> QualityGate:
     n = len(labels)
     ok = averaged.usable
     if ok.all():
@@ -106,27 +115,27 @@ def evaluate_gates(
             f"{int(ok.sum())} of {n} receivers usable: " + "; ".join(reasons) + ". "
             "Clear the line of sight and turn the array so every receiver faces the transmitter."
         )
-    gates = [
-        QualityGate(
-            "visible",
-            "Every receiver visible",
-            float(ok.sum()),
-            float(n),
-            bool(ok.all()),
-            visible_msg,
-            "receivers",
-        )
-    ]
+    return QualityGate(
+        "visible",
+        "Every receiver visible",
+        float(ok.sum()),
+        float(n),
+        bool(ok.all()),
+        visible_msg,
+        "receivers",
+    )
 
-    std = np.where(ok[:, None], averaged.std, np.nan)
+
+def _scatter_gate(averaged: AveragedAngles, labels: list[str], limit: float) -> QualityGate:
+    std = np.where(averaged.usable[:, None], averaged.std, np.nan)
     if np.isfinite(std).any():
         worst = np.unravel_index(np.nanargmax(std), std.shape)
         value = float(std[worst])
-        passed = value <= scatter_limit_rad
+        passed = value <= limit
         where = f"{labels[worst[0]]}, fan {worst[1] + 1}"
         scatter_msg = (
             f"Angle scatter {_arcsec(value):.1f}″ per revolution at worst ({where}); limit "
-            f"{_arcsec(scatter_limit_rad):.1f}″."
+            f"{_arcsec(limit):.1f}″."
             + (
                 ""
                 if passed
@@ -136,14 +145,12 @@ def evaluate_gates(
     else:
         value, passed = float("nan"), False
         scatter_msg = "No receiver has enough revolutions to judge the scatter yet."
-    gates.append(
-        QualityGate(
-            "scatter", "Angle scatter", value, scatter_limit_rad, passed, scatter_msg, "rad"
-        )
-    )
+    return QualityGate("scatter", "Angle scatter", value, limit, passed, scatter_msg, "rad")
 
-    drift = np.where(ok[:, None], np.abs(averaged.drift), np.nan)
-    limit = np.maximum(still_limit_rad, STILL_SIGNIFICANCE * averaged.drift_standard_errors)
+
+def _still_gate(averaged: AveragedAngles, labels: list[str], limit_rad: float) -> QualityGate:
+    drift = np.where(averaged.usable[:, None], np.abs(averaged.drift), np.nan)
+    limit = np.maximum(limit_rad, STILL_SIGNIFICANCE * averaged.drift_standard_errors)
     ratio = drift / limit
     if np.isfinite(ratio).any():
         worst = np.unravel_index(np.nanargmax(ratio), ratio.shape)
@@ -159,12 +166,12 @@ def evaluate_gates(
             "array still on the point and capture again."
         )
     else:
-        value, threshold, passed = float("nan"), float(still_limit_rad), False
+        value, threshold, passed = float("nan"), float(limit_rad), False
         still_msg = "Not enough revolutions yet to tell whether the array is still."
-    gates.append(
-        QualityGate("still", "Array held still", value, threshold, passed, still_msg, "rad")
-    )
+    return QualityGate("still", "Array held still", value, threshold, passed, still_msg, "rad")
 
+
+def _continuous_gate(averaged: AveragedAngles) -> QualityGate:
     lost = float(sum(b - a for a, b in averaged.gaps))
     if averaged.gaps:
         gap_msg = (
@@ -173,7 +180,4 @@ def evaluate_gates(
         )
     else:
         gap_msg = "No data gaps."
-    gates.append(
-        QualityGate("continuous", "No data gaps", lost, 0.0, not averaged.gaps, gap_msg, "s")
-    )
-    return tuple(gates)
+    return QualityGate("continuous", "No data gaps", lost, 0.0, not averaged.gaps, gap_msg, "s")

@@ -30,7 +30,7 @@ from core.capture.averaging import (
     check_tick_hz,
     screen,
 )
-from core.capture.blocks import BlockAverage, combine_blocks
+from core.capture.blocks import BlockAverage, BlockTable, combine_blocks
 from core.capture.events import SWEEP_EVENT_DTYPE
 from core.capture.gates import (
     DEFAULT_SCATTER_LIMIT_RAD,
@@ -141,6 +141,7 @@ class PostureCapture:
         self._reference: int | None = None  # the first good event's revolution
         self._lowest: int | None = None  # the lowest revolution, as an offset from it
         self._blocks: dict[int, _Block] = {}
+        self._table = BlockTable(len(self._ids))  # the blocks' sums, row = block number
         self._screen_counts: dict | None = None
         self._screen_rejected = np.zeros((len(self._ids), 2), dtype=np.int64)
 
@@ -183,6 +184,7 @@ class PostureCapture:
             # the blocks now count from lower down, so file everything again, in order.
             self._lowest = lowest
             self._blocks = {}
+            self._table = BlockTable(len(self._ids))
             self._file(
                 screen(self._buffer[: self._size], self._ids, self.transmitter_id, self._averaging)
             )
@@ -272,22 +274,22 @@ class PostureCapture:
                 cached = self._cached
                 if cached is not None and cached[0] == version:
                     return cached[1]
-                blocks = list(self._blocks.values())
-                averages = [b.average for b in blocks]  # None: to be averaged (again)
-                pending = [(k, b, b.events()) for k, b in enumerate(blocks) if b.average is None]
+                table = self._table
+                pending = [(k, b, b.events()) for k, b in self._blocks.items() if b.average is None]
                 counts = dict(self._screen_counts or {})
                 rejected = self._screen_rejected.copy()
                 noted = list(self._noted)
                 anchor = anchor_of(self._reference or 0, self._lowest or 0)
-            for k, block, part in pending:  # outside the buffer lock: add() goes on meanwhile
-                averages[k] = average_block(
+            for row, block, part in pending:  # outside the buffer lock: add() goes on
+                average = average_block(
                     part, self._ids, self.transmitter_id, self.tick_hz, self._averaging, anchor
                 )
+                table.set(row, average)
                 with self._lock:
                     if block.parts[-1] is part:  # nothing added to it meanwhile: keep it
-                        block.average = averages[k]
+                        block.average = average
             averaged = combine_blocks(
-                averages,
+                table,
                 counts,
                 rejected,
                 noted,

@@ -14,7 +14,8 @@ from dataclasses import dataclass
 
 from serial.tools import list_ports
 
-from core.hardware import protocol as p
+import core.hardware.protocol as p
+from core.hardware.transport import ReceiverLink
 
 
 @dataclass(frozen=True)
@@ -105,8 +106,6 @@ def list_receivers(
 def identify(url: str, *, timeout_s: float = 1.0, baudrate: int = 921_600) -> p.DeviceInfo:
     """Open ``url``, ask for DEVICE_INFO, close. Raises PortUnavailableError when the port
     cannot be opened, DeviceTimeoutError when nothing on it speaks the receiver protocol."""
-    from core.hardware.transport import ReceiverLink  # the link imports nothing from here
-
     link = ReceiverLink(url, baudrate=baudrate)
     try:
         link.open(wait_s=timeout_s)  # raises unless DEVICE_INFO arrived

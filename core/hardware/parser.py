@@ -21,8 +21,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+import core.hardware.protocol as p
 from core.capture.events import SWEEP_EVENT_DTYPE
-from core.hardware import protocol as p
 
 #: Why a candidate frame was rejected.
 REJECTION_REASONS = (
@@ -153,6 +153,13 @@ class StreamParser:
         return False
 
     def _scan(self, host_time: float, final: bool) -> ParseResult:
+        """Find, check and decode every frame in the buffer (``final``: the stream ended).
+
+        One loop over the candidates, longer than usual on purpose: it is the parser's hot
+        path (hundreds of thousands of events a second), its methods are bound to locals
+        once, and each check advances by one byte in its own way, which helper functions
+        would obscure as much as they would cost per frame.
+        """
         buf = self._buffer
         n = len(buf)
         pos = 0

@@ -34,8 +34,8 @@ from urllib.parse import urlsplit
 import numpy as np
 import serial
 
+import core.hardware.protocol as p
 from core.errors import InputError
-from core.hardware import protocol as p
 from core.hardware.errors import CommandRejectedError, DeviceTimeoutError, PortUnavailableError
 from core.hardware.parser import StreamParser
 
@@ -826,8 +826,10 @@ def feed_capture(
     events from before and after the restart together). Events
     whose strobe is before ``since_ticks`` (e.g. an ACK's ``device_time`` after the array
     was moved) belong to the previous posture and are left out. Stops when ``until()``
-    (default: ``capture.is_complete``, checked after each batch of events) is true or after
-    ``timeout_s``; returns the other items (messages, state changes, gaps) in order.
+    (default: ``capture.is_complete``) is true or after ``timeout_s``; returns the other
+    items (messages, state changes, gaps) in order. ``until()`` is checked once the queue
+    is empty after events were added: after each batch while the capture keeps up, after
+    each run of waiting batches when it does not, so that it can never fall behind.
     """
     done = until or (lambda: capture.is_complete)
     others = []
@@ -837,20 +839,30 @@ def feed_capture(
         if left <= 0:
             break
         item = link.get(timeout=min(left, 0.1))
-        if isinstance(item, EventBatch):
-            events = item.events
-            if since_ticks is not None:
-                events = events[events["t0"] >= since_ticks]
-            if len(events):
-                capture.add(events)
-                if done():
-                    break
-        elif isinstance(item, LinkGap):
-            capture.note_gap(item.start, item.end)
-            others.append(item)
-        elif isinstance(item, DeviceRestarted):
-            capture.note_restart(item.host_time)
-            others.append(item)
-        elif item is not None:
-            others.append(item)
+        added = False
+        while item is not None:  # this item, then whatever else is already waiting, in order
+            added |= _feed_one(item, capture, since_ticks, others)
+            item = link.get(timeout=0) if time.monotonic() < deadline else None
+        if added and done():
+            break
     return others
+
+
+def _feed_one(item, capture, since_ticks, others: list) -> bool:
+    """Give one queue item to the capture; True when events were added."""
+    if isinstance(item, EventBatch):
+        events = item.events
+        if since_ticks is not None:
+            events = events[events["t0"] >= since_ticks]
+        if len(events):
+            capture.add(events)
+            return True
+    elif isinstance(item, LinkGap):
+        capture.note_gap(item.start, item.end)
+        others.append(item)
+    elif isinstance(item, DeviceRestarted):
+        capture.note_restart(item.host_time)
+        others.append(item)
+    else:
+        others.append(item)
+    return False

@@ -26,10 +26,10 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+import core.hardware.protocol as p
 from core.capture.events import MISSING_TICK, SWEEP_EVENT_DTYPE
 from core.errors import InputError
 from core.geometry.rotations import matrix_from_rotvec
-from core.hardware import protocol as p
 from core.hardware.parser import StreamParser
 from core.instruments.array import ReceiverArray
 from core.instruments.transmitter import Transmitter, rot_z
@@ -266,29 +266,27 @@ class SimulatedDevice:
     ):
         if not (speed > 0 and tick_hz > 0 and block_interval_s > 0):
             raise InputError("speed, tick_hz and block_interval_s must be positive.")
-        speed = LIMITS["speed"].check(speed, "speed")
-        tick_hz = LIMITS["tick_hz"].check(tick_hz, "tick_hz")
-        block_interval_s = LIMITS["block_interval_s"].check(block_interval_s, "block_interval_s")
-        status_interval_s = LIMITS["status_interval_s"].check(
-            status_interval_s, "status_interval_s"
+        checked = _checked_settings(
+            scene,
+            speed=speed,
+            tick_hz=tick_hz,
+            block_interval_s=block_interval_s,
+            status_interval_s=status_interval_s,
+            garbage_rate=garbage_rate,
+            corrupt_rate=corrupt_rate,
         )
-        garbage_rate = LIMITS["probability"].check(garbage_rate, "garbage_rate")
-        corrupt_rate = LIMITS["probability"].check(corrupt_rate, "corrupt_rate")
-        for spec in scene.transmitters:
-            LIMITS["period_s"].check(spec.period_s, f"transmitter {spec.transmitter_id}'s period")
-        LIMITS["timing_jitter_s"].check(scene.timing_jitter_s, "timing_jitter_s")
         if endpoint == "pty":
             endpoint = PtyEndpoint()
         elif endpoint == "tcp":
             endpoint = TcpEndpoint(int(LIMITS["tcp_port"].check(tcp_port, "tcp_port")))
         self.endpoint = endpoint
         self.scene = scene
-        self.tick_hz = float(tick_hz)
-        self.block_interval_s = block_interval_s
-        self.status_interval_s = status_interval_s
-        self.speed = speed
-        self.garbage_rate = garbage_rate
-        self.corrupt_rate = corrupt_rate
+        self.tick_hz = checked["tick_hz"]
+        self.block_interval_s = checked["block_interval_s"]
+        self.status_interval_s = checked["status_interval_s"]
+        self.speed = checked["speed"]
+        self.garbage_rate = checked["garbage_rate"]
+        self.corrupt_rate = checked["corrupt_rate"]
         self.fifo_bytes = fifo_bytes
         self.keep_log = keep_log
         self.info = p.DeviceInfo(
@@ -679,6 +677,20 @@ class SimulatedDevice:
     def _log(self, log: list, events: np.ndarray) -> None:
         if self.keep_log:
             log.append(events.copy())
+
+
+def _checked_settings(scene: SimulatedScene, **settings) -> dict:
+    """The device's settings as floats, each within its :data:`LIMITS` (InputError naming
+    the setting otherwise), and the scene's heads and jitter within theirs."""
+    limit_of = {"garbage_rate": "probability", "corrupt_rate": "probability"}
+    checked = {
+        name: LIMITS[limit_of.get(name, name)].check(value, name)
+        for name, value in settings.items()
+    }
+    for spec in scene.transmitters:
+        LIMITS["period_s"].check(spec.period_s, f"transmitter {spec.transmitter_id}'s period")
+    LIMITS["timing_jitter_s"].check(scene.timing_jitter_s, "timing_jitter_s")
+    return checked
 
 
 def _concatenate(parts: list[np.ndarray]) -> np.ndarray:
