@@ -641,7 +641,7 @@ def test_simulate_device_command_rejects_bad_scenes():
         timeout=30,
     )
     assert result.returncode == 2
-    assert "1 to 8 transmitters" in result.stderr
+    assert "--transmitters: 9 is outside 1 to 8" in result.stderr
 
 
 def test_scene_posture_round_trip_via_python_api(pty_device):
