@@ -264,6 +264,8 @@ class SimulatedDevice:
         start_s: float = 1.0,
         boot_count: int = 1,
     ):
+        """One attribute per piece of the front end's state, which is why this is long;
+        the settings are checked by :func:`_checked_settings`."""
         if not (speed > 0 and tick_hz > 0 and block_interval_s > 0):
             raise InputError("speed, tick_hz and block_interval_s must be positive.")
         checked = _checked_settings(
