@@ -1,6 +1,6 @@
 """Quality gates of a posture capture: what the crew sees live while holding the array.
 
-Four checks on an :class:`~core.capture.averaging.AveragedAngles` — every receiver visible,
+Four checks on an :class:`~core.capture.results.AveragedAngles` — every receiver visible,
 the angle scatter of one revolution below a limit, the array held still (no drift of any
 angle across the window beyond noise), and no data gaps — each with its value, its limit,
 whether it passes, and a message that says what was found and what to do.
@@ -10,14 +10,11 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
 
+from core.capture.results import AveragedAngles
 from core.errors import InputError
-
-if TYPE_CHECKING:
-    from core.capture.averaging import AveragedAngles
 
 #: Default limit of the quality gate on the scatter of one revolution's angle: 2.5e-5 rad ≈ 5″,
 #: several times what a steady transmitter gives (≈ 1″ at 10 ns timing jitter and 50 Hz).
@@ -86,6 +83,15 @@ def evaluate_gates(
     labels = list(names) if names is not None else [f"receiver {i}" for i in averaged.receiver_ids]
     if len(labels) != len(averaged.receiver_ids):
         raise InputError(f"{len(labels)} names for {len(averaged.receiver_ids)} receivers.")
+    return (
+        _visible_gate(averaged, labels),
+        _scatter_gate(averaged, labels, scatter_limit_rad),
+        _still_gate(averaged, labels, still_limit_rad),
+        _continuous_gate(averaged),
+    )
+
+
+def _visible_gate(averaged: AveragedAngles, labels: list[str]) -> QualityGate:
     n = len(labels)
     ok = averaged.usable
     if ok.all():
@@ -109,27 +115,27 @@ def evaluate_gates(
             f"{int(ok.sum())} of {n} receivers usable: " + "; ".join(reasons) + ". "
             "Clear the line of sight and turn the array so every receiver faces the transmitter."
         )
-    gates = [
-        QualityGate(
-            "visible",
-            "Every receiver visible",
-            float(ok.sum()),
-            float(n),
-            bool(ok.all()),
-            visible_msg,
-            "receivers",
-        )
-    ]
+    return QualityGate(
+        "visible",
+        "Every receiver visible",
+        float(ok.sum()),
+        float(n),
+        bool(ok.all()),
+        visible_msg,
+        "receivers",
+    )
 
-    std = np.where(ok[:, None], averaged.std, np.nan)
+
+def _scatter_gate(averaged: AveragedAngles, labels: list[str], limit: float) -> QualityGate:
+    std = np.where(averaged.usable[:, None], averaged.std, np.nan)
     if np.isfinite(std).any():
         worst = np.unravel_index(np.nanargmax(std), std.shape)
         value = float(std[worst])
-        passed = value <= scatter_limit_rad
+        passed = value <= limit
         where = f"{labels[worst[0]]}, fan {worst[1] + 1}"
         scatter_msg = (
             f"Angle scatter {_arcsec(value):.1f}″ per revolution at worst ({where}); limit "
-            f"{_arcsec(scatter_limit_rad):.1f}″."
+            f"{_arcsec(limit):.1f}″."
             + (
                 ""
                 if passed
@@ -139,14 +145,12 @@ def evaluate_gates(
     else:
         value, passed = float("nan"), False
         scatter_msg = "No receiver has enough revolutions to judge the scatter yet."
-    gates.append(
-        QualityGate(
-            "scatter", "Angle scatter", value, scatter_limit_rad, passed, scatter_msg, "rad"
-        )
-    )
+    return QualityGate("scatter", "Angle scatter", value, limit, passed, scatter_msg, "rad")
 
-    drift = np.where(ok[:, None], np.abs(averaged.drift), np.nan)
-    limit = np.maximum(still_limit_rad, STILL_SIGNIFICANCE * averaged.drift_standard_errors)
+
+def _still_gate(averaged: AveragedAngles, labels: list[str], limit_rad: float) -> QualityGate:
+    drift = np.where(averaged.usable[:, None], np.abs(averaged.drift), np.nan)
+    limit = np.maximum(limit_rad, STILL_SIGNIFICANCE * averaged.drift_standard_errors)
     ratio = drift / limit
     if np.isfinite(ratio).any():
         worst = np.unravel_index(np.nanargmax(ratio), ratio.shape)
@@ -162,12 +166,12 @@ def evaluate_gates(
             "array still on the point and capture again."
         )
     else:
-        value, threshold, passed = float("nan"), float(still_limit_rad), False
+        value, threshold, passed = float("nan"), float(limit_rad), False
         still_msg = "Not enough revolutions yet to tell whether the array is still."
-    gates.append(
-        QualityGate("still", "Array held still", value, threshold, passed, still_msg, "rad")
-    )
+    return QualityGate("still", "Array held still", value, threshold, passed, still_msg, "rad")
 
+
+def _continuous_gate(averaged: AveragedAngles) -> QualityGate:
     lost = float(sum(b - a for a, b in averaged.gaps))
     if averaged.gaps:
         gap_msg = (
@@ -176,7 +180,4 @@ def evaluate_gates(
         )
     else:
         gap_msg = "No data gaps."
-    gates.append(
-        QualityGate("continuous", "No data gaps", lost, 0.0, not averaged.gaps, gap_msg, "s")
-    )
-    return tuple(gates)
+    return QualityGate("continuous", "No data gaps", lost, 0.0, not averaged.gaps, gap_msg, "s")
