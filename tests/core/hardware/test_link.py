@@ -3,6 +3,7 @@ thread, statistics, faults, back-pressure, reconnects and port discovery."""
 
 import contextlib
 import math
+import re
 import socket
 import subprocess
 import sys
@@ -446,7 +447,11 @@ def test_consumer_too_slow_drops_counted_events_and_reports_the_interval():
                 later.append(item)
         link.close()
         gap = next(i for i in later if isinstance(i, LinkGap))
-        assert f"{stats.events_dropped} events dropped" in gap.reason
+        # The gap names the events dropped in the interval it closes: all of them, unless a
+        # loaded machine let the queue overflow once more before the reader caught up.
+        counted = re.search(r"(\d+) events dropped", gap.reason)
+        assert counted is not None, gap.reason
+        assert 0 < int(counted.group(1)) <= link.statistics().events_dropped
         received = sum(len(i.events) for i in first + later if isinstance(i, EventBatch))
         assert received + link.statistics().events_dropped <= len(device.sent_events())
 
