@@ -22,6 +22,7 @@ from scipy.spatial.transform import Rotation
 from core.capture import MISSING_TICK, PostureCapture
 from core.errors import FieldCalError
 from core.hardware import (
+    DeviceRestarted,
     EventBatch,
     LinkGap,
     LinkState,
@@ -248,6 +249,20 @@ class DeviceController(QObject):
                     if self._capture is not None:
                         self._capture.note_gap(item.start, item.end)
                 self.gap.emit(item.start, item.end, item.reason)
+            elif isinstance(item, DeviceRestarted):
+                with self._capture_lock:
+                    if self._capture is not None:
+                        # The new boot's clock starts again near zero: the capture keeps
+                        # only what follows (core.capture.live), and every event from now on
+                        # belongs to it, whatever its ticks.
+                        self._capture.note_restart(item.host_time)
+                        self._capture_since_ticks = None
+                self.gap.emit(
+                    item.host_time,
+                    item.host_time,
+                    f"the receiver restarted ({item.detail}); a running capture keeps only "
+                    "what came after",
+                )
             elif isinstance(item, StateChanged):
                 self.last_state = item.state
                 status, headline = STATE_WORDS.get(item.state, ("idle", str(item.state)))
