@@ -75,9 +75,16 @@ def read_owner(project_path) -> LockOwner | None:
     """The owner recorded in the project's lock file, or None if there is none/unreadable."""
     try:
         data = json.loads(lock_path(project_path).read_text(encoding="utf-8"))
-        return LockOwner(**{k: data[k] for k in LockOwner.__dataclass_fields__})
-    except (OSError, ValueError, KeyError, TypeError):
+        owner = LockOwner(**{k: data[k] for k in LockOwner.__dataclass_fields__})
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
         return None
+    # Another program (or a damaged file) may have written anything: a pid that is text,
+    # a float or beyond any OS's range is an unreadable lock, not a crash in pid_alive.
+    if type(owner.pid) is not int or not 0 < owner.pid < 2**32:
+        return None
+    if not all(isinstance(getattr(owner, k), str) for k in ("user", "host", "since_utc")):
+        return None
+    return owner
 
 
 def is_stale(owner: LockOwner) -> bool | None:

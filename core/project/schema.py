@@ -181,8 +181,9 @@ def read_header(file: h5py.File, path) -> FileHeader:
         raise NewerSchemaError(
             path,
             f"{path.name} was written by FieldCal {header.program_version} in project format "
-            f"{header.schema_version}, which this FieldCal ({program_version()}, format "
-            f"{SCHEMA_VERSION}) cannot read.",
+            f"{header.schema_version}, which only FieldCal versions that read format "
+            f"{header.readable_by_schema} or newer can open; this FieldCal "
+            f"({program_version()}) reads format {SCHEMA_VERSION}.",
             "Open it with a newer FieldCal.",
             file_version=header.schema_version,
             supported=SCHEMA_VERSION,

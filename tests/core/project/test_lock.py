@@ -125,3 +125,25 @@ def test_release_never_removes_somebody_else_s_lock(saved):
     assert not lock.held()
     lock.release()
     assert lock_path(saved).exists()
+
+
+@pytest.mark.parametrize("pid", ["1234", 1.5, 2**80, -7, True, None])
+def test_a_lock_whose_pid_is_not_a_process_id_reads_as_damaged_not_a_crash(tmp_path, pid):
+    """Issue 21 finding 7: a pid that is text, a float or 2⁸⁰ raised TypeError or
+    OverflowError in the staleness check."""
+    from core.project.lock import is_stale, lock_path, read_owner
+
+    project = tmp_path / "site.fieldcal"
+    owner = {
+        "host": socket.gethostname(),
+        "pid": pid,
+        "process_started": "",
+        "user": "someone",
+        "program": "FieldCal",
+        "since_utc": "2026-12-20T10:00:00Z",
+    }
+    lock_path(project).write_text(json.dumps(owner), encoding="utf-8")
+    assert read_owner(project) is None
+    owner["pid"] = os.getpid()
+    lock_path(project).write_text(json.dumps(owner), encoding="utf-8")
+    assert is_stale(read_owner(project)) is False

@@ -600,3 +600,18 @@ def test_every_storage_choice_saves_and_reads_back_exactly(tmp_path, options, ve
         assert dataset.fletcher32
         assert dataset.compression == options.compression
     document.close()
+
+
+def test_a_file_readable_only_by_a_newer_format_names_that_format_not_its_own(saved):
+    """Issue 21 finding 7: readable_by_schema = 3 said "format 2 cannot read format 2"."""
+    path, _ = saved
+    _set_root(
+        path,
+        schema_version=np.int64(schema.SCHEMA_VERSION),
+        readable_by_schema=np.int64(schema.SCHEMA_VERSION + 1),
+    )
+    with pytest.raises(NewerSchemaError) as info:
+        store.open_project(path, read_only=True)
+    message = info.value.message
+    assert f"read format {schema.SCHEMA_VERSION + 1} or newer" in message
+    assert f"reads format {schema.SCHEMA_VERSION}." in message
