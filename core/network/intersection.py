@@ -464,20 +464,48 @@ def intersect(
 ) -> IntersectionResult:
     """Receiver positions from scan angles of stations with known poses.
 
-    Args:
-        stations: list of :class:`Station` or ``(transmitter, rotation, translation)`` with
-            the pose ``world_from_tx`` (mm).
-        angles: (S, N, 2) scan angles in rad, NaN where unseen; or (S, *batch, 2).
-        robust: None (plain least squares), "igg" (001 eq 42) or "huber".
-        sigma: a-priori standard deviation of one scan angle (rad): a scalar, one per
-            station (S,), or an array broadcastable to ``angles``.
-        method: "ml" (angle-domain maximum likelihood, default) or "linear" (001 eq 15).
-        scale: how the robust weights standardize: "apriori" trusts ``sigma`` (σ0 = 1);
-            "mad" estimates σ0 from the median absolute standardized residual of the whole
-            batch (needs at least 20 testable residuals, else the a-priori one is used).
+    Points whose observations cannot fix them are NaN with ``determined`` False.
 
-    Points whose observations cannot fix them are NaN with ``determined`` False; if no
-    point at all can be determined, :class:`TooFewObservationsError` is raised.
+    Parameters
+    ----------
+    stations : sequence of Station or (transmitter, rotation, translation)
+        The poses ``world_from_tx`` (mm).
+    angles : array_like (S, N, 2) or (S, *batch, 2)
+        Scan angles in rad, NaN where unseen.
+    robust : {None, "igg", "huber"} or RobustWeights
+        Plain least squares, IGG (001 eq 42) or Huber reweighting.
+    sigma : float or array_like
+        A-priori standard deviation of one scan angle (rad): a scalar, one per station
+        (S,), or an array broadcastable to ``angles``.
+    method : {"ml", "linear"}
+        Angle-domain maximum likelihood (default) or 001 eq 15's linear intersection.
+    scale : {"apriori", "mad"}
+        How the robust weights standardize: "apriori" trusts ``sigma`` (σ0 = 1); "mad"
+        estimates σ0 from the median absolute standardized residual of the whole batch
+        (needs at least 20 testable residuals, else the a-priori one is used).
+
+    Returns
+    -------
+    IntersectionResult
+        Points with covariances, residuals, weights and per-point variance factors.
+
+    Raises
+    ------
+    TooFewObservationsError
+        When no point at all can be determined.
+    InputError
+        Shapes that do not fit, bad sigmas, no points.
+
+    Examples
+    --------
+    001's two transmitters intersecting the six receivers of its frame, noise-free:
+
+    >>> import numpy as np
+    >>> from core.scenes import seed001 as sc
+    >>> stations, frame = sc.table_i_stations(), sc.table_i_frame()
+    >>> result = intersect(stations, sc.observe(stations, frame))
+    >>> result.points.shape, bool(np.abs(result.points - frame).max() < 1e-6)
+    ((6, 3), True)
     """
     if method not in ("ml", "linear"):
         raise InputError(f"Unknown intersection method {method!r}; use 'ml' or 'linear'.")

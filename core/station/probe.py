@@ -237,23 +237,67 @@ def calibrate_probe(
 ) -> ProbeCalibration:
     """Solve the probe offset (array frame) and the nest point (tx frame) from postures.
 
-    Args:
-        postures: resection results (as :func:`core.station.resection.resect` returns them) of the
-            array with its tip in one nest.
-        weighted: weight each posture by the propagated covariance of ``R_i p + T_i``
-            (default); False gives the plain least-squares solution.
-        apriori: weight by the resections' a-priori covariances (default: from the capture's
-            standard errors, fixed, so the χ² test means what it says) or, when False, by
-            their a-posteriori ones (each scaled by a variance factor of only 2N − 6 degrees
-            of freedom: noisy weights, and a test that rejects too often).
-        tx, array: the transmitter and the (uncalibrated) array the postures were solved
-            with. Then the array's calibration error (``position_sigma`` mm per coordinate,
-            default ``array.position_sigma``), one error shared by every posture, enters the
-            weights and the covariance — correlations between postures included.
-        min_postures: fewest postures accepted (3 determine the tip; 4, the default, leave
-            redundancy to check it).
-        max_condition: refuse postures whose design is worse conditioned than this.
-        alpha: significance level of the fit test and the local posture tests.
+    With the tip in one nest, every posture ``(R_i, T_i)`` satisfies ``R_i p + T_i = q``:
+    linear in the tip ``p`` (array frame) and the nest ``q`` (transmitter frame), solved by
+    weighted block least squares with a χ² test of the fit and a local test per posture.
+
+    Parameters
+    ----------
+    postures : sequence of ResectionResult
+        Resection results (as :func:`core.station.resection.resect` returns them) of the
+        array with its tip in one nest.
+    tx, array : Transmitter, ReceiverArray, optional
+        The transmitter and the (uncalibrated) array the postures were solved with. Then the
+        array's calibration error (``position_sigma`` mm per coordinate, default
+        ``array.position_sigma``), one error shared by every posture, enters the weights and
+        the covariance — correlations between postures included.
+    position_sigma : float, optional
+        The array's calibration error to model instead of the array's own, mm.
+    weighted : bool
+        Weight each posture by the propagated covariance of ``R_i p + T_i`` (default);
+        False gives the plain least-squares solution.
+    apriori : bool
+        Weight by the resections' a-priori covariances (default: from the capture's
+        standard errors, fixed, so the χ² test means what it says) or, when False, by their
+        a-posteriori ones (each scaled by a variance factor of only 2N − 6 degrees of
+        freedom: noisy weights, and a test that rejects too often).
+    min_postures : int
+        Fewest postures accepted (3 determine the tip; 4, the default, leave redundancy to
+        check it).
+    max_condition : float
+        Refuse postures whose design is worse conditioned than this.
+    alpha : float
+        Significance level of the fit test and the local posture tests.
+    max_iterations : int
+        Bound on the reweighting (the weights depend on the tip being solved for).
+
+    Returns
+    -------
+    ProbeCalibration
+        Tip and nest with their covariance, residuals per posture, the tests and the
+        solve's ``diagnostics``.
+
+    Raises
+    ------
+    TooFewObservationsError, GeometryError, InputError
+        Too few postures, postures turned too little to determine the tip, bad options.
+
+    Examples
+    --------
+    The four 000 Table 3 postures on the nest, the array already calibrated (tip at 0):
+
+    >>> import numpy as np
+    >>> from core.scenes.seed000 import (
+    ...     seed000_array, seed000_nest_postures, seed000_transmitter, simulate_angles)
+    >>> from core.station.resection import resect
+    >>> tx, array = seed000_transmitter(), seed000_array()
+    >>> _, poses = seed000_nest_postures()
+    >>> rng = np.random.default_rng(0)
+    >>> solved = [resect(tx, array, simulate_angles(tx, array, p, rng, sigma=2e-6), sigma=2e-6)
+    ...           for p in poses]
+    >>> calibration = calibrate_probe(solved, tx=tx, array=array)
+    >>> bool(np.all(np.abs(calibration.offset) < 0.2)), calibration.consistent, calibration.dof
+    (True, True, 6)
     """
     _check_arguments(min_postures, max_condition, alpha, max_iterations)
     postures = list(postures)
