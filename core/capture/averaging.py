@@ -291,22 +291,54 @@ def average_sweeps(
 ) -> AveragedAngles:
     """Average the sweep events of one transmitter into scan angles per receiver.
 
-    Args:
-        events: structured array of :data:`SWEEP_EVENT_DTYPE` (or an :class:`EventBlock`),
-            in any order, possibly with other transmitters' events, duplicates and junk.
-        tick_hz: ticks per second of the events' clock.
-        receiver_ids: the array's receiver IDs in array order (row k ↔ ``receiver_ids[k]``).
-        transmitter_id: which transmitter's events to average.
-        min_revolutions, min_coverage: a fan needs at least
-            ``max(min_revolutions, min_coverage × revolutions)`` good revolutions.
-        outlier_threshold: rejection limit in robust standard deviations (MAD-based), for
-            the strobe clock, the periods and the angles.
-        period_source: "strobes" (consecutive strobes, 000 eq 4) or "fit" (the fitted clock).
-        reject_flags: front-end flag bits that reject a revolution.
-        gap_revolutions: a run of at least this many revolutions without any event is a gap.
-        noted_gaps: (start, end) host times at which the transport lost the link.
-
     Never raises for bad event contents: every bad event is counted in ``rejections``.
+
+    Parameters
+    ----------
+    events : structured array of SWEEP_EVENT_DTYPE, or EventBlock
+        In any order, possibly with other transmitters' events, duplicates and junk.
+    tick_hz : float
+        Ticks per second of the events' clock.
+    receiver_ids : sequence of int
+        The array's receiver IDs in array order (row k ↔ ``receiver_ids[k]``).
+    transmitter_id : int
+        Which transmitter's events to average.
+    min_revolutions, min_coverage : int, float
+        A fan needs at least ``max(min_revolutions, min_coverage × revolutions)`` good
+        revolutions.
+    outlier_threshold : float
+        Rejection limit in robust standard deviations (MAD-based), for the strobe clock,
+        the periods and the angles.
+    period_source : {"strobes", "fit"}
+        Consecutive strobes (000 eq 4) or the fitted clock.
+    reject_flags : int
+        Front-end flag bits that reject a revolution.
+    gap_revolutions : int
+        A run of at least this many revolutions without any event is a gap.
+    noted_gaps : sequence of (float, float)
+        Host times at which the transport lost the link.
+
+    Returns
+    -------
+    AveragedAngles
+        Scan angles (N, 2) with their scatter and standard errors, what was used, rejected
+        or missing, and the gaps.
+
+    Examples
+    --------
+    100 revolutions of the seed-000 array in 000 Table 3's first posture:
+
+    >>> import numpy as np
+    >>> from core.scenes.seed000 import (
+    ...     seed000_array, seed000_postures, seed000_transmitter, simulate_sweep_events)
+    >>> tx, array, pose = seed000_transmitter(), seed000_array(), seed000_postures()[0]
+    >>> points = pose.apply(array.positions)
+    >>> events = simulate_sweep_events(tx, points, np.random.default_rng(0), revolutions=100)
+    >>> averaged = average_sweeps(events, 100e6, range(len(array)))
+    >>> averaged.angles.shape, bool(averaged.usable.all())
+    ((6, 2), True)
+    >>> bool(np.abs(averaged.angles - tx.predict_angles(points)).max() < 5e-6)  # rad
+    True
     """
     options = AveragingOptions(
         min_revolutions,
