@@ -399,6 +399,7 @@ def build_report(
         docking = _docking(record, control, judgement, accepted, warnings)
     site = site_points(record.estimate if record else None, estimates)
 
+    _outdated_warnings(summary, warnings)
     for problem in summary.problems:
         warnings.append(
             ReportWarning(
@@ -424,6 +425,72 @@ def build_report(
     verdict = _verdict(accepted, docking, judgement, rule, warnings)
     step(1.0, "done")
     return Report(header, verdict, transmitters, arrays, tuple(points), docking, site, rule)
+
+
+def _outdated_warnings(summary, warnings: list[ReportWarning]) -> None:
+    """A warning for every result solved with an instrument version that a newer one has
+    replaced since — the same rule as :meth:`core.project.records.ProjectState.outdated`,
+    read from the review's records and posture catalog without opening the postures."""
+    old = {r.supersedes for r in (*summary.transmitters, *summary.arrays) if r.supersedes}
+    if not old:
+        return
+    stale = {
+        row.posture_id
+        for row in summary.postures
+        if row.transmitter_id in old or row.array_id in old
+    }
+    calibrations = {
+        a.id
+        for a in summary.arrays
+        if a.probe_calibration is not None
+        and (
+            a.id in old
+            or a.calibration_transmitter_id in old
+            or any(
+                row.posture_id in stale
+                for row in summary.postures
+                if row.owner_kind == "calibration" and row.owner_id == a.id
+            )
+        )
+    }
+    points = {
+        row.owner_id
+        for row in summary.postures
+        if row.owner_kind == "point"
+        and (row.posture_id in stale or (row.array_id in calibrations and not row.excluded))
+    }
+    names = {p.point_id: p.name for p in summary.points}
+    for array_id in sorted(calibrations):
+        warnings.append(
+            ReportWarning(
+                "outdated",
+                array_id,
+                f"The probe calibration of array {array_id} was solved with an instrument "
+                "version that has been changed since: re-solve it with the new instruments.",
+                "fail",
+            )
+        )
+    for point_id in sorted(points):
+        warnings.append(
+            ReportWarning(
+                "outdated",
+                names.get(point_id, point_id),
+                f"Point {names.get(point_id, point_id)} was measured with an instrument version "
+                "that has been changed since: re-solve it with the new instruments.",
+                "fail",
+            )
+        )
+    for docking in summary.dockings:
+        if set(docking.point_ids.values()) & points:
+            warnings.append(
+                ReportWarning(
+                    "outdated",
+                    docking.id,
+                    f"Docking {docking.id} uses points measured with an instrument version "
+                    "that has been changed since: re-solve and dock again.",
+                    "fail",
+                )
+            )
 
 
 def _header(review: ProjectReview, now: datetime) -> Header:

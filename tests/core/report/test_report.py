@@ -289,3 +289,27 @@ def test_right_to_left_text_is_drawn_in_visual_order():
     assert visual("P001 <b>") == "P001 <b>"
     # Brackets in a right-to-left run are mirrored, and still escaped.
     assert paragraph_text("נקודה <1>") == "&gt;1&lt; הדוקנ"
+
+
+def test_an_instrument_changed_after_measuring_warns_every_result_it_outdates(tmp_path):
+    """A project with a rejected point, a failing check *and* an outdated instrument: the
+    transmitter's parameters were retyped after the postures were solved with them."""
+    import dataclasses
+
+    from core.project import model, store
+
+    path = troubled_project(tmp_path / "day.fieldcal")
+    handle = store.open_project(path)
+    project: model.Project = handle.project
+    tx_record = next(iter(project.state.transmitters.values()))
+    tx = tx_record.transmitter
+    changed = dataclasses.replace(tx, offsets=tx.offsets + 0.5)
+    project.update_transmitter(tx_record.id, transmitter=changed)
+    handle.save()
+    handle.close()
+    report = build_report(ProjectReview.open(path), now=NOW)
+    outdated = [w for w in report.warnings if w.kind == "outdated"]
+    assert {w.subject for w in outdated} >= {"N1", "N2"}
+    assert all(w.severity == "fail" for w in outdated)
+    assert any(w.kind == "rejected point" for w in report.warnings)
+    assert any(w.kind == "check point beyond tolerance" for w in report.warnings)
