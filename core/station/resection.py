@@ -22,20 +22,29 @@ perturbation in the tx frame (rad) and the translation part in mm.
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 import math
 from dataclasses import dataclass
 from typing import Literal, NamedTuple, NoReturn
 
 import numpy as np
-from scipy import optimize
+from scipy import optimize, special
 from scipy.linalg import lapack
 
-from core.errors import ConvergenceError, GeometryError, InputError, TooFewObservationsError
+from core.errors import (
+    ConvergenceError,
+    FieldCalError,
+    GeometryError,
+    InputError,
+    TooFewObservationsError,
+)
 from core.geometry.rotations import (
     fit_similarity,
     project_to_rotation,
     rodrigues,
     rodrigues_with_jacobian,
+    rotvec_from_matrix,
     skew,
 )
 from core.instruments.array import COPLANAR_RATIO, ReceiverArray
@@ -80,7 +89,14 @@ class ResectionResult:
         method: "so3" or "paper"; initial_method: "linear" or "p3p".
         orthonormality_error: ‖RᵀR − I‖_F (0 to rounding for "so3").
         critical_value: threshold on |w| (two-sided normal at ``alpha``).
-        notes: human-readable remarks (ambiguous 3-receiver solutions, rejected receivers).
+        notes: human-readable remarks (exactly determined poses, false minima avoided,
+            rejected receivers, a failed global test and what to do).
+        starts_tried: how many starts were refined (1 unless the first solution failed its
+            global test; see :func:`resect`).
+        rejected_receivers: indices of receivers rejected as gross errors, in order.
+
+    The global test (:attr:`global_test_p`, :attr:`global_test_passed`) and ``alpha`` are
+    derived from the stored numbers, so results read from older files have them too.
     """
 
     rotation: np.ndarray
@@ -102,6 +118,33 @@ class ResectionResult:
     orthonormality_error: float
     critical_value: float
     notes: tuple[str, ...] = ()
+    starts_tried: int = 1
+    rejected_receivers: tuple[int, ...] = ()
+
+    @property
+    def chi2(self) -> float:
+        """Weighted sum of squared residuals (a-priori sigma); NaN without redundancy."""
+        return self.variance_factor * self.redundancy if self.redundancy > 0 else float("nan")
+
+    @property
+    def alpha(self) -> float:
+        """Significance level of the tests: the two-sided normal tail of ``critical_value``."""
+        return math.erfc(self.critical_value / math.sqrt(2.0))
+
+    @property
+    def global_test_p(self) -> float:
+        """Probability of a χ² this large or larger with ``redundancy`` degrees of freedom if
+        the model and sigmas are right; NaN when the pose is exactly determined."""
+        if self.redundancy <= 0 or not math.isfinite(self.variance_factor):
+            return float("nan")
+        return float(special.chdtrc(self.redundancy, self.chi2))
+
+    @property
+    def global_test_passed(self) -> bool:
+        """``global_test_p ≥ alpha``. An exactly determined pose (redundancy 0) cannot be
+        tested and does not pass: nothing vouches for it."""
+        p = self.global_test_p
+        return bool(math.isfinite(p) and p >= self.alpha)
 
     @property
     def probe(self) -> np.ndarray:
@@ -135,7 +178,13 @@ def _validate(tx: Transmitter, array: ReceiverArray, angles, sigma):
         raise InputError("resect() needs a Transmitter as its first argument.")
     if not isinstance(array, ReceiverArray):
         raise InputError("resect() needs a ReceiverArray as its second argument.")
-    theta = np.array(angles, dtype=float)
+    raw = np.asarray(angles)
+    if raw.dtype == bool or raw.dtype.kind not in "iuf":
+        raise InputError(
+            f"angles must be scan angles in radians (numbers); got an array of {raw.dtype}.",
+            "Pass the (N, 2) scan angles of the capture, NaN where a fan was not seen.",
+        )
+    theta = np.array(raw, dtype=float)
     if theta.shape != (len(array.positions), 2):
         raise InputError(
             f"Angles must have shape ({len(array)}, 2) — one (θ1, θ2) row per receiver of the "
@@ -332,7 +381,9 @@ def _p3p_depths(bearings: np.ndarray, x: np.ndarray) -> list[np.ndarray]:
         grid[0], grid[-1] = lo + 1e-12 * (hi - lo), hi - 1e-12 * (hi - lo)
         for branch in (1.0, -1.0):
             F = condition(grid, branch)
-            sign_change = np.flatnonzero(np.sign(F[:-1]) != np.sign(F[1:]))
+            # A product ≤ 0 between two different values brackets a root; NaN (a degenerate
+            # triangle) brackets nothing.
+            sign_change = np.flatnonzero((F[:-1] * F[1:] <= 0.0) & (F[:-1] != F[1:]))
             for i in sign_change:
                 xi = optimize.brentq(condition, grid[i], grid[i + 1], args=(branch,), xtol=1e-15)
                 d1, d2, d3, _ = depths(xi, branch)
@@ -341,38 +392,70 @@ def _p3p_depths(bearings: np.ndarray, x: np.ndarray) -> list[np.ndarray]:
     return solutions
 
 
-def _best_triangles(x: np.ndarray, count: int) -> list[tuple[int, int, int]]:
+def _well_spread_triples(x: np.ndarray, count: int) -> list[tuple[int, int, int]]:
+    """Up to ``count`` triples of the points x (m, 3) for P3P: the largest triangles, each
+    new one sharing at most one point with those already taken while such triples remain
+    (so that one bad receiver cannot spoil every start), then the next largest."""
     m = len(x)
     triples = [(i, j, k) for i in range(m) for j in range(i + 1, m) for k in range(j + 1, m)]
     areas = [np.linalg.norm(np.cross(x[j] - x[i], x[k] - x[i])) for i, j, k in triples]
-    order = np.argsort(areas)[::-1]
-    return [triples[i] for i in order[:count]]
-
-
-def _p3p_initial(tx: Transmitter, x: np.ndarray, theta: np.ndarray, sigma: np.ndarray):
-    """Ray-based initial pose from receivers with both angles; returns (R, T, ambiguous)."""
-    origins, bearings = tx.rays(theta)
-    candidates = []
-    for tri in _best_triangles(x, 4):
-        idx = list(tri)
-        for s in _p3p_depths(bearings[idx], x[idx]):
-            P = origins[idx] + s[:, None] * bearings[idx]
-            R, T, _ = fit_similarity(x[idx], P, with_scale=False)
-            predicted = tx.predict_angles(x @ R.T + T, unreachable="nan")
-            r = wrap_angle(theta - predicted) / sigma
-            cost = np.nansum(r**2) + _UNREACHABLE_PENALTY * np.isnan(predicted).sum()
-            candidates.append((cost, R, T))
-        if len(x) > 3 and candidates and min(c[0] for c in candidates) < 1e6 * len(x):
+    by_area = [triples[i] for i in np.argsort(areas)[::-1]]
+    chosen: list[tuple[int, int, int]] = []
+    for triple in by_area:
+        if len(chosen) == count:
+            return chosen
+        if all(len(set(triple) & set(c)) <= 1 for c in chosen):
+            chosen.append(triple)
+    for triple in by_area:
+        if len(chosen) == count:
             break
-    if not candidates:
-        raise GeometryError(
-            "No pose reproduces the observed bearings: the scan angles are inconsistent with "
-            "the array geometry.",
-            "Check that the array definition matches the receivers in use, then capture again.",
-        )
-    candidates.sort(key=lambda c: c[0])
-    ambiguous = len(x) == 3 and len(candidates) > 1
-    return candidates[0][1], candidates[0][2], ambiguous
+        if triple not in chosen:
+            chosen.append(triple)
+    return chosen
+
+
+def _angle_chi2(tx: Transmitter, x, theta, sigma, observed, R, T) -> float:
+    """χ² of a pose over every observed angle, single-fan receivers included; an angle the
+    pose puts beyond its fan counts as a residual of ``_UNREACHABLE_PENALTY`` sigmas, as in
+    the refinement."""
+    predicted = tx.predict_angles(x @ R.T + T, unreachable="nan")
+    unreachable = observed & np.isnan(predicted)
+    r = np.where(observed & ~unreachable, wrap_angle(theta - predicted) / sigma, 0.0)
+    return float(np.sum(r**2) + _UNREACHABLE_PENALTY**2 * np.count_nonzero(unreachable))
+
+
+class _Start(NamedTuple):
+    """A start of the refinement: its pose and where it came from ("linear", "linear, all
+    planes" or "p3p")."""
+
+    rotation: np.ndarray
+    translation: np.ndarray
+    method: str
+
+
+def _p3p_starts(tx: Transmitter, x, theta, full, triples: int = 4):
+    """P3P on several well-spread triples of receivers that saw both fans: yields the
+    starts of one triple at a time, every real root of it (the P3P problem has up to four)."""
+    origins, bearings = tx.rays(theta[full])
+    x_full = x[full]
+    for tri in _well_spread_triples(x_full, triples):
+        idx = list(tri)
+        starts = []
+        for s in _p3p_depths(bearings[idx], x_full[idx]):
+            P = origins[idx] + s[:, None] * bearings[idx]
+            try:
+                R, T, _ = fit_similarity(x_full[idx], P, with_scale=False)
+            except GeometryError:
+                continue
+            starts.append(_Start(R, T, "p3p"))
+        yield starts
+
+
+def _ranked(tx, x, theta, sigma, observed, starts: list[_Start]) -> list[tuple[float, _Start]]:
+    """The starts ordered by their χ² over all observed angles (lowest first)."""
+    scored = [(_angle_chi2(tx, x, theta, sigma, observed, s[0], s[1]), s) for s in starts]
+    scored.sort(key=lambda item: item[0])
+    return scored
 
 
 # ---------------------------------------------------------------------------- SO(3) refinement
@@ -652,6 +735,14 @@ def _normal_matrix_svd(J: np.ndarray) -> tuple[np.ndarray | None, float, np.ndar
 
 
 # ---------------------------------------------------------------------------- public API
+#: How many of the ranked starts are refined when the first solution fails its global test.
+REFINED_STARTS = 4
+
+# Two refined poses closer than this (mm at the probe, rad in rotation) are the same minimum.
+_SAME_POSE_MM = 1.0
+_SAME_POSE_RAD = 1e-4
+
+
 def resect(
     tx: Transmitter,
     array: ReceiverArray,
@@ -668,6 +759,13 @@ def resect(
 ) -> ResectionResult:
     """Solve the pose ``tx_from_array`` of a receiver array from one transmitter.
 
+    The first start is 000's linear estimate (≥ 6 non-coplanar receivers with both angles)
+    or else the best P3P root; its solution is returned when it passes the global test.
+    Otherwise every start that applies — the linear estimate from the receivers with both
+    angles and from all planes, P3P on several well-spread triples with all their roots —
+    is ranked by χ² over *all* observed angles, the best :data:`REFINED_STARTS` are refined,
+    and the lowest χ² wins (``starts_tried`` says how many were refined).
+
     Args:
         tx: the transmitter's internal parameters.
         array: receiver positions in the array frame (probe at the origin).
@@ -675,37 +773,51 @@ def resect(
         sigma: a-priori angle standard deviation(s) in rad, scalar or (N, 2) (e.g. the
             standard error of each averaged angle from the capture).
         method: "so3" (maximum likelihood, default) or "paper" (000 eqs 10–13).
-        initial: "auto" picks 000's linear estimate when ≥ 6 non-coplanar receivers saw both
-            fans and it is well conditioned, else the ray-based (P3P) estimate.
+        initial: "auto" uses every start above; "linear" or "p3p" only those.
         scale_by_variance_factor: scale the covariance by σ̂0² (the a-posteriori one).
-        reject_gross_errors: drop the worst receiver failing the w-test and re-solve, while
-            redundancy remains.
-        alpha: significance level of the w-test (two-sided).
+        reject_gross_errors: while the global test fails and redundancy remains, solve once
+            without each receiver in turn and reject the one whose removal alone lets the
+            rest pass; when removing any of several would, none is rejected (the data do
+            not say which) and the result keeps its failed test.
+        alpha: significance level of the global test and of the w-test (two-sided).
         penalty: μ of eq 13 for ``method="paper"``, in mm² (distances are in mm).
-        max_evaluations: bound on residual evaluations of the refinement; reaching it raises
-            :class:`ConvergenceError`.
+        max_evaluations: bound on residual evaluations of one refinement; when every start
+            reaches it, :class:`ConvergenceError` is raised.
     """
     theta, sig, observed, full = _validate(tx, array, angles, sigma)
-    if method not in ("so3", "paper"):
-        raise InputError(f"Unknown resection method {method!r}; use 'so3' or 'paper'.")
-    options = _Options(method, initial, scale_by_variance_factor, alpha, penalty, max_evaluations)
+    options = _validated_options(
+        method, initial, scale_by_variance_factor, alpha, penalty, max_evaluations
+    )
     notes: list[str] = []
-    result = _resect_once(tx, array, theta, sig, observed, full, options, notes)
-    while reject_gross_errors and result.gross_errors.any() and result.redundancy > 1:
-        w = np.nan_to_num(np.abs(result.normalized_residuals), nan=0.0).max(axis=1)
-        worst = int(np.argmax(np.where(result.used, w, 0.0)))
-        trial = observed.copy()
-        trial[worst] = False
-        if trial.all(axis=1).sum() < 3:
+    result = _resect_multistart(tx, array, theta, sig, observed, full, options, notes)
+    rejected: list[int] = []
+    while reject_gross_errors and not result.global_test_passed and result.redundancy > 1:
+        choice = _receiver_to_reject(tx, array, theta, sig, observed, result, options)
+        if choice is None:
             break
+        worst, reduced = choice
+        w = np.nan_to_num(np.abs(result.normalized_residuals), nan=0.0).max(axis=1)
         notes.append(
-            f"Receiver {array.names[worst]} rejected as a gross error (|w| = {w[worst]:.1f})."
+            f"Receiver {array.names[worst]} rejected as a gross error (|w| = {w[worst]:.1f}); "
+            "without it the others pass the global test."
+            if reduced.global_test_passed
+            else f"Receiver {array.names[worst]} rejected as a gross error (|w| = {w[worst]:.1f})."
         )
-        observed = trial
+        rejected.append(worst)
+        observed = observed.copy()
+        observed[worst] = False
         theta = np.where(observed, theta, np.nan)
-        full = observed.all(axis=1)
-        result = _resect_once(tx, array, theta, sig, observed, full, options, notes)
-    return result
+        result = reduced
+    if not result.global_test_passed and result.redundancy > 0:
+        notes.append(
+            f"The pose fails its global test (σ̂0² = {result.variance_factor:.3g}, p = "
+            f"{result.global_test_p:.2g} < α = {result.alpha:g}): a receiver saw a reflection "
+            "or was blocked, the array moved, or the sigmas are too optimistic. Capture the "
+            "posture again."
+        )
+    return dataclasses.replace(
+        result, notes=(*notes, *result.notes), rejected_receivers=tuple(rejected)
+    )
 
 
 @dataclass(frozen=True)
@@ -718,12 +830,106 @@ class _Options:
     max_evaluations: int
 
 
-def _resect_once(
-    tx, array, theta, sig, observed, full, options: _Options, notes
-) -> ResectionResult:
+def _validated_options(
+    method, initial, scale_by_variance_factor, alpha, penalty, max_evaluations
+) -> _Options:
+    if method not in ("so3", "paper"):
+        raise InputError(f"Unknown resection method {method!r}; use 'so3' or 'paper'.")
+    if initial not in ("auto", "linear", "p3p"):
+        raise InputError(
+            f"Unknown initial estimate {initial!r}.", "Use initial='auto', 'linear' or 'p3p'."
+        )
+    if isinstance(alpha, bool) or not isinstance(alpha, int | float | np.floating):
+        raise InputError(f"alpha must be a number in (0, 0.5); got {alpha!r}.")
+    if not 0.0 < float(alpha) < 0.5:
+        raise InputError(
+            f"alpha, the significance level of the tests, must lie in (0, 0.5); got {alpha}.",
+            "0.001 is the usual choice.",
+        )
+    if isinstance(penalty, bool) or not isinstance(penalty, int | float | np.floating):
+        raise InputError(f"penalty must be a positive number; got {penalty!r}.")
+    if not (math.isfinite(penalty) and penalty > 0):
+        raise InputError(
+            f"penalty, the weight μ of 000's orthogonality penalty (eq 13), must be a "
+            f"positive finite number of mm²; got {penalty}.",
+            "The default 1e8 makes R orthonormal to ~1e-8.",
+        )
+    if isinstance(max_evaluations, bool) or not isinstance(max_evaluations, int | np.integer):
+        raise InputError(f"max_evaluations must be a whole number; got {max_evaluations!r}.")
+    if max_evaluations < 1:
+        raise InputError(f"max_evaluations must be at least 1; got {max_evaluations}.")
+    return _Options(
+        method,
+        initial,
+        bool(scale_by_variance_factor),
+        float(alpha),
+        float(penalty),
+        int(max_evaluations),
+    )
+
+
+def _first_start(tx, x, theta, sig, observed, full, planes, options, spread_enough):
+    """The start tried first: 000's linear estimate when it applies, else the P3P root with
+    the lowest χ² over all observed angles."""
+    if options.initial in ("auto", "linear") and spread_enough:
+        n_full = int(np.count_nonzero(full))
+        every_row_full = 2 * n_full == len(planes.rows)
+        linear = _linear_initial(planes, None if every_row_full else full[planes.receivers])
+        if linear is not None:
+            return _Start(*linear, "linear")
+    if options.initial == "linear":
+        raise GeometryError(
+            "000's linear initial estimate needs at least 6 non-coplanar receivers that saw "
+            "both fans, with a well-conditioned system.",
+            "Use initial='auto' or 'p3p'.",
+        )
+    # Further triples only while no root fits every observed angle to within a factor
+    # 1e6 of its noise (a P3P root is unrefined: right ones are within ~1e3; the multistart
+    # of a failed global test computes the rest anyway).
+    roots: list[_Start] = []
+    for triple_roots in _p3p_starts(tx, x, theta, full):
+        roots.extend(triple_roots)
+        ranked = _ranked(tx, x, theta, sig, observed, roots)
+        if ranked and ranked[0][0] < 1e6 * np.count_nonzero(observed):
+            break
+    ranked = _ranked(tx, x, theta, sig, observed, roots)
+    if not ranked:
+        raise GeometryError(
+            "No pose reproduces the observed bearings: the scan angles are inconsistent with "
+            "the array geometry.",
+            "Check that the array definition matches the receivers in use, then capture again.",
+        )
+    return ranked[0][1]
+
+
+def _all_starts(tx, x, theta, sig, observed, full, planes, options, spread_enough):
+    """Every start that applies, ranked by χ² over all observed angles."""
+    starts: list[_Start] = []
+    if options.initial in ("auto", "linear") and spread_enough:
+        linear = _linear_initial(planes, full[planes.receivers])
+        if linear is not None:
+            starts.append(_Start(*linear, "linear"))
+        if not full[planes.receivers].all():  # single-fan receivers' planes too
+            linear_all = _linear_initial(planes, None)
+            if linear_all is not None:
+                starts.append(_Start(*linear_all, "linear, all planes"))
+    if options.initial in ("auto", "p3p"):
+        for triple_roots in _p3p_starts(tx, x, theta, full):
+            starts.extend(triple_roots)
+    return _ranked(tx, x, theta, sig, observed, starts)
+
+
+def _same_pose(a: ResectionResult, b: ResectionResult) -> bool:
+    return (
+        np.linalg.norm(a.translation - b.translation) < _SAME_POSE_MM
+        and np.linalg.norm(rotvec_from_matrix(a.rotation @ b.rotation.T)) < _SAME_POSE_RAD
+    )
+
+
+def _resect_multistart(tx, array, theta, sig, observed, full, options: _Options, notes):
+    """The pose from the first start if it passes its global test, else the lowest χ² of
+    the best-ranked starts refined (see :func:`resect`)."""
     x = array.positions
-    R0 = T0 = None
-    initial_method = "p3p"
     collinear, coplanar = array.geometry_ratios(full)
     if collinear < 1e-6:
         raise GeometryError(
@@ -731,29 +937,92 @@ def _resect_once(
             "Turn the array so that receivers off that line are visible.",
         )
     planes = _MeasuredPlanes(tx, x, theta, observed)
-    n_full = np.count_nonzero(full)
-    spread_enough = n_full >= 6 and coplanar >= COPLANAR_RATIO
-    if options.initial in ("auto", "linear") and spread_enough:
-        every_row_full = 2 * n_full == len(planes.rows)
-        linear = _linear_initial(planes, None if every_row_full else full[planes.receivers])
-        if linear is not None:
-            R0, T0 = linear
-            initial_method = "linear"
-    if R0 is None:
-        if options.initial == "linear":
-            raise GeometryError(
-                "000's linear initial estimate needs at least 6 non-coplanar receivers that saw "
-                "both fans, with a well-conditioned system.",
-                "Use initial='auto' or 'p3p'.",
-            )
-        R0, T0, ambiguous = _p3p_initial(tx, x[full], theta[full], sig[full])
-        if ambiguous:
-            notes.append(
-                "Only 3 receivers saw both fans: the pose is exactly determined and may be one "
-                "of several mirror-like solutions. Capture with more receivers visible."
-            )
+    spread_enough = np.count_nonzero(full) >= 6 and coplanar >= COPLANAR_RATIO
+    first = _first_start(tx, x, theta, sig, observed, full, planes, options, spread_enough)
+    first_error: FieldCalError | None = None
+    try:
+        result = _solve_from(tx, array, theta, sig, observed, planes, first, options)
+    except (ConvergenceError, GeometryError) as error:
+        result, first_error = None, error
+    if result is not None and result.global_test_passed:
+        return _with_exactness_note(result, notes)
+    ranked = _all_starts(tx, x, theta, sig, observed, full, planes, options, spread_enough)
+    solutions = [] if result is None else [result]
+    tried = 1
+    for _, start in ranked:
+        if tried > REFINED_STARTS:
+            break
+        if start is first or np.allclose(start.translation, first.translation, atol=_SAME_POSE_MM):
+            continue  # it would lead to the minimum already found
+        tried += 1
+        try:
+            candidate = _solve_from(tx, array, theta, sig, observed, planes, start, options)
+        except (ConvergenceError, GeometryError):
+            continue
+        if not any(_same_pose(candidate, s) for s in solutions):
+            solutions.append(candidate)
+    if not solutions:
+        raise first_error
+    best = min(solutions, key=lambda r: r.chi2)
+    best = dataclasses.replace(best, starts_tried=tried)
+    if result is not None and best is not result and not _same_pose(best, result):
+        notes.append(
+            f"The first start ({first.method}) led to a false minimum (χ² {result.chi2:.3g}); "
+            f"the pose from a {best.initial_method} start fits all angles (χ² {best.chi2:.3g})."
+        )
+    return _with_exactness_note(best, notes)
+
+
+def _with_exactness_note(result: ResectionResult, notes) -> ResectionResult:
+    if result.redundancy == 0:
+        notes.append(
+            "The pose is exactly determined (as many angles as unknowns): nothing checks it, "
+            "and it may be one of several mirror-like solutions. Capture with more receivers "
+            "visible."
+        )
+    return result
+
+
+def _receiver_to_reject(tx, array, theta, sig, observed, result, options):
+    """The receiver whose removal alone lets the others pass the global test, as
+    ``(index, reduced result)``; None when no removal does, or several do (the data do not
+    say which receiver is wrong: none is discarded). When no removal passes, the largest
+    |w| is rejected only if its removal lowers χ² per redundancy the most among all."""
+    start = _Start(result.rotation, result.translation, result.initial_method)
+    trials = []
+    for k in np.flatnonzero(result.used):
+        trial = observed.copy()
+        trial[k] = False
+        full = trial.all(axis=1)
+        if np.count_nonzero(full) < 3:
+            continue
+        reduced_theta = np.where(trial, theta, np.nan)
+        planes = _MeasuredPlanes(tx, array.positions, reduced_theta, trial)
+        if len(planes.rows) - 6 < 1 or array.geometry_ratios(full)[0] < 1e-6:
+            continue
+        try:
+            reduced = _solve_from(tx, array, reduced_theta, sig, trial, planes, start, options)
+        except (ConvergenceError, GeometryError):
+            continue
+        trials.append((int(k), reduced))
+    passing = [(k, r) for k, r in trials if r.global_test_passed]
+    if len(passing) == 1:
+        return passing[0]
+    if len(passing) > 1 or not trials:
+        return None
+    w = np.nan_to_num(np.abs(result.normalized_residuals), nan=0.0).max(axis=1)
+    worst = int(np.argmax(np.where(result.used, w, 0.0)))
+    best_k, best = min(trials, key=lambda item: item[1].variance_factor)
+    return (best_k, best) if best_k == worst else None
+
+
+def _solve_from(
+    tx, array, theta, sig, observed, planes, start: _Start, options: _Options
+) -> ResectionResult:
+    """Refine one start and assess the solution (residuals, covariance, tests)."""
+    x = array.positions
     sigma_rows = sig.ravel()[planes.rows]
-    R0, T0 = _fit_planes_on_so3(planes, sigma_rows, R0, T0)
+    R0, T0 = _fit_planes_on_so3(planes, sigma_rows, start.rotation, start.translation)
 
     n_obs = len(planes.rows)
     n_params = 6
@@ -803,7 +1072,7 @@ def _resect_once(
     residuals_mm.ravel()[planes.rows] = distances
     normalized = np.full(theta.shape, np.nan)
     normalized.ravel()[planes.rows] = w
-    critical = critical_value(options.alpha)
+    critical = _critical_value(options.alpha)
     # Data snooping names one suspect at a time: a gross error raises the w of observations
     # that share the pose with it, so only the largest |w| above the critical value counts.
     gross = np.zeros(len(x), dtype=bool)
@@ -827,11 +1096,17 @@ def _resect_once(
         iterations=iterations,
         condition_number=condition_number,
         method=options.method,
-        initial_method=initial_method,
+        initial_method=start.method,
         orthonormality_error=float(np.sqrt(np.square(R.T @ R - _IDENTITY).sum())),
         critical_value=critical,
-        notes=tuple(notes),
+        notes=(),
     )
+
+
+@functools.lru_cache(maxsize=16)
+def _critical_value(alpha: float) -> float:
+    """The w-test's threshold, cached: scipy's normal quantile costs a tenth of a solve."""
+    return critical_value(alpha)
 
 
 # ---------------------------------------------------------------------------- batch mode
