@@ -18,6 +18,7 @@ import numpy as np
 from scipy import optimize, stats
 from scipy.spatial.transform import Rotation
 
+from core.docking.consensus import Consensus, consensus, point_tolerance
 from core.docking.control_points import ControlPointSet, match
 from core.docking.transform import (
     ARCSEC,
@@ -270,6 +271,9 @@ class HelmertEstimate(Helmert):
         robust: whether IGG reweighting was used; iterations: outer iterations taken.
         condition_number: of the column-equilibrated normal matrix.
         notes: remarks for the user (assumed sigmas, rejected points, odd geometry).
+        suspects: the docking points data snooping names: one (the ``suspect``), or two
+            whose |w| are within 10 % of each other (then ``suspect`` is None: the data
+            cannot tell which is wrong), or none.
     """
 
     covariance_apriori: np.ndarray
@@ -289,6 +293,20 @@ class HelmertEstimate(Helmert):
     iterations: int
     condition_number: float
     notes: tuple[str, ...] = ()
+    suspects: tuple[str, ...] = ()
+
+    @property
+    def global_test_passed(self) -> bool:
+        """``global_test_p ≥ alpha``; False without redundancy (nothing checks the points)."""
+        return bool(np.isfinite(self.global_test_p) and self.global_test_p >= self.alpha)
+
+    @property
+    def rejected(self) -> tuple[str, ...]:
+        """Docking points the robust estimate gave weight 0."""
+        p = self.points
+        return tuple(
+            i for i, u, w in zip(p.ids, p.use, p.weights, strict=True) if u == "docking" and w == 0
+        )
 
     @property
     def std(self) -> np.ndarray:
@@ -579,8 +597,17 @@ def _solve(x, y, cov_t, cov_s, weights, setup: _Setup, start=None):
     param = _Parametrization(R, t, s, setup.locks, setup.scale_free)
     R, t, s = param.R0, param.t0, param.s0
     has_source_cov = bool(np.any(cov_s))
-    tolerance = 1e-9 + 1e-13 * float(np.abs(y).max())
-    for iteration in range(1, setup.max_iterations + 1):
+    # Settled once the points move by a ten-thousandth of their smallest σ (or by rounding):
+    # a blunder of metres leaves least_squares' own rounding above an absolute 1e-9 mm.
+    spread = np.sqrt(np.trace(cov_t, axis1=1, axis2=2) + np.trace(cov_s, axis1=1, axis2=2))
+    positive = spread[spread > 0]
+    tolerance = max(
+        1e-9 + 1e-13 * float(np.abs(y).max()), 1e-4 * float(positive.min()) if positive.size else 0
+    )
+    moved = np.inf
+    iteration = 0
+    while iteration < setup.max_iterations:
+        iteration += 1
         W = _whitening(cov_t, cov_s, R, s, weights)
         if W is None:
             raise InputError(
@@ -610,12 +637,18 @@ def _solve(x, y, cov_t, cov_s, weights, setup: _Setup, start=None):
         R, t, s = R_new, t_new, s_new
         param.rebase(R, t, s)
         if not has_source_cov or moved < tolerance:
-            return R, t, s, param, iteration
-    raise ConvergenceError(
-        "The weights of the Helmert adjustment kept changing after "
-        f"{setup.max_iterations} iterations.",
-        "Check the point covariances for implausible values.",
-    )
+            break
+    # At the cap the weights are those of the last solution: a fixed point that rounding
+    # keeps from settling further moves the points by far less than their σ.
+    if not (s > 0):
+        raise GeometryError(
+            "The points fit no proper transform: the best fit would turn the transmitter's "
+            "frame inside out (a negative scale). Point IDs are probably swapped, or points "
+            "come from another site.",
+            "Check the pairing of measured and control points (the docking page proposes "
+            "pairings that fit), or compute with the robust option.",
+        )
+    return R, t, s, param, iteration
 
 
 @dataclass(frozen=True)
@@ -766,6 +799,47 @@ def _leave_one_out(x, y, cov_t, cov_s, weights, setup, ids, R, t, s) -> LeaveOne
     return LeaveOneOut(ids, d_rot, d_t, d_s, shift, prediction, tuple(undetermined))
 
 
+# Two largest |w| closer than this share of the larger: the data cannot tell which is wrong.
+AMBIGUITY_RATIO = 0.9
+
+
+@dataclass
+class _Inputs:
+    """A docking's validated inputs (set up once by :func:`_set_up`)."""
+
+    X: np.ndarray
+    Y: np.ndarray
+    names: tuple[str, ...]
+    uses: tuple[str, ...]
+    docking: np.ndarray
+    finite: np.ndarray
+    w_user: np.ndarray
+    cov_t: np.ndarray
+    cov_s: np.ndarray
+    setup: _Setup
+    minimum: int
+    n_params: int
+    robust: bool | str
+    igg: tuple[float, float]
+    alpha: float
+    power: float
+    leave_one_out: bool | None
+    scale_by_variance_factor: bool
+    notes: list
+
+
+@dataclass
+class _Fit:
+    """The solved transform of the docking points with their final weights ``q``."""
+
+    R: np.ndarray
+    t: np.ndarray
+    s: float
+    param: _Parametrization
+    q: np.ndarray
+    iterations: int
+
+
 def estimate(
     source,
     target,
@@ -777,7 +851,7 @@ def estimate(
     source_covariance=None,
     target_covariance=None,
     lock: dict[str, float] | None = None,
-    robust: bool = False,
+    robust: bool | str = False,
     igg: tuple[float, float] = (1.5, 3.0),
     alpha: float = 0.001,
     power: float = 0.8,
@@ -807,13 +881,31 @@ def estimate(
             ``{"rx": 0, "ry": 0}`` for a levelled transmitter (rotation about Z only, which
             also works from 2 points). Angles are position-vector angles in rad, translations
             in mm.
-        robust: iteratively reweight the docking points with IGG weights (001 eq 42) of
-            their standardized point statistics; ``igg`` = (c, b) in standard deviations.
-        alpha: significance level of the w-test (two-sided; 0.001 → |w| > 3.29).
+        robust: True or "consensus": start from the 3-point subset most points agree with
+            (:mod:`core.docking.consensus`), then reject (weight 0) one point at a time by
+            data snooping until the points kept pass the global test, re-admitting rejected
+            points that fit; "igg": iteratively reweight with IGG weights (001 eq 42) of
+            the standardized point statistics, ``igg`` = (c, b) in standard deviations,
+            started from the consensus. Both stop at ``max_iterations`` with the best state.
+        alpha: significance level of the w-test and the global test (two-sided; 0.001 →
+            |w| > 3.29).
         power: power for the minimal detectable biases.
         leave_one_out: compute the leave-one-out view (default: with ≤ 100 docking points).
         scale_by_variance_factor: scale the covariance by σ̂0² (when there is redundancy).
     """
+    inputs = _set_up(
+        source, target, scale, ids, use, weights, source_covariance, target_covariance, lock,
+        robust, igg, alpha, power, leave_one_out, scale_by_variance_factor, max_iterations,
+    )  # fmt: skip
+    fit = _fit(inputs)
+    return _report(inputs, fit)
+
+
+def _set_up(
+    source, target, scale, ids, use, weights, source_covariance, target_covariance, lock,
+    robust, igg, alpha, power, leave_one_out, scale_by_variance_factor, max_iterations,
+) -> _Inputs:  # fmt: skip
+    """Validate the inputs of :func:`estimate` (every error names what to fix)."""
     X = np.array(source, dtype=float)
     Y = np.array(target, dtype=float)
     if X.ndim != 2 or X.shape[1] != 3 or X.shape != Y.shape:
@@ -858,7 +950,11 @@ def estimate(
         raise InputError(f"The significance level must lie in (0, 0.5); got {alpha}.")
     if not 0.0 < power < 1.0:
         raise InputError(f"The test power must lie in (0, 1); got {power}.")
-    setup = _Setup(locks, scale_free, scale_value, max_iterations)
+    if not (isinstance(robust, bool) or robust in ("consensus", "igg")):
+        raise InputError(
+            f"Unknown robust option {robust!r}.",
+            "Use False, True (consensus and rejection), 'consensus' or 'igg'.",
+        )
 
     uses_arr = np.array(uses)
     docking = uses_arr == "docking"
@@ -901,68 +997,168 @@ def estimate(
             f"{n_dock} docking points give {3 * n_dock} coordinates for {n_params} parameters.",
             "Measure more control points, or lock parameters.",
         )
+    return _Inputs(
+        X, Y, names, uses, docking, finite, w_user, cov_t, cov_s,
+        _Setup(locks, scale_free, scale_value, max_iterations), minimum, n_params,
+        "consensus" if robust is True else robust, tuple(igg), float(alpha), float(power),
+        leave_one_out, bool(scale_by_variance_factor), notes,
+    )  # fmt: skip
 
-    cov_td, cov_sd, w_d = cov_t[docking], cov_s[docking], w_user[docking]
-    ones = np.ones(n_dock, dtype=bool)
-    q = np.ones(n_dock)
+
+def _fit(inputs: _Inputs) -> _Fit:
+    """Solve the docking points: least squares, or one of the robust schemes."""
+    d = inputs.docking
+    xd, yd, cov_td, cov_sd, w_d = (
+        inputs.X[d], inputs.Y[d], inputs.cov_t[d], inputs.cov_s[d], inputs.w_user[d]
+    )  # fmt: skip
+    setup = inputs.setup
     R, t, s, param, iterations = _solve(xd, yd, cov_td, cov_sd, w_d, setup)
-    _mirror_check(xd, yd, w_d, scale_free, R, t, s)
-    delta0 = noncentrality(alpha, power)
-    if robust:
-        c, b = igg
-        for _ in range(max_iterations):
-            a = _assess(xd, yd, cov_td, cov_sd, w_d, q, ones, R, t, s, param, delta0)
-            u = np.nan_to_num(equivalent_normal_deviate(a.statistic, a.dof))
-            # One gross error inflates every residual of a least-squares start, and IGG on
-            # those would throw good points away. Until the solution has cleaned up, measure
-            # u against its robust spread (the median of |z| is 0.674 for clean data).
-            spread = np.median(u[q > 0]) / 0.6745 if np.any(q > 0) else 1.0
-            q_new = igg_weights(u / max(1.0, spread), c, b)
-            # IGG's weight jumps from c/b to 0 at b, so a point near b could flip for ever; a
-            # rejected point comes back only once it fits well (u < c).
-            q_new[(q == 0) & (u >= c)] = 0.0
-            keep = q_new > 0
-            if keep.sum() < minimum or 3 * keep.sum() < n_params:
-                raise ConvergenceError(
-                    "Robust estimation rejected so many docking points that the rest cannot "
-                    "determine the transform.",
-                    "Check the point IDs and the sigmas: too many points disagree.",
-                )
-            if np.abs(q_new - q).max() < 1e-4:
-                break
-            q = q_new
-            R, t, s, param, more = _solve(
-                xd[keep], yd[keep], cov_td[keep], cov_sd[keep], (w_d * q)[keep], setup, (R, t, s)
-            )
-            iterations += more
-        else:
-            raise ConvergenceError(
-                "The robust (IGG) reweighting did not settle.",
-                "Solve without the robust option and inspect the w-tests.",
-            )
+    _mirror_check(xd, yd, w_d, setup.scale_free, R, t, s)
+    q = np.ones(len(xd))
+    if not inputs.robust:
+        return _Fit(R, t, s, param, q, iterations)
+    start = _consensus_start(inputs, xd, yd, cov_td, cov_sd)
+    if start is not None:
+        q = start.inliers.astype(float)
+        R, t, s, param, more = _solve(
+            xd[start.inliers], yd[start.inliers], cov_td[start.inliers], cov_sd[start.inliers],
+            w_d[start.inliers], setup, (start.rotation, start.translation, start.scale),
+        )  # fmt: skip
+        iterations += more
+    fit = _Fit(R, t, s, param, q, iterations)
+    if inputs.robust == "igg":
+        return _igg_reweight(inputs, fit, xd, yd, cov_td, cov_sd, w_d)
+    return _reject_until_consistent(inputs, fit, xd, yd, cov_td, cov_sd, w_d)
 
-    # Statistics over every point with coordinates: docking points with their final weight,
-    # check / off points as predictions (weight 0).
-    rows = np.flatnonzero(finite)
+
+def _consensus_start(inputs: _Inputs, xd, yd, cov_td, cov_sd) -> Consensus | None:
+    """The consensus of the docking points when a majority agrees (else the sigmas, not a
+    few points, are wrong, and the robust schemes start from least squares)."""
+    if inputs.setup.locks or len(xd) < 4:
+        return None
+    tolerance = point_tolerance(cov_td, cov_sd, inputs.alpha)
+    found = consensus(
+        xd, yd, tolerance, scale_free=inputs.setup.scale_free,
+        scale_value=inputs.setup.scale_value,
+    )  # fmt: skip
+    if found is None or 2 * found.inliers.sum() <= len(xd) or found.inliers.all():
+        return None
+    return found
+
+
+def _kept_enough(inputs: _Inputs, keep: np.ndarray) -> bool:
+    return keep.sum() >= inputs.minimum and 3 * keep.sum() > inputs.n_params
+
+
+def _reject_until_consistent(inputs: _Inputs, fit: _Fit, xd, yd, cov_td, cov_sd, w_d) -> _Fit:
+    """Hard rejection: re-admit rejected points that fit, else reject the kept point with
+    the largest |w| (outside the robust spread of them all), until the kept points pass
+    the global test. Every weight pattern is visited at most once and the loop stops at
+    ``max_iterations``, so it always ends; it returns the last consistent state (or the
+    last state when none was)."""
+    delta0 = noncentrality(inputs.alpha, inputs.power)
+    critical = critical_value(inputs.alpha)
+    ones = np.ones(len(xd), dtype=bool)
+    seen = {tuple(fit.q > 0)}
+    best = fit
+    for _ in range(inputs.setup.max_iterations):
+        a = _assess(
+            xd, yd, cov_td, cov_sd, w_d, fit.q, ones, fit.R, fit.t, fit.s, fit.param, delta0
+        )
+        w = np.nan_to_num(np.nanmax(np.abs(a.w), axis=1, initial=0.0), nan=0.0)
+        kept = fit.q > 0
+        p = float(stats.chi2.sf(a.chi2, a.redundancy)) if a.redundancy > 0 else 1.0
+        consistent = p >= inputs.alpha and not np.any(w[kept] > critical)
+        if consistent:
+            best = fit
+        readmit = ~kept & (w <= critical)
+        if consistent and readmit.any():
+            q = np.where(readmit, 1.0, fit.q)
+        elif consistent:
+            break
+        else:
+            spread = max(1.0, float(np.median(w[kept])) / 0.6745)
+            worst = int(np.argmax(np.where(kept, w, -np.inf)))
+            q = fit.q.copy()
+            q[worst] = 0.0
+            if w[worst] <= critical * spread or not _kept_enough(inputs, q > 0):
+                break  # the sigmas, not one point, are off: the global test says so
+        key = tuple(q > 0)
+        if key in seen:
+            break
+        seen.add(key)
+        keep = q > 0
+        R, t, s, param, more = _solve(
+            xd[keep], yd[keep], cov_td[keep], cov_sd[keep], w_d[keep], inputs.setup,
+            (fit.R, fit.t, fit.s),
+        )  # fmt: skip
+        fit = _Fit(R, t, s, param, q, fit.iterations + more)
+    else:
+        fit = best
+    if best is not fit and _is_consistent(inputs, best, xd, yd, cov_td, cov_sd, w_d):
+        return best
+    return fit
+
+
+def _is_consistent(inputs: _Inputs, fit: _Fit, xd, yd, cov_td, cov_sd, w_d) -> bool:
+    ones = np.ones(len(xd), dtype=bool)
+    delta0 = noncentrality(inputs.alpha, inputs.power)
+    a = _assess(xd, yd, cov_td, cov_sd, w_d, fit.q, ones, fit.R, fit.t, fit.s, fit.param, delta0)
+    return a.redundancy <= 0 or float(stats.chi2.sf(a.chi2, a.redundancy)) >= inputs.alpha
+
+
+def _igg_reweight(inputs: _Inputs, fit: _Fit, xd, yd, cov_td, cov_sd, w_d) -> _Fit:
+    """IGG reweighting (001 eq 42) of the point statistics; at its cap the last weights."""
+    c, b = inputs.igg
+    delta0 = noncentrality(inputs.alpha, inputs.power)
+    ones = np.ones(len(xd), dtype=bool)
+    q = fit.q
+    for _ in range(inputs.setup.max_iterations):
+        a = _assess(xd, yd, cov_td, cov_sd, w_d, q, ones, fit.R, fit.t, fit.s, fit.param, delta0)
+        u = np.nan_to_num(equivalent_normal_deviate(a.statistic, a.dof))
+        # One gross error inflates every residual of a least-squares start, and IGG on
+        # those would throw good points away. Until the solution has cleaned up, measure
+        # u against its robust spread (the median of |z| is 0.674 for clean data).
+        spread = np.median(u[q > 0]) / 0.6745 if np.any(q > 0) else 1.0
+        q_new = igg_weights(u / max(1.0, spread), c, b)
+        # IGG's weight jumps from c/b to 0 at b, so a point near b could flip for ever; a
+        # rejected point comes back only once it fits well (u < c).
+        q_new[(q == 0) & (u >= c)] = 0.0
+        keep = q_new > 0
+        if not _kept_enough(inputs, keep):
+            raise ConvergenceError(
+                "Robust estimation rejected so many docking points that the rest cannot "
+                "determine the transform.",
+                "Check the point IDs and the sigmas: too many points disagree.",
+            )
+        if np.abs(q_new - q).max() < 1e-4:
+            break
+        q = q_new
+        R, t, s, param, more = _solve(
+            xd[keep], yd[keep], cov_td[keep], cov_sd[keep], (w_d * q)[keep], inputs.setup,
+            (fit.R, fit.t, fit.s),
+        )  # fmt: skip
+        fit = _Fit(R, t, s, param, q, fit.iterations + more)
+    return _Fit(fit.R, fit.t, fit.s, fit.param, q, fit.iterations)
+
+
+def _report(inputs: _Inputs, fit: _Fit) -> HelmertEstimate:
+    """Statistics over every point with coordinates — docking points with their final
+    weight, check / off points as predictions (weight 0) — and the notes."""
+    X, Y, n, docking = inputs.X, inputs.Y, len(inputs.X), inputs.docking
+    names, notes = inputs.names, list(inputs.notes)
+    R, t, s, param, q = fit.R, fit.t, fit.s, fit.param, fit.q
+    rows = np.flatnonzero(inputs.finite)
     q_all = np.zeros(n)
     q_all[docking] = q
+    delta0 = noncentrality(inputs.alpha, inputs.power)
     a = _assess(
-        X[rows],
-        Y[rows],
-        cov_t[rows],
-        cov_s[rows],
-        w_user[rows],
-        q_all[rows],
-        docking[rows],
-        R,
-        t,
-        s,
-        param,
-        delta0,
-    )
+        X[rows], Y[rows], inputs.cov_t[rows], inputs.cov_s[rows], inputs.w_user[rows],
+        q_all[rows], docking[rows], R, t, s, param, delta0,
+    )  # fmt: skip
     redundancy = a.redundancy
     variance_factor = a.chi2 / redundancy if redundancy > 0 else float("nan")
-    factor = variance_factor if (scale_by_variance_factor and redundancy > 0) else 1.0
+    factor = variance_factor if (inputs.scale_by_variance_factor and redundancy > 0) else 1.0
     global_p = float(stats.chi2.sf(a.chi2, redundancy)) if redundancy > 0 else float("nan")
 
     def full(values, fill=np.nan):
@@ -970,79 +1166,36 @@ def estimate(
         out[rows] = values
         return out
 
-    w = full(a.w)
     transformed = t + s * (X @ R.T)
     points = PointTable(
         ids=names,
-        use=uses,
+        use=inputs.uses,
         source=X,
         target=Y,
         transformed=transformed,
         residuals=Y - transformed,
         residual_std=full(a.residual_std),
-        w=w,
+        w=full(a.w),
         redundancy=full(a.local_redundancy),
         mdb=full(a.mdb),
         weights=q_all,
     )
-    critical = critical_value(alpha)
-    suspect = None
-    snooped = np.where(docking & (q_all > 0), np.nan_to_num(points.w_max, nan=0.0), 0.0)
-    if snooped.max() > critical:
-        suspect = names[int(np.argmax(snooped))]
-        notes.append(
-            f"Point {suspect} fails the w-test (|w| = {snooped.max():.2f} > "
-            f"{critical:.2f} at α = {alpha:g}): suspected gross error."
-        )
-    checks = (uses_arr == "check") & finite
+    checks = (np.array(inputs.uses) == "check") & inputs.finite
     check = check_table(
         [names[k] for k in np.flatnonzero(checks)],
         Y[checks],
         transformed[checks],
         full(a.prediction_cov)[checks] * factor,
     )
-    if leave_one_out is None:
-        leave_one_out = n_dock <= 100
-    loo = None
-    if leave_one_out:
-        keep = q > 0
-        loo = _leave_one_out(
-            xd[keep],
-            yd[keep],
-            cov_td[keep],
-            cov_sd[keep],
-            (w_d * q)[keep],
-            setup,
-            tuple(names[k] for k in np.flatnonzero(docking)[keep]),
-            R,
-            t,
-            s,
-        )
-
-    if robust and np.any(q == 0):
+    loo = _leave_one_out_view(inputs, fit)
+    suspect, suspects = _snoop(inputs, points, q_all, loo, notes)
+    if inputs.robust and np.any(q == 0):
         rejected = [names[k] for k in np.flatnonzero(docking)[q == 0]]
-        notes.append(f"Robust estimation rejected: {', '.join(rejected)}.")
-    if redundancy == 0:
-        notes.append(
-            "The docking points determine the transform exactly: nothing checks them. "
-            "Add docking or check points."
-        )
-    elif global_p < alpha:
-        notes.append(
-            f"The residuals are larger than the given sigmas allow (σ̂0² = "
-            f"{variance_factor:.2f}, p = {global_p:.2g}): sigmas too optimistic, or a gross "
-            "error."
-        )
-    if scale_free and abs(s - 1.0) > 1e-2:
-        notes.append(
-            f"The scale differs from 1 by {(s - 1.0) / PPM:.0f} ppm (more than 1 %): check "
-            "the units and the point matching."
-        )
-    if R[2, 2] < 0:
-        notes.append(
-            "The transform turns the source Z axis downwards: fine for an inverted "
-            "transmitter; otherwise check for swapped columns or a left-handed file."
-        )
+        how = "Robust estimation (IGG)" if inputs.robust == "igg" else "Robust estimation"
+        notes.append(f"{how} rejected: {', '.join(rejected)} (weight 0).")
+    notes.extend(_global_notes(inputs, redundancy, global_p, variance_factor, R, s))
+    critical = critical_value(inputs.alpha)
+    setup = inputs.setup
     return HelmertEstimate(
         rotation=R,
         translation=t,
@@ -1057,16 +1210,103 @@ def estimate(
         points=points,
         check=check,
         suspect=suspect,
-        alpha=alpha,
+        alpha=inputs.alpha,
         critical_value=critical,
         leave_one_out=loo,
         estimated=param.names,
-        locked=tuple(sorted(locks.items())) + ((("scale", scale_value),) if not scale_free else ()),
-        robust=robust,
-        iterations=iterations,
+        locked=tuple(sorted(setup.locks.items()))
+        + ((("scale", setup.scale_value),) if not setup.scale_free else ()),
+        robust=bool(inputs.robust),
+        iterations=fit.iterations,
         condition_number=a.condition_number,
         notes=tuple(notes),
+        suspects=suspects,
     )
+
+
+def _leave_one_out_view(inputs: _Inputs, fit: _Fit) -> LeaveOneOut | None:
+    d = inputs.docking
+    wanted = inputs.leave_one_out
+    if wanted is None:
+        wanted = int(d.sum()) <= 100
+    if not wanted:
+        return None
+    keep = fit.q > 0
+    return _leave_one_out(
+        inputs.X[d][keep],
+        inputs.Y[d][keep],
+        inputs.cov_t[d][keep],
+        inputs.cov_s[d][keep],
+        (inputs.w_user[d] * fit.q)[keep],
+        inputs.setup,
+        tuple(inputs.names[k] for k in np.flatnonzero(d)[keep]),
+        fit.R,
+        fit.t,
+        fit.s,
+    )
+
+
+def _snoop(inputs: _Inputs, points: PointTable, q_all, loo, notes) -> tuple:
+    """Data snooping over the docking points kept: ``(suspect, suspects)``. When the two
+    largest |w| are within :data:`AMBIGUITY_RATIO`, both are named and neither is the
+    suspect: switching one off would be a guess."""
+    critical = critical_value(inputs.alpha)
+    snooped = np.where(inputs.docking & (q_all > 0), np.nan_to_num(points.w_max, nan=0.0), 0.0)
+    order = np.argsort(snooped)[::-1]
+    first = int(order[0])
+    if not snooped[first] > critical:
+        return None, ()
+    second = int(order[1]) if len(order) > 1 else None
+    names = inputs.names
+    if second is not None and snooped[second] >= AMBIGUITY_RATIO * snooped[first]:
+        pair = (names[first], names[second])
+
+        def predicted(name):
+            if loo is None or name not in loo.ids:
+                return "not computed"
+            miss = np.linalg.norm(loo.prediction[loo.ids.index(name)])
+            return f"{miss:.1f} mm" if np.isfinite(miss) else "undetermined"
+
+        notes.append(
+            f"Point {pair[0]} or {pair[1]} fails the w-test (|w| = {snooped[first]:.2f} and "
+            f"{snooped[second]:.2f}, within {1 - AMBIGUITY_RATIO:.0%}): the data cannot tell "
+            f"which is wrong. Left out, {pair[0]} misses its prediction by "
+            f"{predicted(pair[0])} and {pair[1]} by {predicted(pair[1])}. Check both (IDs, "
+            "marks, targets) before switching either off."
+        )
+        return None, pair
+    suspect = names[first]
+    notes.append(
+        f"Point {suspect} fails the w-test (|w| = {snooped[first]:.2f} > "
+        f"{critical:.2f} at α = {inputs.alpha:g}): suspected gross error."
+    )
+    return suspect, (suspect,)
+
+
+def _global_notes(inputs: _Inputs, redundancy, global_p, variance_factor, R, s) -> list[str]:
+    notes = []
+    if redundancy == 0:
+        notes.append(
+            "The docking points determine the transform exactly: nothing checks them. "
+            "Add docking or check points."
+        )
+    elif global_p < inputs.alpha:
+        notes.append(
+            f"The residuals are larger than the given sigmas allow (σ̂0² = "
+            f"{variance_factor:.2f}, p = {global_p:.2g}): sigmas too optimistic, or a gross "
+            "error."
+        )
+    if inputs.setup.scale_free and abs(s - 1.0) > 1e-2:
+        notes.append(
+            f"The scale differs from 1 by {(s - 1.0) / PPM:.0f} ppm (more than 1 %): check "
+            "the units and the point matching."
+        )
+    if R[2, 2] < 0:
+        notes.append(
+            "The transform turns the source Z axis downwards: fine for an inverted "
+            "transmitter; otherwise check for swapped columns or a left-handed file."
+        )
+    return notes
 
 
 def dock(

@@ -313,7 +313,7 @@ def test_igg_down_weights_moderate_residuals_without_rejecting_them():
     x = site_points(rng, 12)
     y = TABLE5.apply(x) + rng.normal(size=x.shape) * 0.1
     y[2, 0] += 0.25  # ≈ 2.5 σ: between IGG's c = 1.5 and b = 3
-    result = estimate(x, y, robust=True, target_covariance=0.1)
+    result = estimate(x, y, robust="igg", target_covariance=0.1)
     assert 0.0 < result.points.weights[2] < 1.0
 
 
