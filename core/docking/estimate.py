@@ -18,6 +18,7 @@ import numpy as np
 from scipy import optimize, stats
 from scipy.spatial.transform import Rotation
 
+from core.docking import identities
 from core.docking.consensus import Consensus, consensus, point_tolerance
 from core.docking.control_points import ControlPointSet, match
 from core.docking.transform import (
@@ -1358,6 +1359,9 @@ def dock(
         options.setdefault("target_covariance", target_points.covariance[m.second_index])
     result = estimate(m.first, m.second, scale, ids=m.ids, use=use, **options)
     notes = list(result.notes)
+    off = tuple(i for i, u in (use or {}).items() if u == "off")
+    found = identities.propose(source_points, target_points, scale_free=scale is True, exclude=off)
+    notes.extend(p.message for p in found.proposals)
     if m.renamed:
         pairs = ", ".join(f"{a} = {b}" for a, b in m.renamed)
         notes.append(f"Matched by normalized ID: {pairs}.")
