@@ -1257,10 +1257,14 @@ def _snoop(inputs: _Inputs, points: PointTable, q_all, loo, notes) -> tuple:
     first = int(order[0])
     if not snooped[first] > critical:
         return None, ()
-    second = int(order[1]) if len(order) > 1 else None
     names = inputs.names
-    if second is not None and snooped[second] >= AMBIGUITY_RATIO * snooped[first]:
-        pair = (names[first], names[second])
+    tied = [
+        int(k)
+        for k in order
+        if snooped[k] > critical and snooped[k] >= AMBIGUITY_RATIO * snooped[first]
+    ]
+    if len(tied) > 1:
+        tied_names = tuple(names[k] for k in tied)
 
         def predicted(name):
             if loo is None or name not in loo.ids:
@@ -1268,14 +1272,16 @@ def _snoop(inputs: _Inputs, points: PointTable, q_all, loo, notes) -> tuple:
             miss = np.linalg.norm(loo.prediction[loo.ids.index(name)])
             return f"{miss:.1f} mm" if np.isfinite(miss) else "undetermined"
 
+        either = ", ".join(tied_names[:-1]) + " or " + tied_names[-1]
+        values = ", ".join(f"{snooped[k]:.2f}" for k in tied)
+        misses = "; ".join(f"{name} by {predicted(name)}" for name in tied_names)
         notes.append(
-            f"Point {pair[0]} or {pair[1]} fails the w-test (|w| = {snooped[first]:.2f} and "
-            f"{snooped[second]:.2f}, within {1 - AMBIGUITY_RATIO:.0%}): the data cannot tell "
-            f"which is wrong. Left out, {pair[0]} misses its prediction by "
-            f"{predicted(pair[0])} and {pair[1]} by {predicted(pair[1])}. Check both (IDs, "
-            "marks, targets) before switching either off."
+            f"Point {either} fails the w-test (|w| = {values}, within "
+            f"{1 - AMBIGUITY_RATIO:.0%} of each other): the data cannot tell which is wrong. "
+            f"Left out, each misses its prediction: {misses}. Check them all (IDs, marks, "
+            "targets) before switching any off."
         )
-        return None, pair
+        return None, tied_names
     suspect = names[first]
     notes.append(
         f"Point {suspect} fails the w-test (|w| = {snooped[first]:.2f} > "
