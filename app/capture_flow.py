@@ -9,9 +9,8 @@ reached solves the posture on a worker thread.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
-import numpy as np
 from PySide6.QtCore import QObject, QTimer, Signal
 
 from app.device import DeviceController
@@ -21,13 +20,18 @@ from core.capture.gates import QualityGate
 from core.errors import FieldCalError, TooFewObservationsError
 from core.instruments.array import ReceiverArray
 from core.instruments.transmitter import Transmitter
-from core.station.resection import DEFAULT_SIGMA, ResectionResult, resect
+from core.project.records import SolveSettings
+from core.project.solve import resect_averaged
+from core.station.resection import ResectionResult
 
 
 @dataclass(frozen=True)
 class CapturedPosture:
     """What one capture produced. ``resection`` is None when it could not be solved, and
-    ``problem`` then says why (the raw events are kept either way)."""
+    ``problem`` then says why (the raw events are kept either way). ``settings`` are the
+    ones it was solved with — what the project stores, so a re-solve gives the same
+    numbers. A resection that fails its global test is kept, marked by :attr:`failed_test`:
+    the page shows why, leaves it out of its point by default, and offers a re-capture."""
 
     events: EventBlock
     averaged: AveragedAngles
@@ -35,26 +39,52 @@ class CapturedPosture:
     problem: FieldCalError | None
     gates: tuple[QualityGate, ...]
     captured_utc: str
-    sigma_floor: float
+    settings: SolveSettings = field(default_factory=SolveSettings)
+
+    @property
+    def sigma_floor(self) -> float:
+        return self.settings.sigma_floor
+
+    @property
+    def failed_test(self) -> bool:
+        """True when the posture was solved but its resection fails its global test."""
+        return self.resection is not None and not self.resection.global_test_passed
+
+    def failure_text(self) -> str:
+        """Why the posture failed its global test, and what to do (empty when it passed)."""
+        if not self.failed_test:
+            return ""
+        r = self.resection
+        if r.redundancy <= 0:
+            why = "too few angles to test it (exactly determined)"
+        else:
+            why = (
+                f"its residuals are {r.variance_factor:.1f} times what the capture's noise "
+                f"allows (p = {r.global_test_p:.2g})"
+            )
+        return (
+            f"Posture failed its global test: {why}. It is left out of the point; hold the "
+            "array still with more receivers facing the transmitter and capture it again."
+        )
+
+
+def capture_settings(averaged: AveragedAngles, **resect_options) -> SolveSettings:
+    """The settings a live capture is solved and stored with: the defaults, the gaps the
+    transport noted, and any resection options the page asked for."""
+    gaps = tuple(tuple(map(float, g)) for g in averaged.gaps)
+    return SolveSettings(averaging={"noted_gaps": gaps} if gaps else {}, **resect_options)
 
 
 def solve_capture(
     tx: Transmitter,
     array: ReceiverArray,
     averaged: AveragedAngles,
-    *,
-    sigma_floor: float = 1e-7,
-    **resect_options,
+    settings: SolveSettings | None = None,
 ) -> ResectionResult:
-    """Resect a posture from its averaged angles, weighting each by its standard error.
-
-    ``sigma_floor`` (rad) keeps a receiver whose angles were unusually steady from getting an
-    unbounded weight; 1e-7 rad is 0.02″, far below what a transmitter delivers.
-    """
-    sigma = np.where(np.isfinite(averaged.standard_errors), averaged.standard_errors, DEFAULT_SIGMA)
-    return resect(
-        tx, array, averaged.angles, sigma=np.maximum(sigma, sigma_floor), **resect_options
-    )
+    """Resect a posture from its averaged angles exactly as a re-solve of the stored posture
+    will (:func:`core.project.solve.resect_averaged`: σ floor, NaN sigmas, α, start and
+    rejections all come from ``settings``)."""
+    return resect_averaged(tx, array, averaged, settings or capture_settings(averaged))
 
 
 class PostureCaptureRunner(QObject):
@@ -159,10 +189,11 @@ class PostureCaptureRunner(QObject):
         averaged = capture.result()
         gates = tuple(capture.gates())
         events = EventBlock(capture.events_view(), capture.tick_hz, source="capture")
+        settings = capture_settings(averaged, **options)
         try:
-            result = solve_capture(tx, array, averaged, **options)
+            result = solve_capture(tx, array, averaged, settings)
             problem = None
         except FieldCalError as error:
             result, problem = None, error
         stamp = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
-        return CapturedPosture(events, averaged, result, problem, gates, stamp, 1e-7)
+        return CapturedPosture(events, averaged, result, problem, gates, stamp, settings)

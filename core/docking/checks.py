@@ -153,3 +153,65 @@ def judge_checks(check, tolerance: CheckTolerance | None = None) -> CheckJudgeme
     with np.errstate(invalid="ignore"):
         passed = np.isfinite(lengths) & np.isfinite(limit) & (lengths <= limit)
     return CheckJudgement(tuple(check.ids), lengths, limit, passed, rule)
+
+
+@dataclass(frozen=True, eq=False)
+class DockingVerdict:
+    """The verdict on a whole docking: its own tests and its check points.
+
+    Attributes:
+        status: "PASS" when the global test passes, no docking point is suspected and every
+            check point passes; "FAIL" otherwise.
+        reasons: what failed, one sentence each with what to do; and, for a PASS without
+            check points, that nothing independent checked it.
+        checks: the check points' judgement.
+    """
+
+    status: Literal["PASS", "FAIL"]
+    reasons: tuple[str, ...]
+    checks: CheckJudgement
+
+    @property
+    def passed(self) -> bool:
+        return self.status == "PASS"
+
+    def headline(self) -> str:
+        """One line for a page's headline or a report."""
+        if self.passed:
+            return "PASS — " + (self.reasons[0] if self.reasons else self.checks.summary())
+        return "FAIL — " + " ".join(self.reasons)
+
+
+def judge_docking(estimate, tolerance: CheckTolerance | None = None) -> DockingVerdict:
+    """The verdict on a :class:`~core.docking.estimate.HelmertEstimate` with its check points
+    judged by ``tolerance`` (default: three times the predicted spread)."""
+    checks = judge_checks(estimate.check, tolerance)
+    reasons: list[str] = []
+    p, alpha = float(estimate.global_test_p), float(estimate.alpha)
+    if estimate.redundancy <= 0:
+        reasons.append(
+            "The docking points determine the transform exactly: nothing tests them. Add "
+            "docking points."
+        )
+    elif not p >= alpha:
+        reasons.append(
+            f"The docking points fail the global test (σ̂0² = {estimate.variance_factor:.2f}, "
+            f"p = {p:.2g} < α = {alpha:g}): a blunder, or sigmas too optimistic."
+        )
+    suspects = tuple(getattr(estimate, "suspects", ()) or ())
+    if not suspects and estimate.suspect is not None:
+        suspects = (estimate.suspect,)
+    if len(suspects) == 1:
+        reasons.append(
+            f"Point {suspects[0]} fails the w-test: check its ID and mark, or set it to check."
+        )
+    elif suspects:
+        reasons.append(
+            f"Points {', '.join(suspects)} fail the w-test alike: the data cannot tell which "
+            "is wrong; check their IDs and marks."
+        )
+    if checks.verdict == "FAIL":
+        reasons.append(checks.summary())
+    if reasons:
+        return DockingVerdict("FAIL", tuple(reasons), checks)
+    return DockingVerdict("PASS", (checks.summary(),), checks)

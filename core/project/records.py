@@ -22,6 +22,7 @@ import numpy as np
 from core import network
 from core.capture import AveragedAngles, average_sweeps
 from core.docking import estimate as helmert
+from core.docking.checks import DEFAULT_CHECK_K, CheckTolerance
 from core.docking.control_points import ControlPointSet
 from core.errors import InputError
 from core.instruments.array import ReceiverArray
@@ -47,6 +48,9 @@ _PROBE_OPTIONS = frozenset(inspect.signature(calibrate_probe).parameters) - {
     "array",
 }
 SIGMA_SOURCES = ("capture", "fixed")
+#: The smallest angle sigma a capture's standard error is given (rad): 1e-7 rad is 0.02″,
+#: far below what a transmitter delivers.
+CAPTURE_SIGMA_FLOOR = 1e-7
 
 
 def utc_now() -> str:
@@ -139,9 +143,14 @@ class TransmitterRecord:
 class SolveSettings:
     """How a posture's raw events became its result — enough to do it again.
 
-    ``sigma_source="capture"`` weights each angle by its standard error from averaging;
-    ``"fixed"`` uses ``sigma`` (rad) for all. The resection options are those of
-    :func:`core.station.resection.resect`; ``averaging`` holds the options given to the averaging.
+    ``sigma_source="capture"`` weights each angle by its standard error from averaging,
+    floored at ``sigma_floor`` (rad: a receiver whose angles were unusually steady, or a fast
+    clock's tiny standard errors, must not get an unbounded weight) and, where averaging gave
+    no standard error (NaN: too few revolutions), ``missing_sigma``; ``"fixed"`` uses
+    ``sigma`` (rad) for all. The resection options are those of
+    :func:`core.station.resection.resect`; ``averaging`` holds the options given to the
+    averaging. The live capture and every re-solve apply these through
+    :func:`core.project.solve.resect_averaged`.
     """
 
     sigma_source: str = "capture"
@@ -154,9 +163,21 @@ class SolveSettings:
     penalty: float = 1e8
     max_evaluations: int = 200
     averaging: Mapping = field(default_factory=dict)
+    sigma_floor: float = CAPTURE_SIGMA_FLOOR
+    missing_sigma: float = DEFAULT_SIGMA
 
     def __post_init__(self) -> None:
         _check_choice(self.sigma_source, SIGMA_SOURCES, "sigma source")
+        if not (np.isfinite(self.sigma_floor) and self.sigma_floor >= 0):
+            raise InputError(
+                f"The angle sigma floor must be zero or a positive number of radians; got "
+                f"{self.sigma_floor}."
+            )
+        if not (np.isfinite(self.missing_sigma) and self.missing_sigma > 0):
+            raise InputError(
+                f"The sigma of angles without a standard error must be a positive number of "
+                f"radians; got {self.missing_sigma}."
+            )
         _check_choice(self.method, ("so3", "paper"), "resection method")
         _check_choice(self.initial, ("auto", "linear", "p3p"), "initial estimate")
         if not (np.isfinite(self.sigma) and self.sigma > 0):
@@ -306,12 +327,21 @@ class DockingSettings:
 
     scale: bool | float = True
     options: Mapping = field(default_factory=dict)
+    check_tolerance: str = "predicted"
+    check_k: float = DEFAULT_CHECK_K
+    check_fixed_mm: float | None = None
 
     def __post_init__(self) -> None:
         unknown = sorted(set(self.options) - _DOCK_OPTIONS)
         if unknown:
             raise InputError(f"Unknown docking option(s): {', '.join(unknown)}.")
         object.__setattr__(self, "options", MappingProxyType(dict(self.options)))
+        self.tolerance()  # CheckTolerance's own checks
+
+    def tolerance(self) -> CheckTolerance:
+        """How the check points are judged: ``check_tolerance`` "predicted" (``check_k``
+        times the predicted spread of each discrepancy) or "fixed" (``check_fixed_mm``)."""
+        return CheckTolerance(self.check_tolerance, float(self.check_k), self.check_fixed_mm)
 
 
 @dataclass(frozen=True, eq=False)
@@ -322,6 +352,8 @@ class DockingRecord:
     ``source`` holds the transmitter-frame points as they were docked (with covariances), so
     that the docking can be solved again exactly; ``point_ids`` says which measured point
     each came from; ``use`` maps point IDs to "docking", "check" or "off".
+    ``acceptance_note`` is the reason the crew gave when they accepted the docking although
+    its verdict (:func:`core.docking.checks.judge_docking`) was not PASS; empty otherwise.
     """
 
     id: str
@@ -334,6 +366,7 @@ class DockingRecord:
     solved_utc: str = ""
     label: str = ""
     notes: str = ""
+    acceptance_note: str = ""
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "use", MappingProxyType(dict(self.use)))

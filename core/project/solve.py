@@ -14,12 +14,17 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
+
 from core import network
 from core.capture import AveragedAngles, PostureCapture, average_sweeps
 from core.capture.events import EventBlock
 from core.docking import estimate as helmert
+from core.docking.checks import judge_docking
 from core.docking.control_points import ControlPointSet
 from core.errors import InputError
+from core.instruments.array import ReceiverArray
+from core.instruments.transmitter import Transmitter
 from core.project import records
 from core.project.rawevents import RawEvents
 from core.station.postures import PostureSet, combine_postures
@@ -60,15 +65,42 @@ def solve_posture(
         transmitter.channel,
         **dict(settings.averaging),
     )
-    sigma = averaged.standard_errors if settings.sigma_source == "capture" else settings.sigma
-    result = resect(
+    result = resect_averaged(
         transmitter.transmitter,
         geometry if geometry is not None else array.array,
-        averaged.angles,
-        sigma=sigma,
-        **settings.resect_options(),
+        averaged,
+        settings,
     )
     return PostureSolution(settings, averaged, result)
+
+
+def angle_sigmas(averaged: AveragedAngles, settings: records.SolveSettings):
+    """The a-priori angle sigmas (rad) a posture is solved with: with ``sigma_source=
+    "capture"`` the averaging's standard errors, ``settings.missing_sigma`` where there is
+    none (NaN) and at least ``settings.sigma_floor``; else ``settings.sigma``."""
+    if settings.sigma_source != "capture":
+        return settings.sigma
+    errors = np.asarray(averaged.standard_errors, dtype=float)
+    filled = np.where(np.isfinite(errors), errors, settings.missing_sigma)
+    return np.maximum(filled, settings.sigma_floor)
+
+
+def resect_averaged(
+    tx: Transmitter,
+    array: ReceiverArray,
+    averaged: AveragedAngles,
+    settings: records.SolveSettings,
+) -> ResectionResult:
+    """Resect a posture from its averaged angles with ``settings`` — the one function the
+    live capture (``app.capture_flow``) and every re-solve call, so that a stored posture
+    is reproduced to the digit."""
+    return resect(
+        tx,
+        array,
+        averaged.angles,
+        sigma=angle_sigmas(averaged, settings),
+        **settings.resect_options(),
+    )
 
 
 def solve_capture(
@@ -164,6 +196,14 @@ def solve_docking(
         use=dict(record.use) or None,
         **dict(settings.options),
     )
+
+
+def docking_verdict(record: records.DockingRecord):
+    """The verdict on a stored docking with its own check tolerance (a project setting kept
+    in its :class:`~core.project.records.DockingSettings`)."""
+    if record.estimate is None:
+        raise InputError("This docking has no estimate to judge.", "Compute the transform.")
+    return judge_docking(record.estimate, record.settings.tolerance())
 
 
 def solve_network(record: records.NetworkRecord, settings: records.NetworkSettings | None = None):
