@@ -205,6 +205,13 @@ def _validate(tx: Transmitter, array: ReceiverArray, angles, sigma):
             raise InputError("Angle sigmas must be positive and finite.")
     full = observed[:, 0] & observed[:, 1]
     n_full = int(np.count_nonzero(full))
+    if n_full >= 2 and np.all(np.ptp(wrap_angle(theta[full] - theta[full][0]), axis=0) < 1e-12):
+        raise GeometryError(
+            "Every receiver that saw both fans has the same scan angles, so they all lie on "
+            "one line from the transmitter: no pose fits a real array.",
+            "Check that the capture delivered each receiver's own angles (receiver IDs), "
+            "then capture again.",
+        )
     if n_full < 3:
         raise TooFewObservationsError(
             f"Only {n_full} receiver(s) saw both fans; resection needs at least 3.",
@@ -385,7 +392,12 @@ def _p3p_depths(bearings: np.ndarray, x: np.ndarray) -> list[np.ndarray]:
             # triangle) brackets nothing.
             sign_change = np.flatnonzero((F[:-1] * F[1:] <= 0.0) & (F[:-1] != F[1:]))
             for i in sign_change:
-                xi = optimize.brentq(condition, grid[i], grid[i + 1], args=(branch,), xtol=1e-15)
+                try:
+                    xi = optimize.brentq(
+                        condition, grid[i], grid[i + 1], args=(branch,), xtol=1e-15
+                    )
+                except ValueError:  # the scalar F rounds to the sign of its neighbour
+                    continue
                 d1, d2, d3, _ = depths(xi, branch)
                 if d1 > 0 and d2 > 0 and d3 > 0:
                     solutions.append(np.array([d1, d2, d3]))

@@ -2,6 +2,8 @@
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from core.errors import ConvergenceError, GeometryError, InputError, TooFewObservationsError
 from core.geometry.rotations import rodrigues, rotvec_from_matrix
@@ -478,3 +480,156 @@ def test_rotations_are_orthonormal_for_arbitrary_poses():
         result = resect(tx, array, angles, sigma=SIGMA)
         np.testing.assert_allclose(result.rotation.T @ result.rotation, np.eye(3), atol=1e-12)
         assert np.linalg.det(result.rotation) == pytest.approx(1.0, abs=1e-12)
+
+
+# ---------------------------------------------------------------- global test, hard cases
+def _hard_pose(rng, distance, elevation_deg):
+    azimuth = rng.uniform(-np.pi, np.pi)
+    elevation = np.radians(rng.uniform(*elevation_deg))
+    c = np.cos(elevation)
+    direction = np.array([c * np.cos(azimuth), c * np.sin(azimuth), np.sin(elevation)])
+    return Pose(random_rotation(rng), distance * direction)
+
+
+def _assert_right(result, pose):
+    probe_sigma = np.sqrt(np.trace(result.covariance_apriori[3:, 3:]))
+    assert np.linalg.norm(result.probe - pose.translation) < 10 * probe_sigma
+
+
+def test_every_result_carries_a_global_test_and_true_notes(scene):
+    tx, array, poses = scene
+    rng = np.random.default_rng(40)
+    angles = simulate_angles(tx, array, poses[0], rng, sigma=SIGMA)
+    result = resect(tx, array, angles, sigma=SIGMA)
+    assert 0.0 < result.global_test_p <= 1.0
+    assert result.global_test_passed
+    assert np.isclose(result.alpha, 0.001)
+    assert np.isclose(result.chi2, result.variance_factor * result.redundancy)
+    assert not any("exactly determined" in n for n in result.notes)
+    # Ten times the noise the sigma admits: the test fails and the notes say what to do.
+    loud = resect(tx, array, angles, sigma=SIGMA / 10)
+    assert loud.global_test_p < loud.alpha
+    assert not loud.global_test_passed
+    assert any("fails its global test" in n and "Capture" in n for n in loud.notes)
+    # Exactly determined: nothing tests it, and it does not pass.
+    triangle = ReceiverArray(np.array([[0, 0, -900.0], [350, 0, -700], [-200, -280, -500]]))
+    pose = random_pose_in_front(rng)
+    exact = resect(tx, triangle, simulate_angles(tx, triangle, pose, rng), sigma=SIGMA)
+    assert exact.redundancy == 0
+    assert np.isnan(exact.global_test_p)
+    assert not exact.global_test_passed
+    assert any("exactly determined" in n for n in exact.notes)
+
+
+def test_single_fan_receivers_are_not_called_exactly_determined(scene):
+    """Three receivers with both fans and three with one: three redundant angles."""
+    tx, array, poses = scene
+    rng = np.random.default_rng(41)
+    angles = simulate_angles(tx, array, poses[0], rng, sigma=SIGMA)
+    angles[3:, 0] = np.nan
+    result = resect(tx, array, angles, sigma=SIGMA)
+    assert result.redundancy == 3
+    assert not any("exactly determined" in n for n in result.notes)
+    _assert_right(result, poses[0])
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 2**32 - 1))
+def test_beyond_fan_1s_limit_the_pose_is_right_or_refused(seed):
+    """Top receivers above fan 1's elevation limit see fan 2 only. Ranked on the receivers
+    with both fans, a wrong P3P root won 5 % of the time on main; over all angles it
+    cannot."""
+    tx, array = seed000_transmitter(), seed000_array()
+    rng = np.random.default_rng(seed)
+    while True:
+        pose = _hard_pose(rng, rng.uniform(1.5e3, 4e3), (15.0, 35.0))
+        true = tx.predict_angles(pose.apply(array.positions), unreachable="nan")
+        full = np.isfinite(true).all(axis=1)
+        if full.sum() >= 3 and (np.isfinite(true).any(axis=1) & ~full).any():
+            break
+    angles = true + rng.normal(scale=SIGMA, size=true.shape)
+    result = resect(tx, array, np.mod(angles, 2 * np.pi), sigma=SIGMA)
+    if result.global_test_passed:
+        _assert_right(result, pose)
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 2**32 - 1))
+def test_far_arrays_are_right_or_refused(seed):
+    tx, array = seed000_transmitter(), seed000_array()
+    rng = np.random.default_rng(seed)
+    while True:
+        pose = _hard_pose(rng, rng.uniform(28e3, 32e3), (-10.0, 10.0))
+        true = tx.predict_angles(pose.apply(array.positions), unreachable="nan")
+        if np.isfinite(true).all():
+            break
+    angles = np.mod(true + rng.normal(scale=SIGMA, size=true.shape), 2 * np.pi)
+    try:
+        result = resect(tx, array, angles, sigma=SIGMA)
+    except ConvergenceError:
+        return  # a refusal is allowed; a wrong pose that passes is not
+    if result.global_test_passed:
+        _assert_right(result, pose)
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 2**32 - 1), size=st.sampled_from([1e-3, 2e-3, 0.05]))
+def test_one_gross_angle_is_flagged_and_its_receiver_alone_rejected(seed, size):
+    tx, array = seed000_transmitter(), seed000_array()
+    rng = np.random.default_rng(seed)
+    pose = _hard_pose(rng, rng.uniform(8e3, 12e3), (-15.0, 15.0))
+    while not np.isfinite(tx.predict_angles(pose.apply(array.positions), unreachable="nan")).all():
+        pose = _hard_pose(rng, rng.uniform(8e3, 12e3), (-15.0, 15.0))
+    angles = simulate_angles(tx, array, pose, rng, sigma=SIGMA)
+    k, j = int(rng.integers(6)), int(rng.integers(2))
+    angles[k, j] = np.mod(angles[k, j] + size, 2 * np.pi)
+    flagged = resect(tx, array, angles, sigma=SIGMA)
+    assert not flagged.global_test_passed
+    cleaned = resect(tx, array, angles, sigma=SIGMA, reject_gross_errors=True)
+    assert cleaned.rejected_receivers in ((k,), ())
+    if cleaned.rejected_receivers:
+        assert cleaned.global_test_passed
+        _assert_right(cleaned, pose)
+        assert any(array.names[k] in n and "rejected" in n for n in cleaned.notes)
+
+
+def test_a_false_minimum_of_the_first_start_is_left_for_the_lowest_chi2(scene, monkeypatch):
+    """If the first start leads astray, the other starts are refined and the lowest χ² wins."""
+    from core.station import resection as rs
+
+    tx, array, poses = scene
+    rng = np.random.default_rng(42)
+    angles = simulate_angles(tx, array, poses[0], rng, sigma=SIGMA)
+    wrong = rs._Start(rodrigues(np.array([0.0, 0.0, 0.4])), poses[0].translation * 1.4, "linear")
+    monkeypatch.setattr(rs, "_first_start", lambda *args: wrong)
+    result = resect(tx, array, angles, sigma=SIGMA)
+    assert result.starts_tried > 1
+    assert result.global_test_passed
+    _assert_right(result, poses[0])
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"alpha": float("nan")}, "alpha"),
+        ({"alpha": 0.7}, "alpha"),
+        ({"method": "paper", "penalty": float("nan")}, "penalty"),
+        ({"method": "paper", "penalty": -1.0}, "penalty"),
+        ({"initial": "guess"}, "initial"),
+        ({"max_evaluations": 0}, "max_evaluations"),
+    ],
+)
+def test_bad_options_are_named(scene, kwargs, match):
+    tx, array, poses = scene
+    angles = simulate_angles(tx, array, poses[0], np.random.default_rng(1), sigma=SIGMA)
+    with pytest.raises(InputError, match=match):
+        resect(tx, array, angles, sigma=SIGMA, **kwargs)
+
+
+def test_identical_or_boolean_angles_get_a_clear_error(scene):
+    tx, array, _ = scene
+    with pytest.raises(InputError, match="angles"):
+        resect(tx, array, np.ones((6, 2), dtype=bool))
+    with pytest.raises((GeometryError, ConvergenceError)) as info:
+        resect(tx, array, np.full((6, 2), 1.0))
+    assert "different signs" not in str(info.value)
