@@ -29,6 +29,7 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
 from bench.docking_cases import KINDS, scene
 from core.docking import estimate as current
 from core.docking import identities
+from core.docking.transform import Helmert
 from core.errors import FieldCalError
 
 SITES = int(sys.argv[1]) if len(sys.argv) > 1 else 100
@@ -55,7 +56,11 @@ def main_module():
 def verdict(result, source, truth, wrong) -> str:
     good = [k for k, i in enumerate(source.ids) if i not in wrong]
     x = source.coordinates[good]
-    moved, cov = result.apply_with_covariance(x, np.zeros((len(x), 3, 3)))
+    # The a-priori covariance: a blunder inflates σ̂0², and with it the a-posteriori one.
+    apriori = Helmert(
+        result.rotation, result.translation, result.scale, True, result.covariance_apriori
+    )
+    moved, cov = apriori.apply_with_covariance(x, np.zeros((len(x), 3, 3)))
     shift = moved - truth.apply(x)
     z = np.linalg.norm(shift, axis=1) / np.sqrt(np.trace(cov, axis1=1, axis2=2))
     if not z.max() > 5.0:
@@ -128,7 +133,8 @@ def _proposal_found(source, control, wrong) -> int:
     if not wrong:
         return 0
     report = identities.propose(source, control)
-    named = {p.measured for p in report.proposals}
+    named = {old for p in report.proposals for old, _ in p.renames}
+    named |= {p.measured for p in report.proposals}
     return int(set(wrong) <= named)
 
 

@@ -1,8 +1,18 @@
-"""Resection benchmark: latency, accuracy against the Cramér–Rao bound, batch throughput.
+"""Resection benchmark: latency, accuracy against the Cramér–Rao bound, batch throughput,
+and wrong results and refusals in hard classes against the code at main.
 
-Run: ``.venv/bin/python bench/bench_resection.py``. Prints a table and writes
-``bench/results/resection.json``. The variants are timed interleaved, call by call, so that
-machine load affects them alike; the ratios are what to compare across machines.
+Run: ``.venv/bin/python -m bench.bench_resection`` from the repository root (``--hard``: only
+the comparison with main). Prints tables and writes ``bench/results/resection.json``. The
+variants are timed interleaved, call by call, so that machine load affects them alike; the
+ratios are what to compare across machines. main's ``core/station/resection.py`` is read with
+``git show`` and imported beside the current one.
+
+Hard classes (:mod:`bench.resection_cases`): the array 30 m away; near fan 1's elevation
+limit with some receivers seeing fan 2 only; one angle off by 2 mrad. A result is *wrong*
+when its probe is more than 10 of its a-priori standard deviations from the truth; *silent*
+when it is wrong and its global test passes (main has no global test: every wrong result
+of main is silent); *flagged* when it is wrong or failing and says so; *refused* when resect
+raised a FieldCal error.
 """
 
 from __future__ import annotations
@@ -10,13 +20,19 @@ from __future__ import annotations
 import collections
 import contextlib
 import functools
+import importlib.util
 import json
 import pathlib
 import platform
+import subprocess
+import sys
+import tempfile
 import time
 
 import numpy as np
 
+from bench.resection_cases import CLASSES, scene
+from core.errors import FieldCalError
 from core.scenes.seed000 import (
     seed000_array,
     seed000_postures,
@@ -78,7 +94,96 @@ def read_cpu_times():
         return None
 
 
+HARD_TRIALS = 2000
+
+
+def resection_at_main():
+    """core/station/resection.py as it is at main, imported under another name."""
+    root = pathlib.Path(__file__).resolve().parents[1]
+    text = subprocess.run(
+        ["git", "show", "main:core/station/resection.py"],
+        check=True,
+        capture_output=True,
+        text=True,
+        cwd=root,
+    ).stdout
+    path = pathlib.Path(tempfile.mkdtemp()) / "resection_at_main.py"
+    path.write_text(text)
+    spec = importlib.util.spec_from_file_location("resection_at_main", path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def hard_classes(old) -> dict:
+    """Counts of wrong / refused results per hard class, main's code against today's, with
+    and without gross-error rejection; and the latency of both on the seed-000 scene."""
+    tx, array = seed000_transmitter(), seed000_array()
+    table = {}
+    for kind in CLASSES:
+        for reject in (False, True):
+            rng = np.random.default_rng(7)
+            counts = {
+                "main": {"silent": 0, "refused": 0},
+                "now": {"silent": 0, "flagged": 0, "refused": 0},
+            }
+            for _ in range(HARD_TRIALS):
+                pose, angles = scene(kind, rng)
+                for name, module in (("main", old), ("now", rs)):
+                    try:
+                        r = module.resect(
+                            tx, array, angles, sigma=SIGMA, reject_gross_errors=reject
+                        )
+                    except FieldCalError:
+                        counts[name]["refused"] += 1
+                        continue
+                    sigma = np.sqrt(np.trace(r.covariance_apriori[3:, 3:]))
+                    wrong = np.linalg.norm(r.probe - pose.translation) > 10 * sigma
+                    if name == "main":
+                        counts[name]["silent"] += int(wrong)
+                    elif wrong and r.global_test_passed:
+                        counts[name]["silent"] += 1
+                    elif wrong or not r.global_test_passed:
+                        counts[name]["flagged"] += 1
+            table[f"{kind}{', rejecting' if reject else ''}"] = counts
+    pose = seed000_postures()[0]
+    rng = np.random.default_rng(2)
+    latency = {"main": [], "now": []}
+    for _ in range(CALLS):
+        angles = simulate_angles(tx, array, pose, rng, sigma=SIGMA)
+        for name, module in (("main", old), ("now", rs)):
+            latency[name].append(
+                timed(lambda m=module, a=angles: m.resect(tx, array, a, sigma=SIGMA))
+            )
+    return {"classes": table, "latency_us": {k: float(np.median(v)) for k, v in latency.items()}}
+
+
+def print_hard(result: dict) -> None:
+    print(f"Hard classes, {HARD_TRIALS} scenes each (σ = {SIGMA:g} rad), main → now")
+    print(f"{'class':26s} {'main wrong':>11s} {'main refused':>13s} {'now silent':>11s} "
+          f"{'now flagged':>12s} {'now refused':>12s}")  # fmt: skip
+    for kind, c in result["classes"].items():
+        print(
+            f"{kind:26s} {c['main']['silent']:11d} {c['main']['refused']:13d} "
+            f"{c['now']['silent']:11d} {c['now']['flagged']:12d} {c['now']['refused']:12d}"
+        )
+    lat = result["latency_us"]
+    print(
+        f"resect median on the seed-000 scene: main {lat['main']:.0f} µs, now {lat['now']:.0f} µs "
+        f"({lat['now'] / lat['main']:.2f}×)"
+    )
+
+
 def main() -> None:
+    hard = hard_classes(resection_at_main())
+    print_hard(hard)
+    print()
+    if "--hard" in sys.argv:
+        path = pathlib.Path(__file__).parent / "results" / "resection_hard.json"
+        path.parent.mkdir(exist_ok=True)
+        path.write_text(json.dumps(hard, indent=2))
+        return
     tx, array, poses = seed000_transmitter(), seed000_array(), seed000_postures()
     rng = np.random.default_rng(1)
     pose = poses[0]
@@ -225,6 +330,7 @@ def main() -> None:
         "crb_probe_rms_mm": bound,
         "probe_rms_mm": rms,
         "batch": {"epochs": BATCH, "seconds": batch_s},
+        "hard": hard,
     }
     path = pathlib.Path(__file__).parent / "results" / "resection.json"
     path.parent.mkdir(exist_ok=True)

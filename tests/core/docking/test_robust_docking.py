@@ -11,6 +11,7 @@ from core.docking import identities
 from core.docking.consensus import EXHAUSTIVE_SUBSETS, consensus, point_tolerance
 from core.docking.control_points import ControlPointSet
 from core.docking.estimate import dock, estimate
+from core.docking.transform import Helmert
 from core.errors import FieldCalError, GeometryError
 from core.scenes.seed000 import seed000_site_from_tx
 
@@ -31,7 +32,10 @@ def cov(n, sigma):
 
 def max_z(result, x_good):
     """Largest shift of a good point from the truth, in its predicted standard deviations."""
-    moved, c = result.apply_with_covariance(x_good, np.zeros((len(x_good), 3, 3)))
+    apriori = Helmert(
+        result.rotation, result.translation, result.scale, True, result.covariance_apriori
+    )
+    moved, c = apriori.apply_with_covariance(x_good, np.zeros((len(x_good), 3, 3)))
     shift = np.linalg.norm(moved - TRUTH.apply(x_good), axis=1)
     return float(np.max(shift / np.sqrt(np.trace(c, axis1=1, axis2=2))))
 
