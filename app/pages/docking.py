@@ -3,16 +3,19 @@
 from __future__ import annotations
 
 import re
+from dataclasses import replace
 
 import numpy as np
 from PySide6.QtWidgets import (
     QCheckBox,
     QComboBox,
+    QDoubleSpinBox,
     QFileDialog,
     QGridLayout,
     QGroupBox,
     QHBoxLayout,
     QHeaderView,
+    QInputDialog,
     QLabel,
     QPushButton,
     QRadioButton,
@@ -26,9 +29,14 @@ from PySide6.QtWidgets import (
 from app.pages.base import Page
 from app.widgets.plots import PlanView
 from app.widgets.status import StepState, set_status
+from core.docking import identities
+from core.docking.checks import DEFAULT_CHECK_K, CheckTolerance, judge_docking
 from core.docking.control_points import match
 from core.docking.estimate import ARCSEC
 from core.units import format_length
+
+#: At most this many ID proposals get a button of their own.
+PROPOSAL_BUTTONS = 3
 
 ROLES = ("docking", "check", "off")
 PARAMETER_LABELS = ("tX", "tY", "tZ", "rX", "rY", "rZ", "scale")
@@ -81,14 +89,26 @@ class DockingPage(Page):
         self.fixed_scale = QRadioButton("Scale fixed to 1 (6 parameters, rigid)")
         self.free_scale.setChecked(True)
         self.robust = QCheckBox("Robust (IGG weights) — for a suspected blunder")
-        self.robust.setText("Robust (IGG weights),\nfor a suspected blunder")
+        self.robust.setText("Robust, for a suspected blunder\n(consensus start, IGG weights)")
         grid.addWidget(self.free_scale, 0, 0)
         grid.addWidget(self.fixed_scale, 1, 0)
         grid.addWidget(self.robust, 2, 0)
+        # Check tolerance: a project setting, stored with each docking (DockingSettings).
+        self.check_predicted = QRadioButton(f"Check tolerance: {DEFAULT_CHECK_K:g} × predicted")
+        self.check_fixed = QRadioButton("Check tolerance, fixed (mm):")
+        self.check_predicted.setChecked(True)
+        self.check_fixed_mm = QDoubleSpinBox()
+        self.check_fixed_mm.setRange(0.1, 10000.0)
+        self.check_fixed_mm.setDecimals(1)
+        self.check_fixed_mm.setValue(10.0)
+        self.check_fixed_mm.setSuffix(" mm")
+        grid.addWidget(self.check_predicted, 3, 0)
+        grid.addWidget(self.check_fixed, 4, 0)
+        grid.addWidget(self.check_fixed_mm, 5, 0)
         self.compute_button = QPushButton("Compute transform")
         self.compute_button.setObjectName("Primary")
-        grid.addWidget(self.compute_button, 3, 0)
-        grid.setRowStretch(4, 1)
+        grid.addWidget(self.compute_button, 6, 0)
+        grid.setRowStretch(7, 1)
         # The options in one column: the table of points beside them gets the width.
         options.setMaximumWidth(380)
         match_layout.addWidget(options, 1)
@@ -102,6 +122,22 @@ class DockingPage(Page):
         self.verdict = QLabel()
         self.verdict.setWordWrap(True)
         tables.addWidget(self.verdict)
+        # Wrong IDs the distances between points reveal, each with a one-click fix.
+        self.proposal_text = QLabel()
+        self.proposal_text.setObjectName("InlineWarning")
+        self.proposal_text.setWordWrap(True)
+        tables.addWidget(self.proposal_text)
+        proposal_row = QHBoxLayout()
+        self.proposal_buttons: list[QPushButton] = []
+        for k in range(PROPOSAL_BUTTONS):
+            button = QPushButton()
+            button.setVisible(False)
+            button.clicked.connect(lambda _=False, k=k: self._apply_proposal(k))
+            proposal_row.addWidget(button)
+            self.proposal_buttons.append(button)
+        proposal_row.addStretch(1)
+        tables.addLayout(proposal_row)
+        self.proposals: tuple = ()
         self.parameters = QTableWidget(7, 3)
         self.parameters.setHorizontalHeaderLabels(["Parameter", "Value", "Std. dev."])
         self.parameters.horizontalHeader().setSectionResizeMode(QHeaderView.ResizeMode.Stretch)
@@ -113,7 +149,11 @@ class DockingPage(Page):
         self.residual_table.setHorizontalHeaderLabels(
             ["Point", "Use", "DX (mm)", "DY (mm)", "DZ (mm)", "ΔL (mm)", "Test"]
         )
-        self.residual_table.horizontalHeader().setSectionResizeMode(QHeaderView.ResizeMode.Stretch)
+        header = self.residual_table.horizontalHeader()
+        header.setSectionResizeMode(QHeaderView.ResizeMode.Stretch)
+        # The test column says PASS/FAIL and why: it takes the width its text needs.
+        header.setSectionResizeMode(6, QHeaderView.ResizeMode.ResizeToContents)
+        self.residual_table.setWordWrap(False)
         self.residual_table.verticalHeader().setVisible(False)
         self.residual_table.setEditTriggers(QTableWidget.EditTrigger.NoEditTriggers)
         tables.addWidget(self.residual_table, 1)
@@ -146,14 +186,101 @@ class DockingPage(Page):
             self.roles(), scale=scale, robust=self.robust.isChecked(), on_done=self._docked
         )
 
+    def check_tolerance(self) -> CheckTolerance:
+        """The check tolerance chosen on the page."""
+        if self.check_fixed.isChecked():
+            return CheckTolerance("fixed", fixed_mm=float(self.check_fixed_mm.value()))
+        return CheckTolerance("predicted", DEFAULT_CHECK_K)
+
     def _docked(self, record) -> None:
         self.current_docking_id = record.id
+        tolerance = self.check_tolerance()
+        if record.settings.tolerance() != tolerance and not self.session.read_only:
+            # The tolerance judges the docking, it does not change it: stored with it, so
+            # that a review judges it the same way.
+            settings = replace(
+                record.settings,
+                check_tolerance=tolerance.kind,
+                check_k=tolerance.k,
+                check_fixed_mm=tolerance.fixed_mm,
+            )
+            self.session._edit(
+                "set check tolerance",
+                "docking",
+                lambda p: p.replace_record(
+                    "dockings", replace(record, settings=settings), "set check tolerance"
+                ),
+            )
         self.refresh()
         self.tabs.setCurrentIndex(1)
 
+    def _record(self):
+        state = self.session.state
+        if state is None or self.current_docking_id not in state.dockings:
+            return None
+        return state.dockings[self.current_docking_id]
+
     def _accept(self) -> None:
-        if self.current_docking_id:
-            self.session.accept_docking(self.current_docking_id)
+        record = self._record()
+        if record is None or record.estimate is None:
+            return
+        verdict = judge_docking(record.estimate, record.settings.tolerance())
+        if verdict.passed:
+            self.session.accept_docking(record.id)
+            return
+        reason = self.ask_acceptance_reason(verdict.headline())
+        if not reason:
+            return  # no confirmation, no acceptance
+        accepted_id = record.id
+        detail = f"{reason} — verdict: {verdict.headline()}"
+
+        def work(p):
+            current = p.state.dockings[accepted_id]
+            p.replace_record(
+                "dockings",
+                replace(current, acceptance_note=reason),
+                "confirm accepting a failing docking",
+            )
+            p.log("accept failing docking", accepted_id, detail)
+            return accepted_id
+
+        self.session._edit(
+            "confirm failing docking",
+            "docking",
+            work,
+            on_done=lambda _: self.session.accept_docking(accepted_id),
+        )
+
+    def ask_acceptance_reason(self, verdict_text: str) -> str | None:
+        """Ask why a failing docking is accepted anyway; None or "" declines."""
+        text, ok = QInputDialog.getText(
+            self,
+            "Accept a failing transform?",
+            f"{verdict_text}\n\nThis transform failed its checks. To accept it anyway, "
+            "give the reason (it is stored in the project log and shown in the report):",
+        )
+        return text.strip() if ok else None
+
+    def _apply_proposal(self, k: int) -> None:
+        if k >= len(self.proposals) or self.session.read_only:
+            return
+        proposal = self.proposals[k]
+        state = self.session.state
+        by_name = {pt.name: pt.id for pt in state.points.values()}
+        renames = [(by_name[old], new) for old, new in proposal.renames if old in by_name]
+        if not renames:
+            return
+
+        def work(p):
+            # Through temporary names, so that a swap never holds one name twice.
+            for n, (point_id, _) in enumerate(renames):
+                p.rename_point(point_id, f"~{n}~{point_id}")
+            for point_id, new in renames:
+                p.rename_point(point_id, new)
+            p.log("apply ID proposal", ", ".join(i for i, _ in renames), proposal.message)
+            return proposal
+
+        self.session._edit("apply ID proposal", "points", work, on_done=lambda _: self._compute())
 
     # ------------------------------------------------------------------ showing
     def refresh(self) -> None:
@@ -222,6 +349,10 @@ class DockingPage(Page):
             and not self.session.read_only
         )
         if record is None or record.estimate is None:
+            self.proposals = ()
+            self.proposal_text.setVisible(False)
+            for button in self.proposal_buttons:
+                button.setVisible(False)
             set_status(self.verdict, "idle", "No transform computed yet.")
             self.parameters.clearContents()
             self.residual_table.setRowCount(0)
@@ -253,12 +384,22 @@ class DockingPage(Page):
                 self.parameters.setItem(r, c, QTableWidgetItem(text))
         table = est.points
         w = table.w_max
+        checks = judge_docking(est, record.settings.tolerance()).checks
+        check_verdicts = dict(zip(checks.ids, checks.point_verdicts(), strict=True))
+        suspects = set(getattr(est, "suspects", ()) or ())
         self.residual_table.setRowCount(len(table))
         for r, point_id in enumerate(table.ids):
             d = table.residuals[r]
             test = "—" if not np.isfinite(w[r]) else f"|w| {w[r]:.1f}"
+            if point_id in check_verdicts:
+                k = checks.ids.index(point_id)
+                test = f"{check_verdicts[point_id]} (ΔL ≤ {checks.tolerance_mm[k]:.1f} mm), {test}"
+            elif table.use[r] == "docking" and table.weights[r] == 0:
+                test = f"rejected, {test}"
             if est.suspect == point_id:
                 test = f"⚠ suspect, {test}"
+            elif point_id in suspects:
+                test = f"⚠ one of {len(suspects)} tied, {test}"
             cells = (
                 point_id,
                 table.use[r],
@@ -268,24 +409,35 @@ class DockingPage(Page):
             )
             for c, text in enumerate(cells):
                 self.residual_table.setItem(r, c, QTableWidgetItem(text))
-        status = "good"
-        message = (
+        verdict = judge_docking(est, record.settings.tolerance())
+        stats = (
             f"σ̂0² = {est.variance_factor:.2f} on {est.redundancy} degrees of freedom "
-            f"(global test p = {est.global_test_p:.2f})."
+            f"(global test p = {est.global_test_p:.2g})."
         )
+        suspects = tuple(getattr(est, "suspects", ()) or ())
         if est.suspect is not None:
-            status = "warn"
-            message = (
-                f"Point {est.suspect} looks like a blunder — set it to check or off and "
-                "compute again. " + message
+            advice = (
+                f"Point {est.suspect} looks like a blunder — check its ID and mark, or set it "
+                "to check and compute again."
             )
+        elif len(suspects) > 1:
+            advice = (
+                f"Points {' or '.join(suspects)} fail the w-test alike: the data cannot tell "
+                "which is wrong. Check all of them in the field; do not switch one off."
+            )
+        else:
+            advice = ""
+        message = f"{verdict.headline()} {advice} {stats}".replace("  ", " ")
         if len(est.check):
             rms = est.check.rms
             worst = np.max(np.abs(est.check.lengths))
             message += f" Check points: RMS ΔL {rms[3]:.2f} mm, max {worst:.2f} mm."
         if accepted is not None and accepted.id == record.id:
-            message = "✔ Accepted. " + message
-        set_status(self.verdict, status, message)
+            message = "Accepted. " + message
+            if record.acceptance_note:
+                message += f" Accepted despite FAIL: {record.acceptance_note}"
+        set_status(self.verdict, "good" if verdict.passed else "bad", message)
+        self._show_proposals()
         # Plan view: site E (x) and N (y) in m; residuals in mm.
         target = table.target
         self.plan.set_vectors(
@@ -297,6 +449,24 @@ class DockingPage(Page):
             table.use,
             flagged=[est.suspect == i for i in table.ids],
         )
+
+    def _show_proposals(self) -> None:
+        """Wrong IDs the distances reveal (core.docking.identities), with fix buttons."""
+        control = self.session.control_points
+        measured = self.session.measured_points()
+        found = ()
+        if control is not None and measured is not None:
+            off = tuple(i for i, use in self.roles().items() if use == "off")
+            found = identities.propose(measured, control.points, exclude=off).proposals
+        self.proposals = tuple(p for p in found if p.renames)
+        self.proposal_text.setText("\n".join(p.message for p in found))
+        self.proposal_text.setVisible(bool(found))
+        for k, button in enumerate(self.proposal_buttons):
+            if k < len(self.proposals):
+                renames = ", ".join(f"{a} → {b}" for a, b in self.proposals[k].renames)
+                button.setText(f"Rename {renames} and compute again")
+                button.setEnabled(not self.session.read_only)
+            button.setVisible(k < len(self.proposals))
 
     def step_state(self) -> StepState:
         measured = self.session.measured_points()

@@ -186,6 +186,8 @@ class PointsPage(CapturePage):
         failed = [g.label for g in captured.gates if not g.passed]
         if captured.resection is None:
             self.panel.show_outcome("bad", f"Posture kept but not solved: {captured.problem}")
+        elif captured.failed_test:
+            self.panel.show_outcome("bad", captured.failure_text())
         elif failed:
             self.panel.show_outcome(
                 "warn", "Captured, but these checks failed: " + ", ".join(failed) + "."
@@ -193,6 +195,25 @@ class PointsPage(CapturePage):
         else:
             self.panel.show_outcome("good", "Posture captured.")
         self.session.add_point_posture(self._capturing_point, captured)
+        if captured.failed_test:
+            self._exclude_failed(self._capturing_point, captured.captured_utc)
+
+    def _exclude_failed(self, point_id: str, captured_utc: str) -> None:
+        """Leave a posture that failed its global test out of its point (the crew can
+        include it again). Queued after the edit that adds it: the edits run in order."""
+
+        def work(p):
+            for posture in reversed(p.state.points[point_id].postures):
+                if posture.captured_utc == captured_utc:
+                    return p.set_posture_excluded(point_id, posture.id, True)
+            return None
+
+        self.session._edit(
+            "exclude posture that failed its global test",
+            "points",
+            work,
+            on_done=lambda _: self.session.solve_point(point_id),
+        )
 
     # ------------------------------------------------------------------ showing
     def refresh(self) -> None:

@@ -126,6 +126,12 @@ class ProbePage(CapturePage):
             self.panel.show_outcome(
                 "bad", f"Posture kept but not solved: {captured.problem}. Redo it."
             )
+        elif captured.failed_test:
+            self.panel.show_outcome(
+                "bad",
+                captured.failure_text().replace("left out of the point", "not trusted")
+                + " Remove it (Remove posture) and capture again.",
+            )
         elif failed:
             self.panel.show_outcome(
                 "warn",
