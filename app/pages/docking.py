@@ -7,6 +7,7 @@ from dataclasses import replace
 
 import numpy as np
 from PySide6.QtWidgets import (
+    QButtonGroup,
     QCheckBox,
     QComboBox,
     QDoubleSpinBox,
@@ -97,6 +98,15 @@ class DockingPage(Page):
         self.check_predicted = QRadioButton(f"Check tolerance: {DEFAULT_CHECK_K:g} × predicted")
         self.check_fixed = QRadioButton("Check tolerance, fixed (mm):")
         self.check_predicted.setChecked(True)
+        # Radio buttons in one box are exclusive across the box unless grouped: the scale
+        # choice and the tolerance choice are two separate questions.
+        self.scale_group = QButtonGroup(self)
+        self.scale_group.addButton(self.free_scale)
+        self.scale_group.addButton(self.fixed_scale)
+        self.check_group = QButtonGroup(self)
+        self.check_group.addButton(self.check_predicted)
+        self.check_group.addButton(self.check_fixed)
+        self.free_scale.setChecked(True)
         self.check_fixed_mm = QDoubleSpinBox()
         self.check_fixed_mm.setRange(0.1, 10000.0)
         self.check_fixed_mm.setDecimals(1)
@@ -415,12 +425,7 @@ class DockingPage(Page):
             f"(global test p = {est.global_test_p:.2g})."
         )
         suspects = tuple(getattr(est, "suspects", ()) or ())
-        if est.suspect is not None:
-            advice = (
-                f"Point {est.suspect} looks like a blunder — check its ID and mark, or set it "
-                "to check and compute again."
-            )
-        elif len(suspects) > 1:
+        if len(suspects) > 1:
             advice = (
                 f"Points {' or '.join(suspects)} fail the w-test alike: the data cannot tell "
                 "which is wrong. Check all of them in the field; do not switch one off."
