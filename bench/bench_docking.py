@@ -77,6 +77,7 @@ def main() -> None:
         ("main, robust (IGG)", old, {"robust": True}),
         ("now, least squares", current, {"robust": False}),
         ("now, robust (consensus)", current, {"robust": True}),
+        ("now, robust='igg' (the GUI)", current, {"robust": "igg"}),
     )
     table: dict = {}
     timing: dict = {name: [] for name, _, _ in variants}
@@ -105,7 +106,7 @@ def main() -> None:
         print(f"{kind} done", file=sys.stderr, flush=True)
 
     print(f"Docking benchmark — {SITES} sites per class, 6–10 points, σ 0.5 mm / 1 mm")
-    header = f"{'class':14s}" + "".join(f"{name:>26s}" for name, _, _ in variants)
+    header = f"{'class':14s}" + "".join(f"{name[:25]:>26s}" for name, _, _ in variants)
     print(header + f"{'proposal':>10s}")
     print(f"{'':14s}" + f"{'silent/flagged/refused':>26s}" * len(variants))
     for kind, counts in table.items():
