@@ -65,6 +65,16 @@ class DockingPage(Page):
         self.tabs = QTabWidget()
         self.body.addWidget(self.tabs, 1)
 
+        self.tabs.addTab(self._matching_tab(), "1. Points and roles")
+        self.tabs.addTab(self._result_tab(), "2. Transform and residuals")
+
+        self.import_button.clicked.connect(self._import)
+        self.compute_button.clicked.connect(self._compute)
+        self.accept_button.clicked.connect(self._accept)
+        self.current_docking_id: str | None = None
+
+    def _matching_tab(self) -> QWidget:
+        """Tab 1: the points of both sets, their roles, and the options."""
         # --- matching and roles
         match_tab = QWidget()
         match_layout = QHBoxLayout(match_tab)
@@ -122,8 +132,10 @@ class DockingPage(Page):
         # The options in one column: the table of points beside them gets the width.
         options.setMaximumWidth(380)
         match_layout.addWidget(options, 1)
-        self.tabs.addTab(match_tab, "1. Points and roles")
+        return match_tab
 
+    def _result_tab(self) -> QWidget:
+        """Tab 2: the verdict, ID proposals, parameters, residuals and the plan view."""
         # --- results
         result_tab = QWidget()
         result_layout = QHBoxLayout(result_tab)
@@ -172,12 +184,7 @@ class DockingPage(Page):
         tables.addWidget(self.accept_button)
         self.plan = PlanView("Residuals in plan")
         result_layout.addWidget(self.plan, 2)
-        self.tabs.addTab(result_tab, "2. Transform and residuals")
-
-        self.import_button.clicked.connect(self._import)
-        self.compute_button.clicked.connect(self._compute)
-        self.accept_button.clicked.connect(self._accept)
-        self.current_docking_id: str | None = None
+        return result_tab
 
     # ------------------------------------------------------------------ actions
     def _import(self) -> None:
@@ -369,6 +376,25 @@ class DockingPage(Page):
             self.plan.plot.clear()
             return
         est = record.estimate
+        verdict = judge_docking(est, record.settings.tolerance())
+        self._show_parameters(est)
+        self._show_points(est, verdict.checks)
+        self._show_verdict(record, verdict, accepted)
+        self._show_proposals()
+        # Plan view: site E (x) and N (y) in m; residuals in mm.
+        table = est.points
+        target = table.target
+        self.plan.set_vectors(
+            table.ids,
+            target[:, 0] / 1000,
+            target[:, 1] / 1000,
+            table.residuals[:, 0],
+            table.residuals[:, 1],
+            table.use,
+            flagged=[i == est.suspect or i in (est.suspects or ()) for i in table.ids],
+        )
+
+    def _show_parameters(self, est) -> None:
         params = est.parameters("position_vector")
         values, stds = params.values, params.std
         rows = []
@@ -392,9 +418,11 @@ class DockingPage(Page):
         for r, (name, value, std) in enumerate(rows):
             for c, text in enumerate((name, value, std)):
                 self.parameters.setItem(r, c, QTableWidgetItem(text))
+
+    def _show_points(self, est, checks) -> None:
+        """Residuals per point; the test column says PASS/FAIL for check points."""
         table = est.points
         w = table.w_max
-        checks = judge_docking(est, record.settings.tolerance()).checks
         check_verdicts = dict(zip(checks.ids, checks.point_verdicts(), strict=True))
         suspects = set(getattr(est, "suspects", ()) or ())
         self.residual_table.setRowCount(len(table))
@@ -419,7 +447,10 @@ class DockingPage(Page):
             )
             for c, text in enumerate(cells):
                 self.residual_table.setItem(r, c, QTableWidgetItem(text))
-        verdict = judge_docking(est, record.settings.tolerance())
+
+    def _show_verdict(self, record, verdict, accepted) -> None:
+        """The headline: the verdict in red on FAIL, and what to do."""
+        est = record.estimate
         stats = (
             f"σ̂0² = {est.variance_factor:.2f} on {est.redundancy} degrees of freedom "
             f"(global test p = {est.global_test_p:.2g})."
@@ -442,18 +473,6 @@ class DockingPage(Page):
             if record.acceptance_note:
                 message += f" Accepted despite FAIL: {record.acceptance_note}"
         set_status(self.verdict, "good" if verdict.passed else "bad", message)
-        self._show_proposals()
-        # Plan view: site E (x) and N (y) in m; residuals in mm.
-        target = table.target
-        self.plan.set_vectors(
-            table.ids,
-            target[:, 0] / 1000,
-            target[:, 1] / 1000,
-            table.residuals[:, 0],
-            table.residuals[:, 1],
-            table.use,
-            flagged=[est.suspect == i for i in table.ids],
-        )
 
     def _show_proposals(self) -> None:
         """Wrong IDs the distances reveal (core.docking.identities), with fix buttons."""

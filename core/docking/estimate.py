@@ -932,30 +932,7 @@ def _set_up(
     cov_t = _as_covariances(target_covariance, n, "target")
     cov_s = _as_covariances(source_covariance, n, "source")
 
-    if isinstance(scale, bool):
-        scale_free, scale_value = scale, 1.0
-    else:
-        scale_free, scale_value = False, float(scale)
-        if not (np.isfinite(scale_value) and scale_value > 0):
-            raise InputError(f"A fixed scale must be a positive factor; got {scale!r}.")
-    locks = {} if lock is None else dict(lock)
-    for key, value in locks.items():
-        if key not in LOCKABLE:
-            raise InputError(
-                f"Cannot lock {key!r}.", f"Lockable parameters: {', '.join(LOCKABLE)}."
-            )
-        if not np.isfinite(float(value)):
-            raise InputError(f"The locked value of {key} must be a finite number.")
-        locks[key] = float(value)
-    if not 0.0 < alpha < 0.5:
-        raise InputError(f"The significance level must lie in (0, 0.5); got {alpha}.")
-    if not 0.0 < power < 1.0:
-        raise InputError(f"The test power must lie in (0, 1); got {power}.")
-    if not (isinstance(robust, bool) or robust in ("consensus", "igg")):
-        raise InputError(
-            f"Unknown robust option {robust!r}.",
-            "Use False, True (consensus and rejection), 'consensus' or 'igg'.",
-        )
+    scale_free, scale_value, locks = _model_options(scale, lock, alpha, power, robust)
 
     uses_arr = np.array(uses)
     docking = uses_arr == "docking"
@@ -1004,6 +981,35 @@ def _set_up(
         "consensus" if robust is True else robust, tuple(igg), float(alpha), float(power),
         leave_one_out, bool(scale_by_variance_factor), notes,
     )  # fmt: skip
+
+
+def _model_options(scale, lock, alpha, power, robust) -> tuple[bool, float, dict]:
+    """Validate the options of the model and its tests: ``(scale_free, scale_value, locks)``."""
+    if isinstance(scale, bool):
+        scale_free, scale_value = scale, 1.0
+    else:
+        scale_free, scale_value = False, float(scale)
+        if not (np.isfinite(scale_value) and scale_value > 0):
+            raise InputError(f"A fixed scale must be a positive factor; got {scale!r}.")
+    locks = {} if lock is None else dict(lock)
+    for key, value in locks.items():
+        if key not in LOCKABLE:
+            raise InputError(
+                f"Cannot lock {key!r}.", f"Lockable parameters: {', '.join(LOCKABLE)}."
+            )
+        if not np.isfinite(float(value)):
+            raise InputError(f"The locked value of {key} must be a finite number.")
+        locks[key] = float(value)
+    if not 0.0 < alpha < 0.5:
+        raise InputError(f"The significance level must lie in (0, 0.5); got {alpha}.")
+    if not 0.0 < power < 1.0:
+        raise InputError(f"The test power must lie in (0, 1); got {power}.")
+    if not (isinstance(robust, bool) or robust in ("consensus", "igg")):
+        raise InputError(
+            f"Unknown robust option {robust!r}.",
+            "Use False, True (consensus and rejection), 'consensus' or 'igg'.",
+        )
+    return scale_free, scale_value, locks
 
 
 def _fit(inputs: _Inputs) -> _Fit:

@@ -1069,7 +1069,19 @@ def _solve_from(
             "Capture the posture again with the array held still.",
         )
 
-    redundancy = n_obs - n_params
+    return _assessed(
+        array, theta, sig, observed, planes, options, start, R, T, r, chi2, distances,
+        cov_apriori, condition_number, leverages, iterations, n_obs - n_params,
+    )  # fmt: skip
+
+
+def _assessed(
+    array, theta, sig, observed, planes, options, start, R, T, r, chi2, distances,
+    cov_apriori, condition_number, leverages, iterations, redundancy,
+) -> ResectionResult:  # fmt: skip
+    """The result of a refined pose: covariance, residuals, w-tests and the suspect."""
+    x = array.positions
+    sigma_rows = sig.ravel()[planes.rows]
     variance_factor = chi2 / redundancy if redundancy > 0 else float("nan")
     scale = variance_factor if (options.scale_by_variance_factor and redundancy > 0) else 1.0
     covariance = cov_apriori * scale
