@@ -16,8 +16,8 @@ from PySide6.QtWidgets import (
     QGroupBox,
     QHBoxLayout,
     QHeaderView,
-    QInputDialog,
     QLabel,
+    QLineEdit,
     QPushButton,
     QRadioButton,
     QTableWidget,
@@ -179,9 +179,26 @@ class DockingPage(Page):
         self.residual_table.verticalHeader().setVisible(False)
         self.residual_table.setEditTriggers(QTableWidget.EditTrigger.NoEditTriggers)
         tables.addWidget(self.residual_table, 1)
+        # Accepting a failing transform takes a reason, typed on the page (no modal box:
+        # a crew with gloves, and a confirmation that stays visible until it is given).
+        self.acceptance_prompt = QLabel(
+            "This transform FAILED its checks. To accept it anyway, type the reason (it is "
+            "stored in the project log and shown in the report):"
+        )
+        self.acceptance_prompt.setObjectName("InlineWarning")
+        self.acceptance_prompt.setWordWrap(True)
+        self.acceptance_reason = QLineEdit()
+        self.acceptance_reason.setPlaceholderText("Reason for accepting despite FAIL")
+        self.acceptance_reason.textChanged.connect(lambda _text: self._update_accept_button())
+        tables.addWidget(self.acceptance_prompt)
+        tables.addWidget(self.acceptance_reason)
+        self.acceptance_prompt.setVisible(False)
+        self.acceptance_reason.setVisible(False)
         self.accept_button = QPushButton("Accept this transform")
         self.accept_button.setObjectName("Primary")
         tables.addWidget(self.accept_button)
+        self._needs_reason = False
+        self._acceptable = False
         self.plan = PlanView("Residuals in plan")
         result_layout.addWidget(self.plan, 2)
         return result_tab
@@ -247,6 +264,7 @@ class DockingPage(Page):
             return
         reason = self.ask_acceptance_reason(verdict.headline())
         if not reason:
+            self.acceptance_reason.setFocus()
             return  # no confirmation, no acceptance
         accepted_id = record.id
         detail = f"{reason} — verdict: {verdict.headline()}"
@@ -265,18 +283,25 @@ class DockingPage(Page):
             "confirm failing docking",
             "docking",
             work,
-            on_done=lambda _: self.session.accept_docking(accepted_id),
+            on_done=lambda _: self._accepted_with_reason(accepted_id),
         )
 
+    def _accepted_with_reason(self, docking_id: str) -> None:
+        self.acceptance_reason.clear()
+        self.session.accept_docking(docking_id)
+
     def ask_acceptance_reason(self, verdict_text: str) -> str | None:
-        """Ask why a failing docking is accepted anyway; None or "" declines."""
-        text, ok = QInputDialog.getText(
-            self,
-            "Accept a failing transform?",
-            f"{verdict_text}\n\nThis transform failed its checks. To accept it anyway, "
-            "give the reason (it is stored in the project log and shown in the report):",
+        """The reason typed for accepting a failing docking; None when there is none."""
+        return self.acceptance_reason.text().strip() or None
+
+    def _update_accept_button(self) -> None:
+        reason_given = bool(self.acceptance_reason.text().strip())
+        self.accept_button.setEnabled(self._acceptable and (not self._needs_reason or reason_given))
+        self.accept_button.setText(
+            "Accept despite FAIL (reason given above)"
+            if self._needs_reason
+            else "Accept this transform"
         )
-        return text.strip() if ok else None
 
     def _apply_proposal(self, k: int) -> None:
         if k >= len(self.proposals) or self.session.read_only:
@@ -360,11 +385,20 @@ class DockingPage(Page):
 
     def _show_result(self, record) -> None:
         accepted = self.session.accepted_docking
-        self.accept_button.setEnabled(
+        self._acceptable = (
             record is not None
             and (accepted is None or accepted.id != record.id)
             and not self.session.read_only
         )
+        failing = (
+            record is not None
+            and record.estimate is not None
+            and not judge_docking(record.estimate, record.settings.tolerance()).passed
+        )
+        self._needs_reason = bool(failing)
+        self.acceptance_prompt.setVisible(self._needs_reason and self._acceptable)
+        self.acceptance_reason.setVisible(self._needs_reason and self._acceptable)
+        self._update_accept_button()
         if record is None or record.estimate is None:
             self.proposals = ()
             self.proposal_text.setVisible(False)

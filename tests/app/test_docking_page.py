@@ -118,7 +118,7 @@ def make_page(qtbot):
 
 
 def test_a_failing_check_point_turns_the_headline_red_and_acceptance_needs_a_reason(
-    make_page, qtbot, monkeypatch
+    make_page, qtbot
 ):
     session = site(1, check_off_mm=4500.0)
     page = make_page(session)
@@ -135,21 +135,22 @@ def test_a_failing_check_point_turns_the_headline_red_and_acceptance_needs_a_rea
     metrics = page.residual_table.fontMetrics()
     assert page.residual_table.columnWidth(6) >= metrics.horizontalAdvance(test_text)
 
-    # Declining the confirmation accepts nothing.
-    monkeypatch.setattr(page, "ask_acceptance_reason", lambda text: None)
+    # Without a reason nothing is accepted: the button waits for one.
+    assert page.acceptance_reason.isVisible()
+    assert "FAILED its checks" in page.acceptance_prompt.text()
+    assert not page.accept_button.isEnabled()
     qtbot.mouseClick(page.accept_button, Qt.MouseButton.LeftButton)
     assert session.accepted_docking is None
-    asked = []
-    monkeypatch.setattr(
-        page, "ask_acceptance_reason", lambda text: asked.append(text) or "client's tolerance"
-    )
+    page.acceptance_reason.setText("client's tolerance")
+    assert page.accept_button.isEnabled()
+    assert "despite FAIL" in page.accept_button.text()
     qtbot.mouseClick(page.accept_button, Qt.MouseButton.LeftButton)
-    assert "Check points FAIL" in asked[0]
     accepted = session.accepted_docking
     assert accepted is not None
     assert accepted.acceptance_note == "client's tolerance"
     entry = next(e for e in session.state.log if e.action == "accept failing docking")
     assert "client's tolerance" in entry.detail
+    assert "Check points FAIL" in entry.detail
     assert "client's tolerance" in page.verdict.text()
 
 

@@ -193,3 +193,6 @@ def test_the_whole_workflow_with_the_simulator(window, qtbot, tmp_path, screensh
     stored = session.state.points[summary.points[0].point_id].postures[0]
     again = review.resolve_posture(first.posture_id)
     np.testing.assert_allclose(again.resection.translation, stored.resection.translation, atol=1e-6)
+    # And so does everything else the crew captured and solved in the GUI: every posture,
+    # point, probe calibration and docking re-solves to its stored numbers (issue 17).
+    assert review.check_reproducible() == ()
