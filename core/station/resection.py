@@ -1015,6 +1015,17 @@ def _receiver_to_reject(tx, array, theta, sig, observed, result, options):
         try:
             reduced = _solve_from(tx, array, reduced_theta, sig, trial, planes, start, options)
         except (ConvergenceError, GeometryError):
+            reduced = None
+        if reduced is None or not reduced.global_test_passed:
+            # A large gross error pulls the current pose far: the receivers left may need
+            # every start, as a first solve does.
+            try:
+                again = _resect_multistart(tx, array, reduced_theta, sig, trial, full, options, [])
+            except (ConvergenceError, GeometryError):
+                again = None
+            if again is not None and (reduced is None or again.chi2 < reduced.chi2):
+                reduced = again
+        if reduced is None:
             continue
         trials.append((int(k), reduced))
     passing = [(k, r) for k, r in trials if r.global_test_passed]
