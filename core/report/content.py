@@ -28,6 +28,7 @@ from core.errors import FieldCalError, InputError
 from core.project import records
 from core.project.review import ProjectReview
 from core.project.schema import program_version
+from core.report.text import clean
 from core.station.postures import PostureSet, SelfVerificationTable
 from core.uncertainty.coverage import PROBABILITY, radial_quantile
 from core.units import DisplayUnits
@@ -397,6 +398,17 @@ def build_report(
         control = {c.id: c for c in summary.control_points}.get(record.control_points_id)
         judgement = judge_checks(record.estimate.check, rule)
         docking = _docking(record, control, judgement, accepted, warnings)
+        if accepted and record.acceptance_note and judgement.verdict == "FAIL":
+            warnings.append(
+                ReportWarning(
+                    "accepted over a failing check",
+                    record.id,
+                    f"Docking {record.id} was accepted although its check points fail "
+                    f"({judgement.summary()}). Reason recorded: "
+                    f"{clean(record.acceptance_note, 600)}",
+                    "fail",
+                )
+            )
     site = site_points(record.estimate if record else None, estimates)
 
     _outdated_warnings(summary, warnings)

@@ -156,6 +156,12 @@ def test_the_whole_workflow_with_the_simulator(window, qtbot, tmp_path, screensh
     assert abs(estimate.angles("position_vector")[2] - 0.889006) < 0.01  # Table 5's 51° about Z
     assert estimate.check.ids == ("10",)
     screenshot(window, "07-docking")
+    # The demo's day is realistic: with 2 degrees of freedom its docking fails its own test
+    # in about one run in five. Then accepting waits for a reason typed on the page.
+    if dock.acceptance_reason.isVisible():
+        assert not dock.accept_button.isEnabled()
+        dock.acceptance_reason.setText("demo: within the total station's own error")
+        assert dock.accept_button.isEnabled()
     qtbot.mouseClick(dock.accept_button, Qt.MouseButton.LeftButton)
     wait_idle(qtbot, window)
     assert session.accepted_docking is not None
@@ -211,3 +217,6 @@ def test_the_whole_workflow_with_the_simulator(window, qtbot, tmp_path, screensh
     stored = session.state.points[summary.points[0].point_id].postures[0]
     again = review.resolve_posture(first.posture_id)
     np.testing.assert_allclose(again.resection.translation, stored.resection.translation, atol=1e-6)
+    # And so does everything else the crew captured and solved in the GUI: every posture,
+    # point, probe calibration and docking re-solves to its stored numbers (issue 17).
+    assert review.check_reproducible() == ()

@@ -313,3 +313,25 @@ def test_an_instrument_changed_after_measuring_warns_every_result_it_outdates(tm
     assert all(w.severity == "fail" for w in outdated)
     assert any(w.kind == "rejected point" for w in report.warnings)
     assert any(w.kind == "check point beyond tolerance" for w in report.warnings)
+
+
+def test_a_docking_accepted_over_a_failing_check_shows_the_recorded_reason(tmp_path):
+    import dataclasses
+
+    from core.project import store
+
+    path = troubled_project(tmp_path / "day.fieldcal")
+    handle = store.open_project(path)
+    project = handle.project
+    docking = next(d for d in project.state.dockings.values() if d.label == "accepted")
+    note = "CP8 was knocked by a forklift; re-staked tomorrow"
+    project.replace_record(
+        "dockings", dataclasses.replace(docking, acceptance_note=note), "accept over FAIL"
+    )
+    handle.save()
+    handle.close()
+    report = build_report(ProjectReview.open(path), now=NOW)
+    accepted = [w for w in report.warnings if w.kind == "accepted over a failing check"]
+    assert len(accepted) == 1
+    assert note in accepted[0].message
+    assert accepted[0].severity == "fail"
