@@ -75,18 +75,6 @@ def capture_settings(averaged: AveragedAngles, **resect_options) -> SolveSetting
     return SolveSettings(averaging={"noted_gaps": gaps} if gaps else {}, **resect_options)
 
 
-def solve_capture(
-    tx: Transmitter,
-    array: ReceiverArray,
-    averaged: AveragedAngles,
-    settings: SolveSettings | None = None,
-) -> ResectionResult:
-    """Resect a posture from its averaged angles exactly as a re-solve of the stored posture
-    will (:func:`core.project.solve.resect_averaged`: σ floor, NaN sigmas, α, start and
-    rejections all come from ``settings``)."""
-    return resect_averaged(tx, array, averaged, settings or capture_settings(averaged))
-
-
 class PostureCaptureRunner(QObject):
     """Runs one capture at a time; the pages show its countdown, gates and result."""
 
@@ -243,7 +231,8 @@ class PostureCaptureRunner(QObject):
         events = EventBlock(capture.events_view(), capture.tick_hz, source="capture")
         settings = capture_settings(averaged, **options)
         try:
-            result = solve_capture(tx, array, averaged, settings)
+            # The one solving path: every re-solve of the stored posture calls the same.
+            result = resect_averaged(tx, array, averaged, settings)
             problem = None
         except FieldCalError as error:
             result, problem = None, error

@@ -124,21 +124,6 @@ def _fields(settings: records.SolveSettings) -> dict:
     return {name: getattr(settings, name) for name in settings.__dataclass_fields__}
 
 
-def solve_stored_posture(
-    state: records.ProjectState, posture_id: str, settings: records.SolveSettings | None = None
-) -> PostureSolution:
-    """A posture of a project solved again from its raw events (default: its own settings)."""
-    _, posture = state.find_posture(posture_id)
-    array = state.arrays[posture.array_id]
-    return solve_posture(
-        posture.events,
-        state.transmitters[posture.transmitter_id],
-        array,
-        settings or posture.settings,
-        geometry=array.geometry_of(posture),
-    )
-
-
 def solve_point(state: records.ProjectState, point_id: str, options=None) -> PostureSet:
     """The combined estimate of a point from its included postures (default: its options)."""
     point = state.points[point_id]

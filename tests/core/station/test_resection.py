@@ -458,12 +458,19 @@ def test_inconsistent_angles_never_give_a_silent_answer():
     tx = seed000_transmitter()
     array = seed000_array()
     rng = np.random.default_rng(3)
+    answers, refusals = [], 0
     for _ in range(20):
         angles = rng.uniform(0, 2 * np.pi, size=(6, 2))
         try:
-            result = resect(tx, array, angles, sigma=SIGMA)
+            answers.append(resect(tx, array, angles, sigma=SIGMA))
         except (GeometryError, ConvergenceError):
-            continue
+            refusals += 1
+    # Some answers must come back: a test that passes because every trial raised checks
+    # nothing (issue 16). Each answer must say that it fails its own test.
+    assert answers
+    assert refusals + len(answers) == 20
+    for result in answers:
+        assert not result.global_test_passed
         assert result.variance_factor > 100 or result.gross_errors.any()
 
 
