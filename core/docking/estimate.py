@@ -886,36 +886,86 @@ def estimate(
     """Estimate ``target ≈ t + s R source`` from common points (000 §4.2.2).
 
     A closed-form similarity (Umeyama, centroid-reduced, no reflections —
-    :func:`core.geometry.rotations.fit_similarity`) starts a weighted least-squares adjustment with
-    the covariances of both point sets, so that large rotations (000 Table 5: 51° about Z)
-    need no approximate values.
+    :func:`core.geometry.rotations.fit_similarity`) starts a weighted least-squares
+    adjustment with the covariances of both point sets, so that large rotations (000 Table
+    5: 51° about Z) need no approximate values.
 
-    Args:
-        source: (N, 3) points in the source frame (e.g. ``tx``, from posture sets), mm.
-        target: (N, 3) the same points in the target frame (``site``, total station), mm.
-        scale: True estimates the scale (7 parameters); False holds it at 1 (6, rigid);
-            a number holds it at that factor.
-        ids: point names (default "1", "2", …); use: per point "docking", "check" or
-            "off" — a sequence, or a dict {name: use} (unnamed points dock).
-        weights: (N,) factors on each point's weight (default 1).
-        source_covariance, target_covariance: σ in mm as a scalar, (N,) or (N, 3), or
-            covariances in mm² as (N, 3, 3). With neither given, target points get
-            σ = ``DEFAULT_TARGET_SIGMA`` and the notes say so.
-        lock: parameters held fixed, {name: value} with names of ``LOCKABLE`` — e.g.
-            ``{"rx": 0, "ry": 0}`` for a levelled transmitter (rotation about Z only, which
-            also works from 2 points). Angles are position-vector angles in rad, translations
-            in mm.
-        robust: True or "consensus": start from the 3-point subset most points agree with
-            (:mod:`core.docking.consensus`), then reject (weight 0) one point at a time by
-            data snooping until the points kept pass the global test, re-admitting rejected
-            points that fit; "igg": iteratively reweight with IGG weights (001 eq 42) of
-            the standardized point statistics, ``igg`` = (c, b) in standard deviations,
-            started from the consensus. Both stop at ``max_iterations`` with the best state.
-        alpha: significance level of the w-test and the global test (two-sided; 0.001 →
-            |w| > 3.29).
-        power: power for the minimal detectable biases.
-        leave_one_out: compute the leave-one-out view (default: with ≤ 100 docking points).
-        scale_by_variance_factor: scale the covariance by σ̂0² (when there is redundancy).
+    Parameters
+    ----------
+    source, target : array_like (N, 3)
+        The points in the source frame (e.g. ``tx``, from posture sets) and the same points
+        in the target frame (``site``, total station), mm.
+    scale : bool or float
+        True estimates the scale (7 parameters); False holds it at 1 (6, rigid); a number
+        holds it at that factor.
+    ids : sequence of str, optional
+        Point names (default "1", "2", …).
+    use : sequence or dict, optional
+        Per point "docking", "check" or "off" — a sequence, or a dict {name: use} (unnamed
+        points dock).
+    weights : array_like (N,), optional
+        Factors on each point's weight (default 1).
+    source_covariance, target_covariance : float or array_like, optional
+        σ in mm as a scalar, (N,) or (N, 3), or covariances in mm² as (N, 3, 3). With
+        neither given, target points get σ = ``DEFAULT_TARGET_SIGMA`` and the notes say so.
+    lock : dict, optional
+        Parameters held fixed, {name: value} with names of ``LOCKABLE`` — e.g.
+        ``{"rx": 0, "ry": 0}`` for a levelled transmitter (rotation about Z only, which also
+        works from 2 points). Angles are position-vector angles in rad, translations in mm.
+    robust : bool or {"consensus", "igg"}
+        True or "consensus": start from the 3-point subset most points agree with
+        (:mod:`core.docking.consensus`), then reject (weight 0) one point at a time by data
+        snooping until the points kept pass the global test, re-admitting rejected points
+        that fit; "igg": iteratively reweight with IGG weights (001 eq 42) of the
+        standardized point statistics, ``igg`` = (c, b) in standard deviations, started
+        from the consensus. Both stop at ``max_iterations`` with the best state.
+    igg : (float, float)
+        IGG's thresholds c and b.
+    alpha : float
+        Significance level of the w-test and the global test (two-sided; 0.001 →
+        |w| > 3.29).
+    power : float
+        Power for the minimal detectable biases.
+    leave_one_out : bool, optional
+        Compute the leave-one-out view (default: with ≤ 100 docking points).
+    scale_by_variance_factor : bool
+        Scale the covariance by σ̂0² (when there is redundancy).
+    max_iterations : int
+        Bound on the robust iteration.
+
+    Returns
+    -------
+    HelmertEstimate
+        The transform (a :class:`Helmert`) with its covariance, the per-point table
+        (residuals, w-tests, MDBs, weights), the check points (000 Table 6), the suspects,
+        the global test and the solve's ``diagnostics``.
+
+    Raises
+    ------
+    InputError, TooFewObservationsError, GeometryError
+        Shapes that do not fit, too few docking points, points that cannot fix a
+        transform (collinear, a mirror image, a negative scale) — each said about the points.
+
+    Examples
+    --------
+    Six points 51° apart about Z, one measured on the wrong mark (300 mm off):
+
+    >>> import numpy as np
+    >>> from scipy.spatial.transform import Rotation
+    >>> rng = np.random.default_rng(0)
+    >>> tx = rng.uniform(-20000, 20000, size=(6, 3))
+    >>> R = Rotation.from_rotvec([0, 0, 0.889]).as_matrix()
+    >>> site = (tx @ R.T) * (1 + 20e-6) + [113526.6, 97152.5, 8704.9]
+    >>> site = site + rng.normal(scale=1.0, size=(6, 3))
+    >>> site[4] += [0.0, 300.0, 0.0]
+    >>> plain = estimate(tx, site, ids=list("ABCDEF"), source_covariance=0.5,
+    ...                  target_covariance=1.0)
+    >>> plain.global_test_passed, plain.suspect
+    (False, 'E')
+    >>> robust = estimate(tx, site, ids=list("ABCDEF"), source_covariance=0.5,
+    ...                   target_covariance=1.0, robust=True)
+    >>> robust.rejected, robust.global_test_passed, round(float(robust.angles()[2]), 3)
+    (('E',), True, 0.889)
     """
     inputs = _set_up(
         source, target, scale, ids, use, weights, source_covariance, target_covariance, lock,

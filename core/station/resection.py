@@ -802,23 +802,62 @@ def resect(
     is ranked by χ² over *all* observed angles, the best :data:`REFINED_STARTS` are refined,
     and the lowest χ² wins (``starts_tried`` says how many were refined).
 
-    Args:
-        tx: the transmitter's internal parameters.
-        array: receiver positions in the array frame (probe at the origin).
-        angles: (N, 2) scan angles θ1, θ2 in rad per receiver, NaN where not seen.
-        sigma: a-priori angle standard deviation(s) in rad, scalar or (N, 2) (e.g. the
-            standard error of each averaged angle from the capture).
-        method: "so3" (maximum likelihood, default) or "paper" (000 eqs 10–13).
-        initial: "auto" uses every start above; "linear" or "p3p" only those.
-        scale_by_variance_factor: scale the covariance by σ̂0² (the a-posteriori one).
-        reject_gross_errors: while the global test fails and redundancy remains, solve once
-            without each receiver in turn and reject the one whose removal alone lets the
-            rest pass; when removing any of several would, none is rejected (the data do
-            not say which) and the result keeps its failed test.
-        alpha: significance level of the global test and of the w-test (two-sided).
-        penalty: μ of eq 13 for ``method="paper"``, in mm² (distances are in mm).
-        max_evaluations: bound on residual evaluations of one refinement; when every start
-            reaches it, :class:`ConvergenceError` is raised.
+    Parameters
+    ----------
+    tx : Transmitter
+        The transmitter's internal parameters.
+    array : ReceiverArray
+        Receiver positions in the array frame (probe at the origin).
+    angles : array_like (N, 2)
+        Scan angles θ1, θ2 in rad per receiver, NaN where not seen.
+    sigma : float or array_like (N, 2)
+        A-priori angle standard deviation(s) in rad (e.g. the standard error of each
+        averaged angle from the capture).
+    method : {"so3", "paper"}
+        Maximum likelihood on SO(3) (default) or 000's penalty form (eqs 10–13).
+    initial : {"auto", "linear", "p3p"}
+        "auto" uses every start above; "linear" or "p3p" only those.
+    scale_by_variance_factor : bool
+        Scale the covariance by σ̂0² (the a-posteriori one).
+    reject_gross_errors : bool
+        While the global test fails and redundancy remains, solve once without each
+        receiver in turn and reject the one whose removal alone lets the rest pass; when
+        removing any of several would, none is rejected (the data do not say which) and the
+        result keeps its failed test.
+    alpha : float
+        Significance level of the global test and of the w-test (two-sided).
+    penalty : float
+        μ of eq 13 for ``method="paper"``, in mm² (distances are in mm).
+    max_evaluations : int
+        Bound on residual evaluations of one refinement; when every start reaches it,
+        :class:`ConvergenceError` is raised.
+
+    Returns
+    -------
+    ResectionResult
+        The pose with its covariance, residuals, w-tests, the global test
+        (``global_test_p``, ``global_test_passed``) and the solve's ``diagnostics``.
+
+    Raises
+    ------
+    InputError, TooFewObservationsError, GeometryError, ConvergenceError
+        Bad arguments, fewer than 3 receivers, degenerate geometry, no convergence.
+
+    Examples
+    --------
+    The seed-000 array in 000 Table 3's first posture, 10 µrad of noise per angle:
+
+    >>> import numpy as np
+    >>> from core.scenes.seed000 import (
+    ...     seed000_array, seed000_postures, seed000_transmitter, simulate_angles)
+    >>> tx, array, pose = seed000_transmitter(), seed000_array(), seed000_postures()[0]
+    >>> angles = simulate_angles(tx, array, pose, np.random.default_rng(0), sigma=1e-5)
+    >>> result = resect(tx, array, angles, sigma=1e-5)
+    >>> result.redundancy, result.global_test_passed
+    (6, True)
+    >>> offset = result.translation - pose.translation  # the probe's error, mm
+    >>> bool(np.sqrt(offset @ np.linalg.solve(result.probe_covariance, offset)) < 4)
+    True
     """
     theta, sig, observed, full = _validate(tx, array, angles, sigma)
     options = _validated_options(
