@@ -25,7 +25,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Literal, NamedTuple, NoReturn
 
 import numpy as np
@@ -121,6 +121,9 @@ class ResectionResult:
     notes: tuple[str, ...] = ()
     starts_tried: int = 1
     rejected_receivers: tuple[int, ...] = ()
+    #: χ² against timing noise and the array's stated calibration error (NaN: the array
+    #: states none, or the result predates it) — what the global test judges.
+    test_chi2: float = float("nan")
 
     @property
     def chi2(self) -> float:
@@ -135,10 +138,12 @@ class ResectionResult:
     @property
     def global_test_p(self) -> float:
         """Probability of a χ² this large or larger with ``redundancy`` degrees of freedom if
-        the model and sigmas are right; NaN when the pose is exactly determined."""
+        the model and sigmas are right — the timing noise and, when the array states one,
+        its calibration error (:attr:`test_chi2`); NaN when the pose is exactly determined."""
         if self.redundancy <= 0 or not math.isfinite(self.variance_factor):
             return float("nan")
-        return float(special.chdtrc(self.redundancy, self.chi2))
+        chi2 = self.test_chi2 if math.isfinite(self.test_chi2) else self.chi2
+        return float(special.chdtrc(self.redundancy, chi2))
 
     @property
     def global_test_passed(self) -> bool:
@@ -1143,10 +1148,34 @@ def _solve_from(
             "Capture the posture again with the array held still.",
         )
 
-    return _assessed(
+    result = _assessed(
         array, theta, sig, observed, planes, options, start, R, T, r, chi2, distances,
         cov_apriori, condition_number, leverages, iterations, n_obs - n_params,
     )  # fmt: skip
+    test_chi2 = _chi2_with_array_error(tx, array, planes, R, T, r, sig)
+    return replace(result, test_chi2=test_chi2) if math.isfinite(test_chi2) else result
+
+
+def _chi2_with_array_error(tx, array, planes, R, T, r, sig) -> float:
+    """χ² of the residuals against the timing noise *and* the array's stated calibration
+    error, for the global test; NaN when the array states none (the test then uses
+    :attr:`ResectionResult.chi2`).
+
+    Within one posture the array's calibration error is one independent error per receiver
+    coordinate, so each angle's variance gains σ_x² ‖∂θ/∂P‖². It enters the test only: the
+    weights and the covariance keep the timing noise alone, because the array error is
+    *shared* by every posture of a point, and :func:`core.station.postures.combine_postures`
+    models it jointly — counting it here as well would count it twice.
+    """
+    sigma_x = float(array.position_sigma)
+    if not sigma_x > 0:
+        return float("nan")
+    _, dtheta = tx.angle_jacobian(array.in_frame(R, T))
+    gradient = dtheta.reshape(-1, 3)[planes.rows]
+    sigma_rows = sig.ravel()[planes.rows]
+    residual = r * sigma_rows
+    variance = sigma_rows**2 + sigma_x**2 * np.einsum("ij,ij->i", gradient, gradient)
+    return float(np.sum(residual**2 / variance))
 
 
 def _assessed(
