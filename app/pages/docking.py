@@ -34,7 +34,7 @@ from core.docking import identities
 from core.docking.checks import DEFAULT_CHECK_K, CheckTolerance, judge_docking
 from core.docking.control_points import match
 from core.docking.estimate import ARCSEC
-from core.units import format_length
+from core.units import format_angle, format_length
 
 #: At most this many ID proposals get a button of their own.
 PROPOSAL_BUTTONS = 3
@@ -440,11 +440,15 @@ class DockingPage(Page):
                     format_length(stds[k], "mm", 2),
                 )
             )
+        # Angles in the project's unit, as on every page and in Review; their σ in ″, the
+        # unit a rotation's uncertainty is read in whatever the angle unit.
+        unit = self.session.units.angle
+        decimals = {"deg": 6, "gon": 6, "arcsec": 2, "rad": 8}.get(unit, 6)
         for k in range(3, 6):
             rows.append(
                 (
                     f"{PARAMETER_LABELS[k]} (position vector)",
-                    f"{values[k] / ARCSEC:,.2f}″",
+                    format_angle(values[k], unit, decimals),
                     f"{stds[k] / ARCSEC:.2f}″",
                 )
             )

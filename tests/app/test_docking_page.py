@@ -16,6 +16,7 @@ from app.pages.docking import DockingPage
 from core.docking.control_points import ControlPointSet
 from core.project import model, records
 from core.scenes.seed000 import seed000_site_from_tx
+from core.units import DisplayUnits
 
 TRUTH = seed000_site_from_tx()
 
@@ -31,6 +32,7 @@ class StandInSession(QObject):
         self.project = project
         self.coordinates = coordinates  # measured point name → tx-frame coordinates
         self.read_only = False
+        self.units = DisplayUnits()
 
     @property
     def state(self):
@@ -185,3 +187,15 @@ def test_a_wrong_id_is_proposed_and_fixed_with_one_click(make_page, qtbot):
     # Computed again with the corrected ID: it passes.
     assert page.verdict.property("status") == "good"
     assert not page.proposal_buttons[0].isVisible()
+
+
+def test_rotations_follow_the_projects_angle_unit(make_page, qtbot):
+    """Issue 18: the page showed ″ whatever the project's unit, Review showed °."""
+    session = site(2)
+    session.units = DisplayUnits(angle="gon")
+    page = make_page(session)
+    qtbot.mouseClick(page.compute_button, Qt.MouseButton.LeftButton)
+    rows = {page.parameters.item(r, 0).text(): r for r in range(page.parameters.rowCount())}
+    rz = next(r for name, r in rows.items() if name.startswith("rZ") or name.startswith("rz"))
+    assert page.parameters.item(rz, 1).text().endswith(" gon")
+    assert page.parameters.item(rz, 2).text().endswith("″")
