@@ -15,6 +15,7 @@ notices when somebody saved the file since it was opened.
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -381,6 +382,12 @@ def _summary_from_state(path: Path, loaded: store.LoadedFile) -> ProjectSummary:
 _ROUNDING_DIAGNOSTICS = frozenset({"orthonormality_error"})
 
 
+def _nan_by_default(record, name: str) -> bool:
+    """Whether field ``name`` of ``record``'s type defaults to NaN ("not recorded")."""
+    default = record.__dataclass_fields__[name].default
+    return isinstance(default, float) and math.isnan(default)
+
+
 def _differ(what: str, stored, again, rtol: float) -> list[str]:
     """Names of the array fields of two results that differ beyond ``rtol``.
 
@@ -400,6 +407,8 @@ def _differ(what: str, stored, again, rtol: float) -> list[str]:
                 scale = float(finite.max()) if finite.size else 0.0
                 same = np.allclose(a, b, rtol=rtol, atol=rtol * scale, equal_nan=True)
         elif isinstance(a, float):
+            if math.isnan(a) and _nan_by_default(stored, name):
+                continue  # a diagnostic added later: results stored before it lack it
             same = isinstance(b, float) and (
                 np.isclose(a, b, rtol=rtol, atol=0) or (np.isnan(a) and np.isnan(b))
             )
