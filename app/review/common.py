@@ -5,10 +5,12 @@ from __future__ import annotations
 import numpy as np
 from PySide6.QtWidgets import (
     QLabel,
+    QPushButton,
     QVBoxLayout,
     QWidget,
 )
 
+from app.widgets.tables import result_table
 from core.units import format_length
 
 BANNER = "Review — read-only"
@@ -51,3 +53,21 @@ class ReviewPage(QWidget):
         self.subtitle.setObjectName("PageHint")
         self.subtitle.setWordWrap(True)
         self.layout_.addWidget(self.subtitle)
+
+
+def add_comparison(page, row, left, button_text: str, note_text: str) -> None:
+    """Finish a re-solve tab as every review page lays it out: the settings (``left``) with
+    the re-solve button under them, and beside them the stored and re-solved results
+    compared. Sets ``page.resolve_button``, ``page.compare_note`` and ``page.compare``."""
+    page.resolve_button = QPushButton(button_text)
+    page.resolve_button.setObjectName("Primary")
+    left.addWidget(page.resolve_button)
+    left.addStretch(1)
+    row.addLayout(left, 2)
+    right = QVBoxLayout()
+    page.compare_note = QLabel(note_text)
+    page.compare_note.setWordWrap(True)
+    right.addWidget(page.compare_note)
+    page.compare = result_table(("", "Stored", "Re-solved", "Change"), True)
+    right.addWidget(page.compare, 1)
+    row.addLayout(right, 3)

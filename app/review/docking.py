@@ -8,14 +8,12 @@ from PySide6.QtWidgets import (
     QComboBox,
     QFormLayout,
     QHBoxLayout,
-    QLabel,
-    QPushButton,
     QTabWidget,
     QVBoxLayout,
     QWidget,
 )
 
-from app.review.common import ReviewPage, fmt, signed
+from app.review.common import ReviewPage, add_comparison, fmt, signed
 from app.widgets.plots import PlanView
 from app.widgets.status import set_status
 from app.widgets.tables import fill_table, result_table
@@ -65,18 +63,13 @@ class DockingPage(ReviewPage):
         form.addRow(self.robust)
         form.addRow("w-test", self.alpha)
         left.addLayout(form)
-        self.resolve_button = QPushButton("Re-solve the docking (F5)")
-        self.resolve_button.setObjectName("Primary")
-        left.addWidget(self.resolve_button)
-        left.addStretch(1)
-        row.addLayout(left, 2)
-        right = QVBoxLayout()
-        self.compare_note = QLabel("The stored docking is not changed by re-solving.")
-        self.compare_note.setWordWrap(True)
-        right.addWidget(self.compare_note)
-        self.compare = result_table(("", "Stored", "Re-solved", "Change"), True)
-        right.addWidget(self.compare, 1)
-        row.addLayout(right, 3)
+        add_comparison(
+            self,
+            row,
+            left,
+            "Re-solve the docking (F5)",
+            "The stored docking is not changed by re-solving.",
+        )
         self.tabs.addTab(again, "Re-solve")
         self.record = None
         self.resolve_button.clicked.connect(self._resolve)

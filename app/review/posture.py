@@ -13,7 +13,6 @@ from PySide6.QtWidgets import (
     QFormLayout,
     QHBoxLayout,
     QLabel,
-    QPushButton,
     QSpinBox,
     QTabWidget,
     QVBoxLayout,
@@ -21,7 +20,7 @@ from PySide6.QtWidgets import (
 )
 
 from app.device import live_angles
-from app.review.common import TRACE_WINDOW_S, ReviewPage, fmt, signed
+from app.review.common import TRACE_WINDOW_S, ReviewPage, add_comparison, fmt, signed
 from app.widgets.fields import QuantityEdit
 from app.widgets.plots import AngleTraceWidget, ResidualBars
 from app.widgets.status import set_status
@@ -218,18 +217,13 @@ class PostureView(ReviewPage):
         self.form = SolveSettingsForm()
         self.form.setMaximumWidth(470)
         left.addWidget(self.form)
-        self.resolve_button = QPushButton("Re-solve from the raw events (F5)")
-        self.resolve_button.setObjectName("Primary")
-        left.addWidget(self.resolve_button)
-        left.addStretch(1)
-        row.addLayout(left, 2)
-        right = QVBoxLayout()
-        self.compare_note = QLabel("The stored result is not changed by re-solving.")
-        self.compare_note.setWordWrap(True)
-        right.addWidget(self.compare_note)
-        self.compare = result_table(("", "Stored", "Re-solved", "Change"), True)
-        right.addWidget(self.compare, 1)
-        row.addLayout(right, 3)
+        add_comparison(
+            self,
+            row,
+            left,
+            "Re-solve from the raw events (F5)",
+            "The stored result is not changed by re-solving.",
+        )
         self.tabs.addTab(again, "Re-solve")
         self.resolve_button.clicked.connect(self._resolve)
 

@@ -118,3 +118,13 @@ def flag_suspect(statistics: np.ndarray, dof: np.ndarray, alpha: float):
     ratio = np.where(dof > 0, statistics / critical, 0.0)
     worst = int(np.argmax(ratio)) if len(ratio) else 0
     return critical, (worst if len(ratio) and ratio[worst] > 1.0 else None)
+
+
+def posture_test_notes(suspect_label: str | None, systematic: bool) -> tuple[str, ...]:
+    """What the local tests of a block fit say, in words, for a result's diagnostics."""
+    notes = []
+    if suspect_label is not None:
+        notes.append(f"Posture {suspect_label} disagrees with the others.")
+    if systematic:
+        notes.append("The postures disagree and no single posture explains it.")
+    return tuple(notes)

@@ -33,6 +33,7 @@ from core.station.block_fit import (
     block_least_squares,
     flag_suspect,
     joint_covariance,
+    posture_test_notes,
 )
 from core.station.resection import ResectionResult
 from core.station.sensitivity import posture_array_gain
@@ -166,11 +167,8 @@ class PostureSet:
     def diagnostics(self) -> SolveDiagnostics:
         """A closed-form combination: converged in 0 iterations; the spread test is the
         global test."""
-        notes = []
-        if self.suspect is not None:
-            notes.append(f"Posture {self.labels[self.suspect]} disagrees with the others.")
-        if self.systematic:
-            notes.append("The postures disagree and no single posture explains it.")
+        suspect = None if self.suspect is None else self.labels[self.suspect]
+        notes = posture_test_notes(suspect, self.systematic)
         return SolveDiagnostics(
             True,
             0,
@@ -178,7 +176,7 @@ class PostureSet:
             self.dof,
             chi2_tail(self.chi2, self.dof),
             self.alpha,
-            tuple(notes),
+            notes,
         )
 
     def summary(self) -> str:

@@ -37,6 +37,7 @@ from core.station.block_fit import (
     block_least_squares,
     flag_suspect,
     joint_covariance,
+    posture_test_notes,
 )
 from core.station.resection import ResectionResult
 from core.station.sensitivity import posture_array_gain
@@ -99,11 +100,8 @@ class ProbeCalibration:
 
     @property
     def diagnostics(self) -> SolveDiagnostics:
-        notes = []
-        if self.suspect is not None:
-            notes.append(f"Posture {self.suspect + 1} disagrees with the others.")
-        if self.systematic:
-            notes.append("The postures disagree and no single posture explains it.")
+        suspect = None if self.suspect is None else str(self.suspect + 1)
+        notes = posture_test_notes(suspect, self.systematic)
         return SolveDiagnostics(
             self.converged,
             self.iterations,
@@ -111,7 +109,7 @@ class ProbeCalibration:
             self.dof,
             chi2_tail(self.chi2, self.dof),
             self.alpha,
-            tuple(notes),
+            notes,
         )
 
     def summary(self) -> str:
