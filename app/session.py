@@ -564,6 +564,7 @@ class Session(QObject):
                 resection=captured.resection,
                 captured_utc=captured.captured_utc,
                 label=f"calibration {len(array.calibration_postures) + 1}",
+                excluded=captured.failed_test,
             )
             current = p.state.arrays[array.id]
             return p.set_calibration_postures(array.id, (*current.calibration_postures, posture))
@@ -588,13 +589,11 @@ class Session(QObject):
         )
 
     def solve_calibration(self) -> None:
-        """Solve the probe from the postures captured so far (≥ 4 with a resection)."""
+        """Solve the probe from the postures captured so far (≥ 4 solved and included; a
+        posture that failed its global test is excluded, as the stored calibration and its
+        re-solve see it: :func:`core.project.solve.solve_probe_calibration`)."""
         tx, array = self.transmitter, self.array
-        results = (
-            [q.resection for q in array.calibration_postures if q.resection is not None]
-            if array
-            else []
-        )
+        results = [q.resection for q in self.calibration_postures_used()]
         if len(results) < 4:
             self.calibration_draft = None
             self.changed.emit("calibration")
@@ -613,6 +612,14 @@ class Session(QObject):
             self.failed.emit(error)
 
         self.runner.submit(work, description="probe calibration", on_done=done, on_error=fail)
+
+    def calibration_postures_used(self) -> list:
+        """The current array's calibration postures that take part in its calibration, in
+        order: solved and not excluded."""
+        array = self.array
+        if array is None:
+            return []
+        return [q for q in array.calibration_postures if not q.excluded and q.resection]
 
     def accept_calibration(self) -> None:
         array, calibration = self.array, self.calibration_draft
@@ -680,6 +687,7 @@ class Session(QObject):
                 resection=captured.resection,
                 captured_utc=captured.captured_utc,
                 label=f"posture {count + 1}",
+                excluded=captured.failed_test,
             )
 
         self._edit("capture posture", "points", work, on_done=lambda _: self.solve_point(point_id))

@@ -198,26 +198,9 @@ class PointsPage(CapturePage):
             )
         else:
             self.panel.show_outcome("good", "Posture captured.")
+        # A posture that failed its global test is added excluded, in the same step (and
+        # the same undo) as its capture; the crew can include it again.
         self.session.add_point_posture(self._capturing_point, captured)
-        if captured.failed_test:
-            self._exclude_failed(self._capturing_point, captured.captured_utc)
-
-    def _exclude_failed(self, point_id: str, captured_utc: str) -> None:
-        """Leave a posture that failed its global test out of its point (the crew can
-        include it again). Queued after the edit that adds it: the edits run in order."""
-
-        def work(p):
-            for posture in reversed(p.state.points[point_id].postures):
-                if posture.captured_utc == captured_utc:
-                    return p.set_posture_excluded(point_id, posture.id, True)
-            return None
-
-        self.session._edit(
-            "exclude posture that failed its global test",
-            "points",
-            work,
-            on_done=lambda _: self.session.solve_point(point_id),
-        )
 
     # ------------------------------------------------------------------ showing
     def refresh(self) -> None:

@@ -129,7 +129,7 @@ class ProbePage(CapturePage):
         elif captured.failed_test:
             self.panel.show_outcome(
                 "bad",
-                captured.failure_text().replace("left out of the point", "not trusted")
+                captured.failure_text().replace("of the point", "of the calibration")
                 + " Remove it (Remove posture) and capture again.",
             )
         elif failed:
@@ -176,6 +176,8 @@ class ProbePage(CapturePage):
         draft = self.session.calibration_draft
         calibration = accepted or draft
         postures = array.calibration_postures if array else ()
+        # The calibration's rows are those of the postures it used, in order.
+        used_index = {q.id: j for j, q in enumerate(self.session.calibration_postures_used())}
         self.table.setRowCount(len(postures))
         for r, posture in enumerate(postures):
             result = posture.resection
@@ -183,16 +185,19 @@ class ProbePage(CapturePage):
             fit = f"{result.rms_rad / ARCSEC:.2f}" if result is not None else "—"
             miss = test = verdict = "—"
             status = "idle"
-            if calibration is not None and r < calibration.posture_count:
-                miss = f"{calibration.residual_norms[r]:.2f}"
-                statistic = calibration.test_statistics[r]
-                test = f"χ² {statistic:.1f} / {calibration.critical_values[r]:.1f}"
-                if calibration.suspect == r:
+            j = used_index.get(posture.id)
+            if result is None:
+                verdict, status = "✖ not solved — redo", "bad"
+            elif posture.excluded:
+                verdict, status = "✖ failed its test — left out; redo", "bad"
+            elif calibration is not None and j is not None and j < calibration.posture_count:
+                miss = f"{calibration.residual_norms[j]:.2f}"
+                statistic = calibration.test_statistics[j]
+                test = f"χ² {statistic:.1f} / {calibration.critical_values[j]:.1f}"
+                if calibration.suspect == j:
                     verdict, status = "⚠ redo", "warn"
                 else:
                     verdict, status = "✔ accept", "good"
-            elif result is None:
-                verdict, status = "✖ not solved — redo", "bad"
             cells = (
                 posture.label or f"{r + 1}",
                 f"{used} of {len(array.array)}",
@@ -204,16 +209,12 @@ class ProbePage(CapturePage):
             for c, text in enumerate(cells):
                 item = QTableWidgetItem(text)
                 if c == 5:
-                    item.setToolTip(
-                        "This posture disagrees with the others; redo it."
-                        if status == "warn"
-                        else ""
-                    )
+                    item.setToolTip(_VERDICT_TIPS.get(verdict[:1], "") if status != "good" else "")
                 self.table.setItem(r, c, item)
-        self._show_calibration(calibration, accepted is not None, len(postures))
+        self._show_calibration(calibration, accepted is not None, len(used_index))
         self.remove_button.setEnabled(bool(postures) and accepted is None)
         self.restart_button.setEnabled(bool(postures) or accepted is not None)
-        self.panel.set_instruction(self._instruction(len(postures), accepted is not None))
+        self.panel.set_instruction(self._instruction(len(used_index), accepted is not None))
         if accepted is not None:
             self.advice.setText("")
         if array is not None and not self._capturing and accepted is None:
@@ -234,7 +235,7 @@ class ProbePage(CapturePage):
 
     def _advise(self) -> None:
         array, tx = self.session.array, self.session.transmitter
-        results = [q.resection for q in array.calibration_postures if q.resection is not None]
+        results = [q.resection for q in self.session.calibration_postures_used()]
         if not results or tx is None:
             self.advice_text = ""
             self.advice.setText("")
@@ -311,11 +312,18 @@ class ProbePage(CapturePage):
             return StepState("blocked", "needs the instruments")
         if self.session.probe_calibration is not None:
             return StepState("done", "probe calibrated")
-        n = len(array.calibration_postures)
-        return StepState("todo", f"{n} of ≥ {MIN_POSTURES} postures captured")
+        n = len(self.session.calibration_postures_used())
+        return StepState("todo", f"{n} of ≥ {MIN_POSTURES} usable postures captured")
 
     def show_error(self, error: FieldCalError) -> None:
         self.panel.show_outcome("bad", str(error))
+
+
+_VERDICT_TIPS = {
+    "⚠": "This posture disagrees with the others; redo it.",
+    "✖": "This posture is not used: its resection failed (or failed its global test). "
+    "Select it, press Remove posture and capture it again.",
+}
 
 
 def _norm(v) -> float:

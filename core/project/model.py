@@ -503,9 +503,12 @@ class Project:
         resection: ResectionResult | None = None,
         captured_utc: str | None = None,
         label: str = "",
+        excluded: bool = False,
     ) -> Posture:
         """A posture record with a fresh id (not yet in the project): for
-        :meth:`add_posture` or :meth:`set_probe_calibration`."""
+        :meth:`add_posture` or :meth:`set_probe_calibration`. ``excluded`` leaves it out of
+        its estimate from the start (a resection that failed its global test), in the same
+        step that adds it."""
         with self._lock:
             posture_id, counters = self._new_id("posture")
             self._state = replace(self._state, next_ids=counters)
@@ -519,6 +522,7 @@ class Project:
                 resection,
                 captured_utc or utc_now(),
                 label,
+                excluded=bool(excluded),
             )
 
     def add_posture(self, point_id: str, posture: Posture | None = None, **fields) -> Posture:

@@ -220,7 +220,9 @@ class Posture:
     resection: ResectionResult | None = None
     captured_utc: str = ""
     label: str = ""
-    excluded: bool = False  # left out of its point's estimate by the user
+    # Left out of its estimate (its point's, or its array's probe calibration): by the user,
+    # or from the start when its resection failed its global test.
+    excluded: bool = False
     notes: str = ""
 
 
