@@ -10,6 +10,7 @@ work off the GUI thread and announces what changed with :attr:`changed`.
 from __future__ import annotations
 
 import logging
+import math
 import pathlib
 from collections.abc import Callable
 from dataclasses import replace
@@ -770,14 +771,32 @@ class Session(QObject):
         )
 
     def dock(
-        self, use: dict, scale: bool | float = True, robust: bool = False, on_done=None
+        self,
+        use: dict,
+        scale: bool | float = True,
+        robust: bool = False,
+        on_done=None,
+        control_sigma_mm: float | None = None,
     ) -> None:
+        """Dock the measured points to the control points. ``control_sigma_mm`` is the total
+        station's σ per axis for control points whose file states none (a file's own
+        covariances win); it is stored with the docking, so a re-solve uses it too."""
         control = self.control_points
         source = self.measured_points()
         if control is None or source is None:
             self.failed.emit(InputError("Docking needs control points and measured points."))
             return
-        options = {"robust": "igg"} if robust else {}
+        options: dict = {"robust": "igg"} if robust else {}
+        if control_sigma_mm is not None and control.points.covariance is None:
+            if not (math.isfinite(control_sigma_mm) and control_sigma_mm >= 0):
+                self.failed.emit(
+                    InputError(
+                        f"The control points' σ must be a length ≥ 0 mm; got {control_sigma_mm}.",
+                        "Enter the total station's standard deviation per axis, e.g. 1 mm.",
+                    )
+                )
+                return
+            options["target_covariance"] = float(control_sigma_mm)
         settings = DockingSettings(scale=scale, options=options)
         project = self.project
         point_ids = {pt.name: pt.id for pt in self.state.points.values()}
@@ -796,6 +815,72 @@ class Session(QObject):
                 on_done(record)
 
         self._solve("docking", work, done)
+
+    def set_check_tolerance(self, docking_id: str, tolerance) -> None:
+        """Store how a docking's check points are judged (a :class:`CheckTolerance`). It
+        judges the docking without changing it; kept with it, so that a review and the report
+        judge it the same way."""
+
+        def work(p: Project):
+            record = p.state.dockings[docking_id]
+            settings = replace(
+                record.settings,
+                check_tolerance=tolerance.kind,
+                check_k=tolerance.k,
+                check_fixed_mm=tolerance.fixed_mm,
+            )
+            return p.replace_record(
+                "dockings", replace(record, settings=settings), "set check tolerance"
+            )
+
+        self._edit("set check tolerance", "docking", work)
+
+    def accept_failing_docking(self, docking_id: str, reason: str, verdict: str) -> None:
+        """Accept a docking whose verdict is not PASS, with the crew's reason: the reason is
+        stored with the docking (the report prints it) and logged with the verdict, then the
+        docking is accepted."""
+        reason = reason.strip()
+        if not reason:
+            self.failed.emit(
+                InputError(
+                    "A docking that does not pass is accepted only with a reason.",
+                    "Type why it is acceptable (e.g. the check point was disturbed).",
+                )
+            )
+            return
+
+        def work(p: Project):
+            current = p.state.dockings[docking_id]
+            p.replace_record(
+                "dockings",
+                replace(current, acceptance_note=reason),
+                "confirm accepting a failing docking",
+            )
+            p.log("accept failing docking", docking_id, f"{reason} — verdict: {verdict}")
+            return docking_id
+
+        self._edit(
+            "confirm failing docking",
+            "docking",
+            work,
+            on_done=lambda _: self.accept_docking(docking_id),
+        )
+
+    def rename_points(self, renames, why: str, action: str = "rename points", on_done=None):
+        """Rename measured points in one step, ``renames`` as (point id, new name) pairs —
+        a swap included — and log ``why`` under ``action`` (e.g. "apply ID proposal")."""
+        renames = list(renames)
+
+        def work(p: Project):
+            # Through temporary names, so that a swap never holds one name twice.
+            for n, (point_id, _) in enumerate(renames):
+                p.rename_point(point_id, f"~{n}~{point_id}")
+            for point_id, new in renames:
+                p.rename_point(point_id, new)
+            p.log(action, ", ".join(f"{i} → {new}" for i, new in renames), why)
+            return renames
+
+        self._edit(action, "points", work, on_done=on_done)
 
     def accept_docking(self, docking_id: str) -> None:
         state = self.state

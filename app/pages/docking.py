@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import re
-from dataclasses import replace
 
 import numpy as np
 from PySide6.QtWidgets import (
@@ -41,6 +40,11 @@ PROPOSAL_BUTTONS = 3
 
 ROLES = ("docking", "check", "off")
 PARAMETER_LABELS = ("tX", "tY", "tZ", "rX", "rY", "rZ", "scale")
+
+
+#: The σ per axis of a control point whose file states none: a total station's typical
+#: 1 mm at tens of metres (the demo's control points carry that error).
+DEFAULT_CONTROL_SIGMA_MM = 1.0
 
 
 class DockingPage(Page):
@@ -105,7 +109,14 @@ class DockingPage(Page):
         grid.addWidget(self.fixed_scale, 1, 0)
         grid.addWidget(self.robust, 2, 0)
         # Check tolerance: a project setting, stored with each docking (DockingSettings).
-        self.check_predicted = QRadioButton(f"Check tolerance: {DEFAULT_CHECK_K:g} × predicted")
+        self.check_predicted = QRadioButton(
+            f"Check tolerance: predicted, {DEFAULT_CHECK_K:g} σ (99.73 % ellipsoid)"
+        )
+        self.check_predicted.setToolTip(
+            "A check point passes when its discrepancy lies inside the ellipsoid of its "
+            "predicted spread; the tolerance shown is that ellipsoid's radius in the "
+            "discrepancy's direction."
+        )
         self.check_fixed = QRadioButton("Check tolerance, fixed (mm):")
         self.check_predicted.setChecked(True)
         # Radio buttons in one box are exclusive across the box unless grouped: the scale
@@ -125,10 +136,26 @@ class DockingPage(Page):
         grid.addWidget(self.check_predicted, 3, 0)
         grid.addWidget(self.check_fixed, 4, 0)
         grid.addWidget(self.check_fixed_mm, 5, 0)
+        # A total station is never exact: without its σ the docking would blame the whole of
+        # its error on the transmitter's points (and fail its global test on a real day).
+        self.control_sigma_label = QLabel("Control points σ (total station), per axis:")
+        self.control_sigma_label.setWordWrap(True)
+        self.control_sigma_mm = QDoubleSpinBox()
+        self.control_sigma_mm.setRange(0.0, 1000.0)
+        self.control_sigma_mm.setDecimals(2)
+        self.control_sigma_mm.setSingleStep(0.1)
+        self.control_sigma_mm.setValue(DEFAULT_CONTROL_SIGMA_MM)
+        self.control_sigma_mm.setSuffix(" mm")
+        self.control_sigma_mm.setToolTip(
+            "The total station's standard deviation of each coordinate, used for control "
+            "points whose file states none. Stored with the docking."
+        )
+        grid.addWidget(self.control_sigma_label, 6, 0)
+        grid.addWidget(self.control_sigma_mm, 7, 0)
         self.compute_button = QPushButton("Compute transform")
         self.compute_button.setObjectName("Primary")
-        grid.addWidget(self.compute_button, 6, 0)
-        grid.setRowStretch(7, 1)
+        grid.addWidget(self.compute_button, 8, 0)
+        grid.setRowStretch(9, 1)
         # The options in one column: the table of points beside them gets the width.
         options.setMaximumWidth(380)
         match_layout.addWidget(options, 1)
@@ -217,7 +244,11 @@ class DockingPage(Page):
     def _compute(self) -> None:
         scale = bool(self.free_scale.isChecked())
         self.session.dock(
-            self.roles(), scale=scale, robust=self.robust.isChecked(), on_done=self._docked
+            self.roles(),
+            scale=scale,
+            robust=self.robust.isChecked(),
+            on_done=self._docked,
+            control_sigma_mm=float(self.control_sigma_mm.value()),
         )
 
     def check_tolerance(self) -> CheckTolerance:
@@ -230,21 +261,7 @@ class DockingPage(Page):
         self.current_docking_id = record.id
         tolerance = self.check_tolerance()
         if record.settings.tolerance() != tolerance and not self.session.read_only:
-            # The tolerance judges the docking, it does not change it: stored with it, so
-            # that a review judges it the same way.
-            settings = replace(
-                record.settings,
-                check_tolerance=tolerance.kind,
-                check_k=tolerance.k,
-                check_fixed_mm=tolerance.fixed_mm,
-            )
-            self.session._edit(
-                "set check tolerance",
-                "docking",
-                lambda p: p.replace_record(
-                    "dockings", replace(record, settings=settings), "set check tolerance"
-                ),
-            )
+            self.session.set_check_tolerance(record.id, tolerance)
         self.refresh()
         self.tabs.setCurrentIndex(1)
 
@@ -266,29 +283,8 @@ class DockingPage(Page):
         if not reason:
             self.acceptance_reason.setFocus()
             return  # no confirmation, no acceptance
-        accepted_id = record.id
-        detail = f"{reason} — verdict: {verdict.headline()}"
-
-        def work(p):
-            current = p.state.dockings[accepted_id]
-            p.replace_record(
-                "dockings",
-                replace(current, acceptance_note=reason),
-                "confirm accepting a failing docking",
-            )
-            p.log("accept failing docking", accepted_id, detail)
-            return accepted_id
-
-        self.session._edit(
-            "confirm failing docking",
-            "docking",
-            work,
-            on_done=lambda _: self._accepted_with_reason(accepted_id),
-        )
-
-    def _accepted_with_reason(self, docking_id: str) -> None:
         self.acceptance_reason.clear()
-        self.session.accept_docking(docking_id)
+        self.session.accept_failing_docking(record.id, reason, verdict.headline())
 
     def ask_acceptance_reason(self, verdict_text: str) -> str | None:
         """The reason typed for accepting a failing docking; None when there is none."""
@@ -313,16 +309,9 @@ class DockingPage(Page):
         if not renames:
             return
 
-        def work(p):
-            # Through temporary names, so that a swap never holds one name twice.
-            for n, (point_id, _) in enumerate(renames):
-                p.rename_point(point_id, f"~{n}~{point_id}")
-            for point_id, new in renames:
-                p.rename_point(point_id, new)
-            p.log("apply ID proposal", ", ".join(i for i, _ in renames), proposal.message)
-            return proposal
-
-        self.session._edit("apply ID proposal", "points", work, on_done=lambda _: self._compute())
+        self.session.rename_points(
+            renames, proposal.message, "apply ID proposal", on_done=lambda _: self._compute()
+        )
 
     # ------------------------------------------------------------------ showing
     def refresh(self) -> None:
@@ -335,6 +324,13 @@ class DockingPage(Page):
             problems = [f"{i.severity}, {i}" for i in (report.issues if report else ())]
             self.issues.setText("\n".join(problems[:8]) + ("\n…" if len(problems) > 8 else ""))
             self.issues.setVisible(bool(problems))
+        stated = control is not None and control.points.covariance is not None
+        self.control_sigma_mm.setEnabled(not stated)
+        self.control_sigma_label.setText(
+            "Control points σ: as stated in their file."
+            if stated
+            else "Control points σ (total station), per axis:"
+        )
         self._fill_matches(control, measured)
         state = self.session.state
         dockings = list(state.dockings.values()) if state else []

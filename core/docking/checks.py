@@ -4,10 +4,13 @@ A check point is measured by both systems but kept out of the estimate, so its d
 ΔL (000 Table 6) is an independent test of the transform. Its tolerance is a project
 setting, one of:
 
-* ``predicted``: ``k`` times the predicted spread of the discrepancy,
-  ``k · √(σ_DX² + σ_DY² + σ_DZ²)``, from both point sets' covariances and the transform's
-  (:attr:`core.docking.estimate.CheckTable.expected_std`). ``k = 3`` passes a correct
-  transform at practically every check point and fails a mis-set or mis-named point.
+* ``predicted``: the discrepancy must lie inside the confidence ellipsoid of its predicted
+  covariance (from both point sets' covariances and the transform's,
+  :attr:`core.docking.estimate.CheckTable.expected_covariance`) whose coverage is that of
+  ``k`` σ in one dimension: ``k = 3`` is the 99.73 % ellipsoid, Mahalanobis distance ≤ 3.76.
+  The tolerance in mm is that ellipsoid's radius in the discrepancy's own direction, so a
+  2.7 mm error along a 0.15 mm axis fails although it is small beside the 1.5 mm axis: a
+  length rule (k · √(σ_DX² + σ_DY² + σ_DZ²)) would let it pass, and did until issue 17.
 * ``fixed``: one length in mm, as a specification or a client states it.
 
 Every check point must pass for the docking's checks to pass. A docking without check
@@ -21,6 +24,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
+from scipy import stats
 
 from core.errors import InputError
 
@@ -58,11 +62,22 @@ class CheckTolerance:
                 "Enter the tolerance your specification gives, e.g. 5 mm.",
             )
 
+    @property
+    def coverage(self) -> float:
+        """The predicted rule's probability that a correct check point passes: that of
+        ``k`` σ in one dimension (0.9973 for k = 3)."""
+        return float(1.0 - 2.0 * stats.norm.sf(self.k))
+
+    @property
+    def mahalanobis_limit(self) -> float:
+        """The largest Mahalanobis distance of a passing discrepancy (3.76 for k = 3)."""
+        return float(np.sqrt(stats.chi2.isf(2.0 * stats.norm.sf(self.k), 3)))
+
     def describe(self) -> str:
         """The rule in words, for pages and reports."""
         if self.kind == "fixed":
             return f"ΔL ≤ {self.fixed_mm:g} mm"
-        return f"ΔL ≤ {self.k:g} × its predicted spread"
+        return f"ΔL inside the {100 * self.coverage:.4g} % ellipsoid of its predicted spread"
 
 
 @dataclass(frozen=True, eq=False)
@@ -72,7 +87,8 @@ class CheckJudgement:
     Attributes:
         ids: check-point names.
         discrepancy_mm: ΔL per point (mm).
-        tolerance_mm: the tolerance each point was judged against (mm); NaN when the
+        tolerance_mm: the tolerance each point was judged against (mm): for the predicted
+            rule the ellipsoid's radius in the discrepancy's direction; NaN when the
             predicted spread is unknown (the point then fails: it cannot be judged).
         passed: per point, ΔL within its tolerance.
         rule: the tolerance that was applied.
@@ -145,14 +161,45 @@ def judge_checks(check, tolerance: CheckTolerance | None = None) -> CheckJudgeme
     n = len(lengths)
     if rule.kind == "fixed":
         limit = np.full(n, float(rule.fixed_mm))
-    elif check.expected_std is None:
-        limit = np.full(n, np.nan)
     else:
-        spread = np.sqrt(np.sum(np.asarray(check.expected_std, dtype=float) ** 2, axis=1))
-        limit = rule.k * spread
+        covariance = _expected_covariance(check, n)
+        if covariance is None:
+            limit = np.full(n, np.nan)
+        else:
+            differences = np.asarray(check.differences, dtype=float).reshape(-1, 3)
+            limit = rule.mahalanobis_limit * _radius_along(covariance, differences)
     with np.errstate(invalid="ignore"):
         passed = np.isfinite(lengths) & np.isfinite(limit) & (lengths <= limit)
     return CheckJudgement(tuple(check.ids), lengths, limit, passed, rule)
+
+
+def _expected_covariance(check, n: int) -> np.ndarray | None:
+    """(n, 3, 3) predicted covariances of the discrepancies; from their σ alone for a file
+    that kept only those."""
+    covariance = getattr(check, "expected_covariance", None)
+    if covariance is not None:
+        return np.asarray(covariance, dtype=float).reshape(n, 3, 3)
+    if check.expected_std is None:
+        return None
+    std = np.asarray(check.expected_std, dtype=float).reshape(n, 3)
+    return std[:, :, None] * np.eye(3) * std[:, None, :]
+
+
+def _radius_along(covariance: np.ndarray, directions: np.ndarray) -> np.ndarray:
+    """(n,) radius of each unit-Mahalanobis ellipsoid xᵀC⁻¹x = 1 along its direction (the
+    discrepancy's; along the ellipsoid's shortest axis for a zero discrepancy, which passes
+    whatever it is). A direction the covariance does not reach has radius 0."""
+    values, vectors = np.linalg.eigh(covariance)
+    floor = 1e-12 * np.maximum(values[:, -1:], 1e-300)
+    lengths = np.linalg.norm(directions, axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        unit = directions / lengths[:, None]
+        components = np.einsum("nij,ni->nj", vectors, unit)  # in the eigenbasis
+        inverse_length2 = np.sum(components**2 / np.maximum(values, floor), axis=1)
+        radius = 1.0 / np.sqrt(inverse_length2)
+    shortest = np.sqrt(np.clip(values[:, 0], 0.0, None))
+    radius = np.where(lengths > 0, radius, shortest)
+    return np.where(np.isfinite(covariance).all(axis=(1, 2)), radius, np.nan)
 
 
 @dataclass(frozen=True, eq=False)

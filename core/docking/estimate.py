@@ -98,8 +98,9 @@ class CheckTable:
     ``differences`` are reference − transformed (Table 6's DX, DY, DZ = RTS − RASS) in mm,
     ``lengths`` their norms (ΔL). ``mean``, ``rms`` and ``max_abs`` are over the check points
     for (DX, DY, DZ, ΔL); ``mean`` is signed, ``max_abs`` keeps the sign of the largest
-    magnitude. ``expected_std`` (n, 3) is the predicted standard deviation of each
-    difference (from both point sets and the transform) when known.
+    magnitude. ``expected_covariance`` (n, 3, 3) is the predicted covariance of each
+    difference (from both point sets and the transform) when known, ``expected_std`` (n, 3)
+    its diagonal's square root (files before issue 17's check rule keep only that).
     """
 
     ids: tuple[str, ...]
@@ -111,6 +112,7 @@ class CheckTable:
     rms: np.ndarray
     max_abs: np.ndarray
     expected_std: np.ndarray | None = None
+    expected_covariance: np.ndarray | None = None
 
     COLUMNS = ("DX", "DY", "DZ", "ΔL")
 
@@ -154,11 +156,11 @@ def check_table(ids, reference, transformed, expected_covariance=None) -> CheckT
         max_abs = table[np.argmax(np.abs(table), axis=0), np.arange(4)]
     else:
         mean = rms = max_abs = np.full(4, np.nan)
-    expected = None
+    expected = cov = None
     if expected_covariance is not None:
-        cov = np.asarray(expected_covariance, dtype=float).reshape(-1, 3, 3)
+        cov = np.asarray(expected_covariance, dtype=float).reshape(-1, 3, 3).copy()
         expected = np.sqrt(np.clip(np.diagonal(cov, axis1=1, axis2=2), 0.0, None))
-    return CheckTable(ids, ref, tra, d, lengths, mean, rms, max_abs, expected)
+    return CheckTable(ids, ref, tra, d, lengths, mean, rms, max_abs, expected, cov)
 
 
 @dataclass(frozen=True, eq=False)

@@ -436,7 +436,9 @@ class Project:
                 record = state.dockings[docking_id]
                 source = _docked_points(state, record)
                 target = state.control_points[record.control_points_id].points
-                draft = replace(record, source=source)
+                draft = replace(
+                    record, source=source, instruments=_docking_instruments(state, record)
+                )
                 dockings[docking_id] = replace(
                     draft, estimate=solve_docking(draft, target), solved_utc=utc_now()
                 )
@@ -619,8 +621,16 @@ class Project:
         settings = settings or DockingSettings()
         with self._lock:
             target = self._get("control_points", control_points_id)
+            point_ids = dict(point_ids or {})
             draft = DockingRecord(
-                "", control_points_id, source, dict(use or {}), settings, None, point_ids or {}
+                "",
+                control_points_id,
+                source,
+                dict(use or {}),
+                settings,
+                None,
+                point_ids,
+                instruments=self._state.instruments_of_points(point_ids.values()),
             )
             estimate = estimate if estimate is not None else solve_docking(draft, target.points)
             record = self.add_record(
@@ -639,7 +649,12 @@ class Project:
         """Accept a re-solved docking (see :mod:`core.project.review`)."""
         with self._lock:
             record = self._get("dockings", docking_id)
-            changes = {"settings": settings, "estimate": estimate, "solved_utc": utc_now()}
+            changes = {
+                "settings": settings,
+                "estimate": estimate,
+                "solved_utc": utc_now(),
+                "instruments": _docking_instruments(self._state, record),
+            }
             if use is not None:
                 changes["use"] = dict(use)
             updated = replace(record, **changes)
@@ -777,6 +792,16 @@ class Project:
 
 # Fields that describe an instrument without changing what a solve does with it.
 _UNVERSIONED_FIELDS = frozenset({"serial", "notes"})
+
+
+def _docking_instruments(state: ProjectState, record: DockingRecord) -> tuple[str, ...]:
+    """The instrument versions of a docking solved again: its points' current ones, and for
+    a point no longer in the project the versions it was docked with (it keeps its old
+    coordinates, see :func:`_docked_points`)."""
+    current = set(state.instruments_of_points(record.point_ids.values()))
+    if any(point_id not in state.points for point_id in record.point_ids.values()):
+        current |= set(record.instruments)
+    return tuple(sorted(current))
 
 
 def _docked_points(state: ProjectState, record: DockingRecord) -> ControlPointSet:

@@ -379,10 +379,16 @@ class DockingRecord:
     label: str = ""
     notes: str = ""
     acceptance_note: str = ""
+    # The instrument versions (transmitter and array record ids) the docked points were
+    # solved with, as they were when the docking was solved: a docking is outdated when
+    # one of them is replaced, even if its points were re-solved since. Empty in files
+    # written before issue 18; those dockings are outdated through their points only.
+    instruments: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "use", MappingProxyType(dict(self.use)))
         object.__setattr__(self, "point_ids", MappingProxyType(dict(self.point_ids)))
+        object.__setattr__(self, "instruments", tuple(sorted(set(self.instruments))))
 
 
 _NETWORK_OPTIONS = frozenset(inspect.signature(network.calibrate_network).parameters) - {
@@ -551,9 +557,24 @@ class ProjectState:
             or any(p.array_id in calibrations for p in pt.included)
         )
         dockings = frozenset(
-            d.id for d in self.dockings.values() if set(d.point_ids.values()) & points
+            d.id
+            for d in self.dockings.values()
+            if set(d.point_ids.values()) & points or set(d.instruments) & old
         )
         return Outdated(postures, calibrations, points, dockings)
+
+    def instruments_of_points(self, point_ids) -> tuple[str, ...]:
+        """The instrument versions the points' estimates rest on: the transmitters and
+        arrays of their included postures, and those of the arrays' probe calibrations."""
+        used: set[str] = set()
+        for point_id in point_ids:
+            point = self.points.get(point_id)
+            for posture in point.included if point is not None else ():
+                used |= {posture.transmitter_id, posture.array_id}
+                array = self.arrays.get(posture.array_id)
+                if array is not None and array.calibration_transmitter_id:
+                    used.add(array.calibration_transmitter_id)
+        return tuple(sorted(used))
 
     def raw_event_blocks(self) -> dict[str, RawEvents]:
         return {p.events.block_id: p.events for _, p in self.postures()}

@@ -245,6 +245,7 @@ class DockingInfo:
     control_points_file: str
     control_points_sha256: str
     scale_setting: str
+    control_points_sigma: str  # how the control points' uncertainty entered the docking
     parameters: dict[str, HelmertParameters]  # convention → parameters
     scale_rotation_correlation: np.ndarray  # (3,) corr(dS, rX/rY/rZ), position vector
     rotation_matrix: np.ndarray
@@ -738,6 +739,15 @@ def _docking(
         if scale is True
         else ("held at 1" if scale is False else f"held at {float(scale):.9g}")
     )
+    stated_sigma = record.settings.options.get("target_covariance")
+    if stated_sigma is not None and np.ndim(stated_sigma) == 0:
+        control_sigma = f"{float(stated_sigma):g} mm per axis (entered at docking)"
+    elif stated_sigma is not None:
+        control_sigma = "as given at docking, per point"
+    elif control is not None and control.points.covariance is not None:
+        control_sigma = "as stated in the control points' file"
+    else:
+        control_sigma = "none stated: the control points were taken as exact"
     return DockingInfo(
         id=record.id,
         label=record.label,
@@ -746,6 +756,7 @@ def _docking(
         control_points_file=control.source_file if control is not None else "",
         control_points_sha256=control.source_sha256 if control is not None else "",
         scale_setting=scale_setting,
+        control_points_sigma=control_sigma,
         parameters=parameters,
         scale_rotation_correlation=scale_corr,
         rotation_matrix=np.array(est.rotation),

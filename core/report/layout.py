@@ -458,6 +458,7 @@ def _docking_fields(d) -> Fields:
                 (clean(d.control_points_file, 200) or DASH)
                 + (f", SHA-256 {d.control_points_sha256}" if d.control_points_sha256 else ""),
             ),
+            ("Control points σ", d.control_points_sigma),
             ("Scale", d.scale_setting),
             ("Estimate", "robust (IGG reweighting)" if d.robust else "least squares"),
             ("Model", "X_site = t + (1 + dS) · R · X_tx, site axes E, N, Z"),

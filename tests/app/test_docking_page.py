@@ -13,6 +13,7 @@ import pytest
 from PySide6.QtCore import QObject, Qt, Signal
 
 from app.pages.docking import DockingPage
+from app.session import Session
 from core.docking.control_points import ControlPointSet
 from core.project import model, records
 from core.scenes.seed000 import seed000_site_from_tx
@@ -67,8 +68,15 @@ class StandInSession(QObject):
         self.project.replace_record("dockings", replace(record, label="accepted"), "accept docking")
         self.changed.emit("docking")
 
-    def dock(self, use, scale=True, robust=False, on_done=None):
+    # The session's own edits, run here without its threads (they use only _edit).
+    set_check_tolerance = Session.set_check_tolerance
+    accept_failing_docking = Session.accept_failing_docking
+    rename_points = Session.rename_points
+
+    def dock(self, use, scale=True, robust=False, on_done=None, control_sigma_mm=None):
         options = {"robust": "igg"} if robust else {}
+        if control_sigma_mm is not None and self.control_points.points.covariance is None:
+            options["target_covariance"] = control_sigma_mm
         record = self.project.add_docking(
             self.control_points.id,
             self.measured_points(),

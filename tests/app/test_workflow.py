@@ -152,12 +152,17 @@ def test_the_whole_workflow_with_the_simulator(window, qtbot, tmp_path, screensh
     qtbot.mouseClick(dock.compute_button, Qt.MouseButton.LeftButton)
     wait_idle(qtbot, window)
     qtbot.waitUntil(lambda: dock.residual_table.rowCount() == 4, timeout=10000)
-    estimate = session.state.dockings[dock.current_docking_id].estimate
+    docking = session.state.dockings[dock.current_docking_id]
+    estimate = docking.estimate
     assert abs(estimate.angles("position_vector")[2] - 0.889006) < 0.01  # Table 5's 51° about Z
     assert estimate.check.ids == ("10",)
+    # The file states no σ: the total station's 1 mm entered on the page is what docked,
+    # and it is stored with the docking (a re-solve uses it too).
+    assert dock.control_sigma_mm.isEnabled()
+    assert docking.settings.options["target_covariance"] == pytest.approx(1.0)
     screenshot(window, "07-docking")
-    # The demo's day is realistic: with 2 degrees of freedom its docking fails its own test
-    # in about one run in five. Then accepting waits for a reason typed on the page.
+    # The demo's day is realistic: with 2 degrees of freedom its docking may fail its own
+    # test (p < α by chance in α of the runs). Then accepting waits for a reason on the page.
     if dock.acceptance_reason.isVisible():
         assert not dock.accept_button.isEnabled()
         dock.acceptance_reason.setText("demo: within the total station's own error")
@@ -181,6 +186,7 @@ def test_the_whole_workflow_with_the_simulator(window, qtbot, tmp_path, screensh
     qtbot.waitUntil(lambda: report.report is not None, timeout=20000)
     assert report.report.accepted
     assert "Final site coordinates" in report.preview.toPlainText()
+    assert "1 mm per axis (entered at docking)" in report.preview.toPlainText()
     assert all(b.isEnabled() for b in report.export_buttons.values())
     exported = tmp_path / "site.csv"
     report.export("csv", str(exported))

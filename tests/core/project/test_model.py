@@ -287,6 +287,20 @@ def test_an_instrument_edit_after_measuring_makes_a_new_version_and_outdates_its
         project.update_transmitter(old_tx.id, channel=4)
 
 
+def test_a_docking_records_its_instrument_versions_and_is_outdated_by_them(measured_project):
+    project = model.Project(measured_project.state, user="tester")
+    state = project.state
+    (docking,) = state.dockings.values()
+    tx_id, array_id = next(iter(state.transmitters)), next(iter(state.arrays))
+    assert docking.instruments == tuple(sorted({tx_id, array_id}))
+    # A docked point removed since: the docking still rests on the old transmitter.
+    point_id = next(iter(docking.point_ids.values()))
+    project.remove_point(point_id)
+    assert not project.state.outdated().dockings
+    project.update_transmitter(tx_id, channel=3)
+    assert project.state.outdated().dockings == {docking.id}
+
+
 def test_re_solving_with_an_equal_new_version_reproduces_every_stored_number(measured_project):
     project = model.Project(measured_project.state, user="tester")
     before = project.state
