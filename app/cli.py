@@ -41,7 +41,6 @@ def _number(low: float, *, inclusive: bool, high: float | None = None):
 
 
 def _demo(args: argparse.Namespace) -> int:
-    from core.capture import PostureCapture
     from core.instruments.array import ReceiverArray
     from core.scenes import seed000 as simulate
     from core.station.advisor import advise_postures
@@ -52,7 +51,6 @@ def _demo(args: argparse.Namespace) -> int:
     tx = simulate.seed000_transmitter()
     array = simulate.seed000_array(position_sigma=args.geometry_mm)
     nest, poses = simulate.seed000_nest_postures()
-    tick_hz = 100e6
     revolutions = max(2, round(args.seconds * args.rate))
     # The real array differs from its calibration by one error, the same in every posture.
     true_array = ReceiverArray(
@@ -75,26 +73,9 @@ def _demo(args: argparse.Namespace) -> int:
     print(f"{'Posture':<8}{'used':>6}{'rejected':>9}  gates")
     results, errors = [], []
     for k, pose in enumerate(poses, start=1):
-        events = simulate.simulate_sweep_events(
-            tx,
-            pose.apply(true_array.positions),
-            rng,
-            revolutions=revolutions,
-            period_s=1.0 / args.rate,
-            tick_hz=tick_hz,
-            start_s=1.0 + 20.0 * k,
-            first_revolution=round(20.0 * k * args.rate),
-            timing_jitter_s=args.jitter_ns * 1e-9,
-            dropout=args.dropout,
-            gross_error_rate=args.reflections,
+        averaged, gates = _demo_capture(
+            args, tx, pose.apply(true_array.positions), array.names, k, rng
         )
-        capture = PostureCapture(
-            range(len(array)), tick_hz, duration_s=args.seconds, names=array.names
-        )
-        for chunk in np.array_split(events, max(1, round(args.seconds * 10))):  # 0.1 s reads
-            capture.add(chunk)
-        averaged = capture.result()
-        gates = capture.gates()
         failed = [g for g in gates if not g.passed]
         verdict = "all passed" if not failed else "; ".join(g.message for g in failed)
         print(f"{k:<8}{int(averaged.used.sum()):>6}{int(averaged.rejected.sum()):>9}  {verdict}")
@@ -125,6 +106,34 @@ def _demo(args: argparse.Namespace) -> int:
         f"{np.sqrt(arr):.2f} mm (root trace)."
     )
     return 0
+
+
+def _demo_capture(args: argparse.Namespace, tx, receivers_tx: np.ndarray, names, k: int, rng):
+    """Posture ``k`` of the headless demo: its simulated sweep events read in 0.1 s pieces
+    by a live capture, as the GUI reads them. Returns (averaged angles, live gates)."""
+    from core.capture import PostureCapture
+    from core.scenes import seed000 as simulate
+
+    tick_hz = 100e6
+    events = simulate.simulate_sweep_events(
+        tx,
+        receivers_tx,
+        rng,
+        revolutions=max(2, round(args.seconds * args.rate)),
+        period_s=1.0 / args.rate,
+        tick_hz=tick_hz,
+        start_s=1.0 + 20.0 * k,
+        first_revolution=round(20.0 * k * args.rate),
+        timing_jitter_s=args.jitter_ns * 1e-9,
+        dropout=args.dropout,
+        gross_error_rate=args.reflections,
+    )
+    capture = PostureCapture(
+        range(len(receivers_tx)), tick_hz, duration_s=args.seconds, names=names
+    )
+    for chunk in np.array_split(events, max(1, round(args.seconds * 10))):
+        capture.add(chunk)
+    return capture.result(), capture.gates()
 
 
 def _simulate_device(args: argparse.Namespace) -> int:
@@ -283,6 +292,14 @@ def build_parser() -> argparse.ArgumentParser:
         "re-read a project with the built-in simulator, print each check; exit 0 if all pass",
     )
     sub = parser.add_subparsers(dest="command")
+    _add_gui(sub)
+    _add_demo(sub)
+    _add_simulate_device(sub)
+    _add_report(sub)
+    return parser
+
+
+def _add_gui(sub) -> None:
     gui = sub.add_parser("gui", help="open the desktop application (the default)")
     gui.add_argument(
         "project",
@@ -290,6 +307,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="a .fieldcal project to open (what the desktop's file association passes)",
     )
     gui.set_defaults(run=_gui)
+
+
+def _add_demo(sub) -> None:
     demo = sub.add_parser(
         "demo",
         help="open the application on a ready demo project with the built-in simulator",
@@ -335,6 +355,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     demo.set_defaults(run=lambda args: _demo(args) if args.headless else _gui(args, demo=True))
 
+
+def _add_simulate_device(sub) -> None:
+    """``simulate-device``: every option checked against its range in
+    :data:`core.simulator.device.LIMITS` and shown with it in ``--help``."""
     sim = sub.add_parser(
         "simulate-device",
         help="run a simulated receiver on a pseudo-terminal or a TCP port on 127.0.0.1",
@@ -342,32 +366,54 @@ def build_parser() -> argparse.ArgumentParser:
         "(docs/receiver-protocol.md) from the seed-000 scene. It prints the port to open, "
         "and stops after --duration, on Ctrl-C or on SIGTERM.",
     )
+    for flag, limit, kind, scale, default, metavar, text in _simulator_options():
+        unit = "ns" if flag == "--jitter-ns" else None
+        default_text = "" if default is None else f", default {default:g}"
+        sim.add_argument(
+            flag,
+            type=_ranged(limit, kind, scale),
+            default=default,
+            metavar=metavar,
+            help=f"{text} [{_shown_range(limit, kind, scale, unit)}{default_text}]",
+        )
+    sim.add_argument(
+        "--posture", type=int, default=0, choices=range(4), help="000 Table 3 row [0 to 3]"
+    )
+    sim.set_defaults(run=_simulate_device)
+
+
+def _ranged(limit, kind=float, scale: float = 1.0):
+    """An argparse type accepting ``kind`` values whose ``value * scale`` lies in
+    ``limit`` (so --jitter-ns is checked against the core's limit in seconds)."""
+
+    def parse(text: str):
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+        low, high = limit.low / scale, limit.high / scale
+        if not low <= value <= high:  # NaN fails too
+            raise argparse.ArgumentTypeError(f"{text} is outside {low:g} to {high:g}")
+        return value
+
+    return parse
+
+
+def _shown_range(limit, kind, scale: float = 1.0, unit: str | None = None) -> str:
+    unit = limit.unit if unit is None else unit
+    low, high = limit.low / scale, limit.high / scale
+    text = f"{int(low)} to {int(high)}" if kind is int else f"{low:g} to {high:g}"
+    return text + (f" {unit}" if unit else "")
+
+
+def _simulator_options() -> list[tuple]:
+    """``simulate-device``'s options: (flag, limit, type, scale to the core's unit, default,
+    metavar, help), each limit the one :class:`core.simulator.device.SimulatedDevice`
+    itself enforces."""
     from core.simulator.device import LIMITS, Limit
 
-    def ranged(limit: Limit, kind=float, scale: float = 1.0):
-        """An argparse type accepting ``kind`` values whose ``value * scale`` lies in
-        ``limit`` (so --jitter-ns is checked against the core's limit in seconds)."""
-
-        def parse(text: str):
-            try:
-                value = kind(text)
-            except ValueError:
-                raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-            low, high = limit.low / scale, limit.high / scale
-            if not low <= value <= high:  # NaN fails too
-                raise argparse.ArgumentTypeError(f"{text} is outside {low:g} to {high:g}")
-            return value
-
-        return parse
-
-    def shown(limit: Limit, kind, scale: float = 1.0, unit: str | None = None) -> str:
-        unit = limit.unit if unit is None else unit
-        low, high = limit.low / scale, limit.high / scale
-        text = f"{int(low)} to {int(high)}" if kind is int else f"{low:g} to {high:g}"
-        return text + (f" {unit}" if unit else "")
-
     probability = LIMITS["probability"]
-    options = [
+    return [
         (
             "--tcp",
             LIMITS["tcp_port"],
@@ -439,21 +485,9 @@ def build_parser() -> argparse.ArgumentParser:
             "seconds between status lines",
         ),
     ]
-    for flag, limit, kind, scale, default, metavar, text in options:
-        unit = "ns" if flag == "--jitter-ns" else None
-        default_text = "" if default is None else f", default {default:g}"
-        sim.add_argument(
-            flag,
-            type=ranged(limit, kind, scale),
-            default=default,
-            metavar=metavar,
-            help=f"{text} [{shown(limit, kind, scale, unit)}{default_text}]",
-        )
-    sim.add_argument(
-        "--posture", type=int, default=0, choices=range(4), help="000 Table 3 row [0 to 3]"
-    )
-    sim.set_defaults(run=_simulate_device)
 
+
+def _add_report(sub) -> None:
     report = sub.add_parser(
         "report",
         help="write the control-point report and exports of a saved project (headless)",
@@ -472,7 +506,6 @@ def build_parser() -> argparse.ArgumentParser:
         "differs (slow on long captures)",
     )
     report.set_defaults(run=_report)
-    return parser
 
 
 def main(argv: list[str] | None = None) -> int:
