@@ -30,6 +30,17 @@ MIN_POINTS_FOR_DOCKING = 3
 NAME_FIRST = "Name the point first (or choose one under Point)."
 
 
+def _left_out_because(posture, included: bool) -> str:
+    """The Table 4 row's last cell for a posture the estimate does not (yet) show."""
+    if included:
+        return "solving…"
+    if posture.resection is None:
+        return "not solved"
+    if not posture.resection.global_test_passed:
+        return "✖ failed its test, excluded"
+    return "excluded"
+
+
 class PointsPage(CapturePage):
     title = "Point measurement"
     instruction = (
@@ -264,7 +275,13 @@ class PointsPage(CapturePage):
                 for a, v, s in zip(axes, estimate.point, estimate.std, strict=True)
             )
         )
-        if n < 2:
+        self._show_consistency(estimate, n)
+        self._fill_verification_table(point, estimate, digits)
+        self._advise(point, estimate)
+
+    def _show_consistency(self, estimate: PostureSet, postures: int) -> None:
+        """Whether the point's postures agree, with the test that says so."""
+        if postures < 2:
             set_status(self.consistency, "warn", "One posture: capture another to check it.")
         elif estimate.consistent:
             set_status(
@@ -285,6 +302,11 @@ class PointsPage(CapturePage):
                 "bad",
                 "The postures disagree; check that the tip stayed on the point.",
             )
+
+    def _fill_verification_table(self, point, estimate: PostureSet, digits: int) -> None:
+        """000 Table 4 for the point: a row per posture (why it is not in the estimate,
+        when it is not), then the average and the combined estimate in bold."""
+        units = self.session.units
         table = estimate.verification_table()
         included = [q for q in point.postures if q.resection is not None and not q.excluded]
         self.table_postures = list(point.postures)
@@ -308,13 +330,7 @@ class PointsPage(CapturePage):
                 row = table.rows[included.index(posture)]
                 cells = table_cells(posture.label, row, "⚠ off" if row.flagged else "✔")
             else:
-                why = (
-                    "excluded"
-                    if posture.excluded
-                    else "solving…"
-                    if posture in included
-                    else "not solved"
-                )
+                why = _left_out_because(posture, posture in included)
                 cells = [posture.label, "", "", "", "", "", "", "", why]
             for c, text in enumerate(cells):
                 self.table.setItem(r, c, QTableWidgetItem(text))
@@ -326,7 +342,6 @@ class PointsPage(CapturePage):
                 font.setBold(True)
                 item.setFont(font)
                 self.table.setItem(r, c, item)
-        self._advise(point, estimate)
 
     def _advise(self, point, estimate) -> None:
         tx, array = self.session.transmitter, self.session.array

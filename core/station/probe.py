@@ -298,73 +298,19 @@ def calibrate_probe(
     (True, True, 6)
     """
     _check_arguments(min_postures, max_condition, alpha, max_iterations)
-    postures = list(postures)
-    if not all(isinstance(p, ResectionResult) for p in postures):
-        raise InputError("calibrate_probe() takes a list of resection results.")
-    M = len(postures)
-    if min_postures > M:
-        raise TooFewObservationsError(
-            f"Probe calibration needs at least {min_postures} postures; {M} given.",
-            "Tilt and turn the array with the tip in the nest and capture more postures.",
-        )
-    R = np.array([p.rotation for p in postures])
-    T = np.array([p.translation for p in postures])
-    block = "covariance_apriori" if apriori else "covariance"
-    Sigma = np.array([getattr(p, block) for p in postures])
-    if not (np.all(np.isfinite(R)) and np.all(np.isfinite(T)) and np.all(np.isfinite(Sigma))):
-        raise InputError("A posture's pose or covariance contains NaN or infinity.")
-    distance = np.linalg.norm(T, axis=1)
-    if np.any(distance > MAX_TRANSLATION_MM):
-        worst = int(np.argmax(distance))
-        raise InputError(
-            f"postures[{worst}].translation puts the probe {distance[worst] / 1e6:.3g} km from "
-            f"the transmitter; at most {MAX_TRANSLATION_MM / 1e6:g} km is plausible.",
-            "Translations are in millimetres: check the units of the resection inputs.",
-        )
-
-    if (tx is None) != (array is None):
-        raise InputError("Give both the transmitter and the array, or neither.")
-    sigma_x = 0.0
-    if array is not None:
-        sigma_x = array.position_sigma if position_sigma is None else float(position_sigma)
-        if not (np.isfinite(sigma_x) and sigma_x >= 0):
-            raise InputError("position_sigma must be a finite, non-negative length in mm.")
-    gains = np.array([posture_array_gain(tx, array, p) for p in postures]) if sigma_x > 0 else None
-
+    R, T, Sigma = _pose_arrays(postures, min_postures, apriori)
+    M = len(R)
+    sigma_x, gains = _shared_array_error(postures, tx, array, position_sigma)
     A = _design(R)
     b = -T
-    singular = np.linalg.svd(A.reshape(-1, 6), compute_uv=False)
-    condition = float(singular[0] / singular[-1]) if singular[-1] > 0 else float("inf")
-    spread, axis = _spread(R)
-    if not condition <= max_condition:
-        raise GeometryError(
-            f"The {M} postures are too similar to locate the probe tip: they differ by only "
-            f"{np.degrees(spread):.1f}° (RMS) in rotation about the array axis "
-            f"({axis[0]:.2f}, {axis[1]:.2f}, {axis[2]:.2f}) — condition number "
-            f"{condition:.3g}, limit {max_condition:g}.",
-            "Tilt the array by 15° or more between postures in different directions (toward "
-            "and away from the transmitter, left and right), not only about one axis.",
-        )
+    condition, spread, axis = _checked_spread(A, R, max_condition)
 
     x = np.linalg.lstsq(A.reshape(-1, 6), b.reshape(-1), rcond=None)[0]
-    iterations = 0
-    converged = True
+    iterations, converged = 0, True
     if weighted:
-        converged = False
-        for iterations in range(1, max_iterations + 1):  # noqa: B007 - reported below
-            L = np.zeros((M, 3, 6))
-            L[:, :, :3] = -skew(R @ x[:3])
-            L[:, :, 3:] = np.eye(3)
-            C = L @ Sigma @ np.swapaxes(L, 1, 2)
-            if gains is not None:  # the shared array error, correlating the postures
-                equation_gain = (L @ gains).reshape(3 * M, -1)
-                C = linalg.block_diag(*C) + sigma_x**2 * equation_gain @ equation_gain.T
-            fit = block_least_squares(A, b, C, what="a posture's tip equation")
-            change = np.abs(fit.estimate - x).max()
-            x = fit.estimate
-            if change <= 1e-9 * (1.0 + np.abs(x).max()):
-                converged = True
-                break
+        fit, C, iterations, converged = _reweighted_fit(
+            A, b, R, x, Sigma, gains, sigma_x, max_iterations
+        )
     else:
         residuals = (A @ x - b).reshape(-1)
         dof = 3 * M - 6
@@ -377,12 +323,7 @@ def calibrate_probe(
     critical, suspect = flag_suspect(fit.test_statistics, fit.test_dof, alpha)
     systematic = False
     if not consistent and M >= 4 and weighted:
-        # Name the suspect only if the others fit without it; else no posture explains it.
-        keep = [i for i in range(M) if i != suspect] if suspect is not None else list(range(M))
-        rows = np.concatenate([np.arange(3 * i, 3 * i + 3) for i in keep])
-        rest = block_least_squares(A[keep], b[keep], joint_covariance(C)[np.ix_(rows, rows)])
-        if stats.chi2.sf(rest.chi2, rest.dof) < alpha:
-            suspect, systematic = None, True
+        suspect, systematic = _suspect_or_systematic(A, b, C, suspect, alpha)
     norms = np.linalg.norm(fit.residuals, axis=1)
     return ProbeCalibration(
         offset=fit.estimate[:3].copy(),
@@ -408,3 +349,97 @@ def calibrate_probe(
         iterations=iterations,
         converged=converged,
     )
+
+
+def _pose_arrays(postures, min_postures: int, apriori: bool):
+    """(R, T, Σ) of the postures as arrays, checked: enough of them, finite, plausible."""
+    postures = list(postures)
+    if not all(isinstance(p, ResectionResult) for p in postures):
+        raise InputError("calibrate_probe() takes a list of resection results.")
+    M = len(postures)
+    if min_postures > M:
+        raise TooFewObservationsError(
+            f"Probe calibration needs at least {min_postures} postures; {M} given.",
+            "Tilt and turn the array with the tip in the nest and capture more postures.",
+        )
+    R = np.array([p.rotation for p in postures])
+    T = np.array([p.translation for p in postures])
+    block = "covariance_apriori" if apriori else "covariance"
+    Sigma = np.array([getattr(p, block) for p in postures])
+    if not (np.all(np.isfinite(R)) and np.all(np.isfinite(T)) and np.all(np.isfinite(Sigma))):
+        raise InputError("A posture's pose or covariance contains NaN or infinity.")
+    distance = np.linalg.norm(T, axis=1)
+    if np.any(distance > MAX_TRANSLATION_MM):
+        worst = int(np.argmax(distance))
+        raise InputError(
+            f"postures[{worst}].translation puts the probe {distance[worst] / 1e6:.3g} km from "
+            f"the transmitter; at most {MAX_TRANSLATION_MM / 1e6:g} km is plausible.",
+            "Translations are in millimetres: check the units of the resection inputs.",
+        )
+    return R, T, Sigma
+
+
+def _shared_array_error(postures, tx, array, position_sigma):
+    """(σ_x mm, per-posture gains (M, 6, 3N) or None): the array's calibration error, one
+    error shared by every posture, and how it moves each posture's pose."""
+    if (tx is None) != (array is None):
+        raise InputError("Give both the transmitter and the array, or neither.")
+    sigma_x = 0.0
+    if array is not None:
+        sigma_x = array.position_sigma if position_sigma is None else float(position_sigma)
+        if not (np.isfinite(sigma_x) and sigma_x >= 0):
+            raise InputError("position_sigma must be a finite, non-negative length in mm.")
+    if sigma_x == 0:
+        return sigma_x, None
+    return sigma_x, np.array([posture_array_gain(tx, array, p) for p in postures])
+
+
+def _checked_spread(A: np.ndarray, R: np.ndarray, max_condition: float):
+    """(condition number, rotation spread rad, weakest axis) of the postures' design;
+    refused when the postures turn too little to locate the tip."""
+    singular = np.linalg.svd(A.reshape(-1, 6), compute_uv=False)
+    condition = float(singular[0] / singular[-1]) if singular[-1] > 0 else float("inf")
+    spread, axis = _spread(R)
+    if not condition <= max_condition:
+        raise GeometryError(
+            f"The {len(R)} postures are too similar to locate the probe tip: they differ by "
+            f"only {np.degrees(spread):.1f}° (RMS) in rotation about the array axis "
+            f"({axis[0]:.2f}, {axis[1]:.2f}, {axis[2]:.2f}) — condition number "
+            f"{condition:.3g}, limit {max_condition:g}.",
+            "Tilt the array by 15° or more between postures in different directions (toward "
+            "and away from the transmitter, left and right), not only about one axis.",
+        )
+    return condition, spread, axis
+
+
+def _reweighted_fit(A, b, R, x, Sigma, gains, sigma_x: float, max_iterations: int):
+    """Block least squares weighted by the propagated covariance of each ``R_i p + T_i``,
+    which depends on the tip p being solved for: iterated to a fixed point. Returns (fit,
+    the equations' covariance, iterations, converged)."""
+    M = len(R)
+    for iterations in range(1, max_iterations + 1):
+        L = np.zeros((M, 3, 6))
+        L[:, :, :3] = -skew(R @ x[:3])
+        L[:, :, 3:] = np.eye(3)
+        C = L @ Sigma @ np.swapaxes(L, 1, 2)
+        if gains is not None:  # the shared array error, correlating the postures
+            equation_gain = (L @ gains).reshape(3 * M, -1)
+            C = linalg.block_diag(*C) + sigma_x**2 * equation_gain @ equation_gain.T
+        fit = block_least_squares(A, b, C, what="a posture's tip equation")
+        change = np.abs(fit.estimate - x).max()
+        x = fit.estimate
+        if change <= 1e-9 * (1.0 + np.abs(x).max()):
+            return fit, C, iterations, True
+    return fit, C, max_iterations, False
+
+
+def _suspect_or_systematic(A, b, C, suspect, alpha: float):
+    """(suspect, systematic) of a fit that failed its test: the suspect is named only if the
+    others fit without it; otherwise no single posture explains it (systematic)."""
+    M = len(A)
+    keep = [i for i in range(M) if i != suspect] if suspect is not None else list(range(M))
+    rows = np.concatenate([np.arange(3 * i, 3 * i + 3) for i in keep])
+    rest = block_least_squares(A[keep], b[keep], joint_covariance(C)[np.ix_(rows, rows)])
+    if stats.chi2.sf(rest.chi2, rest.dof) < alpha:
+        return None, True
+    return suspect, False
