@@ -120,6 +120,20 @@ def flag_suspect(statistics: np.ndarray, dof: np.ndarray, alpha: float):
     return critical, (worst if len(ratio) and ratio[worst] > 1.0 else None)
 
 
+def suspect_or_systematic(A, b, C, suspect: int | None, alpha: float):
+    """(suspect, systematic) of a block fit that failed its global test: the worst block is
+    named only if the others agree without it; when they do not, no single block explains
+    the misfit and it is systematic (for postures typically an unmodelled array error, 000
+    §4.2.1). ``C`` is the blocks' covariance, (M, 3, 3) or (3M, 3M)."""
+    M = len(A)
+    keep = [i for i in range(M) if i != suspect] if suspect is not None else list(range(M))
+    rows = np.concatenate([np.arange(3 * i, 3 * i + 3) for i in keep])
+    rest = block_least_squares(A[keep], b[keep], joint_covariance(C)[np.ix_(rows, rows)])
+    if stats.chi2.sf(rest.chi2, rest.dof) < alpha:
+        return None, True
+    return suspect, False
+
+
 def posture_test_notes(suspect_label: str | None, systematic: bool) -> tuple[str, ...]:
     """What the local tests of a block fit say, in words, for a result's diagnostics."""
     notes = []

@@ -34,6 +34,7 @@ from core.station.block_fit import (
     flag_suspect,
     joint_covariance,
     posture_test_notes,
+    suspect_or_systematic,
 )
 from core.station.resection import ResectionResult
 from core.station.sensitivity import posture_array_gain
@@ -355,28 +356,13 @@ def combine_postures(
         raise TooFewObservationsError(
             "A posture set needs at least one posture.", "Capture a posture first."
         )
-    sigma_x = 0.0
     if all(isinstance(p, ResectionResult) for p in postures):
         if covariances is not None:
             raise InputError("Resection results carry their own covariances; give none.")
         points = np.array([p.probe for p in postures])
-        block = "covariance_apriori" if apriori else "covariance"
-        C = linalg.block_diag(*(getattr(p, block)[3:, 3:] for p in postures))
-        if (tx is None) != (array is None):
-            raise InputError("Give both the transmitter and the array, or neither.")
-        if array is not None:
-            sigma_x = array.position_sigma if position_sigma is None else float(position_sigma)
-            if not (np.isfinite(sigma_x) and sigma_x >= 0):
-                raise InputError("position_sigma must be a finite, non-negative length in mm.")
-            if sigma_x > 0:
-                gains = np.vstack([posture_array_gain(tx, array, p)[3:] for p in postures])
-                C = C + sigma_x**2 * gains @ gains.T
-        if tip_covariance is not None:
-            tip = np.asarray(tip_covariance, dtype=float)
-            if tip.shape != (3, 3) or not np.all(np.isfinite(tip)):
-                raise InputError("tip_covariance must be a finite (3, 3) covariance in mm².")
-            turns = np.vstack([p.rotation for p in postures])  # (3M, 3): R_i stacked
-            C = C + turns @ tip @ turns.T
+        C, sigma_x = _resection_covariance(
+            postures, tx, array, position_sigma, tip_covariance, apriori
+        )
     else:
         if tx is not None or array is not None or tip_covariance is not None:
             raise InputError(
@@ -385,7 +371,7 @@ def combine_postures(
         points = np.asarray(postures, dtype=float)
         if covariances is None:
             raise InputError("Probe points need their covariances, (M, 3, 3) or (3M, 3M).")
-        C = np.asarray(covariances, dtype=float)
+        C, sigma_x = np.asarray(covariances, dtype=float), 0.0
     M = len(points)
     if points.shape != (M, 3) or C.shape not in ((M, 3, 3), (3 * M, 3 * M)):
         raise InputError(
@@ -395,14 +381,7 @@ def combine_postures(
     if not (np.all(np.isfinite(points)) and np.all(np.isfinite(C))):
         raise InputError("Posture points or covariances contain NaN or infinity.")
     C = joint_covariance(C)
-    labels = tuple(labels) if labels is not None else tuple(str(i + 1) for i in range(M))
-    if len(labels) != M:
-        raise InputError(f"{len(labels)} labels for {M} postures.")
-    truth = None
-    if true_point is not None:
-        truth = np.asarray(true_point, dtype=float).reshape(3).copy()
-        if not np.all(np.isfinite(truth)):
-            raise InputError("The true point contains NaN or infinity.")
+    labels, truth = _labels_and_truth(labels, true_point, M)
 
     identity = np.broadcast_to(np.eye(3), (M, 3, 3))
     fit = block_least_squares(identity, points, C)
@@ -412,11 +391,7 @@ def combine_postures(
     critical, suspect = flag_suspect(fit.test_statistics, fit.test_dof, alpha)
     systematic = False
     if not consistent and M >= 3:
-        keep = [i for i in range(M) if i != suspect] if suspect is not None else list(range(M))
-        rows = np.concatenate([np.arange(3 * i, 3 * i + 3) for i in keep])
-        rest = block_least_squares(identity[keep], points[keep], C[np.ix_(rows, rows)])
-        if stats.chi2.sf(rest.chi2, rest.dof) < alpha:
-            suspect, systematic = None, True
+        suspect, systematic = suspect_or_systematic(identity, points, C, suspect, alpha)
     marginals = np.array([C[3 * i : 3 * i + 3, 3 * i : 3 * i + 3] for i in range(M)])
     return PostureSet(
         point=fit.estimate,
@@ -439,3 +414,41 @@ def combine_postures(
         labels=labels,
         true_point=truth,
     )
+
+
+def _labels_and_truth(labels, true_point, M: int):
+    """The postures' names (default "1", "2", …) and the known true point, checked."""
+    labels = tuple(labels) if labels is not None else tuple(str(i + 1) for i in range(M))
+    if len(labels) != M:
+        raise InputError(f"{len(labels)} labels for {M} postures.")
+    truth = None
+    if true_point is not None:
+        truth = np.asarray(true_point, dtype=float).reshape(3).copy()
+        if not np.all(np.isfinite(truth)):
+            raise InputError("The true point contains NaN or infinity.")
+    return labels, truth
+
+
+def _resection_covariance(postures, tx, array, position_sigma, tip_covariance, apriori: bool):
+    """((3M, 3M) joint covariance of the postures' probe points, σ_x): each resection's own,
+    plus the array's calibration error and the tip's, each one error shared by every
+    posture (so they correlate the postures)."""
+    block = "covariance_apriori" if apriori else "covariance"
+    C = linalg.block_diag(*(getattr(p, block)[3:, 3:] for p in postures))
+    if (tx is None) != (array is None):
+        raise InputError("Give both the transmitter and the array, or neither.")
+    sigma_x = 0.0
+    if array is not None:
+        sigma_x = array.position_sigma if position_sigma is None else float(position_sigma)
+        if not (np.isfinite(sigma_x) and sigma_x >= 0):
+            raise InputError("position_sigma must be a finite, non-negative length in mm.")
+        if sigma_x > 0:
+            gains = np.vstack([posture_array_gain(tx, array, p)[3:] for p in postures])
+            C = C + sigma_x**2 * gains @ gains.T
+    if tip_covariance is not None:
+        tip = np.asarray(tip_covariance, dtype=float)
+        if tip.shape != (3, 3) or not np.all(np.isfinite(tip)):
+            raise InputError("tip_covariance must be a finite (3, 3) covariance in mm².")
+        turns = np.vstack([p.rotation for p in postures])  # (3M, 3): R_i stacked
+        C = C + turns @ tip @ turns.T
+    return C, sigma_x

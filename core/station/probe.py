@@ -36,8 +36,8 @@ from core.station.block_fit import (
     DEFAULT_ALPHA,
     block_least_squares,
     flag_suspect,
-    joint_covariance,
     posture_test_notes,
+    suspect_or_systematic,
 )
 from core.station.resection import ResectionResult
 from core.station.sensitivity import posture_array_gain
@@ -323,7 +323,7 @@ def calibrate_probe(
     critical, suspect = flag_suspect(fit.test_statistics, fit.test_dof, alpha)
     systematic = False
     if not consistent and M >= 4 and weighted:
-        suspect, systematic = _suspect_or_systematic(A, b, C, suspect, alpha)
+        suspect, systematic = suspect_or_systematic(A, b, C, suspect, alpha)
     norms = np.linalg.norm(fit.residuals, axis=1)
     return ProbeCalibration(
         offset=fit.estimate[:3].copy(),
@@ -431,15 +431,3 @@ def _reweighted_fit(A, b, R, x, Sigma, gains, sigma_x: float, max_iterations: in
         if change <= 1e-9 * (1.0 + np.abs(x).max()):
             return fit, C, iterations, True
     return fit, C, max_iterations, False
-
-
-def _suspect_or_systematic(A, b, C, suspect, alpha: float):
-    """(suspect, systematic) of a fit that failed its test: the suspect is named only if the
-    others fit without it; otherwise no single posture explains it (systematic)."""
-    M = len(A)
-    keep = [i for i in range(M) if i != suspect] if suspect is not None else list(range(M))
-    rows = np.concatenate([np.arange(3 * i, 3 * i + 3) for i in keep])
-    rest = block_least_squares(A[keep], b[keep], joint_covariance(C)[np.ix_(rows, rows)])
-    if stats.chi2.sf(rest.chi2, rest.dof) < alpha:
-        return None, True
-    return suspect, False
