@@ -315,22 +315,26 @@ def _by_point(reweight, u, current, Q):
     return _unflat(weights.T, S), inseparable
 
 
-def _solve_block(stations, theta, sig, weight_fn, method, sigma0):
-    """:func:`intersect` on one block of points (S, M, 2): a dict of flat result arrays
-    (points first), the Gauss–Newton and the reweighting iteration counts."""
-    M = theta.shape[1]
-    observed = np.isfinite(theta)
-    inv_sigma = np.where(observed, 1.0 / sig, 0.0)
-    normals, offsets = _planes(stations, theta)
+class _Block:
+    """One block of points (S stations, M points, 2 fans) of :func:`intersect`: the
+    observations and their planes, and the two computations every round needs."""
 
-    def solve(idx, w_sub, start):
+    def __init__(self, stations, theta, sig, method):
+        self.stations, self.theta, self.method = stations, theta, method
+        self.M = theta.shape[1]
+        self.observed = np.isfinite(theta)
+        self.inv_sigma = np.where(self.observed, 1.0 / sig, 0.0)
+        self.normals, self.offsets = _planes(stations, theta)
+
+    def solve(self, idx, w_sub, start):
         """Estimate the points ``idx`` with weights ``w_sub`` (S, len(idx), 2).
 
         Returns (P, r, J, H_inv, determined, converged, iterations) for those points.
         """
-        th, inv_s, obs = theta[:, idx], inv_sigma[:, idx], observed[:, idx]
-        P_lin, _, det_lin = _linear_solution(normals[:, idx], offsets[:, idx], w_sub)
-        if method == "linear":
+        stations = self.stations
+        th, inv_s, obs = self.theta[:, idx], self.inv_sigma[:, idx], self.observed[:, idx]
+        P_lin, _, det_lin = _linear_solution(self.normals[:, idx], self.offsets[:, idx], w_sub)
+        if self.method == "linear":
             P = P_lin
             r, J, bad = _angle_model(stations, th, inv_s, P, obs)
             converged, iters = det_lin & ~bad, 1
@@ -344,32 +348,52 @@ def _solve_block(stations, theta, sig, weight_fn, method, sigma0):
         determined &= det_lin
         return P, r, J, H_inv, determined, converged & determined, iters
 
-    def standardized(idx, P, r, J, w_sub, H_inv):
+    def standardized(self, idx, P, r, J, w_sub, H_inv):
         """Standardized residuals (S, n, 2) of points ``idx`` and their covariance Q."""
-        obs = observed[:, idx]
-        if method == "ml":
+        obs = self.observed[:, idx]
+        if self.method == "ml":
             v, A, N_inv, prior = r, J, H_inv, np.ones_like(r)
         else:
             # 001 eq 41's residuals are plane distances e, each with σ_e = σ_θ × its lever
             # arm, and the hat matrix is that of the unweighted estimator actually used.
-            n = normals[:, idx]
-            v = np.einsum("smja,ma->smj", n, np.nan_to_num(P)) + offsets[:, idx]
+            n = self.normals[:, idx]
+            v = np.einsum("smja,ma->smj", n, np.nan_to_num(P)) + self.offsets[:, idx]
             prior = 1.0 / np.maximum(np.sum(J * J, axis=-1), 1e-300)  # σ_e², J = ∂θ/∂p / σ_θ
             Hl, _ = _normal_equations(n, np.zeros_like(v), w_sub)
             A, (_, N_inv, _) = n, _solve_normal(Hl, np.zeros((len(idx), 3)))
         Q = _residual_covariance(_flat(A), _flat(w_sub), N_inv, _flat(np.where(obs, prior, 1.0)))
-        q = _unflat(np.einsum("mkk->mk", Q), len(stations))
+        q = _unflat(np.einsum("mkk->mk", Q), len(self.stations))
         testable = obs & (q > _MIN_REDUNDANCY_NUMBER * np.where(obs, prior, 1.0))
         return np.where(testable, v / np.sqrt(np.where(testable, q, 1.0)), np.nan), Q
 
-    everything = np.arange(M)
-    w = observed.astype(float)
-    P, r, J, H_inv, determined, converged, iterations = solve(
-        everything, w, np.full((M, 3), np.nan)
-    )
-    u, Q = standardized(everything, P, r, J, w, H_inv)
-    unresolved = np.zeros(M, dtype=bool)
-    robust_iterations = 0
+
+@dataclass
+class _BlockState:
+    """The block's current solution, updated point by point as the reweighting goes."""
+
+    w: np.ndarray
+    P: np.ndarray
+    r: np.ndarray
+    J: np.ndarray
+    H_inv: np.ndarray
+    determined: np.ndarray
+    converged: np.ndarray
+    iterations: int
+    u: np.ndarray | None = None
+    Q: np.ndarray | None = None
+    unresolved: np.ndarray | None = None
+    robust_iterations: int = 0
+
+
+def _solve_block(stations, theta, sig, weight_fn, method, sigma0):
+    """:func:`intersect` on one block of points (S, M, 2): a dict of flat result arrays
+    (points first), the Gauss–Newton and the reweighting iteration counts."""
+    block = _Block(stations, theta, sig, method)
+    everything = np.arange(block.M)
+    w = block.observed.astype(float)
+    state = _BlockState(w, *block.solve(everything, w, np.full((block.M, 3), np.nan)))
+    state.u, state.Q = block.standardized(everything, state.P, state.r, state.J, w, state.H_inv)
+    state.unresolved = np.zeros(block.M, dtype=bool)
     if weight_fn is not None:
         # A redescending function (IGG rejects) needs a robust start: least squares smears a
         # gross error over the other residuals, and rejecting on those would throw good
@@ -384,49 +408,62 @@ def _solve_block(stations, theta, sig, weight_fn, method, sigma0):
             ]
         )
         for phase, max_rounds in phases:
-            fallback = w.copy()
-            pending = determined & ~unresolved
-            rounds = 0
-            while pending.any() and rounds < max_rounds:
-                idx = np.flatnonzero(pending)
-                w_new, inseparable = _by_point(
-                    phase.reweight, u[:, idx] / sigma0, w[:, idx], Q[idx]
-                )
-                w_new *= observed[:, idx]
-                # A point whose gross error cannot be located — the suspects are inseparable,
-                # or the reweighted planes no longer fix the point — keeps the weights it had
-                # before this phase and is flagged.
-                Hn, _ = _normal_equations(normals[:, idx], np.zeros_like(w_new), w_new)
-                _, _, still = _solve_normal(Hn, np.zeros((len(idx), 3)))
-                lost = inseparable | ~still
-                unresolved[idx[lost]] = True
-                w_new[:, lost] = fallback[:, idx[lost]]
-                changed = np.max(np.abs(w_new - w[:, idx]), axis=(0, 2)) > _WEIGHT_TOL
-                pending[idx[~changed | lost]] = False  # a flagged point is final
-                idx, w_new = idx[changed], w_new[:, changed]
-                if idx.size == 0:
-                    break
-                rounds += 1
-                robust_iterations += 1
-                w[:, idx] = w_new
-                P_i, r_i, J_i, H_i, det_i, conv_i, iterations = solve(idx, w_new, P[idx])
-                # Reweighting converges linearly; stop a point once it moves by less than a
-                # hundredth of its standard deviation, whatever its weights still do.
-                move2 = np.sum((P_i - P[idx]) ** 2, axis=1)
-                variance = np.trace(H_i, axis1=1, axis2=2) / 3.0
-                with np.errstate(invalid="ignore"):
-                    pending[idx[move2 < _SETTLED_MOVE**2 * variance]] = False
-                P[idx], r[:, idx], J[:, idx], H_inv[idx] = P_i, r_i, J_i, H_i
-                determined[idx] &= det_i
-                converged[idx] = conv_i
-                u[:, idx], Q[idx] = standardized(idx, P_i, r_i, J_i, w_new, H_i)
-            # Weights still changing after the last round mean the reweighting oscillates.
-            if max_rounds == _MAX_ROBUST_ITERATIONS:
-                converged &= ~pending
+            _reweight_phase(block, state, phase, max_rounds, sigma0)
+    return _block_results(block, state), int(state.iterations), int(state.robust_iterations)
 
+
+def _reweight_phase(block: _Block, state: _BlockState, phase, max_rounds: int, sigma0):
+    """Up to ``max_rounds`` rounds of one robust weight function over the points still
+    moving; a point whose gross error cannot be located is flagged and keeps the weights it
+    had before the phase."""
+    observed, w = block.observed, state.w
+    fallback = w.copy()
+    pending = state.determined & ~state.unresolved
+    rounds = 0
+    while pending.any() and rounds < max_rounds:
+        idx = np.flatnonzero(pending)
+        w_new, inseparable = _by_point(
+            phase.reweight, state.u[:, idx] / sigma0, w[:, idx], state.Q[idx]
+        )
+        w_new *= observed[:, idx]
+        # A point whose gross error cannot be located — the suspects are inseparable, or the
+        # reweighted planes no longer fix the point — keeps its earlier weights, flagged.
+        Hn, _ = _normal_equations(block.normals[:, idx], np.zeros_like(w_new), w_new)
+        _, _, still = _solve_normal(Hn, np.zeros((len(idx), 3)))
+        lost = inseparable | ~still
+        state.unresolved[idx[lost]] = True
+        w_new[:, lost] = fallback[:, idx[lost]]
+        changed = np.max(np.abs(w_new - w[:, idx]), axis=(0, 2)) > _WEIGHT_TOL
+        pending[idx[~changed | lost]] = False  # a flagged point is final
+        idx, w_new = idx[changed], w_new[:, changed]
+        if idx.size == 0:
+            break
+        rounds += 1
+        state.robust_iterations += 1
+        w[:, idx] = w_new
+        P_i, r_i, J_i, H_i, det_i, conv_i, state.iterations = block.solve(idx, w_new, state.P[idx])
+        # Reweighting converges linearly; stop a point once it moves by less than a
+        # hundredth of its standard deviation, whatever its weights still do.
+        move2 = np.sum((P_i - state.P[idx]) ** 2, axis=1)
+        variance = np.trace(H_i, axis1=1, axis2=2) / 3.0
+        with np.errstate(invalid="ignore"):
+            pending[idx[move2 < _SETTLED_MOVE**2 * variance]] = False
+        state.P[idx], state.r[:, idx], state.J[:, idx], state.H_inv[idx] = P_i, r_i, J_i, H_i
+        state.determined[idx] &= det_i
+        state.converged[idx] = conv_i
+        state.u[:, idx], state.Q[idx] = block.standardized(idx, P_i, r_i, J_i, w_new, H_i)
+    # Weights still changing after the last round mean the reweighting oscillates.
+    if max_rounds == _MAX_ROBUST_ITERATIONS:
+        state.converged &= ~pending
+
+
+def _block_results(block: _Block, state: _BlockState) -> dict:
+    """The block's flat result arrays, NaN where a point is not determined."""
+    observed, w, r, P = block.observed, state.w, state.r, state.P
+    determined = state.determined
     predicted_ok = np.isfinite(P).all(axis=1)
-    residuals = np.where(observed, r / np.where(observed, inv_sigma, 1.0), np.nan)
-    residuals_mm = np.einsum("smja,ma->smj", normals, np.nan_to_num(P)) + offsets
+    residuals = np.where(observed, r / np.where(observed, block.inv_sigma, 1.0), np.nan)
+    residuals_mm = np.einsum("smja,ma->smj", block.normals, np.nan_to_num(P)) + block.offsets
     residuals_mm = np.where(observed, residuals_mm, np.nan)
     used = (w > 0) & observed
     redundancy = used.sum(axis=(0, 2)) - 3
@@ -434,22 +471,19 @@ def _solve_block(stations, theta, sig, weight_fn, method, sigma0):
     with np.errstate(invalid="ignore", divide="ignore"):
         variance_factors = np.where(redundancy > 0, chi2 / redundancy, np.nan)
     variance_factors[~determined] = np.nan
-    P = np.where((determined & predicted_ok)[:, None], P, np.nan)
-    covariances = np.where(determined[:, None, None], H_inv, np.nan)
-    arrays = {
-        "points": P,
-        "covariances": covariances,
+    return {
+        "points": np.where((determined & predicted_ok)[:, None], P, np.nan),
+        "covariances": np.where(determined[:, None, None], state.H_inv, np.nan),
         "residuals": residuals,
         "residuals_mm": residuals_mm,
-        "normalized_residuals": np.where(observed, u, np.nan),
+        "normalized_residuals": np.where(observed, state.u, np.nan),
         "weights": np.where(observed, w, np.nan),
         "variance_factors": variance_factors,
         "redundancy": redundancy,
         "determined": determined,
-        "unresolved": unresolved,
-        "converged": converged,
+        "unresolved": state.unresolved,
+        "converged": state.converged,
     }
-    return arrays, int(iterations), int(robust_iterations)
 
 
 # ---------------------------------------------------------------------------- public API
