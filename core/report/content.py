@@ -368,6 +368,24 @@ def build_report(
     arrays = tuple(_array(a, warnings) for a in summary.arrays)
 
     step(0.1, "measured points")
+    points, estimates = _measured_points(review, summary, warnings, step)
+    step(0.7, "docking")
+    record, accepted, docking, judgement = _reported_docking(summary, rule, warnings)
+    site = site_points(record.estimate if record else None, estimates)
+    _outdated_warnings(summary, warnings)
+    _file_warnings(summary, warnings)
+    if reproduce:
+        step(0.8, "solving again from the raw events")
+        _reproducibility_warnings(review, warnings)
+    step(0.95, "verdict")
+    verdict = _verdict(accepted, docking, judgement, rule, warnings)
+    step(1.0, "done")
+    return Report(header, verdict, transmitters, arrays, tuple(points), docking, site, rule)
+
+
+def _measured_points(review: ProjectReview, summary, warnings: list[ReportWarning], step):
+    """Every measured point's section, and the estimates the site points come from
+    (name → (estimate, postures used))."""
     points, estimates = [], {}
     stored = review.points()  # estimates only; the catalog lists the postures
     for k, point in enumerate(stored):
@@ -378,7 +396,12 @@ def build_report(
         if k % 20 == 19:
             step(0.1 + 0.6 * (k + 1) / len(stored), "measured points")
 
-    step(0.7, "docking")
+    return points, estimates
+
+
+def _reported_docking(summary, rule: CheckTolerance, warnings: list[ReportWarning]):
+    """(record, accepted, docking section, check judgement) of the docking the report
+    states: the accepted one, else the latest solved one under a "not accepted" warning."""
     record = accepted_docking(summary.dockings)
     accepted = record is not None
     if record is None:
@@ -410,9 +433,11 @@ def build_report(
                     "fail",
                 )
             )
-    site = site_points(record.estimate if record else None, estimates)
+    return record, accepted, docking, judgement
 
-    _outdated_warnings(summary, warnings)
+
+def _file_warnings(summary, warnings: list[ReportWarning]) -> None:
+    """A warning per problem found when the file was read."""
     for problem in summary.problems:
         warnings.append(
             ReportWarning(
@@ -422,22 +447,19 @@ def build_report(
                 "fail" if problem.severity == "error" else "warning",
             )
         )
-    if reproduce:
-        step(0.8, "solving again from the raw events")
-        for line in review.check_reproducible():
-            warnings.append(
-                ReportWarning(
-                    "not reproducible",
-                    line.split(":")[0],
-                    f"Solving again from the stored raw events does not give the stored "
-                    f"result: {line}",
-                    "fail",
-                )
+
+
+def _reproducibility_warnings(review: ProjectReview, warnings: list[ReportWarning]) -> None:
+    """A warning per stored result that solving again from the raw events does not give."""
+    for line in review.check_reproducible():
+        warnings.append(
+            ReportWarning(
+                "not reproducible",
+                line.split(":")[0],
+                f"Solving again from the stored raw events does not give the stored result: {line}",
+                "fail",
             )
-    step(0.95, "verdict")
-    verdict = _verdict(accepted, docking, judgement, rule, warnings)
-    step(1.0, "done")
-    return Report(header, verdict, transmitters, arrays, tuple(points), docking, site, rule)
+        )
 
 
 def _outdated_warnings(summary, warnings: list[ReportWarning]) -> None:
