@@ -98,6 +98,11 @@ class DockingPage(Page):
         self.issues.setObjectName("InlineWarning")
         self.issues.setWordWrap(True)
         left.addWidget(self.issues)
+        match_layout.addWidget(self._options_box(), 1)
+        return match_tab
+
+    def _options_box(self) -> QGroupBox:
+        """The docking's options: scale, robust estimate, check tolerance, control-point σ."""
         options = QGroupBox("Options")
         grid = QGridLayout(options)
         self.free_scale = QRadioButton("Free scale (7 parameters)")
@@ -158,8 +163,7 @@ class DockingPage(Page):
         grid.setRowStretch(9, 1)
         # The options in one column: the table of points beside them gets the width.
         options.setMaximumWidth(380)
-        match_layout.addWidget(options, 1)
-        return match_tab
+        return options
 
     def _result_tab(self) -> QWidget:
         """Tab 2: the verdict, ID proposals, parameters, residuals and the plan view."""

@@ -525,7 +525,6 @@ def _finish(problem, state, determinacy, scale_by_variance_factor, **how) -> Net
             "The calibrated network's normal matrix is singular at the solution.",
             "Add receivers or distances; see check_determinacy().",
         ) from None
-    S, M = problem.angles.shape[:2]
     redundancy = model.n_residuals - L.size
     chi2 = float(r @ r)
     variance_factor = chi2 / redundancy if redundancy > 0 else float("nan")
@@ -540,35 +539,16 @@ def _finish(problem, state, determinacy, scale_by_variance_factor, **how) -> Net
             out[index][np.ix_(free, free)] = covariance[np.ix_(c[free], c[free])]
         return out
 
-    observed = problem.observed
-    residuals = np.full((S, M, 2), np.nan)
-    residuals_mm = np.full((S, M, 2), np.nan)
-    normalized = np.full((S, M, 2), np.nan)
-    q = 1.0 - np.asarray(J.multiply(J @ cov_apriori).sum(axis=1)).ravel()
-    testable = q > 1e-8
-    w = np.where(testable, r / np.sqrt(np.where(testable, q, 1.0)), 0.0)
     stations = state.stations(problem)
-    for k in range(S):
-        m, j, rows = model.angle_rows(k)
-        residuals[k, m, j] = r[rows] * problem.sigma[k, m, j]
-        normalized[k, m, j] = w[rows]
-        tx = stations[k].transmitter
-        e = tx.plane_residuals(stations[k].to_tx(state.receivers), np.nan_to_num(problem.angles[k]))
-        residuals_mm[k] = np.where(observed[k], e, np.nan)
+    residuals, residuals_mm, normalized, w = _angle_residuals(
+        problem, state, model, stations, r, J, cov_apriori
+    )
     critical = critical_value(W_TEST_ALPHA)
     suspect = None
     angle_w = np.abs(w[: model.n_angles])
     if angle_w.size and angle_w.max() > critical:
         suspect = model.locate_row(int(np.argmax(angle_w)))
-    distance_residuals = np.array(
-        [
-            np.linalg.norm(state.receivers[d.first] - state.receivers[d.second]) - d.distance
-            for d in problem.distances
-        ]
-    )
-    known_residuals = np.array(
-        [state.receivers[p.receiver] - np.array(p.coordinates) for p in problem.known_points]
-    ).reshape(-1, 3)
+    distance_residuals, known_residuals = _length_residuals(problem, state.receivers)
     check = _positioning_check(problem, stations, state.receivers)
     return NetworkCalibration(
         stations=stations,
@@ -597,6 +577,41 @@ def _finish(problem, state, determinacy, scale_by_variance_factor, **how) -> Net
         **{k: v for k, v in how.items() if k != "notes"},
         notes=tuple(how["notes"]),
     )
+
+
+def _angle_residuals(problem, state, model, stations, r, J, cov_apriori):
+    """Per station, receiver and fan (S, M, 2): the angle residuals (rad), the same as plane
+    distances (mm), and the standardized ones; and w, the standardized residual per row."""
+    S, M = problem.angles.shape[:2]
+    observed = problem.observed
+    residuals = np.full((S, M, 2), np.nan)
+    residuals_mm = np.full((S, M, 2), np.nan)
+    normalized = np.full((S, M, 2), np.nan)
+    q = 1.0 - np.asarray(J.multiply(J @ cov_apriori).sum(axis=1)).ravel()
+    testable = q > 1e-8
+    w = np.where(testable, r / np.sqrt(np.where(testable, q, 1.0)), 0.0)
+    for k in range(S):
+        m, j, rows = model.angle_rows(k)
+        residuals[k, m, j] = r[rows] * problem.sigma[k, m, j]
+        normalized[k, m, j] = w[rows]
+        tx = stations[k].transmitter
+        e = tx.plane_residuals(stations[k].to_tx(state.receivers), np.nan_to_num(problem.angles[k]))
+        residuals_mm[k] = np.where(observed[k], e, np.nan)
+    return residuals, residuals_mm, normalized, w
+
+
+def _length_residuals(problem, receivers):
+    """The misfit of every known distance (mm) and of every known point (K, 3) mm."""
+    distance_residuals = np.array(
+        [
+            np.linalg.norm(receivers[d.first] - receivers[d.second]) - d.distance
+            for d in problem.distances
+        ]
+    )
+    known_residuals = np.array(
+        [receivers[p.receiver] - np.array(p.coordinates) for p in problem.known_points]
+    ).reshape(-1, 3)
+    return distance_residuals, known_residuals
 
 
 def _positioning_check(problem, stations, receivers) -> PositioningCheck:
