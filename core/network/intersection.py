@@ -33,6 +33,7 @@ from core.errors import InputError, TooFewObservationsError
 from core.instruments.transmitter import wrap_angle
 from core.network.stations import Station, as_stations
 from core.station.resection import DEFAULT_SIGMA
+from core.stats.diagnostics import SolveDiagnostics, chi2_tail
 from core.stats.robust import MIN_SCALE_SAMPLE, RobustWeights, mad_scale, robust_weights
 
 # Eigenvalue ratio of the 3×3 normal matrix below which a point counts as undetermined: its
@@ -50,6 +51,10 @@ _BLOCK_POINTS = 65536
 _STEP_TOL = 1e-10  # relative to 1 + |p|
 _WEIGHT_TOL = 1e-6  # robust weights that change less than this have settled
 _SETTLED_MOVE = 1e-2  # a reweighted point that moves less than this many σ has settled
+
+
+#: α of the batch's pooled global test: the resection's default (``resect(alpha=...)``).
+GLOBAL_TEST_ALPHA = 0.001
 
 
 @dataclass(frozen=True, eq=False)
@@ -109,6 +114,43 @@ class IntersectionResult:
     def rejected(self) -> np.ndarray:
         """(S, *B, 2) observations given zero weight by the robust estimator."""
         return self.weights == 0.0
+
+    @property
+    def diagnostics(self) -> SolveDiagnostics:
+        """The batch's diagnostics, as every solver result gives them: the global test
+        pooled over the determined points (Σχ² on Σ redundancy; each point's own σ̂0² is in
+        :attr:`variance_factors`), at the resection's α, and notes counting the points not
+        determined, not converged or with a gross error that cannot be located."""
+        determined = np.asarray(self.determined, dtype=bool).reshape(-1)
+        redundancy = np.asarray(self.redundancy).reshape(-1)[determined]
+        factors = np.asarray(self.variance_factors, dtype=float).reshape(-1)[determined]
+        tested = redundancy > 0
+        dof = int(redundancy[tested].sum())
+        chi2 = float(np.nansum(factors[tested] * redundancy[tested]))
+        notes = []
+        for count, what in (
+            (int((~determined).sum()), "not determined by the observations"),
+            (int((~np.asarray(self.converged, dtype=bool).reshape(-1)).sum()), "not converged"),
+            (int(np.asarray(self.unresolved).sum()), "with a gross error that cannot be located"),
+        ):
+            if count:
+                notes.append(f"{count} of {determined.size} points {what}.")
+        return SolveDiagnostics(
+            converged=bool(np.all(self.converged)),
+            iterations=int(self.iterations),
+            variance_factor=chi2 / dof if dof else float("nan"),
+            redundancy=dof,
+            global_test_p=chi2_tail(chi2, dof),
+            alpha=GLOBAL_TEST_ALPHA,
+            notes=tuple(notes),
+        )
+
+    def summary(self) -> str:
+        """One line for logs."""
+        n = int(np.asarray(self.determined).size)
+        return f"{n} points intersected ({self.method}, robust {self.robust}): " + (
+            self.diagnostics.summary()
+        )
 
 
 # ---------------------------------------------------------------------------- input

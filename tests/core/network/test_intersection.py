@@ -425,3 +425,26 @@ def test_garbage_input_is_refused_readably():
         intersect(stations, np.zeros((2, 1, 2)), sigma="tiny")
     with pytest.raises(InputError, match="must be numbers"):
         predict_covariance(stations, [[b"\x00\x01", 2, 3]])
+
+
+def test_the_batch_speaks_like_every_solver_result():
+    """Issue 16: a pooled global test and notes, as every result's diagnostics block."""
+    rng = np.random.default_rng(16)
+    stations = four_stations()
+    points = room_points(rng, 50)
+    clean = np.array(observe(stations, points), dtype=float)
+    noisy = clean + rng.normal(scale=SIGMA, size=clean.shape)
+    result = intersect(stations, noisy, sigma=SIGMA)
+    diagnostics = result.diagnostics
+    assert diagnostics.converged
+    assert diagnostics.redundancy == int(result.redundancy.sum())
+    assert 0.5 < diagnostics.variance_factor < 1.6
+    assert diagnostics.global_test_passed
+    assert "50 points intersected" in result.summary()
+    # Noise ten times what the sigmas say fails the pooled test; a point one station
+    # alone sees is counted in the notes.
+    noisy = clean + rng.normal(scale=10 * SIGMA, size=clean.shape)
+    noisy[1:, 0] = np.nan
+    bad = intersect(stations, noisy, sigma=SIGMA).diagnostics
+    assert bad.global_test_passed is False
+    assert any("1 of 50 points not determined" in note for note in bad.notes)
