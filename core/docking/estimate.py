@@ -38,7 +38,7 @@ from core.errors import ConvergenceError, GeometryError, InputError, TooFewObser
 from core.geometry.rotations import fit_similarity, rodrigues_with_jacobian, skew
 from core.instruments.array import geometry_ratios
 from core.stats.diagnostics import SolveDiagnostics
-from core.stats.robust import igg_weights
+from core.stats.robust import RobustWeights
 from core.stats.snooping import (
     critical_value,
     equivalent_normal_deviate,
@@ -1191,7 +1191,7 @@ def _is_consistent(inputs: _Inputs, fit: _Fit, xd, yd, cov_td, cov_sd, w_d) -> b
 
 def _igg_reweight(inputs: _Inputs, fit: _Fit, xd, yd, cov_td, cov_sd, w_d) -> _Fit:
     """IGG reweighting (001 eq 42) of the point statistics; at its cap the last weights."""
-    c, b = inputs.igg
+    weights = RobustWeights("igg", *inputs.igg)
     delta0 = noncentrality(inputs.alpha, inputs.power)
     ones = np.ones(len(xd), dtype=bool)
     q = fit.q
@@ -1202,10 +1202,11 @@ def _igg_reweight(inputs: _Inputs, fit: _Fit, xd, yd, cov_td, cov_sd, w_d) -> _F
         # those would throw good points away. Until the solution has cleaned up, measure
         # u against its robust spread (the median of |z| is 0.674 for clean data).
         spread = np.median(u[q > 0]) / 0.6745 if np.any(q > 0) else 1.0
-        q_new = igg_weights(u / max(1.0, spread), c, b)
-        # IGG's weight jumps from c/b to 0 at b, so a point near b could flip for ever; a
-        # rejected point comes back only once it fits well (u < c).
-        q_new[(q == 0) & (u >= c)] = 0.0
+        # The reweighting every robust estimate uses: one rejection per round (the worst
+        # point; a blunder inflates the others' statistics too), and a rejected point comes
+        # back only once it fits well (u < c), so that none flips at b for ever.
+        q_new, _ = weights.reweight((u / max(1.0, spread))[:, None], q[:, None], hysteresis=True)
+        q_new = q_new[:, 0]
         keep = q_new > 0
         if not _kept_enough(inputs, keep):
             raise ConvergenceError(

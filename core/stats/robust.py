@@ -72,7 +72,7 @@ class RobustWeights:
         with np.errstate(divide="ignore"):
             return np.where(a <= self.k0, 1.0, self.k0 / a)
 
-    def reweight(self, u: np.ndarray, current: np.ndarray, correlation=None):
+    def reweight(self, u: np.ndarray, current: np.ndarray, correlation=None, hysteresis=False):
         """New weights (K, M) for K observations of each of M estimates (points).
 
         ``u`` (K, M): standardized residuals (NaN: untestable, weight 1); ``current``: the
@@ -84,8 +84,12 @@ class RobustWeights:
         down-weighted as between k0 and k1: a gross error smears into the residuals of the
         observations it shares the estimate with, and rejecting all of them at once would
         throw good observations away (data snooping has the same rule). A rejected
-        observation stays rejected: letting it return when its own residual looks fine
-        again makes the iteration cycle between two states. If the worst observation's
+        observation still beyond k1 stays rejected without taking the round's rejection;
+        one whose |u| has fallen below k1 comes back with its weight. With ``hysteresis``
+        it comes back only below k0: the gap between k0 and k1 keeps an observation near k1
+        from flipping in and out for ever (IGG's weight jumps from k0/k1 to 0 there). A
+        docking uses that: its consensus start may reject a good point on a few points'
+        evidence, which the full solution then clears. If the worst observation's
         residual is correlated with the runner-up's beyond :data:`MAX_CORRELATION`, the two
         cannot be told apart and nothing is rejected for that estimate.
 
@@ -116,7 +120,10 @@ class RobustWeights:
         reject |= stays_rejected
         with np.errstate(divide="ignore"):
             softened = self.k0 / a
-        return np.where(beyond & ~reject, softened, w), inseparable
+        weights = np.where(beyond & ~reject, softened, w)
+        if hysteresis:
+            weights[stays_rejected & (a >= self.k0)] = 0.0
+        return weights, inseparable
 
 
 IGG = RobustWeights("igg", 1.5, 3.0)
