@@ -39,8 +39,10 @@ from core.uncertainty.planning import (
     with_added_station,
 )
 from core.uncertainty.points import (
+    COMBINATIONS,
     AngleNoise,
     PointPrediction,
+    combination_weights,
     facing_postures,
     predict_network,
     predict_resection,
@@ -63,6 +65,7 @@ from core.uncertainty.sensitivity import (
 )
 
 __all__ = [
+    "COMBINATIONS",
     "INPUT_NAMES",
     "AngleModelInputs",
     "AngleNoise",
@@ -79,6 +82,7 @@ __all__ = [
     "SensitivityStudy",
     "UncertaintyMap",
     "angle_uncertainty",
+    "combination_weights",
     "convergence_study",
     "coordinate_expanded",
     "direction_study",

@@ -237,6 +237,7 @@ def resection_map(
     noise=None,
     array_sigma: float | None = None,
     array_covariance=None,
+    combination: str = "weighted",
     probability: float = PROBABILITY,
     progress: Callable[[float, str], None] | None = None,
 ) -> UncertaintyMap:
@@ -253,6 +254,7 @@ def resection_map(
             noise=noise,
             array_sigma=array_sigma,
             array_covariance=array_covariance,
+            combination=combination,
         ),
         grid.points.reshape(-1, 3),
         progress,

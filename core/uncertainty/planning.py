@@ -22,6 +22,11 @@ from core.network import Station
 from core.uncertainty.coverage import PROBABILITY, radial_quantile
 from core.uncertainty.points import PointPrediction, predict_network, predict_resection
 
+#: Draws of the captures' estimated standard errors a planning answer averages over (see
+#: ``predict_resection``'s ``weight_draws``): the weighted combination's σ as a capture gives
+#: it on average, to about 1 %. Maps use the exact σ (0 draws) to stay fast.
+DEFAULT_WEIGHT_DRAWS = 64
+
 
 @dataclass(frozen=True, eq=False)
 class PlanningAnswer:
@@ -56,7 +61,19 @@ def _is_single(layout) -> bool:
     return isinstance(layout, Transmitter | Station)
 
 
-def _predict(layout, points, *, array, noise, array_sigma, postures, station_covariances):
+def _predict(
+    layout,
+    points,
+    *,
+    array,
+    noise,
+    array_sigma,
+    postures,
+    station_covariances,
+    combination,
+    tip_covariance=None,
+    weight_draws=0,
+):
     if _is_single(layout):
         if not isinstance(array, ReceiverArray):
             raise InputError(
@@ -65,7 +82,15 @@ def _predict(layout, points, *, array, noise, array_sigma, postures, station_cov
                 "Pass array=... (the calibrated receiver array).",
             )
         return predict_resection(
-            layout, array, points, postures=postures, noise=noise, array_sigma=array_sigma
+            layout,
+            array,
+            points,
+            postures=postures,
+            noise=noise,
+            array_sigma=array_sigma,
+            tip_covariance=tip_covariance,
+            combination=combination,
+            weight_draws=weight_draws,
         )
     stations = list(layout) if isinstance(layout, Sequence) else None
     if not stations or len(stations) < 2:
@@ -125,12 +150,19 @@ def expect_at(
     array_sigma: float | None = None,
     postures=None,
     station_covariances=None,
+    combination: str = "weighted",
+    tip_covariance=None,
+    weight_draws: int = DEFAULT_WEIGHT_DRAWS,
     probability: float = PROBABILITY,
 ) -> PlanningAnswer:
     """The planning answer at one point: ± x mm at ``probability`` and what it rests on.
 
     See :func:`core.uncertainty.points.predict_resection` and ``predict_network`` for the
-    arguments; ``array`` is required for a single-transmitter layout.
+    arguments; ``array`` is required for a single-transmitter layout. ``combination``: a
+    point's postures combined as the program combines them (``"weighted"``, the default)
+    or by their plain mean (``"average"``, 000 Table 4's "Average"); ``tip_covariance``
+    (mm², a calibrated probe tip's) and ``weight_draws`` (the captures' estimated standard
+    errors, :data:`DEFAULT_WEIGHT_DRAWS`) as for ``predict_resection``.
     """
     p = np.asarray(point, dtype=float)
     if p.shape != (3,):
@@ -143,6 +175,9 @@ def expect_at(
         array_sigma=array_sigma,
         postures=postures,
         station_covariances=station_covariances,
+        combination=combination,
+        tip_covariance=tip_covariance,
+        weight_draws=weight_draws,
     )
     return _answer(prediction, 0, probability, _is_single(layout))
 
@@ -201,6 +236,9 @@ def rank_placements(
     array_sigma: float | None = None,
     postures=None,
     station_covariances=None,
+    combination: str = "weighted",
+    tip_covariance=None,
+    weight_draws: int = DEFAULT_WEIGHT_DRAWS,
     criterion: str = "worst",
     probability: float = PROBABILITY,
 ) -> PlacementRanking:
@@ -229,6 +267,9 @@ def rank_placements(
             array_sigma=array_sigma,
             postures=postures,
             station_covariances=station_covariances,
+            combination=combination,
+            tip_covariance=tip_covariance,
+            weight_draws=weight_draws,
         )
         radius[c] = np.where(prediction.determined, prediction.radius(probability), np.nan)
         assumptions = prediction.assumptions

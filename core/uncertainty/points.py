@@ -21,8 +21,20 @@ probe is T. Two contributions:
   error N⁻¹ Jᵀ W G R δx. It is the *same* δx in every posture with that array, so the
   postures' errors are correlated and do not average out like the angle noise does.
 
-With P postures (000's four) the probe is their mean (000 Table 4's average row):
-Σ = (1/P²) Σ_i Σ_angles,i + Ā Σ_x Āᵀ with Ā the mean of the postures' sensitivities.
+With P postures (000's four) the point is a linear combination p = Σ_i W_i p_i of the
+postures' probes p_i (Σ_i W_i = I), and with S_i the angle part of posture i and A_i its
+sensitivity to the array, Σ = Σ_i W_i S_i W_iᵀ + (Σ_i W_i A_i) Σ_x (Σ_i W_i A_i)ᵀ. Two
+combinations (``combination=``):
+
+* ``"weighted"`` (the default) — what the program computes for a measured point,
+  ``core.station.postures.combine_postures``: generalized least squares over the postures
+  with their *joint* covariance C = blockdiag(S_i) + A Σ_x Aᵀ (A the postures' A_i stacked).
+  The array term is one error shared by every posture, so it correlates them and does not
+  average down; the weights W = (Hᵀ C⁻¹ H)⁻¹ Hᵀ C⁻¹ (H the identities stacked) take that
+  into account, and Σ = (Hᵀ C⁻¹ H)⁻¹. Postures turned against each other see the shared
+  error differently, so this is below the plain average whenever the array term matters.
+* ``"average"`` — the plain mean, W_i = I/P (000 Table 4's "Average" row, and what the
+  papers' tables report): Σ = (1/P²) Σ_i S_i + Ā Σ_x Āᵀ with Ā the mean of the A_i.
 
 **Network** (:func:`predict_network`). Angle noise by ``core.network.predict_covariance``
 (the ML intersection's Cramér–Rao bound), and optionally the stations' calibration
@@ -34,6 +46,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -53,6 +66,11 @@ DEFAULT_REVOLUTIONS = 100
 # pose to count as determined (its worst direction ~10⁶ times less certain than its best).
 _POSE_SINGULAR_RATIO = 1e-12
 _BLOCK_POINTS = 16384
+#: How the postures of one point are combined: as the program does (generalized least
+#: squares over their joint covariance, ``core.station.postures.combine_postures``), or the
+#: plain mean of 000 Table 4's "Average" row.
+COMBINATIONS = ("weighted", "average")
+Combination = Literal["weighted", "average"]
 
 
 @dataclass(frozen=True)
@@ -86,6 +104,33 @@ class AngleNoise:
     def of_reading(cls, sigma: float) -> AngleNoise:
         """Noise given directly as the σ of an averaged reading (one 'revolution')."""
         return cls(per_revolution=sigma, revolutions=1)
+
+    @classmethod
+    def of_timing(
+        cls,
+        jitter_s: float,
+        rate_hz: float,
+        seconds: float,
+        *,
+        tick_hz: float | None = None,
+        floor: float = 0.0,
+    ) -> AngleNoise:
+        """Noise of a front end's timing: each pulse (the strobe and the fan crossing) is off
+        by ``jitter_s`` (1σ) and rounded to ticks of a ``tick_hz`` clock (uniform, σ =
+        1/(tick_hz √12)); the head turns at ``rate_hz``, and a reading averages the
+        revolutions of ``seconds``. One revolution's angle θ = 2π rate (t − t0) then has
+        σ = 2π rate √2 √(jitter² + tick²/12) (the timing of the crossing and of the strobe, as
+        003 models them)."""
+        for value, name in ((jitter_s, "jitter_s"), (rate_hz, "rate_hz"), (seconds, "seconds")):
+            if not (math.isfinite(value) and value >= 0):
+                raise InputError(f"{name} must be a finite, non-negative number; got {value}.")
+        if rate_hz <= 0 or seconds <= 0:
+            raise InputError("The head's rate and the capture's duration must be positive.")
+        quantum = 0.0 if not tick_hz else 1.0 / (float(tick_hz) * math.sqrt(12.0))
+        per_pulse = math.hypot(jitter_s, quantum)
+        per_revolution = 2 * math.pi * rate_hz * math.sqrt(2.0) * per_pulse
+        revolutions = max(1, round(seconds * rate_hz))
+        return cls(per_revolution=per_revolution, revolutions=revolutions, floor=floor)
 
     @property
     def sigma(self) -> float:
@@ -244,6 +289,9 @@ def predict_resection(
     noise=None,
     array_sigma: float | None = None,
     array_covariance=None,
+    tip_covariance=None,
+    combination: Combination = "weighted",
+    weight_draws: int = 0,
 ) -> PointPrediction:
     """Predicted probe uncertainty of single-station resection at probe positions (M, 3).
 
@@ -257,7 +305,24 @@ def predict_resection(
         noise: :class:`AngleNoise` or the σ (rad) of a reading; default :class:`AngleNoise`.
         array_sigma: σ (mm, per coordinate) of the calibrated receiver positions; default
             ``array.position_sigma``. ``array_covariance`` (3K, 3K) overrides it.
+        tip_covariance: (3, 3) mm², the uncertainty of the probe tip in the array frame when
+            the array was re-expressed about a calibrated tip
+            (``ProbeCalibration.offset_covariance``): one offset δ shared by every posture,
+            seen as R_i δ — as ``combine_postures`` models it. Default: none.
+        combination: how a point's postures are combined (see the module docstring):
+            ``"weighted"`` as the program does it (default), or ``"average"``, the plain
+            mean of 000 Table 4's "Average" row. The same for one posture.
+        weight_draws: 0 (default) weights the readings by the exact σ of ``noise``. The
+            program weights each reading by the standard error its capture estimates from
+            the scatter of ``noise.revolutions`` revolutions, off by a relative
+            ≈ 1/√(2(N − 1)) (7 % at 100). The weighted combination cancels much of the
+            shared array error by playing the postures against each other, and that
+            cancellation is sensitive to those weights: with ``weight_draws`` = D > 0 the
+            covariance is averaged over D seeded draws of the estimated standard errors
+            (each χ-distributed with N − 1 degrees of freedom) — what a capture gives on
+            average (cost × D). No effect for readings given directly (one revolution).
     """
+    combination = _combination(combination)
     tx, R_world, t_world, frame = _single_station(station)
     if not isinstance(array, ReceiverArray):
         raise InputError("predict_resection needs a ReceiverArray.")
@@ -266,38 +331,76 @@ def predict_resection(
     probes_tx = (probes - t_world) @ R_world
     rotations = _postures(postures, probes_tx, R_world)
     Sigma_x = _array_covariance(array, array_sigma, array_covariance)
+    tip = _tip_covariance(tip_covariance)
+    draws = _weight_draws(weight_draws, noise)
     M, P = rotations.shape[:2]
     K = len(array)
-    cov_angles = np.full((M, 3, 3), np.nan)
-    cov_array = np.full((M, 3, 3), np.nan)
+    names = ["angle noise", "array calibration"] + (["probe tip"] if tip is not None else [])
+    parts = {name: np.full((M, 3, 3), np.nan) for name in names}
     determined = np.zeros(M, dtype=bool)
-    for start in range(0, M, _BLOCK_POINTS):
-        block = slice(start, min(M, start + _BLOCK_POINTS))
+    block_points = max(1, _BLOCK_POINTS // max(1, draws))
+    for start in range(0, M, block_points):
+        block = slice(start, min(M, start + block_points))
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-            ca, cx, ok = _resection_block(
-                tx, array, probes_tx[block], rotations[block], noise.sigma, Sigma_x
+            covariances, ok = _resection_block(
+                tx,
+                array,
+                probes_tx[block],
+                rotations[block],
+                noise,
+                Sigma_x,
+                tip,
+                combination,
+                draws,
             )
-        cov_angles[block], cov_array[block], determined[block] = ca, cx, ok
+        for name, covariance in zip(names, covariances, strict=True):
+            parts[name][block] = covariance
+        determined[block] = ok
     # Back to the frame of the points.
-    cov_angles = R_world @ cov_angles @ R_world.T
-    cov_array = R_world @ cov_array @ R_world.T
+    parts = {name: R_world @ c @ R_world.T for name, c in parts.items()}
     sigma_x = math.sqrt(np.trace(Sigma_x) / (3 * K)) if K else 0.0
     assumptions = (
-        f"single-station resection, {K}-receiver array, {P} posture(s) averaged; "
-        f"{noise.describe()}; array calibration σ {sigma_x:.3g} mm"
+        f"single-station resection, {K}-receiver array, {P} posture(s) "
+        + _COMBINATION_WORDS[combination]
+        + (
+            f" with the standard errors each capture estimates ({draws} draws)"
+            if draws and combination == "weighted" and P > 1
+            else ""
+        )
+        + f"; {noise.describe()}; array calibration σ {sigma_x:.3g} mm"
         + (" (full covariance given)" if array_covariance is not None else "")
+        + (
+            f"; probe tip σ {math.sqrt(np.trace(tip) / 3):.3g} mm (calibrated)"
+            if tip is not None
+            else ""
+        )
     )
-    return PointPrediction(
-        probes,
-        cov_angles + cov_array,
-        {"angle noise": cov_angles, "array calibration": cov_array},
-        determined,
-        frame,
-        assumptions,
-    )
+    return PointPrediction(probes, sum(parts.values()), parts, determined, frame, assumptions)
 
 
-def _resection_block(tx, array, probes_tx, rotations, sigma, Sigma_x):
+def _tip_covariance(tip_covariance) -> np.ndarray | None:
+    if tip_covariance is None:
+        return None
+    tip = np.array(tip_covariance, dtype=float)
+    if tip.shape != (3, 3) or not np.all(np.isfinite(tip)):
+        raise InputError(
+            "The probe tip's covariance must be a finite (3, 3) matrix in mm² (the probe "
+            "calibration's offset covariance)."
+        )
+    return tip
+
+
+def _weight_draws(weight_draws, noise: AngleNoise) -> int:
+    if isinstance(weight_draws, bool) or int(weight_draws) != weight_draws or weight_draws < 0:
+        raise InputError(f"weight_draws must be a whole number ≥ 0; got {weight_draws!r}.")
+    # One revolution: the σ is given, not estimated from a scatter.
+    return int(weight_draws) if noise.revolutions >= 2 else 0
+
+
+def _posture_parts(tx, array, probes_tx, rotations, sigma):
+    """Per posture of each point: the probe's covariance from the angles S (M, P, 3, 3),
+    its sensitivity to the receivers' positions A (M, P, 3, 3K), and whether every
+    posture of the point is determined (M,)."""
     M, P = rotations.shape[:2]
     K = len(array)
     E = M * P
@@ -306,7 +409,8 @@ def _resection_block(tx, array, probes_tx, rotations, sigma, Sigma_x):
     T = np.repeat(probes_tx, P, axis=0)
     receivers = np.einsum("eij,kj->eki", R, x) + T[:, None, :]
     theta = tx.predict_angles(receivers.reshape(-1, 3), unreachable="nan").reshape(E, K, 2)
-    inv_sigma = np.full((E, K, 2), 1.0 / sigma)
+    # sigma: one σ for every reading, or (E, K, 2) per posture, receiver and fan.
+    inv_sigma = np.broadcast_to(1.0 / np.asarray(sigma, dtype=float), (E, K, 2)).copy()
     _, J, unusable = linearize_poses(tx, x, theta, inv_sigma, R, T)
     unusable |= ~np.isfinite(J).all(axis=-1)  # a receiver exactly at a fan's limit
     J[unusable] = 0.0
@@ -327,13 +431,134 @@ def _resection_block(tx, array, probes_tx, rotations, sigma, Sigma_x):
     B = J[..., 3:] @ R[:, None]  # (E, K, 2, 3)
     A = np.einsum("eab,ekjb,ekjc->eakc", N_inv, J, B).reshape(E, 6, 3 * K)
     probe_angles = N_inv[:, 3:, 3:].reshape(M, P, 3, 3)
-    A_mean = A[:, 3:].reshape(M, P, 3, 3 * K).mean(axis=1)
-    cov_angles = probe_angles.sum(axis=1) / P**2
-    cov_array = A_mean @ Sigma_x @ A_mean.transpose(0, 2, 1)
-    ok_points = ok.reshape(M, P).all(axis=1)
-    cov_angles[~ok_points] = np.nan
-    cov_array[~ok_points] = np.nan
-    return cov_angles, cov_array, ok_points
+    probe_array = A[:, 3:].reshape(M, P, 3, 3 * K)
+    return probe_angles, probe_array, ok.reshape(M, P).all(axis=1)
+
+
+def _resection_block(tx, array, probes_tx, rotations, noise, Sigma_x, tip, combination, draws):
+    """The parts of the combined probe's covariance (angle noise, array calibration and,
+    with ``tip``, probe tip), each (M, 3, 3), and which points are determined (M,)."""
+    M, P = rotations.shape[:2]
+    K = len(array)
+    if not draws:
+        return _combined_parts(
+            tx, array, probes_tx, rotations, noise.sigma, Sigma_x, tip, combination
+        )
+    # The solver's weights: each reading's standard error as its capture estimates it from
+    # the scatter of N revolutions, σ √(χ²(N − 1) / (N − 1)). Seeded: the same answer twice.
+    gen = np.random.default_rng(_WEIGHT_SEED)
+    N = noise.revolutions
+    total, ok = None, np.ones(M, dtype=bool)
+    for _ in range(draws):
+        estimated = noise.sigma * np.sqrt(gen.chisquare(N - 1, (M * P, K, 2)) / (N - 1))
+        parts, ok_draw = _combined_parts(
+            tx, array, probes_tx, rotations, estimated, Sigma_x, tip, combination
+        )
+        total = parts if total is None else [t + p for t, p in zip(total, parts, strict=True)]
+        ok &= ok_draw
+    return [t / draws for t in total], ok
+
+
+def _combined_parts(tx, array, probes_tx, rotations, sigma, Sigma_x, tip, combination):
+    S, A, ok = _posture_parts(tx, array, probes_tx, rotations, sigma)
+    M, P = rotations.shape[:2]
+    T = None if tip is None else rotations.reshape(M, 3 * P, 3)  # R_i stacked: tip seen as R_i δ
+    W = np.full((M, P, 3, 3), np.nan)
+    W[ok] = _combination_weights(
+        S[ok], A[ok], Sigma_x, combination, None if T is None else (T[ok], tip)
+    )
+    parts = [np.einsum("mpab,mpbc,mpdc->mad", W, S, W)]
+    WA = np.einsum("mpab,mpbk->mak", W, A)
+    parts.append(WA @ Sigma_x @ WA.transpose(0, 2, 1))
+    if tip is not None:
+        WT = np.einsum("mpab,mpbc->mac", W, rotations)
+        parts.append(WT @ tip @ WT.transpose(0, 2, 1))
+    for part in parts:
+        part[~ok] = np.nan
+    return parts, ok
+
+
+_WEIGHT_SEED = 2009  # 003's year: any fixed seed; the draws only average a scatter
+_COMBINATION_WORDS = {
+    "weighted": "combined weighted by their joint covariance (as the program does)",
+    "average": "averaged (plain mean, 000 Table 4's Average)",
+}
+
+
+def _combination(combination) -> str:
+    if combination not in COMBINATIONS:
+        raise InputError(
+            f"Unknown combination of postures {combination!r}.",
+            "Use 'weighted' (as the program combines a point's postures) or 'average' "
+            "(the plain mean of 000 Table 4).",
+        )
+    return combination
+
+
+def _combination_weights(S, A, Sigma_x, combination, tip=None) -> np.ndarray:
+    """Weights W (M, P, 3, 3) of the postures' probes, p = Σ_i W_i p_i, Σ_i W_i = I.
+
+    S (M, P, 3, 3): each posture's probe covariance from the angles (independent between
+    postures); A (M, P, 3, 3K): its sensitivity to the receivers' positions, whose error
+    (covariance Sigma_x) is one and the same in every posture; tip: optionally
+    ((M, 3P, 3) the postures' rotations stacked, (3, 3) the tip's covariance), the tip's
+    error, also shared, seen as R_i δ.
+    """
+    M, P = S.shape[:2]
+    if combination == "average" or P == 1 or M == 0:
+        return np.broadcast_to(np.eye(3) / P, (M, P, 3, 3)).copy()
+    # Generalized least squares over the joint covariance of the postures, as
+    # core.station.postures.combine_postures (block_least_squares) solves a point.
+    A_stacked = A.reshape(M, 3 * P, -1)
+    C = A_stacked @ Sigma_x @ A_stacked.transpose(0, 2, 1)
+    if tip is not None:
+        turns, tip_cov = tip
+        C = C + turns @ tip_cov @ turns.transpose(0, 2, 1)
+    for i in range(P):
+        C[:, 3 * i : 3 * i + 3, 3 * i : 3 * i + 3] += S[:, i]
+    H = np.broadcast_to(np.tile(np.eye(3), (P, 1)), (M, 3 * P, 3))
+    CiH = np.linalg.solve(C, H)  # C⁻¹ H (M, 3P, 3); C is symmetric
+    covariance = np.linalg.inv(np.einsum("mia,mib->mab", H, CiH))
+    W = covariance @ CiH.transpose(0, 2, 1)  # (M, 3, 3P)
+    return W.reshape(M, 3, P, 3).transpose(0, 2, 1, 3)
+
+
+def combination_weights(
+    station,
+    array: ReceiverArray,
+    probe,
+    *,
+    postures=None,
+    noise=None,
+    array_sigma: float | None = None,
+    array_covariance=None,
+    tip_covariance=None,
+    combination: Combination = "weighted",
+) -> np.ndarray:
+    """The weights (P, 3, 3) the prediction gives one probe's postures (in the frame of
+    the points), with the exact σ of ``noise``: the combined point is Σ_i W_i p_i. Plain
+    mean: I/P each."""
+    combination = _combination(combination)
+    tx, R_world, t_world, _ = _single_station(station)
+    noise = _noise(AngleNoise() if noise is None else noise)
+    probe = _points(probe, "Probe position")
+    if len(probe) != 1:
+        raise InputError("combination_weights takes one probe position.")
+    probe_tx = (probe - t_world) @ R_world
+    rotations = _postures(postures, probe_tx, R_world)
+    Sigma_x = _array_covariance(array, array_sigma, array_covariance)
+    tip = _tip_covariance(tip_covariance)
+    P = rotations.shape[1]
+    if combination == "average" or P == 1:
+        return np.broadcast_to(np.eye(3) / P, (P, 3, 3)).copy()
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        S, A, ok = _posture_parts(tx, array, probe_tx, rotations, noise.sigma)
+    if not ok[0]:
+        raise InputError("The set-up does not determine this probe in every posture.")
+    turns = None if tip is None else (rotations.reshape(1, 3 * P, 3), tip)
+    W = _combination_weights(S, A, Sigma_x, combination, turns)[0]
+    # Weights act on tx-frame probes; in the frame of the points: R W Rᵀ.
+    return R_world @ W @ R_world.T
 
 
 def simulate_resection(
@@ -344,6 +569,7 @@ def simulate_resection(
     postures=None,
     noise=None,
     array_sigma: float | None = None,
+    combination: Combination = "weighted",
     trials: int = 2000,
     rng=0,
 ) -> np.ndarray:
@@ -352,8 +578,22 @@ def simulate_resection(
     Each trial draws one calibration error of the array (σ_x per coordinate, shared by the
     postures) and fresh angle noise per posture, simulates the angles of the true
     receivers, solves every posture with the real solver (``core.station.resection.resect_batch``,
-    vectorized over trials) holding the nominal array, and averages the postures' probes.
+    vectorized over trials) holding the nominal array, and combines the postures' probes:
+    their plain mean, or (``"weighted"``) with the generalized-least-squares weights of
+    their joint covariance at the nominal set-up (:func:`combination_weights`) — the
+    weights ``combine_postures`` computes from each trial's own solutions differ from them
+    only to first order in the errors, a negligible amount at mm-level errors over metres.
     """
+    combination = _combination(combination)
+    weights = combination_weights(
+        station,
+        array,
+        probe,
+        postures=postures,
+        noise=noise,
+        array_sigma=array_sigma,
+        combination=combination,
+    )
     tx, R_world, t_world, _ = _single_station(station)
     noise = _noise(AngleNoise() if noise is None else noise)
     probe = _points(probe, "Probe position")
@@ -365,8 +605,9 @@ def simulate_resection(
     sigma_x = array.position_sigma if array_sigma is None else float(array_sigma)
     x = array.positions
     x_true = x + sigma_x * gen.standard_normal((trials, *x.shape))
+    W_tx = R_world.T @ weights @ R_world  # the weights act on tx-frame probes
     estimates = np.zeros((trials, 3))
-    for R in rotations:  # postures, not trials
+    for R, W in zip(rotations, W_tx, strict=True):  # postures, not trials
         true = tx.predict_angles((x_true @ R.T + probe_tx).reshape(-1, 3), unreachable="nan")
         angles = true.reshape(trials, len(x), 2) + noise.sigma * gen.standard_normal(
             (trials, len(x), 2)
@@ -374,8 +615,7 @@ def simulate_resection(
         solved = resect_batch(
             tx, array, np.mod(angles, 2 * np.pi), noise.sigma, initial=(R, probe_tx[0])
         )
-        estimates += solved.translations
-    estimates /= len(rotations)
+        estimates += solved.translations @ W.T
     return estimates @ R_world.T + t_world
 
 

@@ -74,7 +74,7 @@ def test_the_default_map_is_cores_map_and_marks_the_station(window, qtbot):
     s = direct.summary()
     assert f"{s['determined']:,} of {s['points']:,} points covered" in w.summary.text()
     assert f"median {s['radius_median']:.2f} mm" in w.summary.text()
-    assert "4 posture(s) averaged" in w.assumptions.text()
+    assert "4 posture(s) combined weighted" in w.assumptions.text()
     assert len(w.heatmap.markers) == 2  # the station's star and its name
     assert w.heatmap.markers[1].toPlainText() == "T1"
     # The components can be shown on their own.

@@ -9,6 +9,7 @@ from core.scenes.seed000 import seed000_array, seed000_transmitter
 from core.uncertainty.coverage import radial_quantile
 from core.uncertainty.maps import MapGrid, network_map, resection_map
 from core.uncertainty.planning import (
+    DEFAULT_WEIGHT_DRAWS,
     expect_at,
     rank_placements,
     upright_stations,
@@ -111,7 +112,7 @@ def test_expect_at_gives_the_crew_one_number_and_its_assumptions():
     tx, array = seed000_transmitter(), seed000_array(position_sigma=0.1)
     nest = [9558.6, 1474.0, -1126.5]
     a = expect_at(tx, nest, array=array, postures=4)
-    reference = predict_resection(tx, array, nest, postures=4)
+    reference = predict_resection(tx, array, nest, postures=4, weight_draws=DEFAULT_WEIGHT_DRAWS)
     assert a.radius == pytest.approx(reference.radius()[0])
     assert f"expect ± {a.radius:.2f} mm (95 %)" in a.message
     assert a.dominant == "array calibration"

@@ -9,9 +9,11 @@ from core.errors import InputError
 from core.network import Station, predict_covariance
 from core.scenes import seed001 as sc
 from core.scenes.seed000 import Pose, seed000_array, seed000_postures, seed000_transmitter
+from core.station.postures import combine_postures
 from core.station.resection import resect
 from core.uncertainty.points import (
     AngleNoise,
+    combination_weights,
     facing_postures,
     predict_network,
     predict_resection,
@@ -56,11 +58,19 @@ def test_angle_part_is_the_resection_covariance(scene):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("postures", [None, 4, "table3"])
-def test_resection_prediction_matches_monte_carlo_with_array_error(scene, postures):
+@pytest.mark.parametrize(
+    ("postures", "combination"),
+    [(None, "weighted"), (4, "weighted"), ("table3", "weighted"), ("table3", "average")],
+)
+def test_resection_prediction_matches_monte_carlo_with_array_error(scene, postures, combination):
     tx, array = scene
     postures = table3_rotations() if postures == "table3" else postures
-    kwargs = {"postures": postures, "noise": AngleNoise.of_reading(SIGMA), "array_sigma": 0.1}
+    kwargs = {
+        "postures": postures,
+        "noise": AngleNoise.of_reading(SIGMA),
+        "array_sigma": 0.1,
+        "combination": combination,
+    }
     prediction = predict_resection(tx, array, NEST, **kwargs)
     samples = simulate_resection(tx, array, NEST, trials=4000, rng=7, **kwargs)
     # 4000 trials: 1.1 % standard error on a standard deviation.
@@ -70,19 +80,24 @@ def test_resection_prediction_matches_monte_carlo_with_array_error(scene, postur
 
 def test_array_calibration_dominates_as_000_finds(scene):
     # 000 §4.2.1: with a 0.1 mm array calibration and 2″ angles the array's error is what
-    # Table 4's 1–2.6 mm spread is made of.
+    # Table 4's 1–2.6 mm spread is made of. The paper's Average row is the plain mean.
     tx, array = scene
-    p = predict_resection(
-        tx,
-        array,
-        NEST,
-        postures=table3_rotations(),
-        noise=AngleNoise.of_reading(SIGMA),
-        array_sigma=0.1,
-    )
+    kwargs = {
+        "postures": table3_rotations(),
+        "noise": AngleNoise.of_reading(SIGMA),
+        "array_sigma": 0.1,
+    }
+    p = predict_resection(tx, array, NEST, combination="average", **kwargs)
     assert p.share("array calibration")[0] > 0.8
     assert 1.0 < p.std[0, 0] < 3.0
     assert p.share("array calibration")[0] + p.share("angle noise")[0] == pytest.approx(1.0)
+    # The program's weighted combination plays the postures against each other and
+    # cancels part of the shared array error: never worse than the mean, here much better.
+    w = predict_resection(tx, array, NEST, **kwargs)
+    assert np.all(np.linalg.eigvalsh(p.covariance[0] - w.covariance[0]) > -1e-12)
+    assert w.std[0, 0] < 0.8 * p.std[0, 0]
+    assert "000 Table 4's Average" in p.assumptions
+    assert "as the program does" in w.assumptions
 
 
 def test_array_error_is_shared_by_postures_and_does_not_average(scene):
@@ -98,7 +113,9 @@ def test_array_error_is_shared_by_postures_and_does_not_average(scene):
     )
     # Different postures decorrelate it in part: the mean of the four Table 3 postures
     # has a smaller array error than the postures have on average.
-    varied = predict_resection(tx, array, NEST, postures=table3_rotations(), array_sigma=0.1)
+    varied = predict_resection(
+        tx, array, NEST, postures=table3_rotations(), array_sigma=0.1, combination="average"
+    )
     singles = [
         np.trace(
             predict_resection(tx, array, NEST, postures=R, array_sigma=0.1).components[
@@ -109,6 +126,82 @@ def test_array_error_is_shared_by_postures_and_does_not_average(scene):
     ]
     varied_array = np.trace(varied.components["array calibration"][0])
     assert varied_array < 0.9 * np.mean(singles)
+    # Identical postures: the weighted combination has nothing to play off, it is the mean.
+    weighted = predict_resection(tx, array, NEST, postures=np.stack([R] * 4), array_sigma=0.1)
+    np.testing.assert_allclose(weighted.covariance, same_four.covariance, rtol=1e-9)
+
+
+@pytest.mark.parametrize("tip", [False, True])
+def test_weighted_prediction_is_what_combine_postures_computes(scene, tip):
+    # The solver's own combination (core.station.postures) on exact angles: its covariance
+    # is the prediction's — the array's error and the calibrated tip's, one each, shared by
+    # the postures, and their angle noise, independent.
+    tx, array = scene
+    array = array.__class__(array.positions, array.names, 0.1)
+    tip_covariance = np.array(
+        [[0.012, -0.001, 0.003], [-0.001, 0.016, 0.004], [0.003, 0.004, 0.018]]
+    )
+    tip_covariance = tip_covariance if tip else None
+    poses = seed000_postures()
+    noise = AngleNoise(per_revolution=4.6e-6, revolutions=100)
+    results = [
+        resect(
+            tx, array, tx.predict_angles(Pose(p.rotation, NEST).apply(array.positions)), noise.sigma
+        )
+        for p in poses
+    ]
+    solved = combine_postures(results, tx=tx, array=array, tip_covariance=tip_covariance)
+    predicted = predict_resection(
+        tx, array, NEST, postures=table3_rotations(), noise=noise, tip_covariance=tip_covariance
+    )
+    np.testing.assert_allclose(predicted.covariance[0], solved.covariance, rtol=1e-6)
+    assert ("probe tip" in predicted.components) == tip
+    weights = combination_weights(
+        tx, array, NEST, postures=table3_rotations(), noise=noise, tip_covariance=tip_covariance
+    )
+    np.testing.assert_allclose(weights.sum(axis=0), np.eye(3), atol=1e-9)
+    points = np.array([r.probe for r in results])
+    np.testing.assert_allclose(np.einsum("pab,pb->a", weights, points), solved.point, atol=1e-6)
+
+
+@pytest.mark.slow
+def test_weight_draws_give_the_sigma_a_capture_gives_on_average(scene):
+    # The program weights each reading by the standard error its capture estimates from
+    # 100 revolutions (±7 %); the weighted combination's cancellation of the shared array
+    # error suffers from it. The draws predict the mean of what combine_postures reports.
+    tx, array = scene
+    array = array.__class__(array.positions, array.names, 0.1)
+    noise = AngleNoise(per_revolution=4.6e-6, revolutions=100)
+    R = table3_rotations()
+    exact = predict_resection(tx, array, NEST, postures=R, noise=noise)
+    drawn = predict_resection(tx, array, NEST, postures=R, noise=noise, weight_draws=64)
+    again = predict_resection(tx, array, NEST, postures=R, noise=noise, weight_draws=64)
+    np.testing.assert_array_equal(drawn.covariance, again.covariance)  # seeded
+    assert drawn.std[0, 0] > 1.05 * exact.std[0, 0]
+    rng = np.random.default_rng(3)
+    angles = [tx.predict_angles(Pose(r, NEST).apply(array.positions)) for r in R]
+    variances = []
+    for _ in range(60):
+        estimated = [noise.sigma * np.sqrt(rng.chisquare(99, a.shape) / 99) for a in angles]
+        results = [resect(tx, array, a, s) for a, s in zip(angles, estimated, strict=True)]
+        variances.append(np.diag(combine_postures(results, tx=tx, array=array).covariance))
+    np.testing.assert_allclose(drawn.std[0], np.sqrt(np.mean(variances, axis=0)), rtol=0.06)
+    # Readings given directly (one revolution) have no estimated σ: no draws.
+    direct = AngleNoise.of_reading(noise.sigma)
+    one = predict_resection(tx, array, NEST, postures=R, noise=direct, weight_draws=64)
+    np.testing.assert_allclose(one.covariance, exact.covariance, rtol=1e-12)
+
+
+def test_angle_noise_of_a_front_ends_timing():
+    # 10 ns on the strobe and on the crossing at 50 Hz: 2π 50 √2 10 ns = 0.92″ per revolution;
+    # a 100 MHz clock's ticks add 10 ns/√12 in quadrature; 2 s average 100 revolutions.
+    noise = AngleNoise.of_timing(10e-9, 50.0, 2.0)
+    assert noise.per_revolution == pytest.approx(2 * np.pi * 50 * np.sqrt(2) * 10e-9)
+    assert noise.revolutions == 100
+    ticked = AngleNoise.of_timing(10e-9, 50.0, 2.0, tick_hz=100e6)
+    assert ticked.per_revolution == pytest.approx(noise.per_revolution * np.sqrt(1 + 1 / 12))
+    with pytest.raises(InputError):
+        AngleNoise.of_timing(10e-9, 0.0, 2.0)
 
 
 def test_array_covariance_matrix_equals_the_scalar_sigma(scene):
@@ -147,6 +240,11 @@ def test_points_the_fans_cannot_reach_are_not_determined(scene):
     np.testing.assert_array_equal(p.determined, [False, True])
     assert np.all(np.isnan(p.covariance[0]))
     assert np.isnan(p.radius()[0])
+    # Several postures, weighted, with draws: the same, also when no point is covered.
+    for probes in ([[2000.0, 0.0, 3000.0], NEST], [[2000.0, 0.0, 3000.0]]):
+        q = predict_resection(tx, array, probes, postures=4, weight_draws=2)
+        assert not q.determined[0] and np.all(np.isnan(q.covariance[0]))
+    assert q.determined.sum() == 0
 
 
 # ---------------------------------------------------------------- network
@@ -227,6 +325,12 @@ def test_bad_input_is_refused(scene):
         predict_resection(tx, array, NEST, postures=np.zeros((2, 2)))
     with pytest.raises(InputError, match=r"\(18, 18\)"):
         predict_resection(tx, array, NEST, array_covariance=np.eye(3))
+    with pytest.raises(InputError, match="combination"):
+        predict_resection(tx, array, NEST, combination="median")
+    with pytest.raises(InputError, match="tip"):
+        predict_resection(tx, array, NEST, tip_covariance=np.eye(2))
+    with pytest.raises(InputError, match="weight_draws"):
+        predict_resection(tx, array, NEST, weight_draws=-1)
     with pytest.raises(InputError, match="Transmitter or a Station"):
         predict_resection("tx", array, NEST)
     with pytest.raises(InputError, match="Station covariances"):
