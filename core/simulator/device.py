@@ -322,6 +322,7 @@ class SimulatedDevice:
         self._pending: list[np.ndarray] = []
         self._host_attached = False
         self._attached_connection = -1
+        self._silent = False  # the line is dead behind an open port (go_silent)
         self._overflowed = False
         self._events_generated = 0
         self._events_sent = 0
@@ -396,6 +397,17 @@ class SimulatedDevice:
         with self._lock:
             self._replug_at = None
             self.endpoint.plug()
+
+    def go_silent(self) -> None:
+        """The line goes dead behind a port that stays open (an RS-422 cable pulled behind
+        a USB adapter, a front end that hangs): no byte reaches the host and what the host
+        sends is lost; the device runs on, its FIFO fills. :meth:`speak_again` ends it."""
+        with self._lock:
+            self._silent = True
+
+    def speak_again(self) -> None:
+        with self._lock:
+            self._silent = False
 
     def pull_cable(self, seconds: float) -> None:
         """Unplug now and plug back in after ``seconds`` of real time (non-blocking)."""
@@ -475,7 +487,7 @@ class SimulatedDevice:
             with self._lock:
                 self._step()
                 until_block = (self._next_block_s - self.now_s()) / self.speed
-                line_full = bool(self._out) and self._host_attached
+                line_full = bool(self._out) and self._host_attached and not self._silent
             wait_s = 0.001 if line_full else min(max(until_block, 0.0), 0.005)
             fd = self.endpoint.fileno()
             if fd is None or line_full:
@@ -496,7 +508,7 @@ class SimulatedDevice:
         now = self.now_s()
         self._advance_heads(now)
         data = endpoint.read()
-        if data:
+        if data and not self._silent:  # a dead line loses what the host sends
             result = self._parser.feed(data)
             if result.messages:
                 self._host_attached = True
@@ -659,7 +671,7 @@ class SimulatedDevice:
             self._enqueue(frame, chunk)
 
     def _write(self) -> None:
-        if not (self._out and self._host_attached):
+        if not (self._out and self._host_attached) or self._silent:
             return
         written = self.endpoint.write(self._out)
         if not written:

@@ -306,3 +306,60 @@ def test_a_recovered_session_keeps_its_file_and_save_writes_back_there(window, q
     assert again.project.state.metadata.project_name == "site, edited before the crash"
     again.close()
     assert not window.errors, window.errors
+
+
+def _postures_in_file(path, array_id):
+    """The probe-calibration postures of array ``array_id`` as the saved project file has them."""
+    from core.project import store
+
+    document = store.open_project(path, read_only=True)
+    try:
+        return document.project.state.arrays[array_id].calibration_postures
+    finally:
+        document.close()
+
+
+def test_a_receiver_that_goes_silent_mid_capture_stops_it_and_says_so(window, qtbot, tmp_path):
+    set_up(qtbot, window)
+    session, page = window.session, window.probe_page
+    window.go_to(3)
+    page.panel.duration.setValue(20.0)
+    qtbot.waitUntil(page.panel.capture_button.isEnabled, timeout=5000)
+    qtbot.mouseClick(page.panel.capture_button, Qt.MouseButton.LeftButton)
+    qtbot.waitUntil(lambda: window.capture.capture is not None, timeout=5000)
+    qtbot.waitUntil(lambda: window.capture.capture.count > 0, timeout=10000)
+    # The line dies behind a port that stays open (an RS-422 cable pulled behind its USB
+    # adapter): no error from the port, just no more bytes. The link calls it silent after
+    # its silence timeout and the capture stops on it, blaming the receiver's line — not
+    # the transmitter, not the port, not the crew.
+    window.device.simulator.go_silent()
+    qtbot.waitUntil(lambda: window.capture.capture is None, timeout=30000)
+    outcome = page.panel.outcome.text()
+    assert "went silent" in outcome, outcome
+    for wrong in ("transmitter is running", "port is gone", "Disconnect was pressed"):
+        assert wrong not in outcome, outcome
+    assert not page.panel.cancel_button.isEnabled()
+    qtbot.waitUntil(lambda: "silent" in window.navigator.states[2].detail, timeout=10000)
+    # What was captured is kept aside and offered, not made into a posture: not in the
+    # session, not in the project file.
+    assert window.capture.interrupted is not None
+    assert not page.panel.keep_button.isHidden()
+    assert "Keep the interrupted capture as a posture" in page.panel.keep_button.text()
+    assert session.array.calibration_postures == ()
+    path = tmp_path / "silent.fieldcal"
+    session.save(path)
+    wait_idle(qtbot, window)
+    assert _postures_in_file(path, session.array.id) == ()
+    # Only when the crew presses Keep does it become a posture (and reach the file).
+    captured = window.capture.interrupted[0].count
+    qtbot.mouseClick(page.panel.keep_button, Qt.MouseButton.LeftButton)
+    qtbot.waitUntil(lambda: len(session.array.calibration_postures) == 1, timeout=30000)
+    wait_idle(qtbot, window)
+    assert session.array.calibration_postures[0].events.count == captured
+    session.save(path)
+    wait_idle(qtbot, window)
+    assert len(_postures_in_file(path, session.array.id)) == 1
+    # The line comes back: the link says so by itself, no restart.
+    window.device.simulator.speak_again()
+    qtbot.waitUntil(lambda: window.navigator.states[2].state != "todo", timeout=30000)
+    assert not window.errors, window.errors
