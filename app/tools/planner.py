@@ -78,6 +78,7 @@ def compute_map(setup: PlannerSetup, volume: VolumeChoice, progress) -> Uncertai
             postures=setup.postures,
             noise=setup.noise,
             array_sigma=setup.array_sigma,
+            combination=setup.combination,
             progress=progress,
         )
     return network_map(
@@ -293,6 +294,15 @@ class PlannerWindow(QMainWindow):
         return tab
 
     # ------------------------------------------------------------------ inputs
+    def preset(self, *, noise=None, array=None, source: str = "") -> None:
+        """Start from a known set-up instead of the defaults chosen for real hardware
+        (20.6″ per revolution, a 0.05 mm array): e.g. the running demo's
+        ``AngleNoise.of_timing(...)`` of its simulator and its project's array file."""
+        if noise is not None:
+            self.noise_panel.set_noise(noise)
+        if array is not None:
+            self.setup_panel.set_array(array, source or "the project's array")
+
     def _inputs_changed(self) -> None:
         self.validate_timer.start()
 

@@ -61,6 +61,9 @@ class PlannerSetup:
     postures: int
     noise: AngleNoise
     station_sigma: tuple[float, float]  # rotation (rad), position (mm)
+    # How a point's postures are combined: "weighted" as the program does, or "average"
+    # (the plain mean of 000 Table 4, as the papers' tables report).
+    combination: str = "weighted"
 
     @property
     def layout(self):
@@ -88,6 +91,7 @@ class PlannerSetup:
                 "noise": self.noise,
                 "array_sigma": self.array_sigma,
                 "postures": self.postures,
+                "combination": self.combination,
             }
         return {"noise": self.noise, "station_covariances": self.station_covariances()}
 
@@ -178,6 +182,13 @@ def metres(value_mm: float) -> str:
     return "0" if text in ("-0", "") else text
 
 
+#: The planner's choice of how a point's postures are combined (core.uncertainty's names).
+COMBINATION_CHOICES = (
+    ("weighted, as the program measures a point", "weighted"),
+    ("plain average (000 Table 4's Average)", "average"),
+)
+
+
 class SetupPanel(QWidget):
     """Single station with the receiver array, or a network of stations."""
 
@@ -244,8 +255,12 @@ class SetupPanel(QWidget):
         self.postures = QSpinBox()
         self.postures.setRange(1, 16)
         self.postures.setValue(4)
-        self.postures.setToolTip("Postures of the array averaged per point (000 uses four)")
+        self.postures.setToolTip("Postures of the array held on each point (000 uses four)")
         form.addRow("Postures per point", self.postures)
+        self.combination = QComboBox()
+        for text, key in COMBINATION_CHOICES:
+            self.combination.addItem(text, key)
+        form.addRow("Postures combined", self.combination)
         layout.addWidget(self.single_box)
 
         self.network_box = QWidget()
@@ -281,6 +296,7 @@ class SetupPanel(QWidget):
         for field in (self.array_sigma, self.station_rotation_sigma, self.station_position_sigma):
             field.value_changed.connect(lambda *_: self.changed.emit())
         self.postures.valueChanged.connect(lambda *_: self.changed.emit())
+        self.combination.currentIndexChanged.connect(lambda *_: self.changed.emit())
         self.stations.set_rows([["T1", "0", "0", "0", "0"]])
         self._describe()
 
@@ -397,6 +413,7 @@ class SetupPanel(QWidget):
             self.postures.value(),
             noise,
             (float(rotation), float(position)),
+            self.combination.currentData(),
         )
 
 
@@ -430,6 +447,13 @@ class NoisePanel(QWidget):
         for field in (self.per_revolution, self.floor):
             field.value_changed.connect(lambda *_: self._changed())
         self.revolutions.valueChanged.connect(lambda *_: self._changed())
+        self._changed()
+
+    def set_noise(self, noise: AngleNoise) -> None:
+        """Show ``noise`` (e.g. the running simulator's, ``AngleNoise.of_timing``)."""
+        self.per_revolution.set_value(noise.per_revolution)
+        self.revolutions.setValue(noise.revolutions)
+        self.floor.set_value(noise.floor)
         self._changed()
 
     def noise(self) -> AngleNoise:

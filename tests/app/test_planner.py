@@ -360,3 +360,32 @@ def test_screenshots(window, qtbot, screenshot):
     qtbot.waitUntil(lambda: w.map_setup is not None and not w.map_setup.single, timeout=30000)
     w.ask_at_picture(4600.0, 700.0)
     screenshot(w, "planner-network")
+
+
+def test_the_postures_combine_as_the_program_does_or_as_000s_plain_average(window, qtbot):
+    w = window
+    # The demo's set-up instead of the real-hardware defaults: its simulator's timing and
+    # its array file's σ.
+    noise = AngleNoise.of_timing(10e-9, 50.0, 2.0, tick_hz=100e6)
+    w.preset(noise=noise, array=seed000_array(0.1), source="demo array")
+    assert w.noise_panel.noise().per_revolution == pytest.approx(noise.per_revolution, rel=1e-3)
+    assert w.noise_panel.revolutions.value() == 100
+    assert w.setup_panel.array_sigma.value == pytest.approx(0.1)
+    nest = np.array([9558.6, 1474.0, -1126.5])
+    answers = {}
+    for index, key in enumerate(("weighted", "average")):
+        w.setup_panel.combination.setCurrentIndex(index)
+        answers[key] = w.ask(nest)
+        direct = expect_at(
+            default_station(),
+            nest,
+            array=seed000_array(0.1),
+            noise=w.noise_panel.noise(),
+            array_sigma=0.1,
+            postures=4,
+            combination=key,
+        )
+        assert answers[key].radius == pytest.approx(direct.radius, rel=1e-12)
+    assert "as the program does" in answers["weighted"].assumptions
+    assert "000 Table 4's Average" in answers["average"].assumptions
+    assert answers["weighted"].radius < answers["average"].radius
