@@ -363,8 +363,8 @@ def predict_resection(
         f"single-station resection, {K}-receiver array, {P} posture(s) "
         + _COMBINATION_WORDS[combination]
         + (
-            f" with the standard errors each capture estimates ({draws} draws)"
-            if draws and combination == "weighted" and P > 1
+            f", readings weighted by the standard errors each capture estimates ({draws} draws)"
+            if draws
             else ""
         )
         + f"; {noise.describe()}; array calibration σ {sigma_x:.3g} mm"
