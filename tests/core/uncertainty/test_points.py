@@ -243,7 +243,8 @@ def test_points_the_fans_cannot_reach_are_not_determined(scene):
     # Several postures, weighted, with draws: the same, also when no point is covered.
     for probes in ([[2000.0, 0.0, 3000.0], NEST], [[2000.0, 0.0, 3000.0]]):
         q = predict_resection(tx, array, probes, postures=4, weight_draws=2)
-        assert not q.determined[0] and np.all(np.isnan(q.covariance[0]))
+        assert not q.determined[0]
+        assert np.all(np.isnan(q.covariance[0]))
     assert q.determined.sum() == 0
 
 
