@@ -558,9 +558,33 @@ class MainWindow(QMainWindow):
         from app.tools.planner import PlannerWindow
 
         window = PlannerWindow()
+        self._preset_planner(window)
         self.tool_windows.append(window)
         window.resize(1366, 768)
         window.show()
+
+    def _preset_planner(self, window) -> None:
+        """A planner opened beside the running simulator starts from its set-up — its
+        timing noise and the project's array file — so that it predicts what the demo
+        measures; with real hardware it keeps the defaults chosen for real hardware."""
+        from core.uncertainty.points import AngleNoise
+
+        simulator = getattr(self.device, "simulator", None)
+        scene = getattr(simulator, "scene", None)
+        array = self.session.array
+        if scene is None:
+            return
+        noise = AngleNoise.of_timing(
+            scene.timing_jitter_s,
+            1.0 / scene.transmitters[0].period_s,
+            self.points_page.panel.duration.value(),
+            tick_hz=self.device.tick_hz,
+        )
+        window.preset(
+            noise=noise,
+            array=array.array if array is not None else None,
+            source="the built-in simulator and the project's array",
+        )
 
     def _store_network(self, result) -> None:
         """The network tool's result into the open project (the capture's averaged angles

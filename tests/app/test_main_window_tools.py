@@ -9,6 +9,7 @@ from app.review import ReviewWindow
 from app.tools.network_tool import NetworkCalibrationWindow
 from app.tools.planner import PlannerWindow
 from core.errors import InputError
+from core.units import ARCSEC
 from tests.app.main_window_fixtures import main_window, wait_idle  # noqa: F401 (a fixture)
 from tests.app.test_network_tool import checked, solved
 
@@ -66,6 +67,29 @@ def test_the_planner_opens_from_the_tools_menu(window, qtbot):
     qtbot.addWidget(planner)
     assert isinstance(planner, PlannerWindow)
     assert planner.isVisible()
+    # Nothing connected: the planner starts from its real-hardware defaults (20.6″).
+    assert planner.noise_panel.noise().per_revolution / ARCSEC == pytest.approx(20.6, abs=0.05)
+
+
+def test_the_planner_opened_beside_the_simulator_starts_from_its_timing(window, qtbot):
+    from core.uncertainty.points import AngleNoise
+
+    window.go_to(2)
+    window.connection_page.simulator_button.click()
+    qtbot.waitUntil(lambda: window.device.tick_hz is not None, timeout=15000)
+    window.open_planner()
+    planner = window.tool_windows[-1]
+    qtbot.addWidget(planner)
+    scene = window.device.simulator.scene
+    expected = AngleNoise.of_timing(
+        scene.timing_jitter_s,
+        1.0 / scene.transmitters[0].period_s,
+        window.points_page.panel.duration.value(),
+        tick_hz=window.device.tick_hz,
+    )
+    shown = planner.noise_panel.noise()
+    assert shown.per_revolution == pytest.approx(expected.per_revolution, rel=0.01)
+    assert shown.per_revolution / ARCSEC < 5.0  # the demo's ~1″, not the default's 20.6″
 
 
 def test_a_removed_point_comes_back_with_undo(window, qtbot):
