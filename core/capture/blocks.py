@@ -180,6 +180,7 @@ class BlockTable:
         arrays["counts"] = np.zeros((capacity, len(_REASONS)), dtype=np.int64)
         arrays["filled"] = np.zeros(capacity, dtype=bool)
         arrays["fitted"] = np.zeros(capacity, dtype=bool)
+        arrays["has_gaps"] = np.zeros(capacity, dtype=bool)  # so gaps are looked up, not looped
         if old is not None:
             for name, array in old.items():
                 arrays[name][: len(array)] = array
@@ -204,6 +205,7 @@ class BlockTable:
         a["counts"][row] = [block.counts.get(reason, 0) for reason in _REASONS]
         stats = block.stats
         a["fitted"][row] = stats is not None
+        a["has_gaps"][row] = stats is not None and bool(stats.gaps)
         if stats is not None:
             for name in _PAIR_FIELDS + _ROW_FIELDS + _SCALAR_FIELDS:
                 a[name][row] = getattr(stats, name)
@@ -228,8 +230,12 @@ def combine_blocks(
             table.set(row, block)
     fitted = np.flatnonzero(table.filled & table.fitted)
     accepted = _on_the_clock(table, fitted, tick_hz)
-    refused = np.setdiff1d(fitted, accepted)
-    counted = np.setdiff1d(np.flatnonzero(table.filled), refused)
+    # Masks, not set differences: a capture of an hour has 700 blocks, combined 5 times a s.
+    is_refused = np.zeros(table.size, dtype=bool)
+    is_refused[fitted] = True
+    is_refused[accepted] = False
+    refused = np.flatnonzero(is_refused)
+    counted = np.flatnonzero(table.filled & ~is_refused)
     counts = dict.fromkeys(REJECTION_REASONS, 0)
     for reason, count in screen_counts.items():
         counts[reason] += count
@@ -379,7 +385,8 @@ def _combined_drift(sums, d, mu, m2, used, safe_used, K, mean_variance, std):
 
 
 def _gaps(table, rows, gap_revolutions: int) -> list:
-    found = [gap for row in rows.tolist() for gap in table.averages[row].stats.gaps]
+    with_gaps = rows[table.has_gaps[rows]]
+    found = [gap for row in with_gaps.tolist() for gap in table.averages[row].stats.gaps]
     apart = table.k_first[rows][1:] - table.k_last[rows][:-1] - 1 >= gap_revolutions
     before, after = table.host_last[rows][:-1], table.host_first[rows][1:]
     for i in np.flatnonzero(apart & np.isfinite(before) & np.isfinite(after)).tolist():
