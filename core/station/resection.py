@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import itertools
 import math
 from dataclasses import dataclass, replace
 from typing import Literal, NamedTuple, NoReturn
@@ -40,7 +41,6 @@ from core.errors import (
     TooFewObservationsError,
 )
 from core.geometry.rotations import (
-    fit_similarity,
     project_to_rotation,
     rodrigues,
     rodrigues_with_jacobian,
@@ -367,102 +367,286 @@ def _fit_planes_on_so3(planes: _MeasuredPlanes, sigma: np.ndarray, R, T, steps: 
     return R, T
 
 
-def _p3p_depths(bearings: np.ndarray, x: np.ndarray) -> list[np.ndarray]:
+# The P3P start, vectorized: every chosen triple of receivers and every root at once.
+#
+# Grunert's quartic (as Haralick et al. 1994 write it) gives the candidate roots of all
+# triples from one batched eigenvalue call, Newton's method on the three distance equations
+# polishes them all together, and one prediction scores every resulting pose. Before, the
+# roots were bracketed on a 2001-point grid per interval and branch and polished with Brent's
+# method one by one, triple after triple: 80 % of the resection of a coplanar array.
+
+# Complex roots of the quartic whose imaginary part is at most this share of their modulus
+# are tried as well: far away the roots crowd around v = 1, and rounding of the quartic's
+# coefficients can turn two close real roots into a complex pair (their real part ± the
+# imaginary part then seed Newton's method towards each of them).
+_P3P_NEAR_REAL = 1e-3
+_P3P_NEWTON_STEPS = 10
+# Newton's method stops when every distance equation holds to this share of the size of its
+# terms (s², rounding), and a polished root is accepted when they hold to the second share
+# of its |Pi Pj|².
+_P3P_CONVERGED = 1e-14
+# After this many steps, candidates whose residual is still above this share of d² no longer
+# hold the iteration up.
+_P3P_HOPELESS_AFTER = 3
+_P3P_HOPELESS = 1e-4
+_P3P_RESIDUAL = 1e-9
+# Two roots of one triple closer than this share of their depth are one root.
+_P3P_SAME_ROOT = 1e-8
+
+
+class _Triangles(NamedTuple):
+    """The triangles of an array that P3P starts from, and what depends on them alone:
+    ``index`` (K, 3) their receivers, ``squared`` (K, 3) their squared sides (|P2 P3|²,
+    |P1 P3|², |P1 P2|²), ``weights`` (K, 5, 9) the coefficients (A4 … A0) of Grunert's
+    quartic on the monomials of the bearings' cosines (see :func:`_p3p_depths`), and the
+    triangles' centroids and centred corners that :func:`_triangle_poses` fits."""
+
+    index: np.ndarray
+    squared: np.ndarray
+    weights: np.ndarray
+    centroids: np.ndarray  # (K, 3)
+    centred: np.ndarray  # (K, 3, 3) corners less their centroid
+
+
+@functools.lru_cache(maxsize=64)
+def _triangles(x_bytes: bytes, count: int) -> _Triangles:
+    """:class:`_Triangles` of ``count`` well-spread triples of the points x (bytes of an
+    (m, 3) float array), cached: a live stream resects the same array again and again."""
+    x = np.frombuffer(x_bytes).reshape(-1, 3)
+    index = _well_spread_triples(x, count)
+    corners = x[index]
+    # Three points on one line do not fix the rotation about it (fit_similarity's test).
+    spread = np.linalg.svd(corners - corners.mean(axis=1, keepdims=True), compute_uv=False)
+    index, corners = (
+        index[spread[:, 1] >= 1e-9 * spread[:, 0]],
+        corners[spread[:, 1] >= 1e-9 * spread[:, 0]],
+    )
+    a2 = np.sum((corners[:, 1] - corners[:, 2]) ** 2, axis=1)
+    b2 = np.sum((corners[:, 0] - corners[:, 2]) ** 2, axis=1)
+    c2 = np.sum((corners[:, 0] - corners[:, 1]) ** 2, axis=1)
+    m, p = (a2 - c2) / b2, (a2 + c2) / b2
+    cc, ac = c2 / b2, a2 / b2
+    zero = np.zeros_like(m)
+    # Monomials: 1, cα², cβ, cα cγ, cα² cβ, cβ², cα cβ cγ, cγ², cγ² cβ (Haralick et al. 1994).
+    weights = np.stack(
+        [
+            [(m - 1) ** 2, -4 * cc, zero, zero, zero, zero, zero, zero, zero],
+            [zero, zero, 4 * m * (1 - m), -4 * (1 - p), 8 * cc, zero, zero, zero, zero],
+            [2 * (m**2 - 1), 4 * (1 - cc), zero, zero, zero, 4 * m**2, -8 * p, 4 * (1 - ac), zero],
+            [zero, zero, -4 * m * (1 + m), -4 * (1 - p), zero, zero, zero, zero, 8 * ac],
+            [(1 + m) ** 2, zero, zero, zero, zero, zero, zero, -4 * ac, zero],
+        ]
+    ).transpose(2, 0, 1)
+    triangles = _Triangles(
+        index,
+        np.stack([a2, b2, c2], axis=1),
+        np.ascontiguousarray(weights),
+        corners.mean(axis=1),
+        corners - corners.mean(axis=1, keepdims=True),
+    )
+    for array in triangles:
+        array.flags.writeable = False
+    return triangles
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise a × b of (L, 3) arrays (np.cross costs several times as much on few rows)."""
+    return a.take(_CROSS_A, axis=-1) * b.take(_CROSS_B, axis=-1) - a.take(
+        _CROSS_B, axis=-1
+    ) * b.take(_CROSS_A, axis=-1)
+
+
+def _triangle_poses(triangles: _Triangles, which: np.ndarray, corners: np.ndarray):
+    """Poses (R (L, 3, 3), T (L, 3)) that put the array's triangles ``which`` (L,) onto the
+    triangles ``corners`` (L, 3, 3) in the tx frame: the rigid least-squares fits (Kabsch, no
+    reflections, as :func:`core.geometry.rotations.fit_similarity` without scale), all at
+    once. The array's side of each fit is cached with the triangles."""
+    centroids = corners.sum(axis=1) / 3.0
+    cov = np.swapaxes(corners - centroids[:, None], 1, 2) @ triangles.centred[which]
+    U, _, Vt = np.linalg.svd(cov)
+    R = U @ Vt
+    # A reflection (det −1): flip the axis of the smallest singular value.
+    reflected = np.einsum("li,li->l", _cross(R[:, :, 0], R[:, :, 1]), R[:, :, 2]) < 0
+    if reflected.any():
+        U[reflected, :, 2] *= -1.0
+        R[reflected] = U[reflected] @ Vt[reflected]
+    T = centroids - np.einsum("lij,lj->li", R, triangles.centroids[which])
+    return R, T
+
+
+def _bearings(tx: Transmitter, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:meth:`Transmitter.rays` of scan angles (N, 2) — the origins and unit directions of the
+    receivers' lines — with row-wise cross products, for the P3P start's hot path."""
+    normals = tx.normals_at(theta)
+    n1, n2 = normals[:, 0], normals[:, 1]
+    u = _cross(n1, n2)
+    u /= np.sqrt((u * u).sum(axis=1, keepdims=True))
+    # The emitting side of fan 1, or fan 2's where fan 1's test is ill-conditioned:
+    # (ẑ × n)·u = n_x u_y − n_y u_x.
+    side1 = n1[:, 0] * u[:, 1] - n1[:, 1] * u[:, 0]
+    side2 = n2[:, 0] * u[:, 1] - n2[:, 1] * u[:, 0]
+    side = np.where(np.abs(side1) >= np.abs(side2), side1, side2)
+    u[side < 0] *= -1.0
+    cos12 = (n1 * n2).sum(axis=1, keepdims=True)
+    d1, d2 = -tx.offsets
+    det = 1.0 - cos12 * cos12
+    origins = ((d1 - cos12 * d2) / det) * n1 + ((d2 - cos12 * d1) / det) * n2
+    return origins, u
+
+
+def _p3p_depths(
+    bearings: np.ndarray, squared: np.ndarray, weights: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """Distances (s1, s2, s3) along three unit bearings that reproduce the three pairwise
-    distances of the array points x (3, 3): all real solutions of the P3P problem.
+    distances of the array points: all real positive solutions of the P3P problem, for K
+    triangles at once.
 
-    The triangle (origin, P1, P2) is parametrized by its angle ξ at P2 (law of sines), which
-    covers both branches of s2 smoothly; s3 follows from |P1 − P3| on two branches, and the
-    roots of the remaining condition |P2 − P3| = a are bracketed on a dense grid and polished
-    with Brent's method. No closed-form quartic is needed, and none of its degeneracies.
+    ``bearings`` (K, 3, 3) (triangle, point, coordinate); ``squared`` and ``weights`` as in
+    :class:`_Triangles`. Returns ``(depths, triangle)``: (L, 3) depths of every solution and
+    (L,) the index of its triangle, in order. With s2 = u s1 and s3 = v s1, v solves
+    Grunert's quartic; its roots are the eigenvalues of the companion matrices (one batched
+    call), s1 follows from |P1 − P3|, s3 = v s1, and s2 from |P1 − P2| on the branch that
+    fits |P2 − P3| best; Newton's method on the three distance equations polishes every
+    candidate at once to rounding, on (K, 4) arrays (triangle, root of its quartic).
+    Candidates that do not converge to a solution (a truly complex root) are dropped.
     """
-    b1, b2, b3 = bearings
-    a = np.linalg.norm(x[1] - x[2])
-    b = np.linalg.norm(x[0] - x[2])
-    c = np.linalg.norm(x[0] - x[1])
-    cos_a, cos_b, cos_g = b2 @ b3, b1 @ b3, b1 @ b2
-    sin_b = np.sqrt(max(1.0 - cos_b**2, 0.0))
-    sin_g = np.sqrt(max(1.0 - cos_g**2, 0.0))
-    gamma = np.arccos(np.clip(cos_g, -1.0, 1.0))
-    if sin_g < 1e-12:
-        return []
-
-    def depths(xi, branch):
-        s1 = c * np.sin(xi) / sin_g
-        s2 = c * np.sin(xi + gamma) / sin_g
-        disc = b**2 - (s1 * sin_b) ** 2
-        s3 = s1 * cos_b + branch * np.sqrt(np.maximum(disc, 0.0))
-        return s1, s2, s3, disc
-
-    def condition(xi, branch):
-        _, s2, s3, _ = depths(xi, branch)
-        return s2**2 + s3**2 - 2 * s2 * s3 * cos_a - a**2
-
-    # s3 is real only where s1 sin β ≤ b, i.e. sin ξ ≤ k. Sample each valid interval with its
-    # exact end points (where the two s3 branches meet and a root may sit) and points that
-    # cluster towards the ends, where F has square-root behaviour.
-    upper = np.pi - gamma
-    k = b * sin_g / (c * sin_b) if sin_b > 0 else np.inf
-    if k >= 1.0:
-        intervals = [(0.0, upper)]
-    else:
-        edge = np.arcsin(k)
-        intervals = [(0.0, min(edge, upper)), (np.pi - edge, upper)]
-    u = (1.0 - np.cos(np.linspace(0.0, np.pi, 2001))) / 2.0
-    solutions = []
-    for lo, hi in intervals:
-        if hi <= lo:
-            continue
-        grid = lo + (hi - lo) * u
-        grid[0], grid[-1] = lo + 1e-12 * (hi - lo), hi - 1e-12 * (hi - lo)
-        for branch in (1.0, -1.0):
-            F = condition(grid, branch)
-            # A product ≤ 0 between two different values brackets a root; NaN (a degenerate
-            # triangle) brackets nothing.
-            sign_change = np.flatnonzero((F[:-1] * F[1:] <= 0.0) & (F[:-1] != F[1:]))
-            for i in sign_change:
-                try:
-                    xi = optimize.brentq(
-                        condition, grid[i], grid[i + 1], args=(branch,), xtol=1e-15
-                    )
-                except ValueError:  # the scalar F rounds to the sign of its neighbour
-                    continue
-                d1, d2, d3, _ = depths(xi, branch)
-                if d1 > 0 and d2 > 0 and d3 > 0:
-                    solutions.append(np.array([d1, d2, d3]))
-    return solutions
+    cosines = bearings @ np.swapaxes(bearings, 1, 2)
+    ca, cb, cg = cosines[:, 1, 2:3], cosines[:, 0, 2:3], cosines[:, 0, 1:2]  # (K, 1)
+    ca2, cg2 = ca * ca, cg * cg
+    monomials = np.concatenate(
+        [np.ones_like(ca), ca2, cb, ca * cg, ca2 * cb, cb * cb, ca * cb * cg, cg2, cg2 * cb],
+        axis=1,
+    )
+    A = np.einsum("kim,km->ki", weights, monomials)
+    a2, b2, c2 = squared[:, 0:1], squared[:, 1:2], squared[:, 2:3]
+    with np.errstate(all="ignore"):  # a vanishing A4 (a root at infinity, rejected below)
+        companion = np.zeros((len(A), 4, 4))
+        companion[:, 0] = A[:, 1:] / -A[:, :1]
+        companion[:, 1, 0] = companion[:, 2, 1] = companion[:, 3, 2] = 1.0
+        bad = None
+        if not np.isfinite(A[:, 0]).all() or not (A[:, 0] != 0.0).all():
+            bad = ~(np.isfinite(companion[:, 0]).all(axis=1))
+            companion[bad] = np.eye(4, k=-1)
+        roots = np.linalg.eigvals(companion)
+        # A complex pair close to the real axis: two close real roots that rounding of the
+        # coefficients merged. Its real part ± the imaginary part seeds each of them.
+        v = roots.real
+        paired = roots.imag != 0.0
+        if paired.any():
+            near = np.abs(roots.imag) <= _P3P_NEAR_REAL * np.abs(roots)
+            v = np.where(near, v + roots.imag, np.nan)
+            paired &= near
+        # s1 from |P1 − P3|, s3 = v s1, s2 from |P1 − P2| on the branch that fits |P2 − P3|.
+        s1 = np.sqrt(b2 / (1.0 + v * v - 2.0 * v * cb))
+        s3 = v * s1
+        half = np.sqrt(np.maximum(c2 - s1 * s1 * (1.0 - cg2), 0.0))
+        plus = s1 * cg + half
+        minus = plus - 2.0 * half
+        s3_2ca = 2.0 * s3 * ca
+        s2 = np.where(
+            np.abs(plus * (plus - s3_2ca) + s3 * s3 - a2)
+            <= np.abs(minus * (minus - s3_2ca) + s3 * s3 - a2),
+            plus,
+            minus,
+        )
+        s1, s2, s3, residual = _p3p_polished(s1, s2, s3, ca, cb, cg, a2, b2, c2)
+        ok = (residual <= _P3P_RESIDUAL) & (s1 > 0) & (s2 > 0) & (s3 > 0)
+    if bad is not None:
+        ok[bad] = False  # a quartic without a leading coefficient, or P1, P2 on one bearing
+    if (paired & ok).any():
+        # One root per solution: the two seeds of a complex pair may meet.
+        scale = _P3P_SAME_ROOT * s1
+        same = (np.abs(s1[:, :, None] - s1[:, None, :]) <= scale[:, :, None]) & (
+            np.abs(s2[:, :, None] - s2[:, None, :]) <= scale[:, :, None]
+        )
+        same &= ok[:, None, :] & _LOWER_4
+        ok &= ~same.any(axis=2)
+    k, j = np.nonzero(ok)
+    return np.stack([s1[k, j], s2[k, j], s3[k, j]], axis=1), k
 
 
-def _well_spread_triples(x: np.ndarray, count: int) -> list[tuple[int, int, int]]:
-    """Up to ``count`` triples of the points x (m, 3) for P3P: the largest triangles, each
-    new one sharing at most one point with those already taken while such triples remain
-    (so that one bad receiver cannot spoil every start), then the next largest."""
-    m = len(x)
-    triples = [(i, j, k) for i in range(m) for j in range(i + 1, m) for k in range(j + 1, m)]
-    areas = [np.linalg.norm(np.cross(x[j] - x[i], x[k] - x[i])) for i, j, k in triples]
-    by_area = [triples[i] for i in np.argsort(areas)[::-1]]
-    chosen: list[tuple[int, int, int]] = []
-    for triple in by_area:
-        if len(chosen) == count:
-            return chosen
-        if all(len(set(triple) & set(c)) <= 1 for c in chosen):
-            chosen.append(triple)
-    for triple in by_area:
+# (4, 4): True below the diagonal: root j < i of the same quartic.
+_LOWER_4 = np.tril(np.ones((4, 4), dtype=bool), -1)
+
+
+def _p3p_polished(s1, s2, s3, ca, cb, cg, a2, b2, c2):
+    """Newton's method on the three distance equations |Pj − Pk|² = d², all candidates at
+    once (1-D arrays of depths, cosines and squared distances); the 3 × 3 systems are solved
+    by cofactors. Stops when every residual is at rounding level, except those still far
+    from a solution after a few steps (a truly complex root), or after
+    ``_P3P_NEWTON_STEPS``. Returns the depths and the largest relative residual of each
+    candidate's equations (share of d²)."""
+    # The quartic's roots are never at rounding level: one step at least.
+    for step in range(_P3P_NEWTON_STEPS + 1):
+        # Half the Jacobian [[0, p, q], [r, 0, t], [u, w, 0]]; s · row = |Pj − Pk|².
+        p, q = s2 - s3 * ca, s3 - s2 * ca
+        r, t = s1 - s3 * cb, s3 - s1 * cb
+        u, w = s1 - s2 * cg, s2 - s1 * cg
+        f0 = s2 * p + s3 * q - a2
+        f1 = s1 * r + s3 * t - b2
+        f2 = s1 * u + s2 * w - c2
+        if step > 0:
+            residual = np.maximum(np.maximum(np.abs(f0) / a2, np.abs(f1) / b2), np.abs(f2) / c2)
+            # Rounding: the equations' terms are of the order s², their sum of the order d².
+            unsettled = residual > _P3P_CONVERGED * (s1 * s1 + s2 * s2 + s3 * s3) / (a2 + b2 + c2)
+            if step >= _P3P_HOPELESS_AFTER:
+                unsettled &= residual < _P3P_HOPELESS
+            if step == _P3P_NEWTON_STEPS or not unsettled.any():
+                break
+        det = 2.0 * (p * t * u + q * r * w)
+        s1 = s1 - (q * w * f1 + p * t * f2 - t * w * f0) / det
+        s2 = s2 - (t * u * f0 + q * r * f2 - q * u * f1) / det
+        s3 = s3 - (r * w * f0 + p * u * f1 - p * r * f2) / det
+    return s1, s2, s3, residual
+
+
+@functools.lru_cache(maxsize=32)
+def _index_triples(m: int) -> np.ndarray:
+    """All (i, j, k), i < j < k < m, in lexicographic order, (C, 3)."""
+    triples = np.array(list(itertools.combinations(range(m), 3)), dtype=int).reshape(-1, 3)
+    triples.flags.writeable = False
+    return triples
+
+
+def _well_spread_triples(x: np.ndarray, count: int) -> np.ndarray:
+    """Up to ``count`` triples of the points x (m, 3) for P3P, (≤ count, 3): the largest
+    triangles, each new one sharing at most one point with those already taken while such
+    triples remain (so that one bad receiver cannot spoil every start), then the next largest.
+    The areas of all triples come from one cross product."""
+    triples = _index_triples(len(x))
+    areas = np.linalg.norm(
+        np.cross(x[triples[:, 1]] - x[triples[:, 0]], x[triples[:, 2]] - x[triples[:, 0]]),
+        axis=1,
+    )
+    by_area = np.argsort(areas)[::-1].tolist()
+    masks = (1 << triples).sum(axis=1).tolist()  # each triple's points as bits
+    chosen: list[int] = []
+    for t in by_area:
         if len(chosen) == count:
             break
-        if triple not in chosen:
-            chosen.append(triple)
-    return chosen
+        if all((masks[t] & masks[c]).bit_count() <= 1 for c in chosen):
+            chosen.append(t)
+    for t in by_area:
+        if len(chosen) >= count:
+            break
+        if t not in chosen:
+            chosen.append(t)
+    return triples[chosen]
 
 
-def _angle_chi2(tx: Transmitter, x, theta, sigma, observed, R, T) -> float:
+def _angle_chi2(tx: Transmitter, x, theta, sigma, observed, R, T) -> np.ndarray | float:
     """χ² of a pose over every observed angle, single-fan receivers included; an angle the
     pose puts beyond its fan counts as a residual of ``_UNREACHABLE_PENALTY`` sigmas, as in
-    the refinement."""
-    predicted = tx.predict_angles(x @ R.T + T, unreachable="nan")
+    the refinement. ``R`` (3, 3) and ``T`` (3,) give a float; (L, 3, 3) and (L, 3) the χ² of
+    L poses (L,) from one prediction."""
+    points = x @ np.swapaxes(R, -1, -2) + T[..., None, :]
+    predicted = tx.predict_angles(points, unreachable="nan")
     unreachable = observed & np.isnan(predicted)
     r = np.where(observed & ~unreachable, wrap_angle(theta - predicted) / sigma, 0.0)
-    return float(np.sum(r**2) + _UNREACHABLE_PENALTY**2 * np.count_nonzero(unreachable))
+    chi2 = (r * r).sum(axis=(-2, -1))
+    if unreachable.any():
+        chi2 = chi2 + _UNREACHABLE_PENALTY**2 * np.count_nonzero(unreachable, axis=(-2, -1))
+    return float(chi2) if np.ndim(R) == 2 else chi2
 
 
 class _Start(NamedTuple):
@@ -474,29 +658,45 @@ class _Start(NamedTuple):
     method: str
 
 
-def _p3p_starts(tx: Transmitter, x, theta, full, triples: int = 4):
-    """P3P on several well-spread triples of receivers that saw both fans: yields the
-    starts of one triple at a time, every real root of it (the P3P problem has up to four)."""
-    origins, bearings = tx.rays(theta[full])
-    x_full = x[full]
-    for tri in _well_spread_triples(x_full, triples):
-        idx = list(tri)
-        starts = []
-        for s in _p3p_depths(bearings[idx], x_full[idx]):
-            P = origins[idx] + s[:, None] * bearings[idx]
-            try:
-                R, T, _ = fit_similarity(x_full[idx], P, with_scale=False)
-            except GeometryError:
-                continue
-            starts.append(_Start(R, T, "p3p"))
-        yield starts
+class _P3PStarts:
+    """P3P on several well-spread triples of receivers that saw both fans, every real root of
+    each (up to four), all computed and scored at once the first time a solve asks for them
+    (:func:`_first_start`, then :func:`_all_starts` if the first solution fails its test).
+
+    ``chi2`` (L,) over all observed angles, ``triple`` (L,) the rank of each root's triple
+    (0 the largest), ``starts`` the L poses, in the order of ``triple``.
+    """
+
+    def __init__(self, tx: Transmitter, x, theta, sig, observed, full, triples: int = 4):
+        self._args = (tx, x, theta, sig, observed, full, triples)
+        self._scored = None
+
+    def scored(self) -> tuple[np.ndarray, np.ndarray, list[_Start]]:
+        if self._scored is None:
+            self._scored = self._compute(*self._args)
+        return self._scored
+
+    @staticmethod
+    def _compute(tx, x, theta, sig, observed, full, triples):
+        origins, bearings = _bearings(tx, theta[full])
+        x_full = np.ascontiguousarray(x[full], dtype=float)
+        triangles = _triangles(x_full.tobytes(), triples)
+        depths, which = _p3p_depths(bearings[triangles.index], triangles.squared, triangles.weights)
+        if not len(depths):
+            return np.empty(0), np.empty(0, dtype=int), []
+        idx = triangles.index[which]  # (L, 3) receivers of each root
+        R, T = _triangle_poses(triangles, which, origins[idx] + depths[:, :, None] * bearings[idx])
+        finite = np.isfinite(R).all(axis=(1, 2)) & np.isfinite(T).all(axis=1)
+        if not finite.all():
+            R, T, which = R[finite], T[finite], which[finite]
+        chi2 = _angle_chi2(tx, x, theta, sig, observed, R, T)
+        return chi2, which, [_Start(R[i], T[i], "p3p") for i in range(len(R))]
 
 
-def _ranked(tx, x, theta, sigma, observed, starts: list[_Start]) -> list[tuple[float, _Start]]:
-    """The starts ordered by their χ² over all observed angles (lowest first)."""
-    scored = [(_angle_chi2(tx, x, theta, sigma, observed, s[0], s[1]), s) for s in starts]
-    scored.sort(key=lambda item: item[0])
-    return scored
+def _ranked(scored: list[tuple[float, _Start]]) -> list[tuple[float, _Start]]:
+    """``(χ², start)`` pairs ordered by their χ² over all observed angles (lowest first; equal
+    ones keep their order)."""
+    return sorted(scored, key=lambda item: item[0])
 
 
 # ---------------------------------------------------------------------------- SO(3) refinement
@@ -948,9 +1148,9 @@ def _validated_options(
     )
 
 
-def _first_start(tx, x, theta, sig, observed, full, planes, options, spread_enough):
+def _first_start(tx, x, theta, sig, observed, full, planes, options, spread_enough, p3p):
     """The start tried first: 000's linear estimate when it applies, else the P3P root with
-    the lowest χ² over all observed angles."""
+    the lowest χ² over all observed angles (``p3p``: the solve's :class:`_P3PStarts`)."""
     if options.initial in ("auto", "linear") and spread_enough:
         n_full = int(np.count_nonzero(full))
         every_row_full = 2 * n_full == len(planes.rows)
@@ -963,40 +1163,38 @@ def _first_start(tx, x, theta, sig, observed, full, planes, options, spread_enou
             "both fans, with a well-conditioned system.",
             "Use initial='auto' or 'p3p'.",
         )
-    # Further triples only while no root fits every observed angle to within a factor
-    # 1e6 of its noise (a P3P root is unrefined: right ones are within ~1e3; the multistart
-    # of a failed global test computes the rest anyway).
-    roots: list[_Start] = []
-    for triple_roots in _p3p_starts(tx, x, theta, full):
-        roots.extend(triple_roots)
-        ranked = _ranked(tx, x, theta, sig, observed, roots)
-        if ranked and ranked[0][0] < 1e6 * np.count_nonzero(observed):
-            break
-    ranked = _ranked(tx, x, theta, sig, observed, roots)
-    if not ranked:
+    chi2, triple, starts = p3p.scored()
+    if not starts:
         raise GeometryError(
             "No pose reproduces the observed bearings: the scan angles are inconsistent with "
             "the array geometry.",
             "Check that the array definition matches the receivers in use, then capture again.",
         )
-    return ranked[0][1]
+    # The roots of the largest triangles only, while one of them fits every observed angle
+    # to within a factor 1e6 of its noise (a P3P root is unrefined: right ones are within
+    # ~1e3; the multistart of a failed global test ranks them all anyway): the best root of
+    # the first triples that hold such a root, else the best of all.
+    good = chi2 < 1e6 * np.count_nonzero(observed)
+    if good.any():
+        chi2 = np.where(triple <= triple[good].min(), chi2, np.inf)
+    return starts[int(np.argmin(chi2))]
 
 
-def _all_starts(tx, x, theta, sig, observed, full, planes, options, spread_enough):
+def _all_starts(tx, x, theta, sig, observed, full, planes, options, spread_enough, p3p):
     """Every start that applies, ranked by χ² over all observed angles."""
-    starts: list[_Start] = []
+    scored: list[tuple[float, _Start]] = []
     if options.initial in ("auto", "linear") and spread_enough:
         linear = _linear_initial(planes, full[planes.receivers])
-        if linear is not None:
-            starts.append(_Start(*linear, "linear"))
+        starts = [] if linear is None else [_Start(*linear, "linear")]
         if not full[planes.receivers].all():  # single-fan receivers' planes too
             linear_all = _linear_initial(planes, None)
             if linear_all is not None:
                 starts.append(_Start(*linear_all, "linear, all planes"))
+        scored += [(_angle_chi2(tx, x, theta, sig, observed, *s[:2]), s) for s in starts]
     if options.initial in ("auto", "p3p"):
-        for triple_roots in _p3p_starts(tx, x, theta, full):
-            starts.extend(triple_roots)
-    return _ranked(tx, x, theta, sig, observed, starts)
+        chi2, _, starts = p3p.scored()
+        scored += zip(chi2.tolist(), starts, strict=True)
+    return _ranked(scored)
 
 
 def _same_pose(a: ResectionResult, b: ResectionResult) -> bool:
@@ -1018,7 +1216,8 @@ def _resect_multistart(tx, array, theta, sig, observed, full, options: _Options,
         )
     planes = _MeasuredPlanes(tx, x, theta, observed)
     spread_enough = np.count_nonzero(full) >= 6 and coplanar >= COPLANAR_RATIO
-    first = _first_start(tx, x, theta, sig, observed, full, planes, options, spread_enough)
+    p3p = _P3PStarts(tx, x, theta, sig, observed, full)
+    first = _first_start(tx, x, theta, sig, observed, full, planes, options, spread_enough, p3p)
     first_error: FieldCalError | None = None
     try:
         result = _solve_from(tx, array, theta, sig, observed, planes, first, options)
@@ -1026,7 +1225,7 @@ def _resect_multistart(tx, array, theta, sig, observed, full, options: _Options,
         result, first_error = None, error
     if result is not None and result.global_test_passed:
         return _with_exactness_note(result, notes)
-    ranked = _all_starts(tx, x, theta, sig, observed, full, planes, options, spread_enough)
+    ranked = _all_starts(tx, x, theta, sig, observed, full, planes, options, spread_enough, p3p)
     solutions = [] if result is None else [result]
     tried = 1
     for _, start in ranked:
