@@ -1,8 +1,9 @@
 """Resection benchmark: latency, accuracy against the Cramér–Rao bound, batch throughput,
 and wrong results and refusals in hard classes against the code at main.
 
-Run: ``.venv/bin/python -m bench.bench_resection`` from the repository root (``--hard``: only
-the comparison with main). Prints tables and writes ``bench/results/resection.json``. The
+Run: ``.venv/bin/python -m bench.bench_resection`` from the repository root (``--coplanar``:
+only the coplanar plate against the seed-000 array, main's code and today's; ``--hard``: that
+and the hard classes). Prints tables and writes ``bench/results/resection.json``. The
 variants are timed interleaved, call by call, so that machine load affects them alike; the
 ratios are what to compare across machines. main's ``core/station/resection.py`` is read with
 ``git show`` and imported beside the current one.
@@ -33,6 +34,7 @@ import numpy as np
 
 from bench.resection_cases import CLASSES, scene
 from core.errors import FieldCalError
+from core.instruments.array import ReceiverArray
 from core.scenes.seed000 import (
     seed000_array,
     seed000_postures,
@@ -175,8 +177,74 @@ def print_hard(result: dict) -> None:
     )
 
 
+COPLANAR_CALLS = 1000
+
+
+def hexagon_plate(radius: float = 300.0) -> ReceiverArray:
+    """Six receivers on a flat plate (a hexagon of ``radius`` mm): the common coplanar build."""
+    angle = np.linspace(0.0, 2 * np.pi, 7)[:-1]
+    return ReceiverArray(
+        np.c_[radius * np.cos(angle), radius * np.sin(angle), np.zeros(6)],
+        names=tuple(f"H{k}" for k in range(6)),
+    )
+
+
+def coplanar_vs_seed000(old) -> dict:
+    """Median resect latency of a coplanar hexagonal plate (P3P start) and of the seed-000
+    array (linear start) at the same four 000 postures, main's code and today's, all four
+    timed interleaved call by call."""
+    tx, seed, plate = seed000_transmitter(), seed000_array(), hexagon_plate()
+    poses = seed000_postures()
+    rng = np.random.default_rng(3)
+    samples = collections.defaultdict(list)
+    for i in range(COPLANAR_CALLS):
+        pose = poses[i % len(poses)]
+        scenes = {
+            "seed000": (seed, simulate_angles(tx, seed, pose, rng, sigma=SIGMA)),
+            "coplanar": (plate, simulate_angles(tx, plate, pose, rng, sigma=SIGMA)),
+        }
+        for name, module in (("main", old), ("now", rs)):
+            for scene_name, (array, angles) in scenes.items():
+                samples[name, scene_name].append(
+                    timed(lambda m=module, r=array, a=angles: m.resect(tx, r, a, sigma=SIGMA))
+                )
+    medians = {f"{n}/{s}": float(np.median(v)) for (n, s), v in samples.items()}
+    return {
+        "median_us": medians,
+        "ratio": {n: medians[f"{n}/coplanar"] / medians[f"{n}/seed000"] for n in ("main", "now")},
+    }
+
+
+def print_coplanar(result: dict) -> None:
+    med, ratio = result["median_us"], result["ratio"]
+    print(
+        f"Coplanar hexagonal plate (6 receivers, r = 300 mm, P3P start) against the seed-000 "
+        f"array (linear start), the four 000 postures, σ = {SIGMA:g} rad, {COPLANAR_CALLS} "
+        "calls each, interleaved"
+    )
+    print(f"{'code':6s} {'seed-000 µs':>12s} {'coplanar µs':>12s} {'coplanar / seed-000':>20s}")
+    for name in ("main", "now"):
+        print(
+            f"{name:6s} {med[name + '/seed000']:12.0f} {med[name + '/coplanar']:12.0f} "
+            f"{ratio[name]:19.2f}×"
+        )
+    print(
+        f"coplanar resection, main / now: {med['main/coplanar'] / med['now/coplanar']:.1f}× "
+        "faster (target: coplanar ≤ 1.5 × seed-000)"
+    )
+
+
 def main() -> None:
-    hard = hard_classes(resection_at_main())
+    old = resection_at_main()
+    coplanar = coplanar_vs_seed000(old)
+    print_coplanar(coplanar)
+    print()
+    if "--coplanar" in sys.argv:
+        path = pathlib.Path(__file__).parent / "results" / "resection_coplanar.json"
+        path.parent.mkdir(exist_ok=True)
+        path.write_text(json.dumps(coplanar, indent=2))
+        return
+    hard = hard_classes(old)
     print_hard(hard)
     print()
     if "--hard" in sys.argv:
@@ -331,6 +399,7 @@ def main() -> None:
         "probe_rms_mm": rms,
         "batch": {"epochs": BATCH, "seconds": batch_s},
         "hard": hard,
+        "coplanar": coplanar,
     }
     path = pathlib.Path(__file__).parent / "results" / "resection.json"
     path.parent.mkdir(exist_ok=True)
