@@ -382,13 +382,13 @@ def _fit_planes_on_so3(planes: _MeasuredPlanes, sigma: np.ndarray, R, T, steps: 
 _P3P_NEAR_REAL = 1e-3
 _P3P_NEWTON_STEPS = 10
 # Newton's method stops when every distance equation holds to this share of the size of its
-# terms (s², rounding), and a polished root is accepted when they hold to the second share
-# of its |Pi Pj|².
+# terms (s²: rounding) ...
 _P3P_CONVERGED = 1e-14
-# After this many steps, candidates whose residual is still above this share of d² no longer
-# hold the iteration up.
-_P3P_HOPELESS_AFTER = 3
+# ... except for candidates still off by more than this share of d² after this many steps,
+# which no longer hold the iteration up (a truly complex root).
 _P3P_HOPELESS = 1e-4
+_P3P_HOPELESS_AFTER = 3
+# A polished root is accepted when each distance equation holds to this share of its d².
 _P3P_RESIDUAL = 1e-9
 # Two roots of one triple closer than this share of their depth are one root.
 _P3P_SAME_ROOT = 1e-8
@@ -417,10 +417,8 @@ def _triangles(x_bytes: bytes, count: int) -> _Triangles:
     corners = x[index]
     # Three points on one line do not fix the rotation about it (fit_similarity's test).
     spread = np.linalg.svd(corners - corners.mean(axis=1, keepdims=True), compute_uv=False)
-    index, corners = (
-        index[spread[:, 1] >= 1e-9 * spread[:, 0]],
-        corners[spread[:, 1] >= 1e-9 * spread[:, 0]],
-    )
+    spans = spread[:, 1] >= 1e-9 * spread[:, 0]
+    index, corners = index[spans], corners[spans]
     a2 = np.sum((corners[:, 1] - corners[:, 2]) ** 2, axis=1)
     b2 = np.sum((corners[:, 0] - corners[:, 2]) ** 2, axis=1)
     c2 = np.sum((corners[:, 0] - corners[:, 1]) ** 2, axis=1)
