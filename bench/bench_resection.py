@@ -11,9 +11,9 @@ ratios are what to compare across machines. main's ``core/station/resection.py``
 Hard classes (:mod:`bench.resection_cases`): the array 30 m away; near fan 1's elevation
 limit with some receivers seeing fan 2 only; one angle off by 2 mrad. A result is *wrong*
 when its probe is more than 10 of its a-priori standard deviations from the truth; *silent*
-when it is wrong and its global test passes (main has no global test: every wrong result
-of main is silent); *flagged* when it is wrong or failing and says so; *refused* when resect
-raised a FieldCal error.
+when it is wrong and its global test passes (a main from before issue 17 has no global
+test: every wrong result of it is silent); *flagged* when it is wrong or failing and says
+so; *refused* when resect raised a FieldCal error.
 """
 
 from __future__ import annotations
@@ -127,7 +127,7 @@ def hard_classes(old) -> dict:
         for reject in (False, True):
             rng = np.random.default_rng(7)
             counts = {
-                "main": {"silent": 0, "refused": 0},
+                "main": {"silent": 0, "flagged": 0, "refused": 0},
                 "now": {"silent": 0, "flagged": 0, "refused": 0},
             }
             for _ in range(HARD_TRIALS):
@@ -142,7 +142,7 @@ def hard_classes(old) -> dict:
                         continue
                     sigma = np.sqrt(np.trace(r.covariance_apriori[3:, 3:]))
                     wrong = np.linalg.norm(r.probe - pose.translation) > 10 * sigma
-                    if name == "main":
+                    if not hasattr(r, "global_test_passed"):  # main before issue 17
                         counts[name]["silent"] += int(wrong)
                     elif wrong and r.global_test_passed:
                         counts[name]["silent"] += 1
@@ -163,12 +163,13 @@ def hard_classes(old) -> dict:
 
 def print_hard(result: dict) -> None:
     print(f"Hard classes, {HARD_TRIALS} scenes each (σ = {SIGMA:g} rad), main → now")
-    print(f"{'class':26s} {'main wrong':>11s} {'main refused':>13s} {'now silent':>11s} "
-          f"{'now flagged':>12s} {'now refused':>12s}")  # fmt: skip
+    print(f"{'class':26s} {'main silent':>11s} {'main flagged':>13s} {'main refused':>13s} "
+          f"{'now silent':>11s} {'now flagged':>12s} {'now refused':>12s}")  # fmt: skip
     for kind, c in result["classes"].items():
         print(
-            f"{kind:26s} {c['main']['silent']:11d} {c['main']['refused']:13d} "
-            f"{c['now']['silent']:11d} {c['now']['flagged']:12d} {c['now']['refused']:12d}"
+            f"{kind:26s} {c['main']['silent']:11d} {c['main']['flagged']:13d} "
+            f"{c['main']['refused']:13d} {c['now']['silent']:11d} {c['now']['flagged']:12d} "
+            f"{c['now']['refused']:12d}"
         )
     lat = result["latency_us"]
     print(
