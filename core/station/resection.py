@@ -1533,6 +1533,30 @@ def resect_batch(
     T = np.broadcast_to(initial[1], (E, 3)).copy()
     x = array.positions
 
+    J, unusable, cost, converged, iterations = _batch_levenberg_marquardt(
+        tx, x, theta, inv_sigma, R, T, max_iterations, tolerance
+    )
+    covariances, variance_factors = _batch_statistics(J, unusable, cost, converged)
+    # The array really moved in these epochs: each is solved alone, from its own starts.
+    for e in np.flatnonzero(~converged):
+        try:
+            single = resect(tx, array, theta[e], sigma=sig[e])
+        except (ConvergenceError, GeometryError, TooFewObservationsError):
+            R[e], T[e] = np.nan, np.nan
+            continue
+        R[e], T[e] = single.rotation, single.translation
+        covariances[e] = single.covariance_apriori
+        variance_factors[e] = single.variance_factor
+        converged[e] = True
+    return BatchResectionResult(R, T, covariances, variance_factors, converged, iterations)
+
+
+def _batch_levenberg_marquardt(tx, x, theta, inv_sigma, R, T, max_iterations, tolerance):
+    """Every epoch's own Levenberg–Marquardt iteration, all epochs at once, re-linearized on
+    SO(3) at every accepted step; updates R (E, 3, 3) and T (E, 3) in place. Returns the
+    final Jacobians, the unusable observations, the costs, which epochs converged and each
+    epoch's iteration count."""
+    E = len(theta)
     r, J, unusable = linearize_poses(tx, x, theta, inv_sigma, R, T)
     cost = np.sum(r**2, axis=(1, 2))
     lam = np.full(E, 1e-3)
@@ -1574,6 +1598,12 @@ def resect_batch(
         active[idx[done]] = False
 
     converged = ~active & (lam < 1e12)
+    return J, unusable, cost, converged, iterations
+
+
+def _batch_statistics(J, unusable, cost, converged):
+    """Each converged epoch's a-priori covariance (E, 6, 6) and its variance factor."""
+    E = len(J)
     covariances = np.full((E, 6, 6), np.nan)
     Jf = J.reshape(E, -1, 6)
     H = np.einsum("emi,emj->eij", Jf, Jf)
@@ -1582,18 +1612,7 @@ def resect_batch(
     redundancy = (~unusable).sum(axis=(1, 2)) - 6
     with np.errstate(all="ignore"):
         variance_factors = np.where(redundancy > 0, cost / redundancy, np.nan)
-
-    for e in np.flatnonzero(~converged):
-        try:
-            single = resect(tx, array, theta[e], sigma=sig[e])
-        except (ConvergenceError, GeometryError, TooFewObservationsError):
-            R[e], T[e] = np.nan, np.nan
-            continue
-        R[e], T[e] = single.rotation, single.translation
-        covariances[e] = single.covariance_apriori
-        variance_factors[e] = single.variance_factor
-        converged[e] = True
-    return BatchResectionResult(R, T, covariances, variance_factors, converged, iterations)
+    return covariances, variance_factors
 
 
 def _rodrigues_batch(v: np.ndarray) -> np.ndarray:
