@@ -35,6 +35,11 @@ from core.instruments.array import ReceiverArray
 from core.instruments.transmitter import TWO_PI
 from core.scenes.seed000 import demo_array_error
 from core.simulator import SimulatedDevice, demo_scene
+from core.station.live_poses import LiveInstrument, LivePoses
+
+#: How often the live pose thread resects what arrived (s): 5 resect_batch calls per
+#: transmitter per second (bench/bench_live_poses.py).
+LIVE_POSE_INTERVAL_S = 0.2
 
 log = logging.getLogger(__name__)
 
@@ -101,12 +106,65 @@ def live_angles(events: np.ndarray, tick_hz: float) -> LiveSample:
     )
 
 
+@dataclass(frozen=True)
+class LivePoseSetup:
+    """What the live poses are resected with, in the crew's words."""
+
+    array: ReceiverArray | None  # None: nothing is resected
+    receiver_ids: tuple[int, ...]
+    instruments: dict  # transmitter ID → LiveInstrument
+    note: str  # one sentence for the page
+
+
+def live_pose_setup(project_transmitter, project_array, simulated) -> LivePoseSetup:
+    """Choose the instruments of the live poses.
+
+    The array is the project's (what the crew holds), else the simulator's array file.
+    Each channel is resected with the project's transmitter where the project defines that
+    channel; when the simulator streams, its other transmitters are resected with the
+    simulator's own model, and the page says so; on a real port a channel the project does
+    not define is not resected at all (a pose from another transmitter's parameters would be
+    wrong without saying so).
+
+    ``simulated`` is None or (array, receiver_ids, {transmitter ID: Transmitter}).
+    """
+    if project_array is not None:
+        array, ids = project_array.array, tuple(project_array.receiver_ids)
+        array_source = "project's array"
+    elif simulated is not None:
+        array, ids = simulated[0], tuple(simulated[1])
+        array_source = "simulator's array file"
+    else:
+        return LivePoseSetup(None, (), {}, "No live poses: the project has no receiver array.")
+    instruments = {}
+    if simulated is not None:
+        for tx_id, model in simulated[2].items():
+            instruments[tx_id] = LiveInstrument(
+                model, f"simulator's model of transmitter {tx_id}, not the project's"
+            )
+    if project_transmitter is not None:
+        channel = int(project_transmitter.channel)
+        instruments[channel] = LiveInstrument(
+            project_transmitter.transmitter, f"project's transmitter (channel {channel})"
+        )
+    note = f"Live poses of the probe point, every revolution, with the {array_source}"
+    if not instruments:
+        note += ": no transmitter is defined, so none is resected."
+    elif simulated is None:
+        note += " and the project's transmitter; other channels are not resected."
+    else:
+        note += "; each transmitter's source is named below."
+    return LivePoseSetup(array, ids, instruments, note)
+
+
 class DeviceController(QObject):
     """Connect, stream, feed captures; report state and statistics to the GUI thread."""
 
     state_changed = Signal(str, str, str)  # status (good/warn/bad/idle), headline, detail
     summary = Signal(object)  # LinkSummary
     live = Signal(object)  # LiveSample
+    poses = Signal(object)  # core.station.live_poses.LivePoseState
+    pose_setup = Signal(object)  # LivePoseSetup, when the live poses (re)start
     gap = Signal(float, float, str)  # host times and the reason
     error = Signal(object)  # a FieldCalError for the user
     # The link stopped delivering: why, in the crew's words ("Disconnect was pressed", "the
@@ -127,6 +185,14 @@ class DeviceController(QObject):
         self._pump: threading.Thread | None = None
         self.tick_hz: float | None = None
         self.last_state = LinkState.CLOSED
+        # Live poses: resected on their own thread, handed to the pages on the timer.
+        self.live_poses: LivePoses | None = None
+        self._pose_thread: threading.Thread | None = None
+        self._pose_stop = threading.Event()
+        self._pose_version = -1
+        self._project_instruments = (None, None)  # TransmitterRecord, ArrayRecord
+        self._simulated: tuple | None = None  # the simulator's array file and models
+        self.setup: LivePoseSetup | None = None
         self.timer = QTimer(self)
         self.timer.timeout.connect(self._publish)
         self.timer.start(int(1000 / ui_hz))
@@ -160,6 +226,7 @@ class DeviceController(QObject):
         self.last_state = LinkState.CONNECTED
         self._pump = threading.Thread(target=self._run, name="fieldcal-device", daemon=True)
         self._pump.start()
+        self._start_live_poses()
         self.state_changed.emit("good", "Connected", f"{info.model}, serial {info.serial_number}")
 
     def start_simulator(
@@ -168,6 +235,12 @@ class DeviceController(QObject):
         """The built-in simulated receiver (seed-000 scene) on a local TCP port."""
         self.disconnect()
         scene = demo_scene(transmitters, receivers, posture=posture)
+        # The live poses use the array *file* (the scene's nominal array), as a crew would.
+        self._simulated = (
+            scene.array,
+            scene.receiver_ids,
+            {t.transmitter_id: t.model for t in scene.transmitters},
+        )
         # A real day: the real receivers sit off the array file's coordinates by the
         # array's calibration error (one error, shared by every posture); the demo's array
         # file states that σ (resources/instruments/seed000_array.json).
@@ -185,11 +258,13 @@ class DeviceController(QObject):
         if self.simulator is not None:
             self.simulator.stop()
             self.simulator = None
+        self._simulated = None
         if was_open:
             self.link_lost.emit(USER_DISCONNECTED)
             self.state_changed.emit("idle", "Not connected", "Disconnect was pressed.")
 
     def _close_link(self) -> None:
+        self._stop_live_poses()
         self._stop.set()
         if self._pump is not None:
             self._pump.join(2.0)
@@ -199,6 +274,50 @@ class DeviceController(QObject):
                 self.link.close()
             self.link = None
         self.last_state = LinkState.CLOSED
+
+    # ------------------------------------------------------------------ live poses
+    def set_project_instruments(self, transmitter_record, array_record) -> None:
+        """The project's transmitter and array (records, or None): the live poses use them
+        (see :func:`live_pose_setup`), from the next connection or now if one is open."""
+        old_tx, old_array = self._project_instruments
+        if transmitter_record is old_tx and array_record is old_array:  # records are immutable
+            return
+        self._project_instruments = (transmitter_record, array_record)
+        if self.live_poses is not None:
+            self._start_live_poses()
+
+    def _start_live_poses(self) -> None:
+        self._stop_live_poses()
+        setup = live_pose_setup(*self._project_instruments, self._simulated)
+        self.setup = setup
+        if setup.array is not None and self.tick_hz:
+            self.live_poses = LivePoses(
+                setup.array, setup.receiver_ids, self.tick_hz, setup.instruments
+            )
+            self._pose_stop = threading.Event()
+            self._pose_thread = threading.Thread(
+                target=self._run_live_poses,
+                args=(self.live_poses, self._pose_stop),
+                name="fieldcal-live-poses",
+                daemon=True,
+            )
+            self._pose_thread.start()
+        self._pose_version = -1
+        self.pose_setup.emit(setup)
+
+    def _stop_live_poses(self) -> None:
+        """The thread ends within one interval; nobody waits for it (the GUI must not)."""
+        self._pose_stop.set()
+        self._pose_thread = None
+        self.live_poses = None
+
+    @staticmethod
+    def _run_live_poses(live: LivePoses, stop: threading.Event) -> None:
+        while not stop.wait(LIVE_POSE_INTERVAL_S):
+            try:
+                live.process()
+            except Exception:  # a bug must not kill the thread silently: log, go on
+                log.exception("live poses failed")
 
     # ------------------------------------------------------------------ data flow
     def add_recorder(self, sink) -> None:
@@ -257,6 +376,9 @@ class DeviceController(QObject):
                         # belongs to it, whatever its ticks.
                         self._capture.note_restart(item.host_time)
                         self._capture_since_ticks = None
+                live = self.live_poses
+                if live is not None:
+                    live.reset()  # its revolution counters begin again
                 self.gap.emit(
                     item.host_time,
                     item.host_time,
@@ -290,6 +412,9 @@ class DeviceController(QObject):
             chosen = events if since is None else events[events["t0"] >= since]
             if len(chosen):
                 capture.add(chosen)
+        live = self.live_poses
+        if live is not None:
+            live.add(events)
         with self._pending_lock:
             self._pending.append(events)
 
@@ -299,6 +424,10 @@ class DeviceController(QObject):
             pending, self._pending = self._pending, []
         if pending and self.tick_hz:
             self.live.emit(live_angles(np.concatenate(pending), self.tick_hz))
+        live = self.live_poses
+        if live is not None and live.version != self._pose_version:
+            self._pose_version = live.version
+            self.poses.emit(live.state())
         if self.link is None:
             return
         stats = self.link.statistics()

@@ -217,6 +217,8 @@ class MainWindow(QMainWindow):
         self.device.summary.connect(self.connection_page.show_summary)
         self.device.summary.connect(lambda _: self._update_navigator())
         self.device.live.connect(self.connection_page.show_live)
+        self.device.poses.connect(self.connection_page.show_poses)
+        self.device.pose_setup.connect(self.connection_page.set_pose_setup)
         self.device.error.connect(lambda error: show_error(self, error))
         self.device.link_lost.connect(self._link_lost)
         # The link's state is the device's: every view follows it within LINK_SYNC_MS,
@@ -431,6 +433,8 @@ class MainWindow(QMainWindow):
         self.save_status.setText(("● unsaved changes" if dirty else "saved") if state else "")
         self.undo_action.setEnabled(session.can_undo)
         self.redo_action.setEnabled(session.can_redo)
+        # The live poses resect with the project's instruments (app.device.live_pose_setup).
+        self.device.set_project_instruments(session.transmitter, session.array)
         if topic in ("project", "file"):
             self.project_page.set_recent(session.recent())
         if topic in ("project", "metadata", "file") and state is not None:

@@ -23,7 +23,7 @@ from PySide6.QtWidgets import (
 
 from app.device import LinkSummary, LiveSample
 from app.pages.base import Page
-from app.widgets.plots import AngleTraceWidget
+from app.widgets.plots import AngleTraceWidget, LivePoseScatter
 from app.widgets.status import StepState, set_status
 from core.hardware import LinkState
 
@@ -123,6 +123,16 @@ class ConnectionPage(Page):
         self.traces = AngleTraceWidget([])
         right.addWidget(self.traces, 1)
 
+        # Under both columns: one scatter per transmitter, side by side.
+        poses_box = QGroupBox("Live poses — the probe point from every revolution (mm)")
+        poses = QVBoxLayout(poses_box)
+        self.pose_note = QLabel("No live poses: not connected.")
+        self.pose_note.setWordWrap(True)
+        poses.addWidget(self.pose_note)
+        self.poses = LivePoseScatter()
+        poses.addWidget(self.poses)
+        self.body.addWidget(poses_box)
+
         self.refresh_button.clicked.connect(self.refresh_requested.emit)
         self.connect_button.clicked.connect(self._connect)
         self.disconnect_button.clicked.connect(self.disconnect_requested.emit)
@@ -199,6 +209,8 @@ class ConnectionPage(Page):
             # A restarted receiver (or simulator) starts a new trace, not a ramp from the
             # last one's angles.
             self.traces.clear()
+            self.poses.clear()
+            self.pose_note.setText("No live poses: not connected.")
         self.disconnect_button.setEnabled(link_open)
         self.simulator_button.setText(
             "Simulator running — restart it" if simulator else "Start simulator"
@@ -254,6 +266,16 @@ class ConnectionPage(Page):
         for channel in set(sample.receiver[mine].tolist()):
             q = sample.quality[mine][sample.receiver[mine] == channel]
             self._quality[channel] = float(np.mean(q))
+
+    def set_pose_setup(self, setup) -> None:
+        """What the live poses are resected with (an :class:`app.device.LivePoseSetup`)."""
+        self.poses.clear()
+        self.pose_note.setText(setup.note)
+
+    def show_poses(self, state) -> None:
+        """A :class:`core.station.live_poses.LivePoseState` (the plots redraw on a timer)."""
+        if self.state in (LinkState.CONNECTED, LinkState.SILENT):
+            self.poses.show_state(state)
 
     def visible_receivers(self) -> int:
         if self.last_summary is None or self.station_id is None:

@@ -6,9 +6,10 @@ import numpy as np
 import pyqtgraph as pg
 from PySide6.QtCore import QTimer
 from PySide6.QtGui import QColor, QFont
-from PySide6.QtWidgets import QVBoxLayout, QWidget
+from PySide6.QtWidgets import QGridLayout, QGroupBox, QLabel, QVBoxLayout, QWidget
 
 from app.theme import current_theme, series_color
+from core.station.live_poses import FAILURE_WORDS
 from core.units import ARCSEC
 
 
@@ -385,3 +386,121 @@ class ArrayDrawing(QWidget):
                 text = pg.TextItem(str(name), color=color, anchor=(-0.2, 1.2))
                 text.setPos(positions[k, i], positions[k, j])
                 plot.addItem(text)
+
+
+class LivePoseScatter(QWidget):
+    """The live probe point of every transmitter: one scatter per transmitter of the poses of
+    the last seconds as deviations from their mean, in mm, with their σ in large type and
+    the epochs that could not be resected, counted by reason.
+
+    ``show_state`` takes a :class:`core.station.live_poses.LivePoseState` at any rate; the
+    plots redraw on a timer (5 Hz) and only while visible, one ``setData`` per transmitter.
+    """
+
+    COLUMNS = 4
+
+    def __init__(self, parent=None):
+        super().__init__(parent)
+        self.grid = QGridLayout(self)
+        self.grid.setContentsMargins(0, 0, 0, 0)
+        self.cells: dict[int, _PoseCell] = {}
+        self.state = None
+        self._dirty = False
+        self.timer = QTimer(self)
+        self.timer.timeout.connect(self.redraw)
+        self.timer.start(200)
+
+    def show_state(self, state) -> None:
+        self.state = state
+        self._dirty = True
+
+    def clear(self) -> None:
+        self.state = None
+        for cell in self.cells.values():
+            self.grid.removeWidget(cell)
+            cell.deleteLater()
+        self.cells = {}
+        self._dirty = False
+
+    def redraw(self) -> None:
+        if not self._dirty or not self.isVisible() or self.state is None:
+            return
+        self._dirty = False
+        for trace in self.state.traces:
+            cell = self.cells.get(trace.transmitter_id)
+            if cell is None:
+                cell = _PoseCell(trace.transmitter_id, len(self.cells))
+                k = len(self.cells)
+                self.grid.addWidget(cell, k // self.COLUMNS, k % self.COLUMNS)
+                self.cells[trace.transmitter_id] = cell
+            cell.show_trace(trace, self.state.window_s)
+
+
+class _PoseCell(QGroupBox):
+    """One transmitter's scatter, σ and failures."""
+
+    def __init__(self, transmitter_id: int, index: int):
+        super().__init__(f"Transmitter {transmitter_id}")
+        layout = QVBoxLayout(self)
+        self.source = QLabel()
+        self.source.setWordWrap(True)
+        layout.addWidget(self.source)
+        self.plot = _styled_plot()
+        self.plot.setLabel("bottom", "ΔX (mm)")
+        self.plot.setLabel("left", "ΔY (mm)")
+        for axis in ("left", "bottom"):
+            self.plot.getAxis(axis).enableAutoSIPrefix(False)
+        self.plot.setAspectLocked(True)
+        self.plot.setFixedHeight(220)
+        self.plot.setMinimumWidth(200)
+        self.plot.setMouseEnabled(False, False)
+        self.scatter = pg.ScatterPlotItem(
+            size=6,
+            pen=None,
+            brush=pg.mkBrush(series_color(index)),
+            antialias=False,
+        )
+        self.plot.addItem(self.scatter)
+        layout.addWidget(self.plot, 1)
+        self.sigma = QLabel("σ —")
+        self.sigma.setObjectName("BigNumber")
+        layout.addWidget(self.sigma)
+        self.detail = QLabel()
+        self.detail.setWordWrap(True)
+        layout.addWidget(self.detail)
+        self.failed = QLabel()
+        self.failed.setWordWrap(True)
+        layout.addWidget(self.failed)
+        self._text = None
+
+    def show_trace(self, trace, window_s: float) -> None:
+        d = trace.deviations
+        self.scatter.setData(d[:, 0], d[:, 1]) if len(d) else self.scatter.clear()
+        if len(d):
+            span = max(0.05, float(np.max(np.abs(d[:, :2]))) * 1.15)
+            self.plot.setRange(xRange=(-span, span), yRange=(-span, span), padding=0)
+        if trace.source:
+            source = f"With the {trace.source}."
+            sigma = trace.sigma_mm
+            if np.isfinite(sigma).all():
+                big = f"σ {trace.sigma_3d_mm:.3f} mm"
+                detail = (
+                    f"σX {sigma[0]:.3f} · σY {sigma[1]:.3f} · σZ {sigma[2]:.3f} mm\n"
+                    f"{len(d)} poses of the last {window_s:g} s"
+                )
+            else:
+                big, detail = "σ — mm", "Waiting for poses…"
+        else:
+            source = "No transmitter definition for this channel: not resected."
+            big, detail = "no poses", ""
+        failures = ", ".join(f"{FAILURE_WORDS[k]} {v}" for k, v in trace.failures.items() if v)
+        failed = f"{trace.solved} of {trace.epochs} revolutions resected\n" + (
+            f"✖ {trace.failed} failed: {failures}" if trace.failed else "none failed"
+        )
+        text = (source, big, detail, failed)
+        if text != self._text:  # setText relayouts the page: only when it changed
+            self._text = text
+            self.source.setText(source)
+            self.sigma.setText(big)
+            self.detail.setText(detail)
+            self.failed.setText(failed)
