@@ -37,9 +37,40 @@ from core.scenes.seed000 import demo_array_error
 from core.simulator import SimulatedDevice, demo_scene
 from core.station.live_poses import LiveInstrument, LivePoses
 
-#: How often the live pose thread resects what arrived (s): 5 resect_batch calls per
-#: transmitter per second (bench/bench_live_poses.py).
-LIVE_POSE_INTERVAL_S = 0.2
+#: How often the live pose thread resects what arrived (s): at most 4 resect_batch calls per
+#: transmitter per second.
+LIVE_POSE_INTERVAL_S = 0.25
+#: The live poses' share of one core. A resect_batch call's cost is mostly fixed (12 epochs
+#: cost ~1.5× one), so when batches cost more than this share (a loaded or slow laptop,
+#: many transmitters) the thread waits longer and the next batches grow: every epoch is
+#: still resected, a little later (bench/bench_live_poses.py).
+LIVE_POSE_CPU_BUDGET = 0.04
+LIVE_POSE_MAX_INTERVAL_S = 1.0
+
+
+def pace_live_poses(
+    live: LivePoses,
+    stop: threading.Event,
+    *,
+    interval_s: float = LIVE_POSE_INTERVAL_S,
+    cpu_budget: float | None = LIVE_POSE_CPU_BUDGET,
+    max_interval_s: float = LIVE_POSE_MAX_INTERVAL_S,
+) -> None:
+    """The live pose thread: ``live.process()`` every ``interval_s`` or, when a batch costs
+    more CPU than ``cpu_budget`` of one core allows, after ``cost / cpu_budget`` (at most
+    ``max_interval_s``) — until ``stop`` is set. ``cpu_budget`` None: a fixed interval."""
+    wait = interval_s
+    cost = 0.0  # CPU s of a batch, smoothed over the last few
+    while not stop.wait(wait):
+        started = time.thread_time()
+        try:
+            live.process()
+        except Exception:  # a bug must not kill the thread silently: log, go on
+            log.exception("live poses failed")
+        if cpu_budget is not None:
+            cost = 0.7 * cost + 0.3 * (time.thread_time() - started)
+            wait = min(max_interval_s, max(interval_s, cost / cpu_budget))
+
 
 log = logging.getLogger(__name__)
 
@@ -296,7 +327,7 @@ class DeviceController(QObject):
             )
             self._pose_stop = threading.Event()
             self._pose_thread = threading.Thread(
-                target=self._run_live_poses,
+                target=pace_live_poses,
                 args=(self.live_poses, self._pose_stop),
                 name="fieldcal-live-poses",
                 daemon=True,
@@ -310,14 +341,6 @@ class DeviceController(QObject):
         self._pose_stop.set()
         self._pose_thread = None
         self.live_poses = None
-
-    @staticmethod
-    def _run_live_poses(live: LivePoses, stop: threading.Event) -> None:
-        while not stop.wait(LIVE_POSE_INTERVAL_S):
-            try:
-                live.process()
-            except Exception:  # a bug must not kill the thread silently: log, go on
-                log.exception("live poses failed")
 
     # ------------------------------------------------------------------ data flow
     def add_recorder(self, sink) -> None:
