@@ -224,6 +224,7 @@ class DeviceController(QObject):
         self._project_instruments = (None, None)  # TransmitterRecord, ArrayRecord
         self._simulated: tuple | None = None  # the simulator's array file and models
         self.setup: LivePoseSetup | None = None
+        self.live_poses_enabled = True  # bench/bench_gui.py compares with them off
         self.timer = QTimer(self)
         self.timer.timeout.connect(self._publish)
         self.timer.start(int(1000 / ui_hz))
@@ -320,6 +321,8 @@ class DeviceController(QObject):
     def _start_live_poses(self) -> None:
         self._stop_live_poses()
         setup = live_pose_setup(*self._project_instruments, self._simulated)
+        if not self.live_poses_enabled:
+            setup = replace(setup, array=None, note="Live poses are off.")
         self.setup = setup
         if setup.array is not None and self.tick_hz:
             self.live_poses = LivePoses(

@@ -4,10 +4,15 @@ Run: ``QT_QPA_PLATFORM=offscreen .venv/bin/python bench/bench_gui.py`` (``--quic
 short run). Prints two tables and writes ``bench/results/gui.json``.
 
 1. Event-loop latency. The main window on the Receivers page (live traces of every
-   receiver, rates, signal) while the built-in simulator streams 4 transmitters × 8
-   receivers × 50 Hz in real time. A 10 ms probe timer on the GUI thread records how late
-   each tick fires; p50 / p95 / max over the run, beside the same window with nothing
-   connected, measured in the same run. Target: p95 under 50 ms.
+   receiver, rates, signal, and since issue 22 the live pose scatter of every transmitter)
+   while the built-in simulator streams 4 transmitters × 8 receivers × 50 Hz in real time.
+   A 10 ms probe timer on the GUI thread records how late each tick fires; p50 / p95 / max
+   over the run. Rows, measured in the same run and interleaved round by round so that the
+   machine's load falls on them alike: nothing connected; the baseline commit's app with
+   traces only (``--baseline``, default the merge base with main, run from a ``git archive``
+   of it in a subprocess); this tree with the live poses off (traces only); and this tree
+   with traces and the pose scatter. The window is tall enough (1366 × 1600) that every plot
+   of the page is on screen and painted. Target (issue 22): p95 ≤ 16 ms, max ≤ 50 ms.
 2. Memory over a long capture. The same window, on the Probe page with its live checks,
    captures one posture while the simulator delivers an hour of 4 × 8 × 50 Hz events
    (5.76 million) faster than real time; the posture is then kept in a project as the GUI
@@ -22,6 +27,8 @@ import json
 import os
 import pathlib
 import platform
+import subprocess
+import sys
 import tempfile
 import time
 
@@ -42,6 +49,7 @@ from core.simulator.device import demo_scene
 
 TRANSMITTERS, RECEIVERS, RATE_HZ = 4, 8, 50.0
 PROBE_MS = 10
+LATENCY_WINDOW = (1366, 1600)  # the whole Receivers page on screen
 RESOURCES = pathlib.Path(__file__).resolve().parents[1] / "resources"
 RESULTS = pathlib.Path(__file__).resolve().parent / "results"
 
@@ -111,9 +119,9 @@ def summary(lateness: np.ndarray) -> dict:
     }
 
 
-def new_window() -> MainWindow:
+def new_window(size=(1366, 768)) -> MainWindow:
     window = MainWindow(Session(pathlib.Path(tempfile.mkdtemp(prefix="fieldcal-bench-"))))
-    window.resize(1366, 768)
+    window.resize(*size)
     window.show()
     session = window.session
     session.new_project({"project_name": "GUI benchmark"})
@@ -133,17 +141,77 @@ def wait_connected(window: MainWindow, timeout_s: float = 20.0) -> None:
         pump(0.1)
 
 
-def latency(window: MainWindow, seconds: float) -> dict:
+def streaming(window: MainWindow, seconds: float, live_poses: bool = True) -> dict:
+    """Lateness (ms) of the probe ticks while the simulator streams, and the events' rate."""
+    window.go_to(2)
+    device = window.device
+    device.live_poses_enabled = live_poses  # an attribute the baseline's app ignores
+    device.start_simulator(TRANSMITTERS, RECEIVERS)
+    wait_connected(window)
+    pump(3.0)  # let the traces and the pose scatter fill
+    lateness = run_loop(seconds)
+    rate = device.link.statistics().events_per_s
+    poses = getattr(window.connection_page, "poses", None)
+    cells = len(poses.cells) if poses is not None and live_poses else 0
+    device.disconnect()
+    pump(0.5)
+    return {"lateness": lateness.tolist(), "events_per_s": rate, "pose_plots": cells}
+
+
+def baseline_tree(commit: str) -> pathlib.Path:
+    """The baseline commit's files, with this benchmark beside them."""
+    root = pathlib.Path(__file__).resolve().parents[1]
+    tree = pathlib.Path(tempfile.mkdtemp(prefix="fieldcal-baseline-"))
+    archive = subprocess.run(
+        ["git", "-C", str(root), "archive", commit], check=True, capture_output=True
+    ).stdout
+    subprocess.run(["tar", "-x", "-C", str(tree)], input=archive, check=True)
+    (tree / "bench" / "bench_gui_now.py").write_text(pathlib.Path(__file__).read_text())
+    return tree
+
+
+def baseline_streaming(tree: pathlib.Path, seconds: float) -> dict:
+    """:func:`streaming` in a subprocess running the baseline's app."""
+    out = tree / "streaming.json"
+    subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "bench.bench_gui_now",
+            "--streaming-json",
+            str(out),
+            "--seconds",
+            str(seconds),
+        ],
+        cwd=tree,
+        check=True,
+        env={**os.environ, "PYTHONPATH": str(tree), "QT_QPA_PLATFORM": "offscreen"},
+        stderr=subprocess.DEVNULL,
+    )
+    return json.loads(out.read_text())
+
+
+def latency(window: MainWindow, seconds: float, rounds: int, baseline: str | None) -> dict:
+    """Every row, interleaved round by round; ticks pooled over the rounds."""
     window.go_to(2)
     pump(0.5)
-    idle = run_loop(seconds / 2)
-    window.device.start_simulator(TRANSMITTERS, RECEIVERS)
-    wait_connected(window)
-    pump(2.0)  # let the traces fill
-    streaming = run_loop(seconds)
-    rate = window.device.link.statistics().events_per_s
-    window.device.disconnect()
-    return {"idle": summary(idle), "streaming": summary(streaming), "events_per_s": rate}
+    tree = baseline_tree(baseline) if baseline else None
+    rows = {"idle": [], "before": [], "traces": [], "poses": []}
+    rates = []
+    for _ in range(rounds):
+        rows["idle"] += run_loop(seconds / 2).tolist()
+        if tree is not None:
+            rows["before"] += baseline_streaming(tree, seconds)["lateness"]
+        for key, live_poses in (("traces", False), ("poses", True)):
+            run = streaming(window, seconds, live_poses)
+            rows[key] += run["lateness"]
+            rates.append(run["events_per_s"])
+            if live_poses and run["pose_plots"] != TRANSMITTERS:
+                raise SystemExit(f"{run['pose_plots']} pose plots, not {TRANSMITTERS}")
+    window.device.live_poses_enabled = True
+    out = {k: summary(np.asarray(v)) for k, v in rows.items() if v}
+    out.update(events_per_s=float(np.mean(rates)), rounds=rounds, baseline=baseline)
+    return out
 
 
 def hour_of_events(device_s: float, tick_hz: float):
@@ -243,19 +311,70 @@ def main() -> None:
     faulthandler.dump_traceback_later(100, exit=True)
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--quick", action="store_true", help="short runs (a check, not a result)")
+    parser.add_argument(
+        "--baseline",
+        default=None,
+        help="commit whose app gives the 'before' row (default: the merge base with main; "
+        "'none' to skip it)",
+    )
+    parser.add_argument("--seconds", type=float, default=None, help="seconds per latency row")
+    parser.add_argument("--rounds", type=int, default=None, help="latency rounds")
+    parser.add_argument("--latency-only", action="store_true", help="skip the long capture")
+    parser.add_argument("--streaming-json", default=None, help=argparse.SUPPRESS)
     args = parser.parse_args()
     build_app([])
-    window = new_window()
-    seconds = 6.0 if args.quick else 30.0
+    seconds = args.seconds or (6.0 if args.quick else 20.0)
+    if args.streaming_json:  # one streaming row for another tree's benchmark (the baseline)
+        window = new_window(LATENCY_WINDOW)
+        out = streaming(window, seconds)
+        pathlib.Path(args.streaming_json).write_text(json.dumps(out))
+        window.device.shutdown()
+        window.session.shutdown()
+        return
+    baseline = args.baseline
+    if baseline is None:
+        root = pathlib.Path(__file__).resolve().parents[1]
+        baseline = subprocess.run(
+            ["git", "-C", str(root), "merge-base", "HEAD", "main"],
+            check=True,
+            capture_output=True,
+            text=True,
+        ).stdout.strip()
+    elif baseline == "none":
+        baseline = None
+    window = new_window(LATENCY_WINDOW)
     hours = 0.02 if args.quick else 1.0
-    lat = latency(window, seconds)
-    print(f"Event-loop latency, {PROBE_MS} ms probe timer on the GUI thread (target p95 < 50 ms)")
-    print(f"{'':<34}{'ticks':>8}{'p50 ms':>9}{'p95 ms':>9}{'max ms':>9}")
-    rows = (("idle, nothing connected", "idle"), ("streaming 4 × 8 × 50 Hz", "streaming"))
+    lat = latency(window, seconds, args.rounds or (1 if args.quick else 3), baseline)
+    print(
+        f"Event-loop latency, {PROBE_MS} ms probe timer on the GUI thread, window "
+        f"{LATENCY_WINDOW[0]} × {LATENCY_WINDOW[1]}, {lat['rounds']} round(s) of "
+        f"{seconds:g} s (target p95 ≤ 16 ms, max ≤ 50 ms)"
+    )
+    print(f"{'':<52}{'ticks':>8}{'p50 ms':>9}{'p95 ms':>9}{'max ms':>9}")
+    rows = (
+        ("idle, nothing connected", "idle"),
+        (f"4 × 8 × 50 Hz, traces only (before: {str(baseline)[:8]})", "before"),
+        ("4 × 8 × 50 Hz, traces only (now, live poses off)", "traces"),
+        ("4 × 8 × 50 Hz, traces + pose scatter (now)", "poses"),
+    )
     for name, key in rows:
+        if key not in lat:
+            continue
         s = lat[key]
-        print(f"{name:<34}{s['ticks']:>8}{s['p50_ms']:>9.1f}{s['p95_ms']:>9.1f}{s['max_ms']:>9.1f}")
+        print(f"{name:<52}{s['ticks']:>8}{s['p50_ms']:>9.1f}{s['p95_ms']:>9.1f}{s['max_ms']:>9.1f}")
     print(f"events received while streaming: {lat['events_per_s']:,.0f} /s")
+    if "before" in lat:
+        b, n = lat["before"], lat["poses"]
+        print(
+            "now with the pose scatter against before: "
+            f"p95 {n['p95_ms'] / max(b['p95_ms'], 1e-9):.2f}×, "
+            f"max {n['max_ms'] / max(b['max_ms'], 1e-9):.2f}×"
+        )
+    if args.latency_only:
+        window.device.shutdown()
+        window.session.shutdown()
+        return
+    window.resize(1366, 768)
     mem = long_capture(window, hours)
     print()
     print(

@@ -2,13 +2,16 @@
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pyqtgraph as pg
-from PySide6.QtCore import QTimer
-from PySide6.QtGui import QColor, QFont
+from PySide6.QtCore import QRectF, QTimer
+from PySide6.QtGui import QColor, QFont, QPolygonF
 from PySide6.QtWidgets import QGridLayout, QGroupBox, QLabel, QVBoxLayout, QWidget
 
 from app.theme import current_theme, series_color
+from core.instruments.transmitter import TWO_PI
 from core.station.live_poses import FAILURE_WORDS
 from core.units import ARCSEC
 
@@ -63,13 +66,67 @@ class RingBuffer:
         self.head = 0
 
 
+class _FastItem(pg.GraphicsObject):
+    """A live series drawn with one ``drawPolyline`` (``line``) or ``drawPoints`` (dots, a
+    round pen ``width`` px wide) call: its polygon and bounds are built once per
+    ``setData``, so a paint costs the draw alone. pyqtgraph's PlotDataItem recomputes
+    bounds, display datasets and paths through several layers at every update and paint —
+    most of a live frame's Python time (bench/bench_gui.py)."""
+
+    def __init__(self, color: str, width: int = 1, dots: bool = False):
+        super().__init__()
+        pen = pg.mkPen(color, width=width)
+        pen.setCosmetic(True)
+        if dots:
+            pen.setCapStyle(pg.QtCore.Qt.PenCapStyle.RoundCap)
+        self.dots = dots
+        self.opts = {"pen": pen, "antialias": False}  # what a legend's sample reads
+        self.x = np.zeros(0)
+        self.y = np.zeros(0)
+        self.polygon = QPolygonF()
+        self.rect = QRectF()
+
+    def setData(self, x, y) -> None:  # noqa: N802 (pyqtgraph's name)
+        self.prepareGeometryChange()
+        self.x, self.y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+        # (an empty polygon from pyqtgraph's helper would be a read-only buffer)
+        self.polygon = pg.functions.arrayToQPolygonF(self.x, self.y) if len(self.x) else QPolygonF()
+        if len(self.x):
+            x0, x1, y0, y1 = self.x.min(), self.x.max(), self.y.min(), self.y.max()
+            self.rect = QRectF(x0, y0, max(x1 - x0, 1e-12), max(y1 - y0, 1e-12))
+        else:
+            self.rect = QRectF()
+        self.update()
+
+    def getData(self):  # noqa: N802 (pyqtgraph's name)
+        return self.x, self.y
+
+    def boundingRect(self) -> QRectF:  # noqa: N802 (Qt's name)
+        return self.rect
+
+    def paint(self, painter, *args) -> None:
+        if self.polygon.isEmpty():
+            return
+        painter.setPen(self.opts["pen"])
+        if self.dots:
+            painter.drawPoints(self.polygon)
+        else:
+            painter.drawPolyline(self.polygon)
+
+
 class AngleTraceWidget(QWidget):
     """Live scan-angle traces per receiver: θ − its median over the window, in arc-seconds.
 
-    Events arrive in batches (``append``) at any rate into one bounded buffer per receiver;
-    the plot redraws on a timer (10 Hz) and only while visible, so a 4 × 8 × 50 Hz stream
-    costs the GUI a few milliseconds per second and memory stays fixed however long it runs.
+    Events arrive in batches (``append``) at any rate into one bounded buffer per receiver.
+    The plots redraw on a timer and only while visible, the two fans on alternate ticks, so
+    that one event-loop turn paints one plot (each still at 10 Hz). Their ranges are set here,
+    not by pyqtgraph's auto-range, and change only when the data outgrow them: auto-range
+    asked every curve for its bounds at every paint and the axes drew their ticks anew each
+    frame, ~60 % of a frame's time while streaming 4 × 8 × 50 Hz (bench/bench_gui.py).
+    Memory stays fixed however long it runs.
     """
+
+    REDRAW_MS = 50  # one fan per tick: each fan at 10 Hz
 
     def __init__(self, receiver_names, window_s: float = 20.0, rate_hz: float = 50.0, parent=None):
         super().__init__(parent)
@@ -81,13 +138,17 @@ class AngleTraceWidget(QWidget):
         ]
         for plot in self.plots:
             plot.setLabel("bottom", "time before now", units="s")
+            plot.enableAutoRange(False)
+            plot.getAxis("left").enableAutoSIPrefix(False)
             layout.addWidget(plot)
         self.plots[1].setXLink(self.plots[0])
+        self.window_s = float(window_s)
         self.capacity = int(window_s * rate_hz * 1.2) + 1
         self.set_receivers(receiver_names)
+        self._turn = 0
         self.timer = QTimer(self)
-        self.timer.timeout.connect(self.redraw)
-        self.timer.start(100)
+        self.timer.timeout.connect(self._tick)
+        self.timer.start(self.REDRAW_MS)
 
     def set_receivers(self, receiver_names) -> None:
         self.names = list(receiver_names)
@@ -103,53 +164,91 @@ class AngleTraceWidget(QWidget):
                 # A live trace is a thousand points redrawn ten times a second: a cosmetic
                 # one-pixel pen without antialiasing draws it in well under a millisecond,
                 # where a 2 px antialiased path takes ~25 ms per curve (bench/bench_gui.py).
-                curve = plot.plot(
-                    pen=pg.mkPen(series_color(k), width=1),
-                    name=name if plot is self.plots[0] else None,
-                    antialias=False,
-                    skipFiniteCheck=True,
-                )
-                curve.setDownsampling(auto=True, method="peak")
-                curve.setClipToView(True)
+                # The whole window is in view: no clipping or downsampling to recompute.
+                curve = _FastItem(series_color(k))
+                plot.addItem(curve)
+                if plot is self.plots[0]:
+                    legend.addItem(curve, name)
                 row.append(curve)
             self.curves.append(row)
-        self._dirty = True
+        self._dirty = [True, True]
+        self._ranges: list[float | None] = [None, None, None]  # x span, |y| of fan 1, fan 2
 
     def append(self, receiver_index: np.ndarray, times_s: np.ndarray, theta: np.ndarray) -> None:
         """Events: their receiver's index in ``names`` (−1: not ours), strobe time, (θ1, θ2)."""
         receiver_index = np.asarray(receiver_index)
+        if len(receiver_index) == 0:
+            return
         rows = np.column_stack([times_s, theta])
+        # Rows of one receiver at a time, in arrival order: a stable sort, then slices.
+        order = np.argsort(receiver_index, kind="stable")
+        sorted_index = receiver_index[order]
+        edges = np.searchsorted(sorted_index, np.arange(len(self.buffers) + 1))
         for k, buffer in enumerate(self.buffers):
-            mine = receiver_index == k
-            if mine.any():
-                buffer.extend(rows[mine])
-                self._dirty = True
+            if edges[k + 1] > edges[k]:
+                buffer.extend(rows[order[edges[k] : edges[k + 1]]])
+        self._dirty = [True, True]
 
     def clear(self) -> None:
         for buffer in self.buffers:
             buffer.clear()
-        self._dirty = True
+        self._dirty = [True, True]
+        self._ranges = [None, None, None]
 
-    def redraw(self) -> None:
-        if not self._dirty or not self.isVisible():
+    def _tick(self) -> None:
+        self._turn = 1 - self._turn
+        self.redraw(self._turn)
+
+    def redraw(self, fan: int | None = None) -> None:
+        """Redraw one fan's plot (``fan`` 0 or 1) or, by default, both."""
+        if not self.isVisible():
             return
-        self._dirty = False
+        for j in (0, 1) if fan is None else (fan,):
+            if self._dirty[j]:
+                self._dirty[j] = False
+                self._redraw_fan(j)
+
+    def _redraw_fan(self, j: int) -> None:
         views = [b.view() for b in self.buffers]
         latest = max((v[-1, 0] for v in views if len(v)), default=None)
+        earliest = min((v[0, 0] for v in views if len(v)), default=None)
+        largest = 0.0
         for k, data in enumerate(views):
-            for j in range(2):
-                curve = self.curves[j][k]
-                if len(data) == 0 or latest is None:
-                    curve.setData([], [])
-                    continue
-                theta = data[:, 1 + j]
-                finite = np.isfinite(theta)
-                if not finite.any():
-                    curve.setData([], [])
-                    continue
-                reference = np.median(theta[finite])
-                deviation = np.angle(np.exp(1j * (theta[finite] - reference))) / ARCSEC
-                curve.setData(data[finite, 0] - latest, deviation)
+            curve = self.curves[j][k]
+            theta = data[:, 1 + j] if len(data) else data[:, :0]
+            finite = np.isfinite(theta) if len(data) else None
+            if latest is None or finite is None or not finite.any():
+                curve.setData([], [])
+                continue
+            values = theta[finite]
+            reference = np.median(values)
+            deviation = (np.mod(values - reference + np.pi, TWO_PI) - np.pi) / ARCSEC
+            largest = max(largest, float(np.max(np.abs(deviation))))
+            curve.setData(data[finite, 0] - latest, deviation)
+        if latest is not None:
+            self._set_ranges(j, min(self.window_s, latest - earliest), largest)
+
+    def _set_ranges(self, j: int, span_s: float, largest: float) -> None:
+        """Ranges that change only when the data outgrow them (or shrink well inside), so
+        that the axes keep their drawn ticks from frame to frame."""
+        span = min(self.window_s, max(1.0, float(np.ceil(span_s))))
+        if self._ranges[0] != span:
+            self._ranges[0] = span
+            self.plots[0].setXRange(-span, 0.0, padding=0.02)
+        current = self._ranges[1 + j]
+        if largest > 0 and (current is None or largest > current or largest < 0.4 * current):
+            limit = _nice_ceiling(1.25 * largest)
+            self._ranges[1 + j] = limit
+            self.plots[j].setYRange(-limit, limit, padding=0)
+
+
+def _nice_ceiling(value: float) -> float:
+    """The smallest of 1, 2, 5 × 10^k at least ``value``."""
+    exponent = np.floor(np.log10(value))
+    for step in (1.0, 2.0, 5.0, 10.0):
+        if step * 10**exponent >= value:
+            return float(step * 10**exponent)
+    return float(10 ** (exponent + 1))
 
 
 class ResidualBars(QWidget):
@@ -393,11 +492,14 @@ class LivePoseScatter(QWidget):
     the last seconds as deviations from their mean, in mm, with their σ in large type and
     the epochs that could not be resected, counted by reason.
 
-    ``show_state`` takes a :class:`core.station.live_poses.LivePoseState` at any rate; the
-    plots redraw on a timer (5 Hz) and only while visible, one ``setData`` per transmitter.
+    ``show_state`` takes a :class:`core.station.live_poses.LivePoseState` at any rate. A timer
+    redraws one transmitter per tick (each at 5 Hz with four), only while visible, so that one
+    event-loop turn paints one small plot; the numbers change once a second (a label's new
+    text lays the page out again).
     """
 
     COLUMNS = 4
+    TICK_MS = 50
 
     def __init__(self, parent=None):
         super().__init__(parent)
@@ -405,14 +507,15 @@ class LivePoseScatter(QWidget):
         self.grid.setContentsMargins(0, 0, 0, 0)
         self.cells: dict[int, _PoseCell] = {}
         self.state = None
-        self._dirty = False
+        self._dirty: set[int] = set()
+        self._turn = 0
         self.timer = QTimer(self)
-        self.timer.timeout.connect(self.redraw)
-        self.timer.start(200)
+        self.timer.timeout.connect(self._tick)
+        self.timer.start(self.TICK_MS)
 
     def show_state(self, state) -> None:
         self.state = state
-        self._dirty = True
+        self._dirty = {t.transmitter_id for t in state.traces}
 
     def clear(self) -> None:
         self.state = None
@@ -420,24 +523,47 @@ class LivePoseScatter(QWidget):
             self.grid.removeWidget(cell)
             cell.deleteLater()
         self.cells = {}
-        self._dirty = False
+        self._dirty = set()
 
-    def redraw(self) -> None:
+    def _tick(self) -> None:
         if not self._dirty or not self.isVisible() or self.state is None:
             return
-        self._dirty = False
-        for trace in self.state.traces:
-            cell = self.cells.get(trace.transmitter_id)
-            if cell is None:
-                cell = _PoseCell(trace.transmitter_id, len(self.cells))
-                k = len(self.cells)
-                self.grid.addWidget(cell, k // self.COLUMNS, k % self.COLUMNS)
-                self.cells[trace.transmitter_id] = cell
-            cell.show_trace(trace, self.state.window_s)
+        self._ensure_cells()
+        ids = sorted(self._dirty)
+        self._turn = (self._turn + 1) % len(ids)
+        self._draw(ids[self._turn])
+
+    def _ensure_cells(self) -> None:
+        """A cell per transmitter, in the order of their IDs."""
+        ids = [t.transmitter_id for t in self.state.traces]
+        if all(i in self.cells for i in ids):
+            return
+        for i in ids:
+            if i not in self.cells:
+                self.cells[i] = _PoseCell(i, len(self.cells))
+        for k, i in enumerate(sorted(self.cells)):
+            self.grid.addWidget(self.cells[i], k // self.COLUMNS, k % self.COLUMNS)
+
+    def redraw(self) -> None:
+        """Every transmitter now (tests, screenshots)."""
+        if self.state is not None:
+            self._ensure_cells()
+            for trace in self.state.traces:
+                self._draw(trace.transmitter_id, text_now=True)
+
+    def _draw(self, transmitter_id: int, text_now: bool = False) -> None:
+        self._dirty.discard(transmitter_id)
+        trace = self.state.trace(transmitter_id)
+        if trace is None:
+            return
+        cell = self.cells[transmitter_id]
+        cell.show_trace(trace, self.state.window_s, text_now=text_now)
 
 
 class _PoseCell(QGroupBox):
     """One transmitter's scatter, σ and failures."""
+
+    TEXT_EVERY_S = 1.0
 
     def __init__(self, transmitter_id: int, index: int):
         super().__init__(f"Transmitter {transmitter_id}")
@@ -450,19 +576,15 @@ class _PoseCell(QGroupBox):
         self.plot.setLabel("left", "ΔY (mm)")
         for axis in ("left", "bottom"):
             self.plot.getAxis(axis).enableAutoSIPrefix(False)
+        self.plot.enableAutoRange(False)
         self.plot.setAspectLocked(True)
         self.plot.setFixedHeight(220)
         self.plot.setMinimumWidth(200)
         self.plot.setMouseEnabled(False, False)
-        self.scatter = pg.ScatterPlotItem(
-            size=6,
-            pen=None,
-            brush=pg.mkBrush(series_color(index)),
-            antialias=False,
-        )
+        self.scatter = _FastItem(series_color(index), width=7, dots=True)
         self.plot.addItem(self.scatter)
         layout.addWidget(self.plot, 1)
-        self.sigma = QLabel("σ —")
+        self.sigma = QLabel("σ — mm")
         self.sigma.setObjectName("BigNumber")
         layout.addWidget(self.sigma)
         self.detail = QLabel()
@@ -472,13 +594,25 @@ class _PoseCell(QGroupBox):
         self.failed.setWordWrap(True)
         layout.addWidget(self.failed)
         self._text = None
+        self._text_at = -np.inf
+        self._span: float | None = None
 
-    def show_trace(self, trace, window_s: float) -> None:
+    def show_trace(self, trace, window_s: float, text_now: bool = False) -> None:
         d = trace.deviations
-        self.scatter.setData(d[:, 0], d[:, 1]) if len(d) else self.scatter.clear()
+        self.scatter.setData(d[:, 0], d[:, 1])
         if len(d):
-            span = max(0.05, float(np.max(np.abs(d[:, :2]))) * 1.15)
-            self.plot.setRange(xRange=(-span, span), yRange=(-span, span), padding=0)
+            # The range changes only when the points outgrow it or shrink well inside.
+            largest = float(np.max(np.abs(d[:, :2])))
+            if self._span is None or largest > self._span or largest < 0.4 * self._span:
+                self._span = _nice_ceiling(max(0.05, 1.15 * largest))
+                span = self._span
+                self.plot.setRange(xRange=(-span, span), yRange=(-span, span), padding=0)
+        now = time.monotonic()
+        if text_now or now - self._text_at >= self.TEXT_EVERY_S or self._text is None:
+            self._text_at = now
+            self._show_text(trace, len(d), window_s)
+
+    def _show_text(self, trace, count: int, window_s: float) -> None:
         if trace.source:
             source = f"With the {trace.source}."
             sigma = trace.sigma_mm
@@ -486,7 +620,7 @@ class _PoseCell(QGroupBox):
                 big = f"σ {trace.sigma_3d_mm:.3f} mm"
                 detail = (
                     f"σX {sigma[0]:.3f} · σY {sigma[1]:.3f} · σZ {sigma[2]:.3f} mm\n"
-                    f"{len(d)} poses of the last {window_s:g} s"
+                    f"{count} poses of the last {window_s:g} s"
                 )
             else:
                 big, detail = "σ — mm", "Waiting for poses…"
@@ -498,9 +632,10 @@ class _PoseCell(QGroupBox):
             f"✖ {trace.failed} failed: {failures}" if trace.failed else "none failed"
         )
         text = (source, big, detail, failed)
-        if text != self._text:  # setText relayouts the page: only when it changed
+        if text != self._text:
             self._text = text
-            self.source.setText(source)
-            self.sigma.setText(big)
-            self.detail.setText(detail)
-            self.failed.setText(failed)
+            for label, words in zip(
+                (self.source, self.sigma, self.detail, self.failed), text, strict=True
+            ):
+                if label.text() != words:
+                    label.setText(words)

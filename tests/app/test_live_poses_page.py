@@ -34,7 +34,9 @@ def test_pose_scatter_per_transmitter_with_sigma_in_mm(window, qtbot):
     cells = page.poses.cells
     # Two seconds of poses or more from each transmitter, then their σ.
     qtbot.waitUntil(
-        lambda: all(len(c.scatter.data) >= 100 and sigma_mm(c) is not None for c in cells.values()),
+        lambda: all(
+            len(c.scatter.getData()[0]) >= 100 and sigma_mm(c) is not None for c in cells.values()
+        ),
         timeout=30000,
     )
     for tx, cell in cells.items():
