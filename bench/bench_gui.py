@@ -308,7 +308,7 @@ def long_capture(window: MainWindow, device_hours: float) -> dict:
 def main() -> None:
     import faulthandler
 
-    faulthandler.dump_traceback_later(100, exit=True)
+    faulthandler.dump_traceback_later(1800, exit=True)  # a hung run, not a slow one
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--quick", action="store_true", help="short runs (a check, not a result)")
     parser.add_argument(

@@ -237,21 +237,22 @@ class ConnectionPage(Page):
             rate = summary.channel_rates.get((station, channel), 0.0)
             seen_item = self.table.item(r, 2)
             ok = rate > 0
-            seen_item.setText("✔ yes" if ok else "✖ no")
-            seen_item.setForeground(Qt.GlobalColor.darkGreen if ok else Qt.GlobalColor.red)
-            self.table.item(r, 3).setText(f"{rate:.1f}")
+            if _set_text(seen_item, "✔ yes" if ok else "✖ no"):
+                seen_item.setForeground(Qt.GlobalColor.darkGreen if ok else Qt.GlobalColor.red)
+            _set_text(self.table.item(r, 3), f"{rate:.1f}")
             quality = self._quality.get(channel)
-            self.table.item(r, 4).setText("—" if quality is None else f"{quality / 2.55:.0f} %")
+            _set_text(self.table.item(r, 4), "—" if quality is None else f"{quality / 2.55:.0f} %")
         errors = sum(summary.parse_errors.values())
         details = ", ".join(
             f"{k.replace('_', ' ')} {v}" for k, v in summary.parse_errors.items() if v
         )
-        self.stats.setText(
+        _set_text(
+            self.stats,
             f"{summary.device or summary.url}\n"
             f"{summary.events_per_s:,.0f} events/s · parse errors {errors}"
             + (f" ({details})" if details else "")
             + f" · dropped {summary.events_dropped} · reconnects {summary.reconnects}"
-            + f" · gaps {summary.gaps}"
+            + f" · gaps {summary.gaps}",
         )
 
     def show_live(self, sample: LiveSample) -> None:
@@ -260,12 +261,21 @@ class ConnectionPage(Page):
         mine = sample.transmitter == self.station_id
         if not mine.any():
             return
-        lookup = {channel: k for k, channel in enumerate(self.receiver_ids)}
-        index = np.array([lookup.get(int(r), -1) for r in sample.receiver[mine]])
+        receivers = sample.receiver[mine]
+        ids = np.asarray(self.receiver_ids, dtype=np.int64)
+        if len(ids) == 0:
+            return
+        # Each event's receiver index in the array (−1: not ours), without a Python loop.
+        order = np.argsort(ids, kind="stable")
+        where = np.minimum(np.searchsorted(ids[order], receivers), len(ids) - 1)
+        index = np.where(ids[order][where] == receivers, order[where], -1)
         self.traces.append(index, sample.time_s[mine], sample.theta[mine])
-        for channel in set(sample.receiver[mine].tolist()):
-            q = sample.quality[mine][sample.receiver[mine] == channel]
-            self._quality[channel] = float(np.mean(q))
+        quality = sample.quality[mine].astype(float)
+        ours = index >= 0
+        sums = np.bincount(index[ours], weights=quality[ours], minlength=len(ids))
+        counts = np.bincount(index[ours], minlength=len(ids))
+        for k in np.flatnonzero(counts):
+            self._quality[int(ids[k])] = float(sums[k] / counts[k])
 
     def set_pose_setup(self, setup) -> None:
         """What the live poses are resected with (an :class:`app.device.LivePoseSetup`)."""
@@ -297,3 +307,12 @@ class ConnectionPage(Page):
         if total and n < total:
             return StepState("todo", f"connected — {n} of {total} receivers seen")
         return StepState("done", f"connected — {n} receivers seen")
+
+
+def _set_text(widget, text: str) -> bool:
+    """Set a label's or table item's text only when it changes (a new text repaints it and,
+    for a label, lays the page out again); True if it changed."""
+    if widget.text() == text:
+        return False
+    widget.setText(text)
+    return True
