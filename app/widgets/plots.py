@@ -66,52 +66,78 @@ class RingBuffer:
         self.head = 0
 
 
-class _FastItem(pg.GraphicsObject):
-    """A live series drawn with one ``drawPolyline`` (``line``) or ``drawPoints`` (dots, a
-    round pen ``width`` px wide) call: its polygon and bounds are built once per
-    ``setData``, so a paint costs the draw alone. pyqtgraph's PlotDataItem recomputes
-    bounds, display datasets and paths through several layers at every update and paint —
-    most of a live frame's Python time (bench/bench_gui.py)."""
+class _Series:
+    """One series of a :class:`_SeriesItem`: its polygon, built once per ``setData``, and a
+    pen. It is also what a legend entry shows and toggles (``opts``, ``setVisible``)."""
 
-    def __init__(self, color: str, width: int = 1, dots: bool = False):
-        super().__init__()
+    def __init__(self, owner: _SeriesItem, color: str, width: int = 1, dots: bool = False):
+        self.owner = owner
         pen = pg.mkPen(color, width=width)
         pen.setCosmetic(True)
         if dots:
             pen.setCapStyle(pg.QtCore.Qt.PenCapStyle.RoundCap)
-        self.dots = dots
+        self.pen = pen
         self.opts = {"pen": pen, "antialias": False}  # what a legend's sample reads
+        self.visible = True
         self.x = np.zeros(0)
         self.y = np.zeros(0)
         self.polygon = QPolygonF()
-        self.rect = QRectF()
 
     def setData(self, x, y) -> None:  # noqa: N802 (pyqtgraph's name)
-        self.prepareGeometryChange()
         self.x, self.y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
-        # (an empty polygon from pyqtgraph's helper would be a read-only buffer)
+        # (pyqtgraph's helper gives an empty polygon a read-only buffer: build none)
         self.polygon = pg.functions.arrayToQPolygonF(self.x, self.y) if len(self.x) else QPolygonF()
-        if len(self.x):
-            x0, x1, y0, y1 = self.x.min(), self.x.max(), self.y.min(), self.y.max()
+
+    def getData(self):  # noqa: N802 (pyqtgraph's name)
+        return self.x, self.y
+
+    def isVisible(self) -> bool:  # noqa: N802 (Qt's name, for the legend)
+        return self.visible
+
+    def setVisible(self, visible: bool) -> None:  # noqa: N802 (Qt's name, for the legend)
+        self.visible = bool(visible)
+        self.owner.update()
+
+
+class _SeriesItem(pg.GraphicsObject):
+    """Live series drawn by one item: a ``drawPolyline`` (or, ``dots``, a ``drawPoints`` with
+    a round pen) per series, in one Python ``paint`` call. pyqtgraph's PlotDataItem, one
+    per series, recomputed bounds, display datasets and paths through several layers at
+    every update and paint, and each item's paint is a call back into Python that must take
+    the GIL from the receiver and simulator threads: most of a live frame's time
+    (bench/bench_gui.py). ``commit()`` after the series' ``setData``."""
+
+    def __init__(self, colors, width: int = 1, dots: bool = False):
+        super().__init__()
+        self.dots = dots
+        self.series = [_Series(self, c, width, dots) for c in colors]
+        self.rect = QRectF()
+
+    def commit(self) -> None:
+        """The series changed: new bounds, then one repaint."""
+        self.prepareGeometryChange()
+        shown = [s for s in self.series if len(s.x)]
+        if shown:
+            x0 = min(float(s.x.min()) for s in shown)
+            x1 = max(float(s.x.max()) for s in shown)
+            y0 = min(float(s.y.min()) for s in shown)
+            y1 = max(float(s.y.max()) for s in shown)
             self.rect = QRectF(x0, y0, max(x1 - x0, 1e-12), max(y1 - y0, 1e-12))
         else:
             self.rect = QRectF()
         self.update()
 
-    def getData(self):  # noqa: N802 (pyqtgraph's name)
-        return self.x, self.y
-
     def boundingRect(self) -> QRectF:  # noqa: N802 (Qt's name)
         return self.rect
 
     def paint(self, painter, *args) -> None:
-        if self.polygon.isEmpty():
-            return
-        painter.setPen(self.opts["pen"])
-        if self.dots:
-            painter.drawPoints(self.polygon)
-        else:
-            painter.drawPolyline(self.polygon)
+        for series in self.series:
+            if series.visible and not series.polygon.isEmpty():
+                painter.setPen(series.pen)
+                if self.dots:
+                    painter.drawPoints(series.polygon)
+                else:
+                    painter.drawPolyline(series.polygon)
 
 
 class AngleTraceWidget(QWidget):
@@ -157,20 +183,18 @@ class AngleTraceWidget(QWidget):
             plot.clear()
         legend = self.plots[0].addLegend(offset=(-10, 10), labelTextColor=current_theme().text)
         legend.clear()
-        self.curves = []
-        for plot in self.plots:
-            row = []
-            for k, name in enumerate(self.names):
-                # A live trace is a thousand points redrawn ten times a second: a cosmetic
-                # one-pixel pen without antialiasing draws it in well under a millisecond,
-                # where a 2 px antialiased path takes ~25 ms per curve (bench/bench_gui.py).
-                # The whole window is in view: no clipping or downsampling to recompute.
-                curve = _FastItem(series_color(k))
-                plot.addItem(curve)
-                if plot is self.plots[0]:
-                    legend.addItem(curve, name)
-                row.append(curve)
-            self.curves.append(row)
+        # A live trace is a thousand points redrawn ten times a second: a cosmetic one-pixel
+        # pen without antialiasing draws it in well under a millisecond, where a 2 px
+        # antialiased path takes ~25 ms per curve (bench/bench_gui.py). The whole window is
+        # in view: no clipping or downsampling to recompute. One item per fan draws every
+        # receiver; the legend's entry of a receiver hides or shows it on both fans.
+        colors = [series_color(k) for k in range(len(self.names))]
+        self.items = [_SeriesItem(colors) for _ in self.plots]
+        for plot, item in zip(self.plots, self.items, strict=True):
+            plot.addItem(item)
+        self.curves = [item.series for item in self.items]
+        for k, name in enumerate(self.names):
+            legend.addItem(_LegendEntry(self.curves[0][k], self.curves[1][k]), name)
         self._dirty = [True, True]
         self._ranges: list[float | None] = [None, None, None]  # x span, |y| of fan 1, fan 2
 
@@ -225,6 +249,7 @@ class AngleTraceWidget(QWidget):
             deviation = (np.mod(values - reference + np.pi, TWO_PI) - np.pi) / ARCSEC
             largest = max(largest, float(np.max(np.abs(deviation))))
             curve.setData(data[finite, 0] - latest, deviation)
+        self.items[j].commit()
         if latest is not None:
             self._set_ranges(j, min(self.window_s, latest - earliest), largest)
 
@@ -240,6 +265,21 @@ class AngleTraceWidget(QWidget):
             limit = _nice_ceiling(1.25 * largest)
             self._ranges[1 + j] = limit
             self.plots[j].setYRange(-limit, limit, padding=0)
+
+
+class _LegendEntry:
+    """A receiver's legend entry: its pen, and hiding it hides it on both fans."""
+
+    def __init__(self, *series: _Series):
+        self.series = series
+        self.opts = series[0].opts
+
+    def isVisible(self) -> bool:  # noqa: N802 (Qt's name, for the legend)
+        return self.series[0].visible
+
+    def setVisible(self, visible: bool) -> None:  # noqa: N802 (Qt's name, for the legend)
+        for s in self.series:
+            s.setVisible(visible)
 
 
 def _nice_ceiling(value: float) -> float:
@@ -581,8 +621,9 @@ class _PoseCell(QGroupBox):
         self.plot.setFixedHeight(220)
         self.plot.setMinimumWidth(200)
         self.plot.setMouseEnabled(False, False)
-        self.scatter = _FastItem(series_color(index), width=7, dots=True)
-        self.plot.addItem(self.scatter)
+        self.dots = _SeriesItem([series_color(index)], width=7, dots=True)
+        self.scatter = self.dots.series[0]
+        self.plot.addItem(self.dots)
         layout.addWidget(self.plot, 1)
         self.sigma = QLabel("σ — mm")
         self.sigma.setObjectName("BigNumber")
@@ -600,6 +641,7 @@ class _PoseCell(QGroupBox):
     def show_trace(self, trace, window_s: float, text_now: bool = False) -> None:
         d = trace.deviations
         self.scatter.setData(d[:, 0], d[:, 1])
+        self.dots.commit()
         if len(d):
             # The range changes only when the points outgrow it or shrink well inside.
             largest = float(np.max(np.abs(d[:, :2])))
