@@ -170,7 +170,7 @@ def baseline_tree(commit: str) -> pathlib.Path:
     return tree
 
 
-def baseline_streaming(tree: pathlib.Path, seconds: float) -> dict:
+def baseline_streaming(tree: pathlib.Path, seconds: float, size) -> dict:
     """:func:`streaming` in a subprocess running the baseline's app."""
     out = tree / "streaming.json"
     subprocess.run(
@@ -182,6 +182,8 @@ def baseline_streaming(tree: pathlib.Path, seconds: float) -> dict:
             str(out),
             "--seconds",
             str(seconds),
+            "--window",
+            f"{size[0]}x{size[1]}",
         ],
         cwd=tree,
         check=True,
@@ -191,7 +193,9 @@ def baseline_streaming(tree: pathlib.Path, seconds: float) -> dict:
     return json.loads(out.read_text())
 
 
-def latency(window: MainWindow, seconds: float, rounds: int, baseline: str | None) -> dict:
+def latency(
+    window: MainWindow, seconds: float, rounds: int, baseline: str | None, size=LATENCY_WINDOW
+) -> dict:
     """Every row, interleaved round by round; ticks pooled over the rounds."""
     window.go_to(2)
     pump(0.5)
@@ -201,7 +205,7 @@ def latency(window: MainWindow, seconds: float, rounds: int, baseline: str | Non
     for _ in range(rounds):
         rows["idle"] += run_loop(seconds / 2).tolist()
         if tree is not None:
-            rows["before"] += baseline_streaming(tree, seconds)["lateness"]
+            rows["before"] += baseline_streaming(tree, seconds, size)["lateness"]
         for key, live_poses in (("traces", False), ("poses", True)):
             run = streaming(window, seconds, live_poses)
             rows[key] += run["lateness"]
@@ -320,12 +324,19 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=None, help="seconds per latency row")
     parser.add_argument("--rounds", type=int, default=None, help="latency rounds")
     parser.add_argument("--latency-only", action="store_true", help="skip the long capture")
+    parser.add_argument(
+        "--window",
+        default=f"{LATENCY_WINDOW[0]}x{LATENCY_WINDOW[1]}",
+        help="window size of the latency rows, WxH (1366x768: a laptop, the pose scatter "
+        "then below the fold and not painted)",
+    )
     parser.add_argument("--streaming-json", default=None, help=argparse.SUPPRESS)
     args = parser.parse_args()
     build_app([])
+    size = tuple(int(v) for v in args.window.lower().split("x"))
     seconds = args.seconds or (6.0 if args.quick else 20.0)
     if args.streaming_json:  # one streaming row for another tree's benchmark (the baseline)
-        window = new_window(LATENCY_WINDOW)
+        window = new_window(size)
         out = streaming(window, seconds)
         pathlib.Path(args.streaming_json).write_text(json.dumps(out))
         window.device.shutdown()
@@ -342,12 +353,12 @@ def main() -> None:
         ).stdout.strip()
     elif baseline == "none":
         baseline = None
-    window = new_window(LATENCY_WINDOW)
+    window = new_window(size)
     hours = 0.02 if args.quick else 1.0
-    lat = latency(window, seconds, args.rounds or (1 if args.quick else 3), baseline)
+    lat = latency(window, seconds, args.rounds or (1 if args.quick else 3), baseline, size)
     print(
         f"Event-loop latency, {PROBE_MS} ms probe timer on the GUI thread, window "
-        f"{LATENCY_WINDOW[0]} × {LATENCY_WINDOW[1]}, {lat['rounds']} round(s) of "
+        f"{size[0]} × {size[1]}, {lat['rounds']} round(s) of "
         f"{seconds:g} s (target p95 ≤ 16 ms, max ≤ 50 ms)"
     )
     print(f"{'':<52}{'ticks':>8}{'p50 ms':>9}{'p95 ms':>9}{'max ms':>9}")
