@@ -37,6 +37,8 @@ from core.scenes.seed000 import demo_array_error
 from core.simulator import SimulatedDevice, demo_scene
 from core.station.live_poses import LiveInstrument, LivePoses
 
+log = logging.getLogger(__name__)
+
 #: How often the live pose thread resects what arrived (s): at most 4 resect_batch calls per
 #: transmitter per second.
 LIVE_POSE_INTERVAL_S = 0.25
@@ -71,8 +73,6 @@ def pace_live_poses(
             cost = 0.7 * cost + 0.3 * (time.thread_time() - started)
             wait = min(max_interval_s, max(interval_s, cost / cpu_budget))
 
-
-log = logging.getLogger(__name__)
 
 STATE_WORDS = {
     LinkState.CONNECTING: ("idle", "Connecting…"),
@@ -220,6 +220,7 @@ class DeviceController(QObject):
         self.live_poses: LivePoses | None = None
         self._pose_thread: threading.Thread | None = None
         self._pose_stop = threading.Event()
+        self._pose_lock = threading.Lock()  # (re)starts come from the GUI and worker threads
         self._pose_version = -1
         self._project_instruments = (None, None)  # TransmitterRecord, ArrayRecord
         self._simulated: tuple | None = None  # the simulator's array file and models
@@ -296,7 +297,8 @@ class DeviceController(QObject):
             self.state_changed.emit("idle", "Not connected", "Disconnect was pressed.")
 
     def _close_link(self) -> None:
-        self._stop_live_poses()
+        with self._pose_lock:
+            self._stop_live_poses()
         self._stop.set()
         if self._pump is not None:
             self._pump.join(2.0)
@@ -319,6 +321,11 @@ class DeviceController(QObject):
             self._start_live_poses()
 
     def _start_live_poses(self) -> None:
+        with self._pose_lock:
+            setup = self._restart_live_poses()
+        self.pose_setup.emit(setup)
+
+    def _restart_live_poses(self) -> LivePoseSetup:
         self._stop_live_poses()
         setup = live_pose_setup(*self._project_instruments, self._simulated)
         if not self.live_poses_enabled:
@@ -337,7 +344,7 @@ class DeviceController(QObject):
             )
             self._pose_thread.start()
         self._pose_version = -1
-        self.pose_setup.emit(setup)
+        return setup
 
     def _stop_live_poses(self) -> None:
         """The thread ends within one interval; nobody waits for it (the GUI must not)."""
