@@ -37,7 +37,7 @@ from core.station.block_fit import (
     suspect_or_systematic,
 )
 from core.station.resection import ResectionResult
-from core.station.sensitivity import posture_array_gain
+from core.station.sensitivity import modelled_array_sigma, posture_array_gain
 from core.stats.diagnostics import SolveDiagnostics, chi2_tail
 
 
@@ -435,16 +435,10 @@ def _resection_covariance(postures, tx, array, position_sigma, tip_covariance, a
     posture (so they correlate the postures)."""
     block = "covariance_apriori" if apriori else "covariance"
     C = linalg.block_diag(*(getattr(p, block)[3:, 3:] for p in postures))
-    if (tx is None) != (array is None):
-        raise InputError("Give both the transmitter and the array, or neither.")
-    sigma_x = 0.0
-    if array is not None:
-        sigma_x = array.position_sigma if position_sigma is None else float(position_sigma)
-        if not (np.isfinite(sigma_x) and sigma_x >= 0):
-            raise InputError("position_sigma must be a finite, non-negative length in mm.")
-        if sigma_x > 0:
-            gains = np.vstack([posture_array_gain(tx, array, p)[3:] for p in postures])
-            C = C + sigma_x**2 * gains @ gains.T
+    sigma_x = modelled_array_sigma(tx, array, position_sigma)
+    if sigma_x > 0:
+        gains = np.vstack([posture_array_gain(tx, array, p)[3:] for p in postures])
+        C = C + sigma_x**2 * gains @ gains.T
     if tip_covariance is not None:
         tip = np.asarray(tip_covariance, dtype=float)
         if tip.shape != (3, 3) or not np.all(np.isfinite(tip)):

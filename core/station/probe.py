@@ -40,7 +40,7 @@ from core.station.block_fit import (
     suspect_or_systematic,
 )
 from core.station.resection import ResectionResult
-from core.station.sensitivity import posture_array_gain
+from core.station.sensitivity import modelled_array_sigma, posture_array_gain
 from core.stats.diagnostics import SolveDiagnostics, chi2_tail
 
 #: Largest plausible distance of a posture's probe from the transmitter, mm (10 km). A
@@ -382,13 +382,7 @@ def _pose_arrays(postures, min_postures: int, apriori: bool):
 def _shared_array_error(postures, tx, array, position_sigma):
     """(σ_x mm, per-posture gains (M, 6, 3N) or None): the array's calibration error, one
     error shared by every posture, and how it moves each posture's pose."""
-    if (tx is None) != (array is None):
-        raise InputError("Give both the transmitter and the array, or neither.")
-    sigma_x = 0.0
-    if array is not None:
-        sigma_x = array.position_sigma if position_sigma is None else float(position_sigma)
-        if not (np.isfinite(sigma_x) and sigma_x >= 0):
-            raise InputError("position_sigma must be a finite, non-negative length in mm.")
+    sigma_x = modelled_array_sigma(tx, array, position_sigma)
     if sigma_x == 0:
         return sigma_x, None
     return sigma_x, np.array([posture_array_gain(tx, array, p) for p in postures])

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from core.errors import GeometryError
+from core.errors import GeometryError, InputError
 from core.geometry.rotations import skew
 from core.instruments.array import ReceiverArray
 from core.instruments.transmitter import Transmitter
@@ -59,3 +59,17 @@ def posture_array_gain(tx: Transmitter, array: ReceiverArray, result: ResectionR
     if sensitivity is None:
         raise GeometryError("A posture has fewer than 3 receivers; its array error is undefined.")
     return sensitivity.array_gain
+
+
+def modelled_array_sigma(tx, array, position_sigma) -> float:
+    """The array calibration error (mm per coordinate) a posture combination models: the
+    given ``position_sigma``, else the array's own; 0 without an array. The transmitter and
+    the array come together (the error is propagated through the poses they solved)."""
+    if (tx is None) != (array is None):
+        raise InputError("Give both the transmitter and the array, or neither.")
+    if array is None:
+        return 0.0
+    sigma_x = array.position_sigma if position_sigma is None else float(position_sigma)
+    if not (np.isfinite(sigma_x) and sigma_x >= 0):
+        raise InputError("position_sigma must be a finite, non-negative length in mm.")
+    return float(sigma_x)
