@@ -16,9 +16,22 @@ from core.station.live_poses import FAILURE_WORDS
 from core.units import ARCSEC
 
 
-def _styled_plot(title: str = "") -> pg.PlotWidget:
+class _LivePlotWidget(pg.PlotWidget):
+    """A plot whose view the widget sets: no pan or zoom by mouse, and the wheel scrolls
+    the page it sits on. A glove scrolling the Receivers page over a live trace would
+    otherwise zoom the trace out of sight, and nothing would set it back."""
+
+    def wheelEvent(self, event) -> None:  # noqa: N802 (Qt's name)
+        event.ignore()
+
+
+def _styled_plot(title: str = "", *, live: bool = False) -> pg.PlotWidget:
     theme = current_theme()
-    plot = pg.PlotWidget(background=theme.surface)
+    plot = (_LivePlotWidget if live else pg.PlotWidget)(background=theme.surface)
+    if live:
+        plot.setMouseEnabled(False, False)
+        plot.setMenuEnabled(False)
+        plot.hideButtons()  # the auto-range "A": the widget sets the range
     plot.showGrid(x=True, y=True, alpha=0.35)
     if title:
         plot.setTitle(title, color=theme.text, size=f"{theme.base_point_size + 1}pt")
@@ -159,8 +172,8 @@ class AngleTraceWidget(QWidget):
         layout = QVBoxLayout(self)
         layout.setContentsMargins(0, 0, 0, 0)
         self.plots = [
-            _styled_plot("Fan 1 — θ1 − median (″)"),
-            _styled_plot("Fan 2 — θ2 − median (″)"),
+            _styled_plot("Fan 1 — θ1 − median (″)", live=True),
+            _styled_plot("Fan 2 — θ2 − median (″)", live=True),
         ]
         for plot in self.plots:
             plot.setLabel("bottom", "time before now", units="s")
@@ -611,7 +624,7 @@ class _PoseCell(QGroupBox):
         self.source = QLabel()
         self.source.setWordWrap(True)
         layout.addWidget(self.source)
-        self.plot = _styled_plot()
+        self.plot = _styled_plot(live=True)
         self.plot.setLabel("bottom", "ΔX (mm)")
         self.plot.setLabel("left", "ΔY (mm)")
         for axis in ("left", "bottom"):
@@ -620,7 +633,6 @@ class _PoseCell(QGroupBox):
         self.plot.setAspectLocked(True)
         self.plot.setFixedHeight(220)
         self.plot.setMinimumWidth(200)
-        self.plot.setMouseEnabled(False, False)
         self.dots = _SeriesItem([series_color(index)], width=7, dots=True)
         self.scatter = self.dots.series[0]
         self.plot.addItem(self.dots)
