@@ -115,12 +115,12 @@ class DockingPage(Page):
         grid.addWidget(self.robust, 2, 0)
         # Check tolerance: a project setting, stored with each docking (DockingSettings).
         self.check_predicted = QRadioButton(
-            f"Check tolerance: predicted, {DEFAULT_CHECK_K:g} σ (99.73 % ellipsoid)"
+            f"Check tolerance: predicted, {DEFAULT_CHECK_K:g} σ"
         )
         self.check_predicted.setToolTip(
-            "A check point passes when its discrepancy lies inside the ellipsoid of its "
-            "predicted spread; the tolerance shown is that ellipsoid's radius in the "
-            "discrepancy's direction."
+            "A check point passes when its discrepancy lies inside the 99.73 % ellipsoid (the "
+            "coverage of 3 σ) of its predicted spread; the tolerance shown is that "
+            "ellipsoid's radius in the discrepancy's direction."
         )
         self.check_fixed = QRadioButton("Check tolerance, fixed (mm):")
         self.check_predicted.setChecked(True)

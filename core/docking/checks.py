@@ -77,7 +77,7 @@ class CheckTolerance:
         """The rule in words, for pages and reports."""
         if self.kind == "fixed":
             return f"ΔL ≤ {self.fixed_mm:g} mm"
-        return f"ΔL inside the {100 * self.coverage:.4g} % ellipsoid of its predicted spread"
+        return f"the {100 * self.coverage:.4g} % ellipsoid of the predicted spread"
 
 
 @dataclass(frozen=True, eq=False)
