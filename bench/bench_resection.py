@@ -191,8 +191,8 @@ def hexagon_plate(radius: float = 300.0) -> ReceiverArray:
 
 
 def coplanar_vs_seed000(old) -> dict:
-    """Median resect latency of a coplanar hexagonal plate (P3P start) and of the seed-000
-    array (linear start) at the same four 000 postures, main's code and today's, all four
+    """Median resect latency of a coplanar hexagonal plate (planar linear start) and of the
+    seed-000 array (linear start) at the same four 000 postures, main's code and today's, all four
     timed interleaved call by call."""
     tx, seed, plate = seed000_transmitter(), seed000_array(), hexagon_plate()
     poses = seed000_postures()
@@ -219,9 +219,9 @@ def coplanar_vs_seed000(old) -> dict:
 def print_coplanar(result: dict) -> None:
     med, ratio = result["median_us"], result["ratio"]
     print(
-        f"Coplanar hexagonal plate (6 receivers, r = 300 mm, P3P start) against the seed-000 "
-        f"array (linear start), the four 000 postures, σ = {SIGMA:g} rad, {COPLANAR_CALLS} "
-        "calls each, interleaved"
+        "Coplanar hexagonal plate (6 receivers, r = 300 mm, planar linear start, P3P behind "
+        f"it) against the seed-000 array (linear start), the four 000 postures, "
+        f"σ = {SIGMA:g} rad, {COPLANAR_CALLS} calls each, interleaved"
     )
     print(f"{'code':6s} {'seed-000 µs':>12s} {'coplanar µs':>12s} {'coplanar / seed-000':>20s}")
     for name in ("main", "now"):

@@ -87,7 +87,8 @@ class ResectionResult:
         redundancy: observations minus unknowns.
         iterations: Jacobian evaluations of the refinement.
         condition_number: of the column-equilibrated Jacobian at the solution.
-        method: "so3" or "paper"; initial_method: "linear" or "p3p".
+        method: "so3" or "paper"; initial_method: "linear", "linear, all planes",
+            "planar linear" or "p3p".
         orthonormality_error: ‖RᵀR − I‖_F (0 to rounding for "so3").
         critical_value: threshold on |w| (two-sided normal at ``alpha``).
         notes: human-readable remarks (exactly determined poses, false minima avoided,
@@ -325,6 +326,48 @@ def _linear_initial(planes: _MeasuredPlanes, full_rows: np.ndarray | None = None
     if (n[:, 0] * P[:, 1] - n[:, 1] * P[:, 0]).sum() < 0:
         R_raw, T = -R_raw, -T
     return project_to_rotation(R_raw), T
+
+
+def _planar_linear_initial(planes: _MeasuredPlanes, full_rows: np.ndarray):
+    """000's linear estimate for an array whose receivers lie in one plane, where eq 14's
+    twelve unknowns are not determined: with x = c + a e1 + b e2 in the array's plane, a
+    receiver's distance from its fan plane is n·(a u + b v + t′) + d, u = R e1, v = R e2,
+    t′ = R c + T — nine unknowns, homogeneous when d is set to 0 as 000 does. The
+    eigenvector of the smallest eigenvalue of GᵀG gives them up to scale; [u v] is made
+    orthonormal (polar decomposition) and the scale follows from it.
+
+    A flat plate otherwise starts from P3P, whose roots cost as much as the refinement
+    (issue 22). ``full_rows``: the rows of receivers with both angles. Returns ``(R, T)``,
+    or None when the system does not single out a solution.
+    """
+    x = planes.positions[full_rows]
+    n = planes.normals[full_rows]
+    if len(x) < 10:  # five receivers with both fans: 10 equations for 8 unknowns and a scale
+        return None
+    centre = x.mean(axis=0)
+    _, _, basis = np.linalg.svd(x - centre, full_matrices=False)
+    if np.linalg.det(basis) < 0:
+        basis[2] *= -1.0  # e3 = e1 × e2, so that R e3 = u × v
+    ab = (x - centre) @ basis[:2].T  # (M, 2) in-plane coordinates
+    G = np.concatenate([n * ab[:, :1], n * ab[:, 1:], n], axis=1)  # (M, 9): u, v, t′
+    evals, evecs, info = lapack.dsyev(G.T @ G)
+    if info != 0 or not (evals[1] > 0 and evals[0] <= 0.1 * evals[1]):
+        return None
+    p = evecs[:, 0]
+    uv = p[:6].reshape(2, 3).T  # (3, 2): u, v as columns, to scale
+    U, singular, Vt = np.linalg.svd(uv, full_matrices=False)
+    if not singular[1] > 0.1 * singular[0]:  # u and v nearly parallel: no rotation fits
+        return None
+    scale = singular.mean()
+    u, v = (U @ Vt).T
+    t = p[6:] / scale
+    # (u, v, t′) and (−u, −v, −t′) fit alike; the receivers' side of their fans decides, as
+    # in _linear_initial, resting on t′.
+    P = ab @ np.stack([u, v]) + t
+    if (n[:, 0] * P[:, 1] - n[:, 1] * P[:, 0]).sum() < 0:
+        u, v, t = -u, -v, -t
+    R = np.column_stack([u, v, np.cross(u, v)]) @ basis  # R eᵢ = u, v, u × v
+    return R, t - R @ centre
 
 
 def _fit_planes_on_so3(planes: _MeasuredPlanes, sigma: np.ndarray, R, T, steps: int = 2):
@@ -998,10 +1041,12 @@ def resect(
 ) -> ResectionResult:
     """Solve the pose ``tx_from_array`` of a receiver array from one transmitter.
 
-    The first start is 000's linear estimate (≥ 6 non-coplanar receivers with both angles)
-    or else the best P3P root; its solution is returned when it passes the global test.
-    Otherwise every start that applies — the linear estimate from the receivers with both
-    angles and from all planes, P3P on several well-spread triples with all their roots —
+    The first start is 000's linear estimate (≥ 6 non-coplanar receivers with both angles),
+    its planar form for a flat array (≥ 5 coplanar receivers with both angles, with
+    ``initial="auto"``), or else the best P3P root; its solution is returned when it passes
+    the global test. Otherwise every start that applies — the linear estimates from the
+    receivers with both angles and from all planes, the planar one, P3P on several
+    well-spread triples with all their roots —
     is ranked by χ² over *all* observed angles, the best :data:`REFINED_STARTS` are refined,
     and the lowest χ² wins (``starts_tried`` says how many were refined).
 
@@ -1019,7 +1064,7 @@ def resect(
     method : {"so3", "paper"}
         Maximum likelihood on SO(3) (default) or 000's penalty form (eqs 10–13).
     initial : {"auto", "linear", "p3p"}
-        "auto" uses every start above; "linear" or "p3p" only those.
+        "auto" uses every start above; "linear" or "p3p" only those (not the planar one).
     scale_by_variance_factor : bool
         Scale the covariance by σ̂0² (the a-posteriori one).
     reject_gross_errors : bool
@@ -1155,6 +1200,10 @@ def _first_start(tx, x, theta, sig, observed, full, planes, options, spread_enou
         linear = _linear_initial(planes, None if every_row_full else full[planes.receivers])
         if linear is not None:
             return _Start(*linear, "linear")
+    if options.initial == "auto" and not spread_enough:
+        planar = _planar_start(tx, x, theta, sig, observed, full, planes)
+        if planar is not None:
+            return planar
     if options.initial == "linear":
         raise GeometryError(
             "000's linear initial estimate needs at least 6 non-coplanar receivers that saw "
@@ -1178,6 +1227,20 @@ def _first_start(tx, x, theta, sig, observed, full, planes, options, spread_enou
     return starts[int(np.argmin(chi2))]
 
 
+def _planar_start(tx, x, theta, sig, observed, full, planes) -> _Start | None:
+    """The planar linear start of a flat array (:func:`_planar_linear_initial`), when its
+    receivers with both fans lie in one plane and it fits every observed angle to within a
+    factor 1e6 of its noise, as a P3P root must to be taken first."""
+    if np.count_nonzero(full) < 5:
+        return None
+    planar = _planar_linear_initial(planes, full[planes.receivers])
+    if planar is None:
+        return None
+    if not _angle_chi2(tx, x, theta, sig, observed, *planar) < 1e6 * np.count_nonzero(observed):
+        return None
+    return _Start(*planar, "planar linear")
+
+
 def _all_starts(tx, x, theta, sig, observed, full, planes, options, spread_enough, p3p):
     """Every start that applies, ranked by χ² over all observed angles."""
     scored: list[tuple[float, _Start]] = []
@@ -1189,6 +1252,10 @@ def _all_starts(tx, x, theta, sig, observed, full, planes, options, spread_enoug
             if linear_all is not None:
                 starts.append(_Start(*linear_all, "linear, all planes"))
         scored += [(_angle_chi2(tx, x, theta, sig, observed, *s[:2]), s) for s in starts]
+    if options.initial == "auto" and not spread_enough:
+        planar = _planar_start(tx, x, theta, sig, observed, full, planes)
+        if planar is not None:
+            scored.append((_angle_chi2(tx, x, theta, sig, observed, *planar[:2]), planar))
     if options.initial in ("auto", "p3p"):
         chi2, _, starts = p3p.scored()
         scored += zip(chi2.tolist(), starts, strict=True)

@@ -201,7 +201,7 @@ def test_a_coplanar_resection_is_the_scalar_starts_result():
     rng = np.random.default_rng(9)
     for pose in seed000_postures():
         theta = simulate_angles(tx, array, pose, rng, sigma=SIGMA)
-        result = rs.resect(tx, array, theta, sigma=SIGMA)
+        result = rs.resect(tx, array, theta, sigma=SIGMA, initial="p3p")
         assert result.initial_method == "p3p"
         sig = np.full(theta.shape, SIGMA)
         full = np.ones(len(array), dtype=bool)
@@ -212,3 +212,44 @@ def test_a_coplanar_resection_is_the_scalar_starts_result():
             tx, array, theta, sig, np.isfinite(theta), planes, rs._Start(R0, T0, "p3p"), options
         )
         np.testing.assert_allclose(result.translation, reference.translation, atol=1e-6)
+
+
+def test_a_flat_plate_starts_from_the_planar_linear_estimate_and_ends_where_p3p_does():
+    """A coplanar array's first start is the planar form of 000's linear estimate (nine
+    unknowns); the refined pose is the one the P3P start leads to."""
+    tx, array = seed000_transmitter(), hexagon()
+    rng = np.random.default_rng(22)
+    for pose in seed000_postures():
+        theta = simulate_angles(tx, array, pose, rng, sigma=SIGMA)
+        planar = rs.resect(tx, array, theta, sigma=SIGMA)
+        assert planar.initial_method == "planar linear"
+        p3p = rs.resect(tx, array, theta, sigma=SIGMA, initial="p3p")
+        np.testing.assert_allclose(planar.translation, p3p.translation, atol=1e-6)
+        np.testing.assert_allclose(planar.rotation, p3p.rotation, atol=1e-9)
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1))
+def test_the_planar_linear_estimate_is_exact_for_noise_free_angles(seed):
+    rng = np.random.default_rng(seed)
+    tx = seed000_transmitter()
+    # A random flat plate (6–8 receivers in a tilted plane off the array origin).
+    count = int(rng.integers(6, 9))
+    in_plane = rng.uniform(-400.0, 400.0, (count, 2))
+    tilt = random_rotation(rng)
+    positions = np.c_[in_plane, np.zeros(count)] @ tilt.T + rng.uniform(-200, 200, 3)
+    array = ReceiverArray(positions, tuple(f"P{i}" for i in range(count)))
+    pose = in_front(rng, rng.uniform(2e3, 3e4))
+    theta = simulate_angles(tx, array, pose, rng, sigma=0.0)
+    observed = np.isfinite(theta)
+    full = observed.all(axis=1)
+    planes = rs._MeasuredPlanes(tx, array.positions, theta, observed)
+    start = rs._planar_linear_initial(planes, full[planes.receivers])
+    if np.count_nonzero(full) < 5:
+        assert start is None
+        return
+    assert start is not None
+    R, T = start
+    # Exact up to 000's D = 0 (fan 2's 0.1 mm offset is left out of the linear system).
+    np.testing.assert_allclose(R, pose.rotation, atol=1e-3)
+    np.testing.assert_allclose(T, pose.translation, atol=1.0)
