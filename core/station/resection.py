@@ -47,7 +47,7 @@ from core.geometry.rotations import (
     rotvec_from_matrix,
     skew,
 )
-from core.instruments.array import COPLANAR_RATIO, ReceiverArray
+from core.instruments.array import COPLANAR_RATIO, ReceiverArray, geometry_ratios
 from core.instruments.transmitter import TWO_PI, Transmitter, wrap_angle
 from core.stats.diagnostics import SolveDiagnostics
 from core.stats.snooping import critical_value
@@ -1231,8 +1231,8 @@ def _planar_start(tx, x, theta, sig, observed, full, planes) -> _Start | None:
     """The planar linear start of a flat array (:func:`_planar_linear_initial`), when its
     receivers with both fans lie in one plane and it fits every observed angle to within a
     factor 1e6 of its noise, as a P3P root must to be taken first."""
-    if np.count_nonzero(full) < 5:
-        return None
+    if np.count_nonzero(full) < 5 or geometry_ratios(x[full])[1] >= COPLANAR_RATIO:
+        return None  # a 3-D array short of receivers is not flat: P3P, as before
     planar = _planar_linear_initial(planes, full[planes.receivers])
     if planar is None:
         return None

@@ -253,3 +253,23 @@ def test_the_planar_linear_estimate_is_exact_for_noise_free_angles(seed):
     # Exact up to 000's D = 0 (fan 2's 0.1 mm offset is left out of the linear system).
     np.testing.assert_allclose(R, pose.rotation, atol=1e-3)
     np.testing.assert_allclose(T, pose.translation, atol=1.0)
+
+
+def test_a_3d_array_short_of_receivers_does_not_take_the_planar_start(monkeypatch):
+    """Five receivers of the seed-000 array (not flat) leave 000's linear estimate without
+    its six; the planar form would model them wrongly, so it is not tried and P3P starts
+    them, as before."""
+    tried = []
+    planar = rs._planar_linear_initial
+    monkeypatch.setattr(rs, "_planar_linear_initial", lambda *a: tried.append(1) or planar(*a))
+    tx, array = seed000_transmitter(), seed000_array()
+    rng = np.random.default_rng(5)
+    theta = simulate_angles(tx, array, seed000_postures()[0], rng, sigma=SIGMA)
+    theta[5] = np.nan
+    result = rs.resect(tx, array, theta, sigma=SIGMA)
+    assert result.initial_method == "p3p"
+    assert not tried
+    # The same guard lets a flat plate through.
+    plate = hexagon()
+    rs.resect(tx, plate, simulate_angles(tx, plate, seed000_postures()[0], rng, sigma=SIGMA))
+    assert tried
