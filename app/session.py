@@ -614,13 +614,11 @@ class Session(QObject):
 
         self.runner.submit(work, description="probe calibration", on_done=done, on_error=fail)
 
-    def calibration_postures_used(self) -> list:
-        """The current array's calibration postures that take part in its calibration, in
-        order: solved and not excluded."""
+    def calibration_postures_used(self) -> tuple:
+        """The current array's calibration postures that take part in its calibration
+        (:attr:`~core.project.records.ArrayRecord.calibration_included`)."""
         array = self.array
-        if array is None:
-            return []
-        return [q for q in array.calibration_postures if not q.excluded and q.resection]
+        return () if array is None else array.calibration_included
 
     def accept_calibration(self) -> None:
         array, calibration = self.array, self.calibration_draft

@@ -176,7 +176,7 @@ def judge_checks(check, tolerance: CheckTolerance | None = None) -> CheckJudgeme
 def _expected_covariance(check, n: int) -> np.ndarray | None:
     """(n, 3, 3) predicted covariances of the discrepancies; from their σ alone for a file
     that kept only those."""
-    covariance = getattr(check, "expected_covariance", None)
+    covariance = check.expected_covariance
     if covariance is not None:
         return np.asarray(covariance, dtype=float).reshape(n, 3, 3)
     if check.expected_std is None:

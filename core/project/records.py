@@ -269,6 +269,14 @@ class ArrayRecord:
         object.__setattr__(self, "receiver_ids", ids)
         object.__setattr__(self, "calibration_postures", tuple(self.calibration_postures))
 
+    @property
+    def calibration_included(self) -> tuple[Posture, ...]:
+        """The calibration postures that take part in the probe calibration (not excluded,
+        solved), in order — as :attr:`MeasuredPoint.included` for a point."""
+        return tuple(
+            p for p in self.calibration_postures if not p.excluded and p.resection is not None
+        )
+
     def geometry_of(self, posture: Posture) -> ReceiverArray:
         """The array geometry a posture of this array was (and is re-)solved with."""
         calibrating = any(p.id == posture.id for p in self.calibration_postures)

@@ -156,7 +156,7 @@ def solve_probe_calibration(
     """The probe calibration of an array from its calibration postures (default: its
     stored options)."""
     record = state.arrays[array_id]
-    postures = [p for p in record.calibration_postures if not p.excluded and p.resection]
+    postures = record.calibration_included
     if not postures:
         raise InputError(f"Array {record.serial or array_id} has no calibration postures.")
     transmitters = {p.transmitter_id for p in postures}

@@ -1203,7 +1203,7 @@ def _first_start(tx, x, theta, sig, observed, full, planes, options, spread_enou
     if options.initial == "auto" and not spread_enough:
         planar = _planar_start(tx, x, theta, sig, observed, full, planes)
         if planar is not None:
-            return planar
+            return planar[1]
     if options.initial == "linear":
         raise GeometryError(
             "000's linear initial estimate needs at least 6 non-coplanar receivers that saw "
@@ -1227,18 +1227,19 @@ def _first_start(tx, x, theta, sig, observed, full, planes, options, spread_enou
     return starts[int(np.argmin(chi2))]
 
 
-def _planar_start(tx, x, theta, sig, observed, full, planes) -> _Start | None:
-    """The planar linear start of a flat array (:func:`_planar_linear_initial`), when its
-    receivers with both fans lie in one plane and it fits every observed angle to within a
-    factor 1e6 of its noise, as a P3P root must to be taken first."""
+def _planar_start(tx, x, theta, sig, observed, full, planes) -> tuple[float, _Start] | None:
+    """(χ², start) of the planar linear start of a flat array (:func:`_planar_linear_initial`),
+    when its receivers with both fans lie in one plane and it fits every observed angle to
+    within a factor 1e6 of its noise, as a P3P root must to be taken first."""
     if np.count_nonzero(full) < 5 or geometry_ratios(x[full])[1] >= COPLANAR_RATIO:
         return None  # a 3-D array short of receivers is not flat: P3P, as before
     planar = _planar_linear_initial(planes, full[planes.receivers])
     if planar is None:
         return None
-    if not _angle_chi2(tx, x, theta, sig, observed, *planar) < 1e6 * np.count_nonzero(observed):
+    chi2 = _angle_chi2(tx, x, theta, sig, observed, *planar)
+    if not chi2 < 1e6 * np.count_nonzero(observed):
         return None
-    return _Start(*planar, "planar linear")
+    return chi2, _Start(*planar, "planar linear")
 
 
 def _all_starts(tx, x, theta, sig, observed, full, planes, options, spread_enough, p3p):
@@ -1255,7 +1256,7 @@ def _all_starts(tx, x, theta, sig, observed, full, planes, options, spread_enoug
     if options.initial == "auto" and not spread_enough:
         planar = _planar_start(tx, x, theta, sig, observed, full, planes)
         if planar is not None:
-            scored.append((_angle_chi2(tx, x, theta, sig, observed, *planar[:2]), planar))
+            scored.append(planar)  # its χ² is already computed
     if options.initial in ("auto", "p3p"):
         chi2, _, starts = p3p.scored()
         scored += zip(chi2.tolist(), starts, strict=True)
