@@ -47,7 +47,7 @@ from core.geometry.rotations import (
     rotvec_from_matrix,
     skew,
 )
-from core.instruments.array import COPLANAR_RATIO, ReceiverArray, geometry_ratios
+from core.instruments.array import COPLANAR_RATIO, ReceiverArray
 from core.instruments.transmitter import TWO_PI, Transmitter, wrap_angle
 from core.stats.diagnostics import SolveDiagnostics
 from core.stats.snooping import critical_value
@@ -235,7 +235,7 @@ def _validate(tx: Transmitter, array: ReceiverArray, angles, sigma):
             raise InputError("Angle sigmas must be positive and finite.")
     full = observed[:, 0] & observed[:, 1]
     n_full = int(np.count_nonzero(full))
-    if n_full >= 2 and np.all(np.ptp(wrap_angle(theta[full] - theta[full][0]), axis=0) < 1e-12):
+    if n_full >= 2 and np.abs(wrap_angle(theta[full] - theta[full][0])).max() < 1e-12:
         raise GeometryError(
             "Every receiver that saw both fans has the same scan angles, so they all lie on "
             "one line from the transmitter: no pose fits a real array.",
@@ -328,7 +328,24 @@ def _linear_initial(planes: _MeasuredPlanes, full_rows: np.ndarray | None = None
     return project_to_rotation(R_raw), T
 
 
-def _planar_linear_initial(planes: _MeasuredPlanes, full_rows: np.ndarray):
+@functools.lru_cache(maxsize=64)
+def _array_plane(x_bytes: bytes) -> tuple[float, np.ndarray, np.ndarray]:
+    """``(flatness, centre, basis)`` of the points x (bytes of an (m, 3) float array): s3/s1
+    of the centred points (:func:`geometry_ratios`' coplanar ratio), their centroid, and the
+    right-handed orthonormal basis (3, 3) whose first two rows span their best plane. Cached:
+    it depends on the array alone, which a live stream resects again and again."""
+    x = np.frombuffer(x_bytes).reshape(-1, 3)
+    centre = x.mean(axis=0)
+    _, s, basis = np.linalg.svd(x - centre, full_matrices=False)
+    if np.linalg.det(basis) < 0:
+        basis[2] *= -1.0  # e3 = e1 × e2, so that R e3 = u × v
+    flatness = float(s[2] / s[0]) if s[0] > 0 else 0.0
+    for array in (centre, basis):
+        array.flags.writeable = False
+    return flatness, centre, basis
+
+
+def _planar_linear_initial(planes: _MeasuredPlanes, full_rows: np.ndarray, centre, basis):
     """000's linear estimate for an array whose receivers lie in one plane, where eq 14's
     twelve unknowns are not determined: with x = c + a e1 + b e2 in the array's plane, a
     receiver's distance from its fan plane is n·(a u + b v + t′) + d, u = R e1, v = R e2,
@@ -337,37 +354,57 @@ def _planar_linear_initial(planes: _MeasuredPlanes, full_rows: np.ndarray):
     orthonormal (polar decomposition) and the scale follows from it.
 
     A flat plate otherwise starts from P3P, whose roots cost as much as the refinement
-    (issue 22). ``full_rows``: the rows of receivers with both angles. Returns ``(R, T)``,
-    or None when the system does not single out a solution.
+    (issue 22). ``full_rows``: the rows of receivers with both angles; ``centre`` and
+    ``basis``: the plane of those receivers (:func:`_array_plane`). Returns ``(R, T)``, or
+    None when the system does not single out a solution.
     """
     x = planes.positions[full_rows]
     n = planes.normals[full_rows]
     if len(x) < 10:  # five receivers with both fans: 10 equations for 8 unknowns and a scale
         return None
-    centre = x.mean(axis=0)
-    _, _, basis = np.linalg.svd(x - centre, full_matrices=False)
-    if np.linalg.det(basis) < 0:
-        basis[2] *= -1.0  # e3 = e1 × e2, so that R e3 = u × v
     ab = (x - centre) @ basis[:2].T  # (M, 2) in-plane coordinates
     G = np.concatenate([n * ab[:, :1], n * ab[:, 1:], n], axis=1)  # (M, 9): u, v, t′
     evals, evecs, info = lapack.dsyev(G.T @ G)
     if info != 0 or not (evals[1] > 0 and evals[0] <= 0.1 * evals[1]):
         return None
     p = evecs[:, 0]
-    uv = p[:6].reshape(2, 3).T  # (3, 2): u, v as columns, to scale
-    U, singular, Vt = np.linalg.svd(uv, full_matrices=False)
-    if not singular[1] > 0.1 * singular[0]:  # u and v nearly parallel: no rotation fits
+    polar = _orthonormal_pair(p[:3], p[3:6])  # u, v to scale
+    if polar is None:
         return None
-    scale = singular.mean()
-    u, v = (U @ Vt).T
+    u, v, scale = polar
     t = p[6:] / scale
     # (u, v, t′) and (−u, −v, −t′) fit alike; the receivers' side of their fans decides, as
     # in _linear_initial, resting on t′.
     P = ab @ np.stack([u, v]) + t
     if (n[:, 0] * P[:, 1] - n[:, 1] * P[:, 0]).sum() < 0:
         u, v, t = -u, -v, -t
-    R = np.column_stack([u, v, np.cross(u, v)]) @ basis  # R eᵢ = u, v, u × v
+    R = np.stack([u, v, _cross(u, v)], axis=1) @ basis  # R eᵢ = u, v, u × v
     return R, t - R @ centre
+
+
+def _orthonormal_pair(u: np.ndarray, v: np.ndarray):
+    """The polar decomposition of the 3 × 2 matrix M = [u v]: ``(u′, v′, scale)`` with
+    [u′ v′] = M (MᵀM)^−½ the nearest orthonormal pair and ``scale`` the mean of M's two
+    singular values; None when they differ by more than a factor 10 (u and v nearly
+    parallel: no rotation fits).
+
+    Written out because MᵀM is 2 × 2: with a = u·u, b = u·v, c = v·v and s = σ1 σ2 =
+    √(ac − b²), (MᵀM)^½ = (MᵀM + s I) / (σ1 + σ2) and σ1 + σ2 = √(a + c + 2s), so the
+    inverse square root is adj(MᵀM + s I) / (s (σ1 + σ2)) — a few scalar operations where
+    numpy's SVD of a 3 × 2 matrix costs a fifth of the planar start.
+    """
+    a, b, c = float(u @ u), float(u @ v), float(v @ v)
+    det = a * c - b * b
+    if not det > 0:
+        return None
+    s = math.sqrt(det)
+    total = math.sqrt(a + c + 2.0 * s)  # σ1 + σ2
+    largest = 0.5 * (total + math.sqrt(max(total * total - 4.0 * s, 0.0)))
+    smallest = s / largest
+    if not smallest > 0.1 * largest:
+        return None
+    k = 1.0 / (s * total)
+    return (u * (c + s) - v * b) * k, (v * (a + s) - u * b) * k, 0.5 * total
 
 
 def _fit_planes_on_so3(planes: _MeasuredPlanes, sigma: np.ndarray, R, T, steps: int = 2):
@@ -803,8 +840,12 @@ class _AngleModel:
 
     def residuals_alone(self, p):
         """The residuals without any Jacobian: what a finite-difference solver would call."""
-        R = rodrigues(p[:3]) @ self.R0
-        predicted, reachable = self.fans.angles(self.x @ R.T + p[3:], reduce=False)
+        return self.residuals_at(rodrigues(p[:3]) @ self.R0, p[3:])
+
+    def residuals_at(self, R, T):
+        """The residuals of the pose (R, T), an angle beyond its fan at
+        ``_UNREACHABLE_PENALTY`` sigmas."""
+        predicted, reachable = self.fans.angles(self.x @ R.T + T, reduce=False)
         r = self._weighted_residuals(predicted)
         r[~reachable] = _UNREACHABLE_PENALTY
         return r
@@ -1138,6 +1179,8 @@ def resect(
             "or was blocked, the array moved, or the sigmas are too optimistic. Capture the "
             "posture again."
         )
+    if not (notes or rejected):
+        return result  # dataclasses.replace would copy it for nothing: a tenth of a pose
     return dataclasses.replace(
         result, notes=(*notes, *result.notes), rejected_receivers=tuple(rejected)
     )
@@ -1231,12 +1274,22 @@ def _planar_start(tx, x, theta, sig, observed, full, planes) -> tuple[float, _St
     """(χ², start) of the planar linear start of a flat array (:func:`_planar_linear_initial`),
     when its receivers with both fans lie in one plane and it fits every observed angle to
     within a factor 1e6 of its noise, as a P3P root must to be taken first."""
-    if np.count_nonzero(full) < 5 or geometry_ratios(x[full])[1] >= COPLANAR_RATIO:
+    if np.count_nonzero(full) < 5:
+        return None
+    flatness, centre, basis = _array_plane(np.ascontiguousarray(x[full], dtype=float).tobytes())
+    if flatness >= COPLANAR_RATIO:
         return None  # a 3-D array short of receivers is not flat: P3P, as before
-    planar = _planar_linear_initial(planes, full[planes.receivers])
+    planar = _planar_linear_initial(planes, full[planes.receivers], centre, basis)
     if planar is None:
         return None
-    chi2 = _angle_chi2(tx, x, theta, sig, observed, *planar)
+    if tx.max_elevation is None:
+        # The refinement's own model of the observed angles gives the same χ² as
+        # _angle_chi2 in a third of the time; only a transmitter's elevation spec, which
+        # that model leaves to the solution's check, needs the full prediction.
+        r = _AngleModel(tx, planes, theta, sig, planar[0]).residuals_at(*planar)
+        chi2 = float(r @ r)
+    else:
+        chi2 = _angle_chi2(tx, x, theta, sig, observed, *planar)
     if not chi2 < 1e6 * np.count_nonzero(observed):
         return None
     return chi2, _Start(*planar, "planar linear")

@@ -244,7 +244,8 @@ def test_the_planar_linear_estimate_is_exact_for_noise_free_angles(seed):
     observed = np.isfinite(theta)
     full = observed.all(axis=1)
     planes = rs._MeasuredPlanes(tx, array.positions, theta, observed)
-    start = rs._planar_linear_initial(planes, full[planes.receivers])
+    _, centre, basis = rs._array_plane(np.ascontiguousarray(array.positions[full]).tobytes())
+    start = rs._planar_linear_initial(planes, full[planes.receivers], centre, basis)
     if np.count_nonzero(full) < 5:
         assert start is None
         return
@@ -253,6 +254,33 @@ def test_the_planar_linear_estimate_is_exact_for_noise_free_angles(seed):
     # Exact up to 000's D = 0 (fan 2's 0.1 mm offset is left out of the linear system).
     np.testing.assert_allclose(R, pose.rotation, atol=1e-3)
     np.testing.assert_allclose(T, pose.translation, atol=1.0)
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    squeeze=st.floats(1e-3, 1.0),
+    scale=st.floats(1e-6, 1e6),
+)
+def test_the_orthonormal_pair_is_the_polar_factor_numpy_finds(seed, squeeze, scale):
+    """The written-out polar decomposition of a 3 × 2 matrix against numpy's SVD (U Vᵀ and
+    the mean singular value), from nearly parallel to orthogonal columns at any scale."""
+    rng = np.random.default_rng(seed)
+    M = rng.normal(size=(3, 2)) @ np.diag([1.0, squeeze]) @ rotation_2d(rng.uniform(0, 7))
+    M *= scale
+    U, singular, Vt = np.linalg.svd(M, full_matrices=False)
+    pair = rs._orthonormal_pair(M[:, 0], M[:, 1])
+    if not singular[1] > 0.1 * singular[0]:
+        assert pair is None
+        return
+    assert pair is not None
+    u, v, mean = pair
+    np.testing.assert_allclose(np.c_[u, v], U @ Vt, atol=1e-10)
+    assert mean == pytest.approx(singular.mean(), rel=1e-10)
+
+
+def rotation_2d(angle: float) -> np.ndarray:
+    return np.array([[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]])
 
 
 def test_a_3d_array_short_of_receivers_does_not_take_the_planar_start(monkeypatch):

@@ -345,6 +345,30 @@ def test_residuals_for_finite_differences_are_the_model_residuals(scene):
     np.testing.assert_array_equal(model.residuals_alone(far_up), model.evaluate(far_up).residuals)
 
 
+def test_the_models_chi2_of_a_pose_is_the_angle_chi2_every_start_is_ranked_by(scene):
+    """The planar start is judged by the refinement's model (residuals_at), every other
+    start by _angle_chi2: the same χ² over all observed angles, a single-fan receiver and an
+    angle beyond its fan (the penalty) included."""
+    from core.station.resection import _angle_chi2
+
+    tx, array, poses = scene
+    rng = np.random.default_rng(31)
+    angles = simulate_angles(tx, array, poses[0], rng, sigma=SIGMA)
+    angles[3, 0] = np.nan
+    observed = np.isfinite(angles)
+    sig = np.full(angles.shape, SIGMA)
+    planes = _MeasuredPlanes(tx, array.positions, angles, observed)
+    model = _AngleModel(tx, planes, angles, sig, poses[0].rotation)
+    lifted = poses[0].translation + np.array([0.0, 0.0, 2e4])  # beyond the fans
+    trials = [(poses[0].rotation, poses[0].translation), (poses[0].rotation, lifted)]
+    trials += [(poses[1].rotation, poses[0].translation + rng.normal(0, 30, 3))]
+    for R, T in trials:
+        r = model.residuals_at(R, T)
+        chi2 = _angle_chi2(tx, array.positions, angles, sig, observed, R, T)
+        assert float(r @ r) == pytest.approx(chi2, rel=1e-9)
+    assert (np.abs(model.residuals_at(*trials[1])) == 1e6).any()
+
+
 # ---------------------------------------------------------------- batch
 def test_batch_matches_single_solves_and_reports_scatter(scene):
     tx, array, poses = scene
