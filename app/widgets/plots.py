@@ -209,7 +209,11 @@ class AngleTraceWidget(QWidget):
         for k, name in enumerate(self.names):
             legend.addItem(_LegendEntry(self.curves[0][k], self.curves[1][k]), name)
         self._dirty = [True, True]
-        self._ranges: list[float | None] = [None, None, None]  # x span, |y| of fan 1, fan 2
+        self._limits: list[float | None] = [None, None]  # |y| of fan 1, fan 2
+        # The time axis is the whole window from the start, as on a strip chart: growing it
+        # with the data re-ticked both plots once a second for the window's first 20 s, a
+        # 40–90 ms stall of the event loop each time (bench/bench_gui.py).
+        self.plots[0].setXRange(-self.window_s, 0.0, padding=0.02)
 
     def append(self, receiver_index: np.ndarray, times_s: np.ndarray, theta: np.ndarray) -> None:
         """Events: their receiver's index in ``names`` (−1: not ours), strobe time, (θ1, θ2)."""
@@ -230,7 +234,7 @@ class AngleTraceWidget(QWidget):
         for buffer in self.buffers:
             buffer.clear()
         self._dirty = [True, True]
-        self._ranges = [None, None, None]
+        self._limits = [None, None]
 
     def _tick(self) -> None:
         self._turn = 1 - self._turn
@@ -248,7 +252,6 @@ class AngleTraceWidget(QWidget):
     def _redraw_fan(self, j: int) -> None:
         views = [b.view() for b in self.buffers]
         latest = max((v[-1, 0] for v in views if len(v)), default=None)
-        earliest = min((v[0, 0] for v in views if len(v)), default=None)
         largest = 0.0
         for k, data in enumerate(views):
             curve = self.curves[j][k]
@@ -264,19 +267,15 @@ class AngleTraceWidget(QWidget):
             curve.setData(data[finite, 0] - latest, deviation)
         self.items[j].commit()
         if latest is not None:
-            self._set_ranges(j, min(self.window_s, latest - earliest), largest)
+            self._set_y_range(j, largest)
 
-    def _set_ranges(self, j: int, span_s: float, largest: float) -> None:
-        """Ranges that change only when the data outgrow them (or shrink well inside), so
-        that the axes keep their drawn ticks from frame to frame."""
-        span = min(self.window_s, max(1.0, float(np.ceil(span_s))))
-        if self._ranges[0] != span:
-            self._ranges[0] = span
-            self.plots[0].setXRange(-span, 0.0, padding=0.02)
-        current = self._ranges[1 + j]
+    def _set_y_range(self, j: int, largest: float) -> None:
+        """A range that changes only when the data outgrow it (or shrink well inside), so
+        that the axis keeps its drawn ticks from frame to frame."""
+        current = self._limits[j]
         if largest > 0 and (current is None or largest > current or largest < 0.4 * current):
             limit = _nice_ceiling(1.25 * largest)
-            self._ranges[1 + j] = limit
+            self._limits[j] = limit
             self.plots[j].setYRange(-limit, limit, padding=0)
 
 

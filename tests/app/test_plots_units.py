@@ -3,7 +3,7 @@ docking points and is stated as a person reads it; residual bars name their axis
 
 import numpy as np
 
-from app.widgets.plots import PlanView, ResidualBars, exaggeration_text
+from app.widgets.plots import AngleTraceWidget, PlanView, ResidualBars, exaggeration_text
 
 
 def test_an_off_point_with_a_large_residual_does_not_shrink_the_docking_vectors(qtbot):
@@ -31,3 +31,24 @@ def test_residual_bars_name_their_unit(qtbot):
     bars = ResidualBars("Residuals", "″")
     qtbot.addWidget(bars)
     assert "″" in bars.plot.getAxis("left").labelString()
+
+
+def test_a_live_trace_keeps_its_time_axis_while_its_window_fills(qtbot):
+    """The time axis is the whole window from the first event on, as on a strip chart: a
+    range that grew with the data re-ticked both plots once a second for the window's
+    first 20 s, and each time stalled the event loop for 40–90 ms (bench/bench_gui.py)."""
+    traces = AngleTraceWidget(["P0", "P1"], window_s=20.0, rate_hz=50.0)
+    qtbot.addWidget(traces)
+    traces.show()
+    qtbot.waitExposed(traces)
+    rng = np.random.default_rng(3)
+    ranges = []
+    for second in range(12):
+        t = second + np.arange(50) / 50.0
+        theta = 1.0 + 1e-5 * rng.normal(size=(50, 2))
+        traces.append(np.zeros(50, dtype=int), t, theta)
+        traces.redraw()
+        ranges.append([tuple(plot.getViewBox().viewRange()[0]) for plot in traces.plots])
+    assert all(r == ranges[0] for r in ranges)
+    (left, right), _ = ranges[0]
+    assert left < -20.0 < -19.0 < 0.0 <= right < 1.0  # the window, with a little padding
