@@ -3,10 +3,11 @@ and wrong results and refusals in hard classes against the code at main.
 
 Run: ``.venv/bin/python -m bench.bench_resection`` from the repository root (``--coplanar``:
 only the coplanar plate against the seed-000 array, main's code and today's; ``--hard``: that
-and the hard classes). Prints tables and writes ``bench/results/resection.json``. The
-variants are timed interleaved, call by call, so that machine load affects them alike; the
-ratios are what to compare across machines. main's ``core/station/resection.py`` is read with
-``git show`` and imported beside the current one.
+and the hard classes; ``--against REV``: another revision's code in main's place). Prints
+tables and writes ``bench/results/resection.json``. The variants are timed interleaved, call
+by call, so that machine load affects them alike; the ratios are what to compare across
+machines. main's ``core/station/resection.py`` is read with ``git show`` and imported beside
+the current one.
 
 Hard classes (:mod:`bench.resection_cases`): the array 30 m away; near fan 1's elevation
 limit with some receivers seeing fan 2 only; one angle off by 2 mrad. A result is *wrong*
@@ -99,11 +100,19 @@ def read_cpu_times():
 HARD_TRIALS = 2000
 
 
+def baseline_revision() -> str:
+    """The revision "main" stands for in the tables: ``--against REV``, by default main."""
+    if "--against" in sys.argv:
+        return sys.argv[sys.argv.index("--against") + 1]
+    return "main"
+
+
 def resection_at_main():
-    """core/station/resection.py as it is at main, imported under another name."""
+    """core/station/resection.py as it is at main (or ``--against REV``), imported under
+    another name."""
     root = pathlib.Path(__file__).resolve().parents[1]
     text = subprocess.run(
-        ["git", "show", "main:core/station/resection.py"],
+        ["git", "show", f"{baseline_revision()}:core/station/resection.py"],
         check=True,
         capture_output=True,
         text=True,
@@ -211,6 +220,7 @@ def coplanar_vs_seed000(old) -> dict:
                 )
     medians = {f"{n}/{s}": float(np.median(v)) for (n, s), v in samples.items()}
     return {
+        "baseline": baseline_revision(),
         "median_us": medians,
         "ratio": {n: medians[f"{n}/coplanar"] / medians[f"{n}/seed000"] for n in ("main", "now")},
     }
@@ -223,10 +233,11 @@ def print_coplanar(result: dict) -> None:
         f"it) against the seed-000 array (linear start), the four 000 postures, "
         f"σ = {SIGMA:g} rad, {COPLANAR_CALLS} calls each, interleaved"
     )
-    print(f"{'code':6s} {'seed-000 µs':>12s} {'coplanar µs':>12s} {'coplanar / seed-000':>20s}")
+    print(f"{'code':8s} {'seed-000 µs':>12s} {'coplanar µs':>12s} {'coplanar / seed-000':>20s}")
     for name in ("main", "now"):
+        label = baseline_revision()[:8] if name == "main" else name
         print(
-            f"{name:6s} {med[name + '/seed000']:12.0f} {med[name + '/coplanar']:12.0f} "
+            f"{label:8s} {med[name + '/seed000']:12.0f} {med[name + '/coplanar']:12.0f} "
             f"{ratio[name]:19.2f}×"
         )
     print(

@@ -27,11 +27,14 @@ class _LivePlotWidget(pg.PlotWidget):
 
 def _styled_plot(title: str = "", *, live: bool = False) -> pg.PlotWidget:
     theme = current_theme()
-    plot = (_LivePlotWidget if live else pg.PlotWidget)(background=theme.surface)
     if live:
+        # Without its context menu from the start: pyqtgraph builds the menu's widgets even
+        # when it is switched off later, a quarter of what a new plot costs.
+        plot = _LivePlotWidget(background=theme.surface, enableMenu=False)
         plot.setMouseEnabled(False, False)
-        plot.setMenuEnabled(False)
         plot.hideButtons()  # the auto-range "A": the widget sets the range
+    else:
+        plot = pg.PlotWidget(background=theme.surface)
     plot.showGrid(x=True, y=True, alpha=0.35)
     if title:
         plot.setTitle(title, color=theme.text, size=f"{theme.base_point_size + 1}pt")
@@ -580,21 +583,26 @@ class LivePoseScatter(QWidget):
     def _tick(self) -> None:
         if not self._dirty or not self.isVisible() or self.state is None:
             return
-        self._ensure_cells()
-        ids = sorted(self._dirty)
-        self._turn = (self._turn + 1) % len(ids)
-        self._draw(ids[self._turn])
-
-    def _ensure_cells(self) -> None:
-        """A cell per transmitter, in the order of their IDs."""
-        ids = [t.transmitter_id for t in self.state.traces]
-        if all(i in self.cells for i in ids):
+        # One new cell per turn of the event loop: building a plot takes ~35 ms, and the
+        # four of a first batch of poses built at once froze the window for half a second.
+        if self._ensure_cells(at_most=1):
             return
-        for i in ids:
-            if i not in self.cells:
-                self.cells[i] = _PoseCell(i, len(self.cells))
-        for k, i in enumerate(sorted(self.cells)):
-            self.grid.addWidget(self.cells[i], k // self.COLUMNS, k % self.COLUMNS)
+        ids = sorted(self._dirty & self.cells.keys())
+        if ids:
+            self._turn = (self._turn + 1) % len(ids)
+            self._draw(ids[self._turn])
+
+    def _ensure_cells(self, at_most: int | None = None) -> int:
+        """A cell per transmitter, in the order of their IDs, building at most ``at_most``
+        of the missing ones (all by default); returns how many it built."""
+        ids = [t.transmitter_id for t in self.state.traces]
+        missing = [i for i in ids if i not in self.cells]
+        for i in missing[:at_most]:
+            self.cells[i] = _PoseCell(i, len(self.cells))
+        if missing:
+            for k, i in enumerate(sorted(self.cells)):
+                self.grid.addWidget(self.cells[i], k // self.COLUMNS, k % self.COLUMNS)
+        return len(missing[:at_most])
 
     def redraw(self) -> None:
         """Every transmitter now (tests, screenshots)."""

@@ -39,3 +39,13 @@ def test_the_wheel_over_a_live_trace_is_left_to_the_page(qtbot):
         qtbot.wait(20)
         assert not event.isAccepted()
         assert [list(r) for r in plot.getViewBox().viewRange()] == before
+
+
+def test_a_live_plot_has_no_pan_zoom_or_menu_to_lose_its_view_by(qtbot):
+    traces = AngleTraceWidget(["P0", "P1"])
+    qtbot.addWidget(traces)
+    for plot in traces.plots:
+        item = plot.getPlotItem()
+        assert not item.menuEnabled()
+        assert item.getViewBox().menu is None
+        assert item.getViewBox().state["mouseEnabled"] == [False, False]

@@ -3,7 +3,13 @@ docking points and is stated as a person reads it; residual bars name their axis
 
 import numpy as np
 
-from app.widgets.plots import AngleTraceWidget, PlanView, ResidualBars, exaggeration_text
+from app.widgets.plots import (
+    AngleTraceWidget,
+    LivePoseScatter,
+    PlanView,
+    ResidualBars,
+    exaggeration_text,
+)
 
 
 def test_an_off_point_with_a_large_residual_does_not_shrink_the_docking_vectors(qtbot):
@@ -52,3 +58,39 @@ def test_a_live_trace_keeps_its_time_axis_while_its_window_fills(qtbot):
     assert all(r == ranges[0] for r in ranges)
     (left, right), _ = ranges[0]
     assert left < -20.0 < -19.0 < 0.0 <= right < 1.0  # the window, with a little padding
+
+
+def test_the_pose_scatter_builds_one_transmitter_plot_per_turn_of_the_event_loop(qtbot):
+    """Four transmitters' first poses: one plot built per timer tick, not four at once (that
+    froze the window for half a second while streaming); every one drawn once built."""
+    from core.station.live_poses import FAILURE_WORDS, LivePoseState, TransmitterTrace
+
+    scatter = LivePoseScatter()
+    scatter.timer.stop()  # the test turns the loop by hand
+    qtbot.addWidget(scatter)
+    scatter.show()
+    qtbot.waitExposed(scatter)
+    rng = np.random.default_rng(4)
+    traces = tuple(
+        TransmitterTrace(
+            transmitter_id=k,
+            source="simulator's model",
+            time_s=np.arange(20) / 50.0,
+            positions=np.array([1e4, 0.0, 0.0]) + rng.normal(0.0, 0.3, (20, 3)),
+            epochs=20,
+            solved=20,
+            failures=dict.fromkeys(FAILURE_WORDS, 0),
+            variance_factor=1.0,
+        )
+        for k in range(4)
+    )
+    scatter.show_state(LivePoseState(traces, window_s=10.0, version=1, batches=1))
+    built = []
+    for _ in range(4):
+        scatter._tick()
+        built.append(len(scatter.cells))
+    assert built == [1, 2, 3, 4]
+    for _ in range(4):
+        scatter._tick()
+    for cell in scatter.cells.values():
+        assert len(cell.scatter.getData()[0]) == 20
