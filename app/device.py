@@ -368,6 +368,7 @@ class DeviceController(QObject):
             self._capture_since_ticks = self._device_now_ticks()
 
     def stop_capture(self) -> PostureCapture | None:
+        """End the running capture; it gets no more events once this returns."""
         with self._capture_lock:
             capture, self._capture = self._capture, None
         return capture
@@ -438,13 +439,18 @@ class DeviceController(QObject):
                 sink(events)
             except Exception:
                 log.exception("raw-event recorder failed")
+        # The capture is fed under the lock that stop_capture takes: once that returns, no
+        # batch is still on its way in, so the events stored with the posture are exactly
+        # the ones it averaged. Fed outside the lock, a batch could land between the solve's
+        # average and its copy of the events, and the posture then no longer re-solved to
+        # its stored numbers from its own raw events (a flaky workflow test).
         with self._capture_lock:
             capture = self._capture
             since = self._capture_since_ticks
-        if capture is not None:
-            chosen = events if since is None else events[events["t0"] >= since]
-            if len(chosen):
-                capture.add(chosen)
+            if capture is not None:
+                chosen = events if since is None else events[events["t0"] >= since]
+                if len(chosen):
+                    capture.add(chosen)
         live = self.live_poses
         if live is not None:
             live.add(events)

@@ -53,3 +53,34 @@ def test_a_restart_reaches_the_running_capture_and_its_new_boot_events_are_kept(
     assert capture.restarts == [12.5]
     assert sum(len(e) for e in capture.events) == 4
     assert any("restarted" in g for g in gaps)
+
+
+class SlowCapture(RecordingCapture):
+    """A capture whose add is still running when the GUI stops it."""
+
+    def __init__(self):
+        super().__init__()
+        self.entered = threading.Event()
+
+    def add(self, events):
+        self.entered.set()
+        threading.Event().wait(0.3)
+        super().add(events)
+
+
+def test_a_stopped_capture_gets_no_batch_that_was_on_its_way_in(qtbot):
+    """A batch the pump had begun to hand over when the capture was stopped lands before
+    stop_capture returns, never after: the posture's solve then averages and stores the
+    same events, and it re-solves to its stored numbers from them."""
+    device = DeviceController()
+    capture = SlowCapture()
+    device.start_capture(capture)
+    pump = threading.Thread(target=device.deliver, args=(empty_events(5),))
+    pump.start()
+    assert capture.entered.wait(5.0)
+    assert device.stop_capture() is capture
+    stored = sum(len(e) for e in capture.events)  # what the solve would average and keep
+    pump.join()
+    assert sum(len(e) for e in capture.events) == stored == 5
+    device.deliver(empty_events(3))  # after the stop: not the capture's
+    assert sum(len(e) for e in capture.events) == 5
