@@ -241,7 +241,8 @@ def print_coplanar(result: dict) -> None:
             f"{ratio[name]:19.2f}×"
         )
     print(
-        f"coplanar resection, main / now: {med['main/coplanar'] / med['now/coplanar']:.1f}× "
+        f"coplanar resection, {baseline_revision()[:8]} / now: "
+        f"{med['main/coplanar'] / med['now/coplanar']:.1f}× "
         "faster (target: coplanar ≤ 1.5 × seed-000)"
     )
 
