@@ -197,7 +197,9 @@ class AngleTraceWidget(QWidget):
         self.buffers = [RingBuffer(self.capacity, 3) for _ in self.names]
         for plot in self.plots:
             plot.clear()
-        legend = self.plots[0].addLegend(offset=(-10, 10), labelTextColor=current_theme().text)
+        # Top left: the newest data come in at the right edge of the strip chart, and the
+        # legend there hid them for the window's first seconds.
+        legend = self.plots[0].addLegend(offset=(10, 10), labelTextColor=current_theme().text)
         legend.clear()
         # A live trace is a thousand points redrawn ten times a second: a cosmetic one-pixel
         # pen without antialiasing draws it in well under a millisecond, where a 2 px

@@ -1284,8 +1284,9 @@ def _planar_start(tx, x, theta, sig, observed, full, planes) -> tuple[float, _St
         return None
     if tx.max_elevation is None:
         # The refinement's own model of the observed angles gives the same χ² as
-        # _angle_chi2 in a third of the time; only a transmitter's elevation spec, which
-        # that model leaves to the solution's check, needs the full prediction.
+        # _angle_chi2 in a third of the time. A transmitter with an elevation spec takes
+        # the full prediction: _angle_chi2 counts a point beyond the spec as out of reach
+        # and that model does not, and every start must be ranked by the same χ².
         r = _AngleModel(tx, planes, theta, sig, planar[0]).residuals_at(*planar)
         chi2 = float(r @ r)
     else:
