@@ -44,7 +44,6 @@ from app.main_window import MainWindow
 from app.session import Session
 from core.capture import EventBlock, PostureCapture
 from core.instruments.files import read_array_file, read_transmitter_file
-from core.scenes.seed000 import simulate_sweep_events
 from core.simulator.device import demo_scene
 
 TRANSMITTERS, RECEIVERS, RATE_HZ = 4, 8, 50.0
@@ -226,22 +225,17 @@ def hour_of_events(device_s: float, tick_hz: float):
     minute = 60.0
     for m in range(int(np.ceil(device_s / minute))):
         seconds = min(minute, device_s - m * minute)
-        parts = []
-        for spec in scene.transmitters:
-            revolutions = round(seconds / spec.period_s)
-            parts.append(
-                simulate_sweep_events(
-                    spec.model,
-                    scene.receivers_in(spec, scene.world_from_array),
-                    rng,
-                    revolutions=revolutions,
-                    period_s=spec.period_s,
-                    tick_hz=tick_hz,
-                    start_s=1.0 + m * minute,
-                    first_revolution=round(m * minute / spec.period_s),
-                    transmitter_id=spec.transmitter_id,
-                )
+        parts = [
+            scene.sweep_events(
+                spec,
+                rng,
+                revolutions=round(seconds / spec.period_s),
+                tick_hz=tick_hz,
+                start_s=1.0 + m * minute,
+                first_revolution=round(m * minute / spec.period_s),
             )
+            for spec in scene.transmitters
+        ]
         events = np.concatenate(parts)
         yield events[np.argsort(events["t0"], kind="stable")], seconds
 

@@ -30,7 +30,7 @@ import numpy as np
 
 from app.device import LIVE_POSE_CPU_BUDGET, LIVE_POSE_INTERVAL_S, pace_live_poses
 from core.instruments.array import ReceiverArray
-from core.scenes.seed000 import demo_array_error, simulate_sweep_events
+from core.scenes.seed000 import demo_array_error
 from core.simulator.device import demo_scene
 from core.station.live_poses import LiveInstrument, LivePoses
 
@@ -45,20 +45,10 @@ def stream_events(seconds: float):
     real = ReceiverArray(nominal.array.positions + demo_array_error(RECEIVERS), nominal.array.names)
     scene = replace(nominal, array=real)
     rng = np.random.default_rng(22)
-    parts = []
-    for spec in scene.transmitters:
-        parts.append(
-            simulate_sweep_events(
-                spec.model,
-                scene.receivers_in(spec, scene.world_from_array),
-                rng,
-                revolutions=round(seconds / spec.period_s),
-                period_s=spec.period_s,
-                tick_hz=TICK_HZ,
-                transmitter_id=spec.transmitter_id,
-                receiver_ids=np.arange(RECEIVERS),
-            )
-        )
+    parts = [
+        scene.sweep_events(spec, rng, revolutions=round(seconds / spec.period_s), tick_hz=TICK_HZ)
+        for spec in scene.transmitters
+    ]
     events = np.concatenate(parts)
     arrival = events["t0_next"] / TICK_HZ  # a revolution is sent once its next strobe is seen
     order = np.argsort(arrival, kind="stable")

@@ -132,6 +132,40 @@ class SimulatedScene:
         world = world_from_array.apply(self.array.positions)
         return transmitter.world_from_tx.inverse().apply(world)
 
+    def sweep_events(
+        self,
+        transmitter: SimulatedTransmitter,
+        rng: np.random.Generator,
+        *,
+        revolutions: int,
+        tick_hz: float,
+        world_from_array: Pose | None = None,
+        **timing,
+    ) -> np.ndarray:
+        """One transmitter's sweep events over ``revolutions`` consecutive revolutions, with
+        the scene's receivers, timing noise, dropouts, blocking and gross errors, the array
+        at ``world_from_array`` (the scene's posture by default). ``timing`` passes
+        :func:`~core.scenes.seed000.simulate_sweep_events`' ``start_s``,
+        ``first_revolution``, ``first_strobe_s`` and ``period_s`` (the transmitter's own by
+        default) on: what the simulated device streams, and what benchmarks and tests
+        generate for the same scene."""
+        posture = self.world_from_array if world_from_array is None else world_from_array
+        return simulate_sweep_events(
+            transmitter.model,
+            self.receivers_in(transmitter, posture),
+            rng,
+            revolutions=revolutions,
+            tick_hz=tick_hz,
+            transmitter_id=transmitter.transmitter_id,
+            receiver_ids=np.asarray(self.receiver_ids),
+            timing_jitter_s=self.timing_jitter_s,
+            dropout=self.dropout,
+            blocked=self.blocked,
+            gross_error_rate=self.gross_error_rate,
+            gross_error_s=self.gross_error_s,
+            **{"period_s": transmitter.period_s, **timing},
+        )
+
 
 # Receivers added to the seed-000 array (000 Table 2) when a scene asks for more than six:
 # spread over the same 1 m tall volume so the geometry stays well conditioned.
@@ -533,23 +567,15 @@ class SimulatedDevice:
                 period = spec.period_s * (1.0 + spec.drift_ppm_per_s * 1e-6 * elapsed)
                 if head.start_s + period > now:
                     break
-                points = scene.receivers_in(spec, self.posture_at(head.start_s))
-                events = simulate_sweep_events(
-                    spec.model,
-                    points,
+                events = scene.sweep_events(
+                    spec,
                     self._rng,
                     revolutions=1,
-                    period_s=period,
                     tick_hz=self.tick_hz,
+                    world_from_array=self.posture_at(head.start_s),
+                    period_s=period,
                     start_s=head.start_s,
                     first_revolution=head.revolution,
-                    transmitter_id=spec.transmitter_id,
-                    receiver_ids=np.asarray(scene.receiver_ids),
-                    timing_jitter_s=scene.timing_jitter_s,
-                    dropout=scene.dropout,
-                    blocked=scene.blocked,
-                    gross_error_rate=scene.gross_error_rate,
-                    gross_error_s=scene.gross_error_s,
                     first_strobe_s=head.detected_strobe_s,
                 )
                 index = self._id_order[np.searchsorted(self._sorted_ids, events["receiver"])]

@@ -1,28 +1,20 @@
 """Sweep events grouped into epochs (one revolution of one transmitter) for live poses."""
 
+from dataclasses import replace
+
 import numpy as np
 
 from core.capture.epochs import EpochAssembler, Epochs, event_scan_angles
-from core.scenes.seed000 import simulate_sweep_events
 from core.simulator.device import demo_scene
 
 TICK_HZ = 100e6
 
 
-def scene_events(transmitters=2, receivers=6, revolutions=12, seed=3, **options):
-    scene = demo_scene(transmitters, receivers)
+def scene_events(transmitters=2, receivers=6, revolutions=12, seed=3, **scene_options):
+    scene = replace(demo_scene(transmitters, receivers), **scene_options)
     rng = np.random.default_rng(seed)
     parts = [
-        simulate_sweep_events(
-            spec.model,
-            scene.receivers_in(spec, scene.world_from_array),
-            rng,
-            revolutions=revolutions,
-            period_s=spec.period_s,
-            tick_hz=TICK_HZ,
-            transmitter_id=spec.transmitter_id,
-            **options,
-        )
+        scene.sweep_events(spec, rng, revolutions=revolutions, tick_hz=TICK_HZ)
         for spec in scene.transmitters
     ]
     events = np.concatenate(parts)
