@@ -22,6 +22,7 @@ import pytest
 
 from core.project import store
 from core.project.errors import FieldCalError
+from core.project.lock import pid_alive
 from tests.core.project.fixtures import build_project
 
 ROOT = pathlib.Path(__file__).resolve().parents[3]
@@ -164,7 +165,14 @@ def test_random_kills_during_saving_never_leave_a_broken_file(project_file, tmp_
     document.project.set_metadata(notes=f"generation {generation + 1}")
     document.save()
     document.close()
-    leftovers = [p.name for p in path.parent.iterdir() if p.name.endswith(".tmp")]
+    # Except a temporary whose PID a live process holds again (PIDs are reused on a busy
+    # machine): the store cannot tell it from a save running now, and leaves it for its
+    # age limit — but none of a dead process's may stay.
+    leftovers = [
+        p.name
+        for p in path.parent.iterdir()
+        if p.name.endswith(".tmp") and not pid_alive(int(p.name.split("~")[1]))
+    ]
     assert leftovers == []
 
 
